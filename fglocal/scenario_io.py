@@ -1,0 +1,133 @@
+"""Reading measurement files (DESIGN.md "Input files").
+
+The CSV has a header row and one row per measurement::
+
+    t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]
+
+``t`` and ``agent`` are optional (one agent named "agent" by default); ``sigma`` [m] is optional
+but, when present, must be given on every row. Blank lines and lines starting with ``#`` are
+skipped. Every problem is reported as one line naming the file, the line and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from fglocal.errors import InputError
+from fglocal.problem import RangeProblem, StarProblem
+
+REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
+OPTIONAL_COLUMNS = ("t", "agent", "sigma")
+DEFAULT_AGENT = "agent"
+_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]"
+
+
+def _read_text(path: Path) -> str:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file; check the path") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory; give a CSV file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror}); check the permissions") from None
+    if b"\x00" in data:
+        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {_HEADER_HINT}")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start}); save the CSV as UTF-8") from None
+
+
+def _number(cell: str, path: Path, line: int, column: str) -> float:
+    text = cell.strip()
+    if not text:
+        raise InputError(f"{path}: line {line}, column {column!r} is empty; fill it in or delete the row")
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"{path}: line {line}, column {column!r}: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise InputError(f"{path}: line {line}, column {column!r}: {text} is not finite; repair or delete the row")
+    return value
+
+
+def read_measurements_csv(path: str | Path) -> StarProblem:
+    """Read a measurement CSV into a :class:`StarProblem` (one :class:`RangeProblem` per agent).
+
+    Raises:
+        InputError: one line naming the file, line and column, and the fix.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    lines = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
+             if line.strip() and not line.lstrip().startswith("#")]
+    if not lines:
+        raise InputError(f"{path}: the file is empty; expected a header row: {_HEADER_HINT}")
+    header_line, header_text = lines[0]
+    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
+    known = set(REQUIRED_COLUMNS) | set(OPTIONAL_COLUMNS)
+    for name in header:
+        if name not in known:
+            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns are {_HEADER_HINT}")
+        if header.count(name) > 1:
+            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
+    missing = [name for name in REQUIRED_COLUMNS if name not in header]
+    if missing:
+        raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {_HEADER_HINT}")
+    if len(lines) == 1:
+        raise InputError(f"{path}: header only, no measurements; add one row per range")
+
+    column = {name: header.index(name) for name in header}
+    per_agent: dict[str, dict[str, list]] = {}
+    for number, line_text in lines[1:]:
+        cells = next(csv.reader(io.StringIO(line_text)))
+        if len(cells) != len(header):
+            kind = "short" if len(cells) < len(header) else "long"
+            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header)} ({kind} row); one value per column")
+        agent = cells[column["agent"]].strip() if "agent" in column else DEFAULT_AGENT
+        if not agent:
+            raise InputError(f"{path}: line {number}, column 'agent' is empty; name the agent")
+        values = {name: _number(cells[column[name]], path, number, name) for name in REQUIRED_COLUMNS}
+        if values["range"] <= 0:
+            raise InputError(f"{path}: line {number}, column 'range': {values['range']:g} is not a positive distance [m]; repair or delete the row")
+        store = per_agent.setdefault(agent, {"ref": [], "local": [], "range": [], "sigma": [], "t": []})
+        store["ref"].append([values["ref_x"], values["ref_y"], values["ref_z"]])
+        store["local"].append([values["local_x"], values["local_y"], values["local_z"]])
+        store["range"].append(values["range"])
+        if "sigma" in column:
+            sigma = _number(cells[column["sigma"]], path, number, "sigma")
+            if sigma <= 0:
+                raise InputError(f"{path}: line {number}, column 'sigma': {sigma:g} must be a positive standard deviation [m]")
+            store["sigma"].append(sigma)
+        if "t" in column:
+            store["t"].append(_number(cells[column["t"]], path, number, "t"))
+
+    problems = {}
+    for agent, store in per_agent.items():
+        problems[agent] = RangeProblem(
+            ref_position_m=np.array(store["ref"]), local_position_m=np.array(store["local"]),
+            range_m=np.array(store["range"]), sigma_m=np.array(store["sigma"]) if store["sigma"] else None,
+            time_s=np.array(store["t"]) if store["t"] else None, agent=agent,
+        )
+    return StarProblem(problems, source=str(path))
+
+
+def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
+    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip)."""
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        has_sigma = all(p.sigma_known for p in star.agents.values())
+        has_time = all(p.time_s is not None for p in star.agents.values())
+        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else []))
+        for problem in star.agents.values():
+            for k in range(problem.num_measurements):
+                row = ([repr(float(problem.time_s[k]))] if has_time else []) + [problem.agent]
+                row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
+                row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
+                writer.writerow(row)

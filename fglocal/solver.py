@@ -1,0 +1,183 @@
+"""The solver: initialization -> refinement -> uncertainty for each agent (DESIGN.md data flow).
+
+``solve_agent`` handles one GPS-denied agent; ``solve`` runs every agent of a star problem on its
+own (paper Remark, Sec. III: a star is a collection of two-agent problems).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+
+import numpy as np
+
+from fglocal.errors import ProblemError, SolverError
+from fglocal.initialization import InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
+from fglocal.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
+from fglocal.refinement import AgentGraph, RefineSettings, refine_gradient_flow, refine_lm, residuals_m
+from fglocal.result import AgentResult, StarResult, Status
+from fglocal.uncertainty import POSE_DOF, estimate_sigma_m, fisher_information, pose_covariance, world_sigmas
+
+#: A trajectory whose RMS spread is below this fraction of the mean range counts as stationary.
+STATIONARY_RELATIVE_TOL = 1e-6
+
+INITIALIZERS = ("sdp", "linear", "auto")
+REFINERS = ("lm", "gradient_flow")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveParams:
+    """How to solve each agent.
+
+    Attributes:
+        init: "sdp" (paper III-A/B), "linear" (unconstrained lifted least squares, N >= 16), or
+            "auto" (SDP, falling back to linear when the SDP fails and N >= 16).
+        refiner: "lm" (gtsam Levenberg-Marquardt) or "gradient_flow" (the paper's, for comparison).
+        sdp: relaxation settings.
+        refine: refinement settings.
+    """
+
+    init: str = "auto"
+    refiner: str = "lm"
+    sdp: SdpSettings = SdpSettings()
+    refine: RefineSettings = RefineSettings()
+
+    def __post_init__(self) -> None:
+        if self.init not in INITIALIZERS:
+            raise ProblemError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
+        if self.refiner not in REFINERS:
+            raise ProblemError(f"refiner must be one of {', '.join(REFINERS)}, got {self.refiner!r}")
+
+
+def check_solvable(problem: RangeProblem) -> None:
+    """Raise :class:`ProblemError` when no estimate could mean anything.
+
+    Five or fewer ranges leave a manifold of exact solutions (paper Sec. IV-B); a reference that
+    does not move leaves every rotation about it free; an agent that does not move has no
+    observable rotation.
+    """
+    n = problem.num_measurements
+    if n < MIN_SOLVABLE_MEASUREMENTS:
+        raise ProblemError(
+            f"agent {problem.agent!r}: {n} measurements cannot determine the 6 unknowns of R and T; "
+            f"give at least {MIN_UNIQUE_MEASUREMENTS} (6 can be solved but stay ambiguous)"
+        )
+    scale = float(np.mean(problem.range_m))
+    for name, points, fix in (
+        ("reference positions (ref_x, ref_y, ref_z)", problem.ref_position_m, "the reference must move during the measurements"),
+        ("INS positions (local_x, local_y, local_z)", problem.local_position_m, "the agent must move during the measurements"),
+    ):
+        spread = np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1)))
+        if spread <= STATIONARY_RELATIVE_TOL * scale:
+            raise ProblemError(f"agent {problem.agent!r}: the {name} do not move, so the rotation is not determined; {fix}")
+
+
+def _initialize(problem: RangeProblem, params: SolveParams) -> tuple[InitialEstimate, list[str]]:
+    notes: list[str] = []
+    if params.init == "linear":
+        return linear_initialize(problem), notes
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            initial = sdp_initialize(problem, params.sdp)
+        notes += [str(w.message) for w in caught if "SDP status" in str(w.message)]
+        return initial, notes
+    except SolverError as exc:
+        if params.init == "auto" and problem.num_measurements >= 16:
+            notes.append(f"{exc}; fell back to the linear initializer")
+            return linear_initialize(problem), notes
+        raise
+
+
+def _failed(problem: RangeProblem, reason: str, timings: dict[str, float]) -> AgentResult:
+    return AgentResult(problem.agent, Status.FAILED, reason, None, None, None, None, False, None, None, None,
+                       problem.num_measurements, None, None, None, None, None, timings, (reason,))
+
+
+def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), initial: InitialEstimate | None = None) -> AgentResult:
+    """Estimate ``world_T_local`` for one agent, with its covariance and diagnostics.
+
+    Args:
+        problem: the agent's measurements.
+        params: initializer, refiner and their settings.
+        initial: a caller's own initial guess (skips the initializer).
+
+    Raises:
+        ProblemError: too few measurements or a stationary trajectory (see :func:`check_solvable`).
+    """
+    check_solvable(problem)
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    if initial is None:
+        try:
+            initial, notes = _initialize(problem, params)
+        except (SolverError, ProblemError) as exc:
+            timings["total"] = time.perf_counter() - start
+            return _failed(problem, str(exc), timings)
+    if initial.sdp is not None:
+        timings["sdp_compile"] = initial.sdp.compile_s
+        timings["sdp_solve"] = initial.sdp.solve_s
+    timings["procrustes"] = initial.procrustes_s
+
+    agent_graph = AgentGraph.build(problem, problem.sigma_m)
+    if params.refiner == "lm":
+        refinement, _ = refine_lm(problem, initial, params.refine, agent_graph)
+    else:
+        refinement = refine_gradient_flow(problem, initial, params.refine)
+    timings["refine"] = refinement.seconds
+    if not refinement.converged:
+        notes.append(f"refinement {refinement.stop_reason}")
+
+    residuals = residuals_m(problem, refinement.world_R_local, refinement.world_t_local)
+    if problem.sigma_known:
+        sigma, estimated, variance_scale = float(np.mean(problem.sigma_m)), False, 1.0
+    else:
+        sigma, estimated = estimate_sigma_m(residuals), True
+        variance_scale = None if sigma is None else sigma**2
+    result_pose = _pose(refinement)
+    fisher = fisher_information(problem, result_pose)
+
+    status, reason = Status.OK, ""
+    if problem.num_measurements < MIN_UNIQUE_MEASUREMENTS:
+        status, reason = Status.AMBIGUOUS, (
+            f"only {problem.num_measurements} measurements: up to 40 transforms fit them exactly "
+            f"(paper Sec. II-B); a {MIN_UNIQUE_MEASUREMENTS}th range disambiguates")
+    covariance = None
+    t0 = time.perf_counter()
+    if fisher.rank < POSE_DOF:
+        status, reason = Status.UNOBSERVABLE, (
+            f"the geometry determines only {fisher.rank} of the 6 degrees of freedom "
+            "(e.g. parallel straight-line flight); fly a turn or change altitude")
+    elif variance_scale is None:
+        notes.append("sigma unknown and N - 6 = 0 degrees of freedom: no covariance; pass --sigma")
+    else:
+        try:
+            covariance = pose_covariance(agent_graph, agent_graph.centred_pose(refinement.world_R_local, refinement.world_t_local), variance_scale)
+        except RuntimeError as exc:  # gtsam: indeterminant linear system
+            status, reason = Status.UNOBSERVABLE, f"the information matrix is singular ({str(exc).splitlines()[0]})"
+    timings["marginals"] = time.perf_counter() - t0
+    sigmas = None if covariance is None else world_sigmas(result_pose, covariance, problem.local_position_m)
+    waypoints = problem.local_position_m @ refinement.world_R_local.T + refinement.world_t_local
+    cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))
+    timings["total"] = time.perf_counter() - start
+    return AgentResult(
+        agent=problem.agent, status=status, status_reason=reason,
+        world_R_local=refinement.world_R_local, world_t_local=np.asarray(refinement.world_t_local),
+        covariance=covariance, sigma_m=sigma, sigma_estimated=estimated, residuals_m=residuals,
+        residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=cost,
+        num_measurements=problem.num_measurements, world_sigmas=sigmas, waypoints_world_m=waypoints,
+        fisher=fisher, initial=initial, refinement=refinement, timings_s=timings, warnings=tuple(notes),
+    )
+
+
+def _pose(refinement):
+    import gtsam
+
+    return gtsam.Pose3(gtsam.Rot3(refinement.world_R_local), np.asarray(refinement.world_t_local, dtype=float))
+
+
+def solve(star: StarProblem, params: SolveParams = SolveParams()) -> StarResult:
+    """Solve every agent of a star problem on its own (paper Remark, Sec. III)."""
+    return StarResult({name: solve_agent(problem, params) for name, problem in star.agents.items()}, star.source)
