@@ -10,7 +10,7 @@ import argparse
 import sys
 import warnings
 
-from fglocal.errors import FglocalError, InputError
+from fglocal.errors import FglocalError, InputError, ProblemError
 
 
 def _positive_float(text: str) -> float:
@@ -51,7 +51,10 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.sigma is not None:
         star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)
     for problem in star.agents.values():  # fail fast, before any solving
-        check_solvable(problem)
+        try:
+            check_solvable(problem)
+        except ProblemError as exc:
+            raise ProblemError(f"{star.source}: {exc}") from None
     params = SolveParams(init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
@@ -74,6 +77,7 @@ def run_solve(args: argparse.Namespace) -> int:
         from fglocal.plotting import plot_flight_3d
 
         figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
+        _prepare_output(args.plot)
         try:
             figure.savefig(args.plot, dpi=120)
         except OSError as exc:
@@ -82,7 +86,18 @@ def run_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _prepare_output(path: str) -> None:
+    """Create the output's folder if needed."""
+    from pathlib import Path
+
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot create its folder ({exc.strerror})") from None
+
+
 def _write_text(path: str, text: str) -> None:
+    _prepare_output(path)
     try:
         with open(path, "w") as handle:
             handle.write(text)

@@ -137,7 +137,8 @@ def refine_lm(problem: RangeProblem, initial: InitialEstimate, settings: RefineS
 
 
 def refine_gradient_flow(problem: RangeProblem, initial: InitialEstimate, settings: RefineSettings = RefineSettings(), max_steps: int = 5000) -> Refinement:
-    """The paper's discretised gradient flow (eq. gradient flow) with Armijo step control.
+    """The paper's discretised gradient flow (eq. gradient flow), Barzilai-Borwein steps with
+    an Armijo safeguard (a fixed step needs tens of thousands of steps on these problems).
 
     f(R, T) = sum_k (|R l_k + T - x_k| - d_k)^2 / sigma_k^2. The Euclidean gradient in R is
     M = sum 2 r_k u_k l_k^T / sigma_k^2; Lemma 1 projects it onto the tangent space,
@@ -157,29 +158,37 @@ def refine_gradient_flow(problem: RangeProblem, initial: InitialEstimate, settin
         diff = local @ rot.T + t - ref
         return float(np.sum(weight * (np.linalg.norm(diff, axis=1) - ranges) ** 2))
 
-    rot = initial.world_R_local.copy()
-    t = (rot @ local_c + initial.world_t_local - world_c) / scale
-    f = f0 = cost(rot, t)
-    step, steps, converged = 1.0, 0, False
-    for steps in range(1, max_steps + 1):
+    def gradient(rot, t):
         diff = local @ rot.T + t - ref
         dist = np.linalg.norm(diff, axis=1)
         r = weight * (dist - ranges)
         u = diff / np.maximum(dist, 1e-15)[:, None]
         grad_r = 2.0 * (u * r[:, None]).T @ local  # M = sum 2 r_k u_k l_k^T
         grad_r_tangent = 0.5 * (grad_r - rot @ grad_r.T @ rot)  # Lemma 1 (ii)
-        grad_t = 2.0 * (u * r[:, None]).sum(axis=0)
-        slope = float(np.sum(grad_r_tangent * grad_r) + grad_t @ grad_t)
-        while True:  # Armijo backtracking
-            new_rot = project_to_so3(rot - step * grad_r_tangent)  # Procrustes tidy-up
-            new_t = t - step * grad_t
+        return grad_r_tangent, 2.0 * (u * r[:, None]).sum(axis=0)
+
+    rot = initial.world_R_local.copy()
+    t = (rot @ local_c + initial.world_t_local - world_c) / scale
+    f = f0 = cost(rot, t)
+    g_r, g_t = gradient(rot, t)
+    step, steps, converged = 1e-2, 0, False
+    for steps in range(1, max_steps + 1):
+        slope = float(np.sum(g_r * g_r) + g_t @ g_t)
+        while True:  # Armijo backtracking on the Barzilai-Borwein trial step
+            new_rot = project_to_so3(rot - step * g_r)  # Euler step of eq. (gradient flow) + Procrustes tidy-up
+            new_t = t - step * g_t
             new_f = cost(new_rot, new_t)
-            if new_f <= f - 1e-4 * step * slope or step < 1e-16:
+            if new_f <= f - 1e-4 * step * slope or step < 1e-20:
                 break
             step *= 0.5
-        done = f - new_f <= settings.relative_error_tol * max(f, 1e-300) or slope < 1e-28
-        rot, t, f = new_rot, new_t, new_f
-        step *= 2.0
+        new_g_r, new_g_t = gradient(new_rot, new_t)
+        done = f - new_f <= settings.relative_error_tol * max(f, 1e-300) or slope < 1e-30
+        # Barzilai-Borwein step length from the last displacement and gradient change.
+        d_x = np.concatenate([(new_rot - rot).ravel(), new_t - t])
+        d_g = np.concatenate([(new_g_r - g_r).ravel(), new_g_t - g_t])
+        curvature = float(d_x @ d_g)
+        step = float(d_x @ d_x) / curvature if curvature > 0 else 2.0 * step
+        rot, t, f, g_r, g_t = new_rot, new_t, new_f, new_g_r, new_g_t
         if done:
             converged = True
             break

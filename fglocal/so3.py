@@ -24,9 +24,13 @@ def skew(vector: np.ndarray) -> np.ndarray:
 
 
 def geodesic_angle_rad(a_R_b: np.ndarray, c_R_b: np.ndarray) -> np.ndarray:
-    """Angle of the rotation between two rotations [rad], in [0, pi]."""
-    cos = (np.trace(a_R_b.T @ c_R_b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    """Angle of the rotation between two rotations [rad], in [0, pi].
+
+    Uses |A - C|_F = 2 sqrt(2) sin(angle / 2), which keeps full precision for tiny angles
+    (the trace formula's arccos loses half the digits near 0).
+    """
+    chord = np.linalg.norm(np.asarray(a_R_b) - np.asarray(c_R_b)) / (2.0 * np.sqrt(2.0))
+    return float(2.0 * np.arcsin(np.clip(chord, 0.0, 1.0)))
 
 
 def yaw_pitch_roll_deg(world_R_local: np.ndarray) -> tuple[float, float, float]:

@@ -1,0 +1,57 @@
+"""Domain samplers: valid rotations and trajectories, never raw floats into geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fglocal.problem import RangeProblem
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """Uniform on SO(3) (QR of a Gaussian matrix with the sign fix)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def rotation_near(rng: np.random.Generator, angle_rad: float, axis=None) -> np.ndarray:
+    """A rotation by ``angle_rad`` about a random (or given) axis."""
+    import gtsam
+
+    axis = rng.normal(size=3) if axis is None else np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    return gtsam.Rot3.Expmap(axis * angle_rad).matrix()
+
+
+def smooth_trajectory(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
+    """A smooth random 3-D path about ``extent_m`` across (a sum of random sinusoids)."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
+    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
+    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
+    path = np.sum(amp * np.sin(2 * np.pi * freq * s[:, :, None] + phase), axis=2)
+    return path + rng.normal(scale=0.02 * extent_m, size=(n, 3))
+
+
+def random_problem(rng: np.random.Generator, n: int, sigma_m: float = 0.0, offset_m=(0.0, 0.0, 0.0), give_sigma: bool = True):
+    """A random two-agent problem; returns (problem, R, T) with p_world = R p_local + T.
+
+    The agent's INS trajectory lives near its local origin; the reference flies 300-2000 m
+    paths with the agent 500-1500 m away; ``offset_m`` moves the whole world frame (the same
+    draw with another offset gives the same local data and ranges).
+    """
+    rot = random_rotation(rng)
+    extent = rng.uniform(300.0, 2000.0)
+    ref = smooth_trajectory(rng, n, extent)
+    local = smooth_trajectory(rng, n, extent)
+    separation = rng.normal(size=3)
+    separation *= rng.uniform(500.0, 1500.0) / np.linalg.norm(separation)
+    trans = separation - rot @ local.mean(axis=0) + ref.mean(axis=0)
+    world = local @ rot.T + trans
+    true_range = np.linalg.norm(world - ref, axis=1)
+    ranges = true_range + sigma_m * rng.normal(size=n)
+    offset = np.asarray(offset_m, dtype=float)
+    sigma = sigma_m if (give_sigma and sigma_m > 0) else None
+    return RangeProblem(ref + offset, local, ranges, sigma_m=sigma), rot, trans + offset
