@@ -148,7 +148,7 @@ class CompiledSdp:
     def __init__(self, settings: SdpSettings):
         import cvxpy as cp
 
-        start = time.perf_counter()
+        start = time.perf_counter()  # after the import: compile_s is the canonicalisation alone
         self.settings = settings
         self.cost = cp.Parameter((DIM, DIM), symmetric=True, name="P")
         self.X = cp.Variable((DIM, DIM), PSD=True, name="X")
@@ -202,8 +202,9 @@ class SdpDiagnostics:
         eigenvalue_ratio: lambda_1 / lambda_2; large means X is close to rank 1 (tight).
         objective: <P, X> on normalised coordinates (mean squared lifted residual).
         rotation_singular_values: singular values of the 3x3 block before Procrustes (1 if tight).
-        compile_s: seconds this call spent building and canonicalising the relaxation (only
-            the first call per process and settings pays; later calls hit the cache).
+        compile_s: seconds this call spent building and canonicalising the relaxation, not
+            counting the import of cvxpy (only the first call per process and settings pays;
+            later calls hit the cache and report 0).
         solve_s: seconds in this solve.
     """
 
@@ -258,9 +259,9 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
         a, b = a * w[:, None], b * w
     m = np.hstack([a, -b[:, None]])  # A Theta - b = M [Theta; 1]
     cost = m.T @ m / len(b)
-    start = time.perf_counter()
+    misses = compiled_sdp.cache_info().misses
     sdp = compiled_sdp(settings)  # compiles on first use, then a cache hit
-    compile_s = time.perf_counter() - start
+    compile_s = sdp.compile_s if compiled_sdp.cache_info().misses > misses else 0.0
     x, status, solve_s = sdp.solve(cost)
     if x is None:
         raise SolverError(f"agent {problem.agent!r}: SDP relaxation failed (Clarabel status {status}); try --init linear (N >= 16) or check the input")

@@ -1,0 +1,432 @@
+"""Benchmark of fglocal's pipeline stages and of three ways to write the range factor.
+
+Run:  python scripts/bench_pipeline.py [--quick] [--repeats R] [--problems P] [--seed S]
+
+Nothing here asserts on time; it prints figures (and ``run()`` returns them as a dict).
+All times are wall-clock medians (``time.perf_counter``) on whatever else the machine is doing,
+so read ratios rather than absolute numbers, and re-run before trusting a small difference.
+
+Problems (seeded, see :func:`make_problem`): for each N, P random agents. The reference and the
+agent each fly a smooth random 3D trajectory (a few random sinusoids per axis plus a drift,
+100-2000 m across horizontally, 10-50 % of that vertically), the agent's trajectory centre is
+500-1500 m from the reference's, both sit at UTM-sized world coordinates, the agent's
+``world_T_local`` has a uniform random rotation, and ranges carry Gaussian noise
+(sigma = 1 m, passed to the solver as known).
+
+Table 1, "pipeline stages" (per N, medians over P problems x R repeats):
+    compile      ``CompiledSdp(SdpSettings()).compile_s`` of a *fresh* process-level compile:
+                 the ``compiled_sdp`` cache is cleared, then ``sdp_initialize`` builds a new
+                 ``CompiledSdp`` (building the cvxpy problem and canonicalising it once).
+    1st solve    the first Clarabel solve on that fresh instance (cvxpy may still do part of its
+                 set-up here, so it is shown apart from the steady-state solve).
+    SDP solve    steady-state solve (``timings_s["sdp_solve"]`` of ``solve_agent``; cache warm).
+    Procrustes   rank-1 rounding + projection onto SO(3) (``timings_s["procrustes"]``).
+    LM           gtsam Levenberg-Marquardt refinement (``timings_s["refine"]``; the solver's graph,
+                 i.e. one batch factor).
+    marginals    ``gtsam.Marginals`` covariance (``timings_s["marginals"]``).
+    total        ``timings_s["total"]`` of ``solve_agent(problem, SolveParams(init="sdp"))``,
+                 which also includes residuals, Fisher information and world sigmas.
+    LM it        median LM iterations.
+    rot/trans err  median error of the final estimate against the true transform: a sanity check
+                 that the problems are solved, not an accuracy study (with N = 7 and short
+                 trajectories some geometries are weak, with rotation sigmas of tens of degrees).
+    >truth       how many problems ended with a cost above the cost at the true transform, i.e.
+                 LM converged from the SDP value to a local, not the global, minimum.
+    A separate "cold" line gives the first compile + solve of the process (cvxpy not imported
+    yet, as fglocal imports it lazily): ``CompiledSdp.compile_s`` (its timer starts after
+    ``import cvxpy``) and the compile time ``sdp_initialize`` reports (the same figure on the
+    call that compiled, 0 on cache hits), with the first solve and the call's wall time, which
+    also includes the import of cvxpy.
+
+Table 2, "factor variants" (same problems, same initial value = the SDP estimate, centred
+coordinates for all: each frame's centroid subtracted, as ``AgentGraph`` does; the same LM
+parameters as ``refine_lm``, run to convergence):
+    (a) per-range   N ``fglocal.range_factor`` CustomFactors on one Pose3 (the baseline);
+    (b) batch       one ``fglocal.batch_range_factor`` CustomFactor (vectorised; what the solver uses);
+    (c) C++ eq      N ``gtsam.RangeFactorWithTransform3D(pose, point_k, range, noise,
+                    body_T_sensor=Pose3(I, local_k))``; each reference position is a Point3
+                    variable pinned by ``gtsam.NonlinearEqualityPoint3`` (hard constraint);
+    (c') C++ prior  the same with a tight ``PriorFactorPoint3`` (sigma 1e-6 m) instead.
+    Columns: LM = median time of constructing the optimizer + ``optimize()``; iters = LM
+    iterations, median (min-max) over problems; linearize / error = median time of one
+    ``graph.linearize(values)`` / ``graph.error(values)`` at the initial value (isolates factor
+    evaluation from the linear solve); xLM and xlin = speed-up against (a) (>1 = faster);
+    cost = sum over the P problems of the final range cost 0.5*sum(((|R l + T - x| - d)/sigma)^2),
+    evaluated by one common numpy function on each variant's final pose (so the pin factors of
+    (c)/(c') do not enter); max rel = the largest per-problem |cost - cost_a| / cost_a. The
+    variants agree when the cost column is the same and max rel is ~1e-12 or below.
+    (c) and (c') also carry N Point3 variables, so their LM time includes eliminating 3N extra
+    unknowns: compare the linearize column for the pure factor cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import os
+import platform
+import statistics
+import sys
+import time
+
+import gtsam
+import numpy as np
+
+import fglocal
+from fglocal import RangeProblem, SdpSettings, SolveParams, solve_agent
+from fglocal import initialization
+from fglocal.initialization import sdp_initialize
+from fglocal.refinement import AgentGraph, RefineSettings
+from fglocal.so3 import geodesic_angle_rad
+
+FULL_SIZES = (7, 10, 30, 100)
+QUICK_SIZES = (7, 10)
+SIGMA_M = 1.0
+#: A UTM-like world origin, so that the centring in the solver is exercised.
+WORLD_ORIGIN_M = np.array([500_000.0, 6_100_000.0, 100.0])
+PRIOR_SIGMA_M = 1e-6
+VARIANTS = ("a", "b", "c", "c'")
+VARIANT_NAMES = {
+    "a": "(a) per-range CustomFactor",
+    "b": "(b) batch CustomFactor",
+    "c": "(c) C++ RangeFactorWithTransform3D + NonlinearEquality",
+    "c'": "(c') C++ RangeFactorWithTransform3D + tight prior",
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# Problems
+# ----------------------------------------------------------------------------------------------
+
+def _smooth_trajectory(rng: np.random.Generator, t: np.ndarray, extent_m: float) -> np.ndarray:
+    """(len(t), 3) smooth curve: 3 random sinusoids per axis plus a drift, horizontally
+    ``extent_m`` across (bounding box), vertically 10-50 % of that; centred on 0."""
+    curve = np.zeros((len(t), 3))
+    for axis in range(3):
+        curve[:, axis] = rng.normal() * t
+        for _ in range(3):
+            freq = rng.uniform(0.2, 1.5)
+            curve[:, axis] += rng.normal() * np.sin(2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi))
+    curve -= curve.mean(axis=0)
+    horizontal = max(np.ptp(curve[:, 0]), np.ptp(curve[:, 1]), 1e-12)
+    curve[:, :2] *= extent_m / horizontal
+    curve[:, 2] *= rng.uniform(0.1, 0.5) * extent_m / max(np.ptp(curve[:, 2]), 1e-12)
+    return curve
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)  # a normalised Gaussian 4-vector is a uniform unit quaternion
+    q /= np.linalg.norm(q)
+    return gtsam.Rot3.Quaternion(*q).matrix()
+
+
+def make_problem(n: int, rng: np.random.Generator, sigma_m: float = SIGMA_M) -> tuple[RangeProblem, np.ndarray, np.ndarray]:
+    """A random agent with ``n`` ranges; returns (problem, true world_R_local, true world_t_local)."""
+    t = np.linspace(0.0, 1.0, n)
+    ref = WORLD_ORIGIN_M + _smooth_trajectory(rng, t, rng.uniform(100.0, 2000.0))
+    direction = rng.normal(size=3)
+    direction[2] *= 0.2  # mostly horizontal separation
+    direction /= np.linalg.norm(direction)
+    agent_world = WORLD_ORIGIN_M + direction * rng.uniform(500.0, 1500.0) + _smooth_trajectory(rng, t, rng.uniform(100.0, 2000.0))
+    rot = _random_rotation(rng)
+    trans = agent_world[0] + rng.normal(scale=50.0, size=3)  # INS frame origin near the start
+    local = (agent_world - trans) @ rot  # rows: R^T (p_world - T)
+    ranges = np.linalg.norm(agent_world - ref, axis=1) + rng.normal(scale=sigma_m, size=n)
+    return RangeProblem(ref, local, ranges, sigma_m=sigma_m, agent=f"n{n}"), rot, trans
+
+
+def range_cost(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray) -> float:
+    """0.5 * sum(((|R l + T - x| - d) / sigma)^2), computed in centred coordinates."""
+    wc, lc = problem.ref_position_m.mean(axis=0), problem.local_position_m.mean(axis=0)
+    t_c = world_R_local @ lc + world_t_local - wc
+    diff = (problem.local_position_m - lc) @ world_R_local.T + t_c - (problem.ref_position_m - wc)
+    res = (np.linalg.norm(diff, axis=1) - problem.range_m) / problem.sigma_m
+    return 0.5 * float(res @ res)
+
+
+# ----------------------------------------------------------------------------------------------
+# Timing helpers
+# ----------------------------------------------------------------------------------------------
+
+def _median(values) -> float:
+    values = list(values)
+    return float(statistics.median(values)) if values else float("nan")
+
+
+def _per_call_s(fn, target_s: float = 0.01, batches: int = 5) -> float:
+    """Median per-call time of ``fn()`` over ``batches`` batches of ~``target_s`` each."""
+    start = time.perf_counter()
+    fn()
+    one = max(time.perf_counter() - start, 1e-7)
+    calls = max(1, int(target_s / one))
+    samples = []
+    for _ in range(batches):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        samples.append((time.perf_counter() - start) / calls)
+    return _median(samples)
+
+
+def _lm_params() -> gtsam.LevenbergMarquardtParams:
+    """The parameters ``refine_lm`` uses (its private builder when present, else the same fields)."""
+    from fglocal import refinement
+
+    settings = RefineSettings()
+    builder = getattr(refinement, "_lm_params", None)
+    if builder is not None:
+        return builder(settings)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(settings.max_iterations)
+    params.setRelativeErrorTol(settings.relative_error_tol)
+    params.setAbsoluteErrorTol(settings.absolute_error_tol)
+    params.setDiagonalDamping(settings.diagonal_damping)
+    params.setlambdaInitial(settings.lambda_initial)
+    return params
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage timings
+# ----------------------------------------------------------------------------------------------
+
+def cold_compile(problem: RangeProblem) -> dict:
+    """The first compile and solve of this process: clear the cache, run ``sdp_initialize``.
+
+    Reports ``CompiledSdp.compile_s`` (its timer starts after ``import cvxpy``), the compile
+    time ``sdp_initialize`` itself reports (``SdpDiagnostics.compile_s``, the same figure), the
+    first solve, and the wall time of the whole call (which includes a first ``import cvxpy``).
+    """
+    cvxpy_was_imported = "cvxpy" in sys.modules
+    initialization.compiled_sdp.cache_clear()
+    start = time.perf_counter()
+    initial = sdp_initialize(problem, SdpSettings())
+    wall = time.perf_counter() - start
+    return {"compile_s": initialization.compiled_sdp(SdpSettings()).compile_s, "diagnostics_compile_s": initial.sdp.compile_s,
+            "first_solve_s": initial.sdp.solve_s, "wall_s": wall, "cvxpy_already_imported": cvxpy_was_imported}
+
+
+def time_stages(problems, truths, repeats: int) -> dict:
+    """Fresh compile + first solve, then steady-state ``solve_agent`` stage timings."""
+    compile_s, first_solve_s = [], []
+    for r in range(repeats):
+        problem = problems[r % len(problems)]
+        initialization.compiled_sdp.cache_clear()  # a fresh process-level compile
+        initial = sdp_initialize(problem, SdpSettings())
+        compile_s.append(initialization.compiled_sdp(SdpSettings()).compile_s)
+        first_solve_s.append(initial.sdp.solve_s)
+    params = SolveParams(init="sdp")
+    solve_agent(problems[0], params)  # warm-up, discarded
+    stages = {k: [] for k in ("sdp_solve", "procrustes", "refine", "marginals", "total")}
+    rot_err, trans_err, statuses, iters, above_truth = [], [], {}, [], 0
+    for r in range(repeats):
+        for problem, (rot, trans) in zip(problems, truths):
+            result = solve_agent(problem, params)
+            statuses[result.status.value] = statuses.get(result.status.value, 0) + 1
+            for key in stages:
+                if key in result.timings_s:
+                    stages[key].append(result.timings_s[key])
+            if result.world_R_local is not None and r == 0:
+                # a final cost above the cost at the true transform: LM ended in a local minimum
+                above_truth += result.cost > range_cost(problem, rot, trans) * (1 + 1e-9)
+                rot_err.append(np.degrees(geodesic_angle_rad(rot, result.world_R_local)))
+                trans_err.append(float(np.linalg.norm(result.world_t_local - trans)))
+                iters.append(result.refinement.iterations)
+    out = {"sdp_compile": _median(compile_s), "sdp_first_solve": _median(first_solve_s)}
+    out.update({k: _median(v) for k, v in stages.items()})
+    out.update({"rot_err_deg": _median(rot_err), "trans_err_m": _median(trans_err), "lm_iterations": _median(iters),
+                "above_truth_cost": int(above_truth), "problems": len(problems), "statuses": statuses, "samples": len(stages["total"])})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Factor variants
+# ----------------------------------------------------------------------------------------------
+
+def build_variant(variant: str, problem: RangeProblem, agent_graph: AgentGraph, centred_initial: gtsam.Pose3):
+    """(graph, initial values, pose key) of one variant, in the centred coordinates of ``agent_graph``."""
+    key = agent_graph.key
+    ref = problem.ref_position_m - agent_graph.world_centre_m
+    local = problem.local_position_m - agent_graph.local_centre_m
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    values.insert(key, centred_initial)
+    if variant == "a":
+        for k in range(problem.num_measurements):
+            graph.add(fglocal.range_factor(key, ref[k], local[k], problem.range_m[k], gtsam.noiseModel.Isotropic.Sigma(1, problem.sigma_m[k])))
+    elif variant == "b":
+        graph.add(fglocal.batch_range_factor(key, ref, local, problem.range_m, problem.sigma_m))
+    else:
+        prior_noise = gtsam.noiseModel.Isotropic.Sigma(3, PRIOR_SIGMA_M)
+        for k in range(problem.num_measurements):
+            point_key = gtsam.symbol("r", k)
+            graph.add(gtsam.RangeFactorWithTransform3D(key, point_key, float(problem.range_m[k]),
+                                                       gtsam.noiseModel.Isotropic.Sigma(1, problem.sigma_m[k]),
+                                                       gtsam.Pose3(gtsam.Rot3(), local[k])))
+            values.insert(point_key, ref[k])
+            if variant == "c":
+                graph.add(gtsam.NonlinearEqualityPoint3(point_key, ref[k]))
+            else:
+                graph.add(gtsam.PriorFactorPoint3(point_key, ref[k], prior_noise))
+    return graph, values, key
+
+
+def compare_factors(problems, repeats: int) -> dict:
+    params = _lm_params()
+    per_variant = {v: {"lm_s": [], "linearize_s": [], "error_s": [], "iterations": [], "costs": [], "graph_errors": [],
+                       "pin_moved_m": []} for v in VARIANTS}
+    for index, problem in enumerate(problems):
+        agent_graph = AgentGraph.build(problem, problem.sigma_m)
+        initial = sdp_initialize(problem, SdpSettings())
+        centred_initial = agent_graph.centred_pose(initial.world_R_local, initial.world_t_local)
+        built = {v: build_variant(v, problem, agent_graph, centred_initial) for v in VARIANTS}
+        order = list(VARIANTS)
+        for r in range(repeats):
+            rotation = (index + r) % len(order)  # rotate the order so drifting load hits all variants
+            for v in order[rotation:] + order[:rotation]:
+                graph, values, key = built[v]
+                start = time.perf_counter()
+                optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+                result = optimizer.optimize()
+                per_variant[v]["lm_s"].append(time.perf_counter() - start)
+                if r == 0:
+                    centred = result.atPose3(key)
+                    world = agent_graph.world_pose(centred)
+                    per_variant[v]["iterations"].append(optimizer.iterations())
+                    per_variant[v]["costs"].append(range_cost(problem, world.rotation().matrix(), world.translation()))
+                    per_variant[v]["graph_errors"].append(graph.error(result))
+                    if v in ("c", "c'"):
+                        ref = problem.ref_position_m - agent_graph.world_centre_m
+                        per_variant[v]["pin_moved_m"].append(max(
+                            float(np.linalg.norm(result.atPoint3(gtsam.symbol("r", k)) - ref[k])) for k in range(problem.num_measurements)))
+        for v in order:
+            graph, values, _ = built[v]
+            per_variant[v]["linearize_s"].append(_per_call_s(lambda: graph.linearize(values), batches=max(3, repeats)))
+            per_variant[v]["error_s"].append(_per_call_s(lambda: graph.error(values), batches=max(3, repeats)))
+    base_costs = np.array(per_variant["a"]["costs"])
+    out = {}
+    for v in VARIANTS:
+        d = per_variant[v]
+        costs = np.array(d["costs"])
+        out[v] = {
+            "lm_s": _median(d["lm_s"]),
+            "linearize_s": _median(d["linearize_s"]),
+            "error_s": _median(d["error_s"]),
+            "iterations_median": _median(d["iterations"]),
+            "iterations_min": int(min(d["iterations"])),
+            "iterations_max": int(max(d["iterations"])),
+            "cost_sum": float(costs.sum()),
+            "graph_error_sum": float(np.sum(d["graph_errors"])),
+            "max_rel_cost_diff_vs_a": float(np.max(np.abs(costs - base_costs) / np.maximum(base_costs, 1e-300))),
+            "pin_moved_max_m": float(max(d["pin_moved_m"])) if d["pin_moved_m"] else None,
+        }
+    for v in VARIANTS:
+        out[v]["speedup_lm_vs_a"] = out["a"]["lm_s"] / out[v]["lm_s"]
+        out[v]["speedup_linearize_vs_a"] = out["a"]["linearize_s"] / out[v]["linearize_s"]
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Printing
+# ----------------------------------------------------------------------------------------------
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:8.3f}"
+
+
+def _us(seconds: float) -> str:
+    return f"{seconds * 1e6:9.1f}"
+
+
+def print_stages(cold: dict, stages: dict) -> None:
+    print("\nTable 1. Pipeline stages, median [ms] (fresh compile per repeat; other stages from solve_agent().timings_s)")
+    print(f"  cold (first compile + solve in this process, {'cvxpy already imported' if cold['cvxpy_already_imported'] else 'cvxpy not yet imported'}): "
+          f"CompiledSdp.compile_s {cold['compile_s'] * 1e3:.1f} ms, sdp_initialize's reported compile_s "
+          f"{cold['diagnostics_compile_s'] * 1e3:.1f} ms, first solve {cold['first_solve_s'] * 1e3:.1f} ms, "
+          f"sdp_initialize wall {cold['wall_s'] * 1e3:.1f} ms")
+    header = (f"  {'N':>4} {'compile':>8} {'1st solve':>9} {'SDP solve':>9} {'Procrust':>8} {'LM':>8} {'marginals':>9} "
+              f"{'total':>8} | {'LM it':>5} {'rot err':>8} {'trans err':>9} {'>truth':>6}  samples, statuses")
+    print(header)
+    print("  " + "-" * (len(header) - 2))
+    for n, s in stages.items():
+        print(f"  {n:>4} {_ms(s['sdp_compile'])} {_ms(s['sdp_first_solve']):>9} {_ms(s['sdp_solve']):>9} {_ms(s['procrustes'])} "
+              f"{_ms(s['refine'])} {_ms(s['marginals']):>9} {_ms(s['total'])} | {s['lm_iterations']:5.0f} "
+              f"{s['rot_err_deg']:7.3f}d {s['trans_err_m']:8.2f}m {s['above_truth_cost']:>3}/{s['problems']:<2}  "
+              f"{s['samples']}, {s['statuses']}")
+    print("  LM it, rot err, trans err: medians over the problems (first repeat); rot/trans err against the true transform.")
+    print("  >truth: problems whose final cost exceeds the cost at the true transform (LM ended in a local minimum).")
+
+
+def print_factors(factors: dict) -> None:
+    print("\nTable 2. Factor variants: same problems, same initial value (SDP), centred coordinates, gtsam LM to convergence")
+    for v in VARIANTS:
+        print(f"  {v:>3} = {VARIANT_NAMES[v]}")
+    header = (f"  {'N':>4} {'var':>3} {'LM [ms]':>8} {'xLM':>6} {'iters':>11} {'linearize[us]':>13} {'xlin':>6} "
+              f"{'error[us]':>9} {'final range cost (sum)':>24} {'max rel':>8} {'pin moved':>9}")
+    print(header)
+    print("  " + "-" * (len(header) - 2))
+    for n, f in factors.items():
+        for v in VARIANTS:
+            d = f[v]
+            iters = f"{d['iterations_median']:.0f} ({d['iterations_min']}-{d['iterations_max']})"
+            moved = "" if d["pin_moved_max_m"] is None else f"{d['pin_moved_max_m']:.1e}"
+            print(f"  {n:>4} {v:>3} {_ms(d['lm_s'])} {d['speedup_lm_vs_a']:6.2f} {iters:>11} {_us(d['linearize_s']):>13} "
+                  f"{d['speedup_linearize_vs_a']:6.2f} {_us(d['error_s'])} {d['cost_sum']:24.12f} "
+                  f"{d['max_rel_cost_diff_vs_a']:8.1e} {moved:>9}")
+        print()
+    print("  xLM / xlin: speed-up against (a), >1 = faster. pin moved: largest distance [m] a pinned reference point moved.")
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry points
+# ----------------------------------------------------------------------------------------------
+
+def run(quick: bool = False, repeats: int | None = None, problems: int | None = None, seed: int = 20261213) -> dict:
+    """Run the benchmark, print the tables and return every figure.
+
+    Args:
+        quick: N in (7, 10) with few repeats (well under 20 s).
+        repeats: timing repetitions per problem (default 2 quick, 5 full).
+        problems: random problems per N (default 3 quick, 8 full).
+        seed: seed of the problem generator.
+    """
+    start = time.perf_counter()
+    repeats = repeats or (2 if quick else 5)
+    num_problems = problems or (3 if quick else 8)
+    sizes = QUICK_SIZES if quick else FULL_SIZES
+    # first, before anything imports cvxpy (fglocal imports it lazily)
+    cold = cold_compile(make_problem(10, np.random.default_rng(seed + 1))[0])
+    versions = {name: importlib.metadata.version(name) for name in ("gtsam", "cvxpy", "clarabel", "numpy")}
+    print(f"fglocal pipeline benchmark ({'quick' if quick else 'full'}): N = {sizes}, {num_problems} problems per N, "
+          f"{repeats} repeats, seed {seed}, sigma = {SIGMA_M} m")
+    print(f"  python {platform.python_version()}, " + ", ".join(f"{k} {v}" for k, v in versions.items())
+          + f", {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
+
+    rng = np.random.default_rng(seed)
+    stages, factors = {}, {}
+    for n in sizes:
+        generated = [make_problem(n, rng) for _ in range(num_problems)]
+        batch = [g[0] for g in generated]
+        truths = [(g[1], g[2]) for g in generated]
+        stages[n] = time_stages(batch, truths, repeats)
+        factors[n] = compare_factors(batch, repeats)
+    print_stages(cold, stages)
+    print_factors(factors)
+    elapsed = time.perf_counter() - start
+    print(f"\nbenchmark wall time {elapsed:.1f} s, load average {os.getloadavg()[0]:.2f} at end")
+    return {"config": {"quick": quick, "sizes": sizes, "repeats": repeats, "problems": num_problems, "seed": seed,
+                       "sigma_m": SIGMA_M, "versions": versions},
+            "cold_compile": cold, "stages": stages, "factors": factors, "wall_s": elapsed}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="N in (7, 10), few repeats (< 20 s)")
+    parser.add_argument("--repeats", type=int, default=None, help="timing repetitions per problem (default 2 quick / 5 full)")
+    parser.add_argument("--problems", type=int, default=None, help="random problems per N (default 3 quick / 8 full)")
+    parser.add_argument("--seed", type=int, default=20261213, help="problem generator seed")
+    args = parser.parse_args(argv)
+    run(quick=args.quick, repeats=args.repeats, problems=args.problems, seed=args.seed)
+
+
+if __name__ == "__main__":
+    main()

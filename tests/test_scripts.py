@@ -1,0 +1,25 @@
+"""Every script runs in its quick mode (pymanopt's habit: examples are tests)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_pipeline_quick(capsys):
+    figures = _load("bench_pipeline").run(quick=True, repeats=1, problems=2)
+    out = capsys.readouterr().out
+    assert "Pipeline stages" in out and "Factor variants" in out
+    assert figures["config"]["quick"] is True
+    for n, variants in figures["factors"].items():  # every factor variant reaches the same cost
+        costs = [v["cost_sum"] for v in variants.values()]
+        assert max(costs) - min(costs) <= 1e-8 * max(costs), (n, costs)
