@@ -65,7 +65,7 @@ def run_solve(args: argparse.Namespace) -> int:
     print(summary, file=text_out)
     for name, agent in result.agents.items():
         if agent.status.value != "ok":
-            print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason}", file=sys.stderr)
+            print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason.split('; ')[0]}", file=sys.stderr)
     if args.json:
         document = report_json(result, star)
         if args.json == "-":

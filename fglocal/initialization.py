@@ -227,6 +227,9 @@ class InitialEstimate:
         method: "sdp", "linear" or "given".
         sdp: SDP diagnostics (None unless method is "sdp").
         procrustes_s: seconds spent in rank-1 rounding and Procrustes projection.
+        alternatives: further roundings the SDP solution offers, as (name, R, T) with T [m]: the
+            homogeneous column X[:, 17] and the next eigenvectors, each Procrustes-projected.
+            Multi-hypothesis initialization (:mod:`fglocal.hypotheses`) starts from them too.
     """
 
     world_R_local: np.ndarray
@@ -234,6 +237,7 @@ class InitialEstimate:
     method: str
     sdp: SdpDiagnostics | None = None
     procrustes_s: float = 0.0
+    alternatives: tuple = ()
 
 
 def _normalized_system(problem: RangeProblem, norm: Normalization):
@@ -275,6 +279,10 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
         raise SolverError(f"agent {problem.agent!r}: SDP solution has no usable rank-1 part (homogeneous entry 0)")
     theta = lead[:16] / lead[ONE]  # dehomogenise the rank-1 part
     world_R_local, world_t_local, singular = _round_theta(theta, norm)
+    alternatives = [("sdp_column", *_round_theta(x[:16, ONE] / max(x[ONE, ONE], 1e-12), norm)[:2])]
+    for k in (1, 2):  # the next eigenvectors, when they carry a homogeneous part
+        if abs(eigvec[ONE, k]) > 1e-6:
+            alternatives.append((f"sdp_eigenvector_{k + 1}", *_round_theta(eigvec[:16, k] / eigvec[ONE, k], norm)[:2]))
     procrustes_s = time.perf_counter() - start
     ratio = float(eigval[0] / max(eigval[1], 1e-300))
     diagnostics = SdpDiagnostics(
@@ -282,7 +290,7 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
         objective=float(np.sum(cost * x)), rotation_singular_values=tuple(float(s) for s in singular),
         compile_s=compile_s, solve_s=solve_s,
     )
-    return InitialEstimate(world_R_local, world_t_local, "sdp", diagnostics, procrustes_s)
+    return InitialEstimate(world_R_local, world_t_local, "sdp", diagnostics, procrustes_s, tuple(alternatives))
 
 
 def linear_initialize(problem: RangeProblem, norm: Normalization | None = None) -> InitialEstimate:

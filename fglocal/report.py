@@ -83,6 +83,19 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
     if result.fisher is not None:
         out["fisher"] = {"rank": result.fisher.rank, "condition": result.fisher.condition,
                          "singular_values": result.fisher.singular_values}
+    out["alternatives"] = [
+        {"rotation": alt.world_R_local, "translation": alt.world_t_local, "residual_rms_m": alt.residual_rms_m,
+         "cost": alt.cost, "p_value": alt.p_value, "mean_altitude_m": alt.mean_altitude_m,
+         "yaw_pitch_roll_deg": list(yaw_pitch_roll_deg(alt.world_R_local)), "note": alt.note}
+        for alt in result.alternatives]
+    if result.observability is not None:
+        obs = result.observability
+        out["observability"] = {
+            "observable": obs.observable, "fisher_rank": obs.fisher.rank, "fisher_condition": obs.fisher.condition,
+            "p_rank": obs.p_rank, "a_rank": obs.a_rank, "num_measurements": obs.num_measurements,
+            "min_unique_measurements": obs.min_unique, "reference_shape": obs.ref_shape, "agent_shape": obs.agent_shape,
+            "spreads_m": obs.spreads_m, "nearly_coplanar": obs.nearly_coplanar, "reasons": list(obs.reasons)}
+    out["search"] = {"starts": result.num_starts, "distinct_minima": result.num_minima}
     if result.initial is not None:
         out["initialization"] = {"method": result.initial.method}
         if result.initial.sdp is not None:
@@ -133,7 +146,15 @@ def format_summary(result: StarResult) -> str:
                          f"rotation {_vec(agent.world_sigmas.rotation_sigma_deg, '{:.2f}')} deg")
         if agent.initial is not None and agent.initial.sdp is not None:
             lines.append(f"  SDP {agent.initial.sdp.status}, eigenvalue ratio {agent.initial.sdp.eigenvalue_ratio:.3g}; "
-                         f"{agent.refinement.method} {agent.refinement.iterations} iterations")
+                         f"{agent.num_starts} starts screened, {agent.num_minima} distinct minima refined by {agent.refinement.method}")
+        for k, alt in enumerate(agent.alternatives, start=1):
+            yaw_a, pitch_a, roll_a = yaw_pitch_roll_deg(alt.world_R_local)
+            lines.append(f"  alternative {k} (p = {alt.p_value:.2f}): {alt.note}")
+            lines.append(f"    yaw/pitch/roll {yaw_a:.2f} / {pitch_a:.2f} / {roll_a:.2f} deg, translation {_vec(alt.world_t_local)} m")
+        if agent.observability is not None:
+            for reason in agent.observability.reasons:
+                if reason not in agent.status_reason:
+                    lines.append(f"  geometry: {reason}")
         for warning in agent.warnings:
             lines.append(f"  warning: {warning}")
     return "\n".join(lines)

@@ -10,6 +10,7 @@ import gtsam
 import numpy as np
 
 from fglocal.initialization import InitialEstimate
+from fglocal.observability import Observability
 from fglocal.refinement import Refinement
 from fglocal.uncertainty import FisherInformation, WorldSigmas
 
@@ -21,6 +22,28 @@ class Status(str, enum.Enum):
     AMBIGUOUS = "ambiguous"  #: another solution fits as well (e.g. only six measurements)
     UNOBSERVABLE = "unobservable"  #: some degrees of freedom are not determined by the geometry
     FAILED = "failed"  #: no estimate could be computed (see ``status_reason``)
+
+
+@dataclasses.dataclass(frozen=True)
+class Alternative:
+    """Another local minimum that fits statistically as well as the best.
+
+    Attributes:
+        world_R_local, world_t_local: its transform (T [m]).
+        residual_rms_m: RMS of its residuals [m].
+        cost: 0.5 * sum((residual / sigma)^2), as ``AgentResult.cost``.
+        p_value: of the likelihood-ratio test "this minimum is the truth" (large = cannot reject).
+        mean_altitude_m: mean world z of the agent under this solution [m].
+        note: what distinguishes it, in plain language.
+    """
+
+    world_R_local: np.ndarray
+    world_t_local: np.ndarray
+    residual_rms_m: float
+    cost: float
+    p_value: float
+    mean_altitude_m: float
+    note: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +73,11 @@ class AgentResult:
         timings_s: seconds per stage ("sdp_compile", "sdp_solve", "procrustes", "refine",
             "marginals", "total").
         warnings: sentences about anything not clean (solver statuses, caps reached).
+        alternatives: other minima statistically indistinguishable from this one (then the status
+            is ambiguous), best first.
+        observability: what the geometry determines (Fisher rank, P rank, shapes, reasons).
+        num_starts: starts screened by the multi-hypothesis search (1 without it).
+        num_minima: distinct refined minima found.
     """
 
     agent: str
@@ -71,6 +99,10 @@ class AgentResult:
     refinement: Refinement | None
     timings_s: Mapping[str, float]
     warnings: tuple[str, ...] = ()
+    alternatives: tuple[Alternative, ...] = ()
+    observability: Observability | None = None
+    num_starts: int = 1
+    num_minima: int = 1
 
     @property
     def world_T_local(self) -> gtsam.Pose3 | None:

@@ -15,9 +15,12 @@ import numpy as np
 from fglocal.errors import ProblemError, SolverError
 from fglocal.initialization import InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
 from fglocal.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
+from fglocal.hypotheses import HypothesisSettings, likelihood_ratio_close, plane_reflection, same_minimum, search_minima
+from fglocal.observability import assess
 from fglocal.refinement import AgentGraph, RefineSettings, refine_gradient_flow, refine_lm, residuals_m
-from fglocal.result import AgentResult, StarResult, Status
-from fglocal.uncertainty import POSE_DOF, estimate_sigma_m, fisher_information, pose_covariance, world_sigmas
+from fglocal.result import AgentResult, Alternative, StarResult, Status
+from fglocal.so3 import geodesic_angle_rad
+from fglocal.uncertainty import estimate_sigma_m, pose_covariance, world_sigmas
 
 #: A trajectory whose RMS spread is below this fraction of the mean range counts as stationary.
 STATIONARY_RELATIVE_TOL = 1e-6
@@ -36,12 +39,15 @@ class SolveParams:
         refiner: "lm" (gtsam Levenberg-Marquardt) or "gradient_flow" (the paper's, for comparison).
         sdp: relaxation settings.
         refine: refinement settings.
+        hypotheses: multi-hypothesis search settings (``enabled=False`` gives the paper's single
+            SDP rounding + refinement).
     """
 
     init: str = "auto"
     refiner: str = "lm"
     sdp: SdpSettings = SdpSettings()
     refine: RefineSettings = RefineSettings()
+    hypotheses: HypothesisSettings = HypothesisSettings()
 
     def __post_init__(self) -> None:
         if self.init not in INITIALIZERS:
@@ -95,13 +101,67 @@ def _failed(problem: RangeProblem, reason: str, timings: dict[str, float]) -> Ag
                        problem.num_measurements, None, None, None, None, None, timings, (reason,))
 
 
+def _refine(problem: RangeProblem, initial: InitialEstimate, params: SolveParams, agent_graph: AgentGraph):
+    if params.refiner == "lm":
+        return refine_lm(problem, initial, params.refine, agent_graph)[0]
+    return refine_gradient_flow(problem, initial, params.refine)
+
+
+def _local_minima(problem: RangeProblem, initial: InitialEstimate, params: SolveParams, agent_graph: AgentGraph, timings: dict) -> tuple[list, int]:
+    """Refined distinct minima, best first, and the number of starts tried.
+
+    With hypotheses enabled: screen every start (:mod:`fglocal.hypotheses`), then refine the
+    best ``polish`` distinct screened minima and merge those that converge together.
+    """
+    settings = params.hypotheses
+    if not settings.enabled or initial.method == "given":
+        refinement = _refine(problem, initial, params, agent_graph)
+        timings["refine"] = refinement.seconds
+        return [refinement], 1
+    search = search_minima(problem, initial, settings)
+    timings["hypotheses"] = search.seconds
+    scale = float(np.mean(problem.range_m))
+    kept: list = []
+    refine_s = 0.0
+    for screened in search.minima[: settings.polish]:
+        start = InitialEstimate(screened.world_R_local, screened.world_t_local, f"hypothesis:{screened.name}")
+        refinement = _refine(problem, start, params, agent_graph)
+        refine_s += refinement.seconds
+        if not any(same_minimum(k.world_R_local, k.world_t_local, refinement.world_R_local, refinement.world_t_local, scale, settings) for k in kept):
+            kept.append(refinement)
+    timings["refine"] = refine_s
+    kept.sort(key=lambda r: r.final_cost)
+    return kept, search.num_starts
+
+
+def _alternative(problem: RangeProblem, best, other, p_value: float) -> Alternative:
+    """Describe ``other`` against ``best`` in plain language."""
+    best_world = problem.local_position_m @ best.world_R_local.T + best.world_t_local
+    other_world = problem.local_position_m @ other.world_R_local.T + other.world_t_local
+    householder, offset = plane_reflection(problem.ref_position_m)
+    mirrored = best_world @ householder.T + offset
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(d**2, axis=1))))  # noqa: E731
+    residuals = residuals_m(problem, other.world_R_local, other.world_t_local)
+    residual_rms = float(np.sqrt(np.mean(residuals**2)))
+    best_rms = float(np.sqrt(np.mean(residuals_m(problem, best.world_R_local, best.world_t_local) ** 2)))
+    altitude, best_altitude = float(other_world[:, 2].mean()), float(best_world[:, 2].mean())
+    if rms(mirrored - other_world) < 0.25 * rms(best_world - other_world):
+        note = (f"mirror solution: the agent reflected about the reference trajectory's plane; mean altitude {altitude:.0f} m "
+                f"against {best_altitude:.0f} m; residual RMS {residual_rms:.2f} m against {best_rms:.2f} m")
+    else:
+        note = (f"another local minimum: rotation differs by {np.degrees(geodesic_angle_rad(best.world_R_local, other.world_R_local)):.1f} deg, "
+                f"translation by {np.linalg.norm(other.world_t_local - best.world_t_local):.0f} m, mean altitude {altitude:.0f} m against "
+                f"{best_altitude:.0f} m; residual RMS {residual_rms:.2f} m against {best_rms:.2f} m")
+    return Alternative(other.world_R_local, np.asarray(other.world_t_local), residual_rms, float(other.final_cost), p_value, altitude, note)
+
+
 def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), initial: InitialEstimate | None = None) -> AgentResult:
-    """Estimate ``world_T_local`` for one agent, with its covariance and diagnostics.
+    """Estimate ``world_T_local`` for one agent, with its covariance, alternatives and diagnostics.
 
     Args:
         problem: the agent's measurements.
-        params: initializer, refiner and their settings.
-        initial: a caller's own initial guess (skips the initializer).
+        params: initializer, multi-hypothesis search, refiner and their settings.
+        initial: a caller's own initial guess (skips the initializer and the search).
 
     Raises:
         ProblemError: too few measurements or a stationary trajectory (see :func:`check_solvable`).
@@ -122,11 +182,8 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     timings["procrustes"] = initial.procrustes_s
 
     agent_graph = AgentGraph.build(problem, problem.sigma_m)
-    if params.refiner == "lm":
-        refinement, _ = refine_lm(problem, initial, params.refine, agent_graph)
-    else:
-        refinement = refine_gradient_flow(problem, initial, params.refine)
-    timings["refine"] = refinement.seconds
+    minima, num_starts = _local_minima(problem, initial, params, agent_graph, timings)
+    refinement = minima[0]
     if not refinement.converged:
         notes.append(f"refinement {refinement.stop_reason}")
 
@@ -137,19 +194,27 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         sigma, estimated = estimate_sigma_m(residuals), True
         variance_scale = None if sigma is None else sigma**2
     result_pose = _pose(refinement)
-    fisher = fisher_information(problem, result_pose)
+    observability = assess(problem, result_pose)
+    fisher = observability.fisher
+
+    alternatives = []
+    for other in minima[1:]:
+        close, p_value = likelihood_ratio_close(refinement.final_cost, other.final_cost, problem.num_measurements, estimated, params.hypotheses.confidence)
+        if close:
+            alternatives.append(_alternative(problem, refinement, other, p_value))
 
     status, reason = Status.OK, ""
     if problem.num_measurements < MIN_UNIQUE_MEASUREMENTS:
-        status, reason = Status.AMBIGUOUS, (
-            f"only {problem.num_measurements} measurements: up to 40 transforms fit them exactly "
-            f"(paper Sec. II-B); a {MIN_UNIQUE_MEASUREMENTS}th range disambiguates")
+        status, reason = Status.AMBIGUOUS, observability.reasons[0]
+    elif alternatives:
+        coplanar = [r for r in observability.reasons if "coplanar" in r]
+        status = Status.AMBIGUOUS
+        reason = (f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
+                  + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives" + (f"; {coplanar[0]}" if coplanar else ""))
     covariance = None
     t0 = time.perf_counter()
-    if fisher.rank < POSE_DOF:
-        status, reason = Status.UNOBSERVABLE, (
-            f"the geometry determines only {fisher.rank} of the 6 degrees of freedom "
-            "(e.g. parallel straight-line flight); fly a turn or change altitude")
+    if not observability.observable:
+        status, reason = Status.UNOBSERVABLE, "; ".join(observability.reasons) or "the geometry does not determine the pose"
     elif variance_scale is None:
         notes.append("sigma unknown and N - 6 = 0 degrees of freedom: no covariance; pass --sigma")
     else:
@@ -158,17 +223,21 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         except RuntimeError as exc:  # gtsam: indeterminant linear system
             status, reason = Status.UNOBSERVABLE, f"the information matrix is singular ({str(exc).splitlines()[0]})"
     timings["marginals"] = time.perf_counter() - t0
-    sigmas = None if covariance is None else world_sigmas(result_pose, covariance, problem.local_position_m)
-    waypoints = problem.local_position_m @ refinement.world_R_local.T + refinement.world_t_local
     cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))
+    determined = status != Status.UNOBSERVABLE  # never report numbers the geometry does not fix
+    sigmas = world_sigmas(result_pose, covariance, problem.local_position_m) if covariance is not None and determined else None
+    waypoints = problem.local_position_m @ refinement.world_R_local.T + refinement.world_t_local
     timings["total"] = time.perf_counter() - start
     return AgentResult(
         agent=problem.agent, status=status, status_reason=reason,
-        world_R_local=refinement.world_R_local, world_t_local=np.asarray(refinement.world_t_local),
-        covariance=covariance, sigma_m=sigma, sigma_estimated=estimated, residuals_m=residuals,
+        world_R_local=refinement.world_R_local if determined else None,
+        world_t_local=np.asarray(refinement.world_t_local) if determined else None,
+        covariance=covariance if determined else None, sigma_m=sigma, sigma_estimated=estimated, residuals_m=residuals,
         residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=cost,
-        num_measurements=problem.num_measurements, world_sigmas=sigmas, waypoints_world_m=waypoints,
+        num_measurements=problem.num_measurements, world_sigmas=sigmas, waypoints_world_m=waypoints if determined else None,
         fisher=fisher, initial=initial, refinement=refinement, timings_s=timings, warnings=tuple(notes),
+        alternatives=tuple(alternatives) if determined else (), observability=observability,
+        num_starts=num_starts, num_minima=len(minima),
     )
 
 
