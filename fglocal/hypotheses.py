@@ -26,7 +26,7 @@ import numpy as np
 from fglocal.initialization import InitialEstimate
 from fglocal.normalization import Normalization
 from fglocal.problem import RangeProblem
-from fglocal.so3 import geodesic_angle_rad, project_to_so3
+from fglocal.so3 import geodesic_angle_rad
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +46,7 @@ class HypothesisSettings:
     """
 
     enabled: bool = True
-    random_starts: int = 16
+    random_starts: int = 48
     screen_iterations: int = 100
     polish: int = 4
     seed: int = 0
@@ -84,12 +84,39 @@ def _normalized(problem: RangeProblem, norm: Normalization):
 
 
 def translation_given_rotation(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """T minimising sum (|R l + T - x|^2 - d^2)^2 with |T|^2 freed: 2 (R l - x).T + s = d^2 - |R l - x|^2."""
-    q = local @ rotation.T - ref
-    a = np.hstack([2.0 * q, np.ones((len(q), 1))])
-    b = ranges**2 - np.sum(q**2, axis=1)
-    solution, *_ = np.linalg.lstsq(a, b, rcond=None)
-    return solution[:3]
+    """T minimising sum (|R l + T - x|^2 - d^2)^2 with |T|^2 freed: 2 (R l - x).T + s = d^2 - |R l - x|^2.
+
+    ``rotation`` may be one (3, 3) matrix or a stack (K, 3, 3); the result is (3,) or (K, 3).
+    """
+    stack = np.asarray(rotation)
+    single = stack.ndim == 2
+    stack = stack[None] if single else stack
+    q = np.einsum("kij,nj->kni", stack, local) - ref[None]  # R l - x
+    a = np.concatenate([2.0 * q, np.ones(q.shape[:2] + (1,))], axis=2)
+    b = ranges[None] ** 2 - np.sum(q**2, axis=2)
+    normal = np.einsum("kni,knj->kij", a, a) + 1e-12 * np.eye(4)
+    solution = np.linalg.solve(normal, np.einsum("kni,kn->ki", a, b)[..., None])[..., 0]
+    return solution[0, :3] if single else solution[:, :3]
+
+
+def random_rotations(rng: np.random.Generator, count: int) -> np.ndarray:
+    """(count, 3, 3) rotations uniform on SO(3) (normalised Gaussian quaternions)."""
+    w, x, y, z = rng.normal(size=(count, 4)).T
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=1)
+
+
+def project_to_so3_batch(matrices: np.ndarray) -> np.ndarray:
+    """:func:`fglocal.so3.project_to_so3` for a stack (K, 3, 3)."""
+    u, _, vt = np.linalg.svd(matrices)
+    fix = np.ones((len(matrices), 3))
+    fix[:, 2] = np.sign(np.linalg.det(u @ vt))
+    return (u * fix[:, None, :]) @ vt
 
 
 def plane_reflection(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,12 +158,10 @@ def candidate_starts(problem: RangeProblem, initial: InitialEstimate, settings: 
     for k, flip in enumerate(_SIGN_FLIPS):
         for name, rotation in ((f"sign_right_{k}", base @ flip), (f"sign_left_{k}", flip @ base)):
             starts.append(Start(name + "+T|R", rotation, translation_given_rotation(ref, local, ranges, rotation)))
-    rng = np.random.default_rng(settings.seed)
-    for k in range(settings.random_starts):
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        q = q * np.sign(np.diag(r))
-        q = q if np.linalg.det(q) > 0 else -q
-        starts.append(Start(f"random_{k}", q, translation_given_rotation(ref, local, ranges, q)))
+    if settings.random_starts:
+        rotations = random_rotations(np.random.default_rng(settings.seed), settings.random_starts)
+        translations = translation_given_rotation(ref, local, ranges, rotations)
+        starts += [Start(f"random_{k}", rotations[k], translations[k]) for k in range(settings.random_starts)]
     return starts
 
 
@@ -195,7 +220,7 @@ def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
         damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
         active = active[~done]
-    return np.stack([project_to_so3(r) for r in rot]), t, cost
+    return project_to_so3_batch(rot), t, cost
 
 
 def distinct_minima(problem: RangeProblem, starts: list[Start], rotations, translations_n, costs, norm: Normalization, settings: HypothesisSettings) -> list[Screened]:

@@ -26,7 +26,10 @@ def test_solve_writes_summary_json_and_plot(tmp_path, capsys):
     assert "agent uav2" in text and "residual RMS 4.65 m" in text and "estimated from residuals" in text
     report = json.loads(out.read_text())
     agent = report["agents"]["uav2"]
-    assert agent["status"] in ("ok", "ambiguous")
+    assert agent["status"] == "ambiguous" and "coplanar" in agent["status_reason"]
+    (mirror,) = agent["alternatives"]
+    assert set(mirror) >= {"rotation", "translation", "residual_rms_m", "cost", "note"} and mirror["note"].startswith("mirror")
+    assert agent["observability"]["nearly_coplanar"] is True and agent["observability"]["fisher_rank"] == 6
     assert np.array(agent["rotation"]).shape == (3, 3) and len(agent["translation"]) == 3
     cov = np.array(agent["covariance"])
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
@@ -50,7 +53,7 @@ def test_star_file_with_a_six_measurement_agent_is_flagged(tmp_path, capsys, rng
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["agents"]["a"]["status"] == "ok"
     assert report["agents"]["b"]["status"] == "ambiguous" and report["agents"]["b"]["covariance"] is None
-    assert "agent 'b' is ambiguous" in capsys.readouterr().err
+    assert "agent 'b' is ambiguous: only 6 measurements" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("content, message", [
