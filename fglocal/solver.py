@@ -15,7 +15,10 @@ import numpy as np
 from fglocal.errors import ProblemError, SolverError
 from fglocal.initialization import InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
 from fglocal.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
-from fglocal.hypotheses import HypothesisSettings, likelihood_ratio_close, plane_reflection, same_minimum, search_minima
+from fglocal.hypotheses import (
+    HypothesisSettings, likelihood_ratio_close, plane_reflection, same_minimum, search_minima, translation_given_rotation,
+)
+from fglocal.normalization import Normalization
 from fglocal.observability import assess
 from fglocal.refinement import AgentGraph, RefineSettings, refine_gradient_flow, refine_lm, residuals_m
 from fglocal.result import AgentResult, Alternative, StarResult, Status
@@ -96,6 +99,14 @@ def _initialize(problem: RangeProblem, params: SolveParams) -> tuple[InitialEsti
         raise
 
 
+def _search_only_start(problem: RangeProblem) -> InitialEstimate:
+    """A neutral seed (identity rotation, T solved given it) when no initializer succeeded;
+    the multi-start search then carries the solution."""
+    norm = Normalization.for_problem(problem)
+    t_n = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, np.eye(3))
+    return InitialEstimate(np.eye(3), norm.translation_from_normalized(np.eye(3), t_n), "search_only")
+
+
 def _failed(problem: RangeProblem, reason: str, timings: dict[str, float]) -> AgentResult:
     return AgentResult(problem.agent, Status.FAILED, reason, None, None, None, None, False, None, None, None,
                        problem.num_measurements, None, None, None, None, None, timings, (reason,))
@@ -174,8 +185,11 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         try:
             initial, notes = _initialize(problem, params)
         except (SolverError, ProblemError) as exc:
-            timings["total"] = time.perf_counter() - start
-            return _failed(problem, str(exc), timings)
+            if not params.hypotheses.enabled:
+                timings["total"] = time.perf_counter() - start
+                return _failed(problem, str(exc), timings)
+            initial = _search_only_start(problem)
+            notes = [f"{exc}; continued from the multi-start search alone"]
     if initial.sdp is not None:
         timings["sdp_compile"] = initial.sdp.compile_s
         timings["sdp_solve"] = initial.sdp.solve_s

@@ -23,3 +23,13 @@ def test_bench_pipeline_quick(capsys):
     for n, variants in figures["factors"].items():  # every factor variant reaches the same cost
         costs = [v["cost_sum"] for v in variants.values()]
         assert max(costs) - min(costs) <= 1e-8 * max(costs), (n, costs)
+
+
+def test_bench_global_quick(capsys):
+    figures = _load("bench_global").run(quick=True, trials=3, workers=1, seed=5)
+    out = capsys.readouterr().out
+    assert "fglocal/paper time" in out
+    assert set(figures["overall"]) == {"paper", "identity", "restart10", "brute200", "fglocal"}
+    assert figures["overall"]["fglocal"] >= figures["overall"]["paper"]
+    for row in figures["table"].values():
+        assert all(0.0 <= v["rate"] <= 1.0 and v["median_s"] > 0 for v in row.values())

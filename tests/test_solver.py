@@ -146,3 +146,18 @@ def test_timings_and_diagnostics_are_recorded(rng):
     assert all(v >= 0 for v in result.timings_s.values())
     assert result.refinement.converged and result.refinement.final_cost <= result.refinement.initial_cost
     assert result.fisher.rank == 6
+
+
+def test_a_failed_sdp_falls_back_to_the_multi_start_search(rng, monkeypatch):
+    from fglocal import SolverError, solver
+
+    def broken(*args, **kwargs):
+        raise SolverError("agent 'agent': SDP relaxation failed (Clarabel status solver_error)")
+
+    monkeypatch.setattr(solver, "sdp_initialize", broken)
+    problem, rot, trans = random_problem(rng, 10)
+    result = solve_agent(problem)
+    assert result.initial.method == "search_only" and "multi-start search alone" in result.warnings[0]
+    assert geodesic_angle_rad(result.world_R_local, rot) < NOISE_FREE_ROTATION_RAD
+    paper = solve_agent(problem, SolveParams(init="sdp", hypotheses=solver.HypothesisSettings(enabled=False)))
+    assert paper.status == Status.FAILED and paper.world_R_local is None and "SDP relaxation failed" in paper.status_reason
