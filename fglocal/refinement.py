@@ -108,7 +108,8 @@ class Refinement:
     seconds: float
 
 
-def _lm_params(settings: RefineSettings) -> gtsam.LevenbergMarquardtParams:
+def lm_params(settings: RefineSettings) -> gtsam.LevenbergMarquardtParams:
+    """gtsam LM parameters for ``settings`` (what :func:`refine_lm` uses)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(settings.max_iterations)
     params.setRelativeErrorTol(settings.relative_error_tol)
@@ -124,7 +125,7 @@ def refine_lm(problem: RangeProblem, initial: InitialEstimate, settings: RefineS
     agent_graph = agent_graph or AgentGraph.build(problem, problem.sigma_m)
     values = agent_graph.values(agent_graph.centred_pose(initial.world_R_local, initial.world_t_local))
     initial_cost = agent_graph.graph.error(values)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(agent_graph.graph, values, _lm_params(settings))
+    optimizer = gtsam.LevenbergMarquardtOptimizer(agent_graph.graph, values, lm_params(settings))
     result = optimizer.optimize()
     iterations = optimizer.iterations()
     final_cost = agent_graph.graph.error(result)

@@ -13,7 +13,9 @@ agent each fly a smooth random 3D trajectory (a few random sinusoids per axis pl
 ``world_T_local`` has a uniform random rotation, and ranges carry Gaussian noise
 (sigma = 1 m, passed to the solver as known).
 
-Table 1, "pipeline stages" (per N, medians over P problems x R repeats):
+Tables 1a and 1b, "pipeline stages" (per N, medians over P problems x R repeats): 1a for the
+paper's pipeline (one SDP rounding + LM, ``HypothesisSettings(enabled=False)``), 1b for fglocal's
+default (the same SDP, then the multi-hypothesis search and gtsam polish of its best minima):
     compile      ``CompiledSdp(SdpSettings()).compile_s`` of a *fresh* process-level compile:
                  the ``compiled_sdp`` cache is cleared, then ``sdp_initialize`` builds a new
                  ``CompiledSdp`` (building the cvxpy problem and canonicalising it once).
@@ -21,8 +23,10 @@ Table 1, "pipeline stages" (per N, medians over P problems x R repeats):
                  set-up here, so it is shown apart from the steady-state solve).
     SDP solve    steady-state solve (``timings_s["sdp_solve"]`` of ``solve_agent``; cache warm).
     Procrustes   rank-1 rounding + projection onto SO(3) (``timings_s["procrustes"]``).
+    search       multi-hypothesis start generation + vectorised screening (``timings_s["hypotheses"]``,
+                 0 for the paper's pipeline).
     LM           gtsam Levenberg-Marquardt refinement (``timings_s["refine"]``; the solver's graph,
-                 i.e. one batch factor).
+                 i.e. one batch factor; in 1b the sum over the polished minima).
     marginals    ``gtsam.Marginals`` covariance (``timings_s["marginals"]``).
     total        ``timings_s["total"]`` of ``solve_agent(problem, SolveParams(init="sdp"))``,
                  which also includes residuals, Fisher information and world sigmas.
@@ -75,8 +79,9 @@ import numpy as np
 import fglocal
 from fglocal import RangeProblem, SdpSettings, SolveParams, solve_agent
 from fglocal import initialization
+from fglocal.hypotheses import HypothesisSettings
 from fglocal.initialization import sdp_initialize
-from fglocal.refinement import AgentGraph, RefineSettings
+from fglocal.refinement import AgentGraph, RefineSettings, lm_params
 from fglocal.so3 import geodesic_angle_rad
 
 FULL_SIZES = (7, 10, 30, 100)
@@ -169,20 +174,8 @@ def _per_call_s(fn, target_s: float = 0.01, batches: int = 5) -> float:
 
 
 def _lm_params() -> gtsam.LevenbergMarquardtParams:
-    """The parameters ``refine_lm`` uses (its private builder when present, else the same fields)."""
-    from fglocal import refinement
-
-    settings = RefineSettings()
-    builder = getattr(refinement, "_lm_params", None)
-    if builder is not None:
-        return builder(settings)
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(settings.max_iterations)
-    params.setRelativeErrorTol(settings.relative_error_tol)
-    params.setAbsoluteErrorTol(settings.absolute_error_tol)
-    params.setDiagonalDamping(settings.diagonal_damping)
-    params.setlambdaInitial(settings.lambda_initial)
-    return params
+    """The parameters ``refine_lm`` uses."""
+    return lm_params(RefineSettings())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -205,7 +198,7 @@ def cold_compile(problem: RangeProblem) -> dict:
             "first_solve_s": initial.sdp.solve_s, "wall_s": wall, "cvxpy_already_imported": cvxpy_was_imported}
 
 
-def time_stages(problems, truths, repeats: int) -> dict:
+def time_stages(problems, truths, repeats: int, params: SolveParams) -> dict:
     """Fresh compile + first solve, then steady-state ``solve_agent`` stage timings."""
     compile_s, first_solve_s = [], []
     for r in range(repeats):
@@ -214,9 +207,8 @@ def time_stages(problems, truths, repeats: int) -> dict:
         initial = sdp_initialize(problem, SdpSettings())
         compile_s.append(initialization.compiled_sdp(SdpSettings()).compile_s)
         first_solve_s.append(initial.sdp.solve_s)
-    params = SolveParams(init="sdp")
     solve_agent(problems[0], params)  # warm-up, discarded
-    stages = {k: [] for k in ("sdp_solve", "procrustes", "refine", "marginals", "total")}
+    stages = {k: [] for k in ("sdp_solve", "procrustes", "hypotheses", "refine", "marginals", "total")}
     rot_err, trans_err, statuses, iters, above_truth = [], [], {}, [], 0
     for r in range(repeats):
         for problem, (rot, trans) in zip(problems, truths):
@@ -232,7 +224,7 @@ def time_stages(problems, truths, repeats: int) -> dict:
                 trans_err.append(float(np.linalg.norm(result.world_t_local - trans)))
                 iters.append(result.refinement.iterations)
     out = {"sdp_compile": _median(compile_s), "sdp_first_solve": _median(first_solve_s)}
-    out.update({k: _median(v) for k, v in stages.items()})
+    out.update({k: _median(v) if v else 0.0 for k, v in stages.items()})
     out.update({"rot_err_deg": _median(rot_err), "trans_err_m": _median(trans_err), "lm_iterations": _median(iters),
                 "above_truth_cost": int(above_truth), "problems": len(problems), "statuses": statuses, "samples": len(stages["total"])})
     return out
@@ -337,18 +329,18 @@ def _us(seconds: float) -> str:
     return f"{seconds * 1e6:9.1f}"
 
 
-def print_stages(cold: dict, stages: dict) -> None:
-    print("\nTable 1. Pipeline stages, median [ms] (fresh compile per repeat; other stages from solve_agent().timings_s)")
+def print_stages(cold: dict, stages: dict, title: str) -> None:
+    print(f"\n{title}: pipeline stages, median [ms] (fresh compile per repeat; other stages from solve_agent().timings_s)")
     print(f"  cold (first compile + solve in this process, {'cvxpy already imported' if cold['cvxpy_already_imported'] else 'cvxpy not yet imported'}): "
           f"CompiledSdp.compile_s {cold['compile_s'] * 1e3:.1f} ms, sdp_initialize's reported compile_s "
           f"{cold['diagnostics_compile_s'] * 1e3:.1f} ms, first solve {cold['first_solve_s'] * 1e3:.1f} ms, "
           f"sdp_initialize wall {cold['wall_s'] * 1e3:.1f} ms")
-    header = (f"  {'N':>4} {'compile':>8} {'1st solve':>9} {'SDP solve':>9} {'Procrust':>8} {'LM':>8} {'marginals':>9} "
+    header = (f"  {'N':>4} {'compile':>8} {'1st solve':>9} {'SDP solve':>9} {'Procrust':>8} {'search':>8} {'LM':>8} {'marginals':>9} "
               f"{'total':>8} | {'LM it':>5} {'rot err':>8} {'trans err':>9} {'>truth':>6}  samples, statuses")
     print(header)
     print("  " + "-" * (len(header) - 2))
     for n, s in stages.items():
-        print(f"  {n:>4} {_ms(s['sdp_compile'])} {_ms(s['sdp_first_solve']):>9} {_ms(s['sdp_solve']):>9} {_ms(s['procrustes'])} "
+        print(f"  {n:>4} {_ms(s['sdp_compile'])} {_ms(s['sdp_first_solve']):>9} {_ms(s['sdp_solve']):>9} {_ms(s['procrustes'])} {_ms(s['hypotheses'])} "
               f"{_ms(s['refine'])} {_ms(s['marginals']):>9} {_ms(s['total'])} | {s['lm_iterations']:5.0f} "
               f"{s['rot_err_deg']:7.3f}d {s['trans_err_m']:8.2f}m {s['above_truth_cost']:>3}/{s['problems']:<2}  "
               f"{s['samples']}, {s['statuses']}")
@@ -402,20 +394,23 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
           + f", {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
 
     rng = np.random.default_rng(seed)
-    stages, factors = {}, {}
+    stages, paper_stages, factors = {}, {}, {}
+    paper = SolveParams(init="sdp", hypotheses=HypothesisSettings(enabled=False))
     for n in sizes:
         generated = [make_problem(n, rng) for _ in range(num_problems)]
         batch = [g[0] for g in generated]
         truths = [(g[1], g[2]) for g in generated]
-        stages[n] = time_stages(batch, truths, repeats)
+        paper_stages[n] = time_stages(batch, truths, repeats, paper)
+        stages[n] = time_stages(batch, truths, repeats, SolveParams(init="sdp"))
         factors[n] = compare_factors(batch, repeats)
-    print_stages(cold, stages)
+    print_stages(cold, paper_stages, "Table 1a. The paper's pipeline (one SDP rounding + LM)")
+    print_stages(cold, stages, "Table 1b. fglocal's default (SDP + multi-hypothesis search + LM polish of the best 4)")
     print_factors(factors)
     elapsed = time.perf_counter() - start
     print(f"\nbenchmark wall time {elapsed:.1f} s, load average {os.getloadavg()[0]:.2f} at end")
     return {"config": {"quick": quick, "sizes": sizes, "repeats": repeats, "problems": num_problems, "seed": seed,
                        "sigma_m": SIGMA_M, "versions": versions},
-            "cold_compile": cold, "stages": stages, "factors": factors, "wall_s": elapsed}
+            "cold_compile": cold, "stages": stages, "paper_stages": paper_stages, "factors": factors, "wall_s": elapsed}
 
 
 def main(argv=None) -> None:

@@ -18,7 +18,7 @@ def _load(name):
 def test_bench_pipeline_quick(capsys):
     figures = _load("bench_pipeline").run(quick=True, repeats=1, problems=2)
     out = capsys.readouterr().out
-    assert "Pipeline stages" in out and "Factor variants" in out
+    assert "pipeline stages" in out and "Factor variants" in out
     assert figures["config"]["quick"] is True
     for n, variants in figures["factors"].items():  # every factor variant reaches the same cost
         costs = [v["cost_sum"] for v in variants.values()]
