@@ -37,10 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+    solve.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
     return parser
 
 
 def run_solve(args: argparse.Namespace) -> int:
+    from fglocal.hypotheses import HypothesisSettings
     from fglocal.initialization import SdpSettings
     from fglocal.problem import StarProblem
     from fglocal.report import format_summary, report_json
@@ -55,7 +57,8 @@ def run_solve(args: argparse.Namespace) -> int:
             check_solvable(problem)
         except ProblemError as exc:
             raise ProblemError(f"{star.source}: {exc}") from None
-    params = SolveParams(init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt))
+    params = SolveParams(init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
+                         hypotheses=HypothesisSettings(enabled=not args.no_search))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
         result = solve(star, params)

@@ -82,6 +82,13 @@ def test_too_few_measurements_exit_1_naming_the_agent(tmp_path, capsys, rng):
     assert not (tmp_path / "r.json").exists()  # no report with made-up numbers
 
 
+def test_no_search_gives_the_papers_single_rounding(capsys):
+    assert main(["solve", str(FLIGHT), "--no-search", "--json", "-"]) == 0
+    agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
+    assert agent["search"] == {"starts": 1, "distinct_minima": 1} and agent["alternatives"] == []
+    assert agent["residual_rms_m"] == pytest.approx(4.65, abs=0.01)
+
+
 def test_bad_sigma_option_is_refused(capsys):
     with pytest.raises(SystemExit) as info:
         main(["solve", str(FLIGHT), "--sigma", "-1"])
