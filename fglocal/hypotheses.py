@@ -37,6 +37,7 @@ class HypothesisSettings:
         enabled: False gives the paper's single SDP rounding + LM.
         random_starts: extra rotations from a fixed seed (T solved given R).
         screen_iterations: vectorised LM iterations for screening.
+        screen_subset: above this many ranges, screen first on an evenly spread subset of them.
         polish: distinct screened minima refined by gtsam LM.
         seed: seed of the random starts (the search is deterministic).
         confidence: level of the likelihood-ratio test that calls a minimum "statistically
@@ -48,6 +49,7 @@ class HypothesisSettings:
     enabled: bool = True
     random_starts: int = 48
     screen_iterations: int = 100
+    screen_subset: int = 24
     polish: int = 4
     seed: int = 0
     confidence: float = 0.95
@@ -122,7 +124,7 @@ def project_to_so3_batch(matrices: np.ndarray) -> np.ndarray:
 def plane_reflection(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Reflection about the best-fit plane through the centroid: p -> H p + h."""
     centre = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centre)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
     normal = vt[-1]
     householder = np.eye(3) - 2.0 * np.outer(normal, normal)
     return householder, centre - householder @ centre
@@ -179,17 +181,38 @@ def _expmap_batch(omega: np.ndarray) -> np.ndarray:
 
 
 def _batch_cost(rot, t, ref, local, ranges, weights):
-    diff = np.einsum("kij,nj->kni", rot, local) + t[:, None, :] - ref[None]
-    dist = np.linalg.norm(diff, axis=2)
+    diff = np.matmul(local[None], rot.transpose(0, 2, 1)) + (t[:, None, :] - ref[None])
+    dist = np.sqrt(np.sum(diff * diff, axis=2))
     residual = dist - ranges[None]
-    return diff, dist, residual, np.einsum("kn,n->k", residual**2, weights)
+    return diff, dist, residual, (residual * residual) @ weights
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b along the last axis (broadcasting), without np.cross's overhead."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
+#: Screening stops a start when an accepted step lowers its cost by less than this fraction
+#: (gtsam's polish then converges the survivors fully).
+_SCREEN_REL_TOL = 1e-10
+#: After this many iterations, starts whose cost is above _PRUNE_FACTOR x the best so far stop.
+_PRUNE_AFTER = 15
+_PRUNE_FACTOR = 10.0
+#: Every _MERGE_EVERY iterations, active starts within _MERGE_TOL of each other (rotation entries
+#: and normalised translation together) are merged into the cheapest of them.
+_MERGE_EVERY = 5
+_MERGE_TOL = 1e-4
 
 
 def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
     """Vectorised LM over all starts at once (right perturbation R Exp(omega), t + R v).
 
-    A start leaves the batch once its cost stops decreasing (relative change below 1e-12 on an
-    accepted step) or its damping explodes, so converged starts cost nothing further.
+    A start leaves the batch once its cost stops decreasing (relative change below
+    _SCREEN_REL_TOL on an accepted step), its damping explodes, or, after _PRUNE_AFTER
+    iterations, its cost is still _PRUNE_FACTOR times the best one's; so converged and hopeless
+    starts cost nothing further.
     Returns (rotations (K, 3, 3), translations_n (K, 3), costs (K,)) with cost = sum w r^2 in
     normalised units.
     """
@@ -198,29 +221,58 @@ def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
     damping = np.full(len(starts), 1e-3)
     diff, dist, residual, cost = _batch_cost(rot, t, ref, local, ranges, weights)
     active = np.arange(len(starts))
-    for _ in range(iterations):
+    alias = np.arange(len(starts))
+    for iteration in range(iterations):
         if not len(active):
             break
         r_a, t_a = rot[active], t[active]
         unit = diff[active] / np.maximum(dist[active], 1e-15)[..., None]
-        unit_local = np.einsum("kni,kij->knj", unit, r_a)
-        jac = np.concatenate([np.cross(local[None], unit_local), unit_local], axis=2)  # (K, N, 6)
-        hessian = np.einsum("kni,n,knj->kij", jac, weights, jac)
-        gradient = np.einsum("kni,n,kn->ki", jac, weights, residual[active])
-        diag = np.einsum("kii->ki", hessian)
+        unit_local = np.matmul(unit, r_a)  # rows (R^T u)^T
+        jac = np.concatenate([_cross(local[None], unit_local), unit_local], axis=2)  # (K, N, 6)
+        jac_t = jac.transpose(0, 2, 1)
+        hessian = np.matmul(jac_t * weights, jac)
+        gradient = np.matmul(jac_t, (residual[active] * weights)[..., None])[..., 0]
+        diag = np.diagonal(hessian, axis1=1, axis2=2)
         system = hessian + (damping[active][:, None] * diag + 1e-12)[:, :, None] * np.eye(6)[None]
         step = -np.linalg.solve(system, gradient[..., None])[..., 0]
         new_rot = r_a @ _expmap_batch(step[:, :3])
         new_t = t_a + np.einsum("kij,kj->ki", r_a, step[:, 3:])
         new_diff, new_dist, new_residual, new_cost = _batch_cost(new_rot, new_t, ref, local, ranges, weights)
         better = new_cost < cost[active]
-        done = (better & (cost[active] - new_cost <= 1e-12 * cost[active])) | (damping[active] >= 1e10)
+        done = (better & (cost[active] - new_cost <= _SCREEN_REL_TOL * cost[active])) | (damping[active] >= 1e10)
         idx = active[better]
         rot[idx], t[idx] = new_rot[better], new_t[better]
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
         damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
+        if iteration >= _PRUNE_AFTER:  # far above the best so far: not heading for a competitive minimum
+            done |= cost[active] > _PRUNE_FACTOR * cost.min() + 1e-30
         active = active[~done]
+        if iteration % _MERGE_EVERY == _MERGE_EVERY - 1 and len(active) > 1:
+            active = _merge_coincident(active, rot, t, cost, alias)
+    for k in range(len(starts)):  # starts merged into another take its final state
+        root = alias[k]
+        while alias[root] != root:
+            root = alias[root]
+        rot[k], t[k], cost[k] = rot[root], t[root], cost[root]
     return project_to_so3_batch(rot), t, cost
+
+
+def _merge_coincident(active: np.ndarray, rot, t, cost, alias) -> np.ndarray:
+    """Keep one of each group of active starts that have met (same pose to _MERGE_TOL); the
+    others follow it (``alias``) instead of repeating its iterations."""
+    r = rot[active].reshape(len(active), 9)
+    pose = np.hstack([r, t[active]])
+    distance = np.sqrt(np.sum((pose[:, None, :] - pose[None, :, :]) ** 2, axis=2))
+    order = np.argsort(cost[active])
+    keep = np.ones(len(active), dtype=bool)
+    for i in order:
+        if not keep[i]:
+            continue
+        twins = (distance[i] < _MERGE_TOL) & keep
+        twins[i] = False
+        keep[twins] = False
+        alias[active[twins]] = active[i]
+    return active[keep]
 
 
 def distinct_minima(problem: RangeProblem, starts: list[Start], rotations, translations_n, costs, norm: Normalization, settings: HypothesisSettings) -> list[Screened]:
@@ -254,13 +306,30 @@ class Search:
 
 
 def search_minima(problem: RangeProblem, initial: InitialEstimate, settings: HypothesisSettings = HypothesisSettings(), norm: Normalization | None = None) -> Search:
-    """Generate every start, screen them together, return the distinct minima."""
+    """Generate every start, screen them together, return the distinct minima.
+
+    With more than ``screen_subset`` ranges, the starts are first screened on an evenly spread
+    subset of that many (the basins are found at a fraction of the cost), then the best
+    ``2 * polish + 4`` distinct minima are screened again on every range and re-clustered.
+    """
     start = time.perf_counter()
     norm = norm or Normalization.for_problem(problem)
     ref, local, ranges, weights = _normalized(problem, norm)
     starts = candidate_starts(problem, initial, settings, norm)
-    rotations, translations, costs = screen(starts, ref, local, ranges, weights, settings.screen_iterations)
-    minima = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
+    n = len(ranges)
+    if n > settings.screen_subset:
+        pick = np.unique(np.linspace(0, n - 1, settings.screen_subset).round().astype(int))
+        rotations, translations, costs = screen(starts, ref[pick], local[pick], ranges[pick], weights[pick], settings.screen_iterations)
+        coarse = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
+        survivors = [Start(m.name, m.world_R_local, norm.translation_to_normalized(m.world_R_local, m.world_t_local))
+                     for m in coarse[: 2 * settings.polish + 4]]
+        counts = {m.name: m.count for m in coarse}
+        rotations, translations, costs = screen(survivors, ref, local, ranges, weights, settings.screen_iterations)
+        minima = distinct_minima(problem, survivors, rotations, translations, costs, norm, settings)
+        minima = [dataclasses.replace(m, count=counts.get(m.name, m.count)) for m in minima]
+    else:
+        rotations, translations, costs = screen(starts, ref, local, ranges, weights, settings.screen_iterations)
+        minima = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
     return Search(tuple(minima), len(starts), time.perf_counter() - start)
 
 
