@@ -37,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+    from fglocal.network_cli import add_network_arguments
+
+    add_network_arguments(solve)
     return parser
 
 
@@ -46,7 +49,12 @@ def run_solve(args: argparse.Namespace) -> int:
     from fglocal.report import format_summary, report_json
     from fglocal.scenario_io import read_measurements_csv
     from fglocal.solver import SolveParams, check_solvable, solve
+    from fglocal.network_cli import run_network_solve, wants_network
+    from fglocal.scenario_io import detect_csv_format
 
+    csv_format = detect_csv_format(args.input)
+    if wants_network(args, csv_format):  # links CSV or a network option: one joint graph
+        return run_network_solve(args, csv_format)
     star = read_measurements_csv(args.input)
     if args.sigma is not None:
         star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)

@@ -11,3 +11,18 @@ POSE_SYMBOL = "x"
 def pose_key(agent_index: int) -> int:
     """Key of agent ``agent_index``'s ``world_T_local`` pose: ``gtsam.symbol('x', i)``."""
     return gtsam.symbol(POSE_SYMBOL, agent_index)
+
+#: Symbol character of reference (GPS) positions modelled as Point3 variables (GPS-noise option).
+REFERENCE_POINT_SYMBOL = "r"
+#: Symbol character of agents' INS points modelled as Point3 variables (INS-noise option).
+LOCAL_POINT_SYMBOL = "l"
+
+
+def reference_point_key(index: int) -> int:
+    """Key of the ``index``-th distinct reference position variable: ``gtsam.symbol('r', i)``."""
+    return gtsam.symbol(REFERENCE_POINT_SYMBOL, index)
+
+
+def local_point_key(index: int) -> int:
+    """Key of the ``index``-th distinct INS point variable (over all agents): ``gtsam.symbol('l', i)``."""
+    return gtsam.symbol(LOCAL_POINT_SYMBOL, index)

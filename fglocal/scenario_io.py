@@ -131,3 +131,122 @@ def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
                 row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
                 row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
                 writer.writerow(row)
+
+
+# --- The links CSV: one range between two agents per row ----------------------------------------
+#
+#     t, a, b, a_x, a_y, a_z, b_x, b_y, b_z, range[, sigma][, a_sigma][, b_sigma]
+#
+# ``a`` and ``b`` name the two ends; the reference agent's (``--reference NAME``, default "ref")
+# coordinates are world coordinates, every other agent's are its INS position in its own frame.
+# ``sigma`` is the range's standard deviation [m]; ``a_sigma``/``b_sigma`` the 1-sigma per axis of
+# that end's position [m] (GPS error for the reference, INS error for an agent; 0 = exact). ``t``
+# and the sigma columns are optional; a sigma column, when present, is filled on every row.
+
+LINK_REQUIRED_COLUMNS = ("a", "b", "a_x", "a_y", "a_z", "b_x", "b_y", "b_z", "range")
+LINK_OPTIONAL_COLUMNS = ("t", "sigma", "a_sigma", "b_sigma")
+_LINK_HEADER_HINT = "t, a, b, a_x, a_y, a_z, b_x, b_y, b_z, range[, sigma][, a_sigma][, b_sigma]"
+
+#: The two CSV formats ``fglocal solve`` reads.
+MEASUREMENTS_FORMAT = "measurements"
+LINKS_FORMAT = "links"
+
+
+def _content_lines(text: str) -> list[tuple[int, str]]:
+    return [(number, line) for number, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
+
+
+def detect_csv_format(path: str | Path) -> str:
+    """``LINKS_FORMAT`` when the header names columns ``a`` and ``b``, else ``MEASUREMENTS_FORMAT``
+    (whose reader then reports anything wrong with the file).
+
+    Raises:
+        InputError: the file is missing, unreadable or binary.
+    """
+    lines = _content_lines(_read_text(Path(path)))
+    if not lines:
+        return MEASUREMENTS_FORMAT
+    header = {name.strip().lower() for name in next(csv.reader(io.StringIO(lines[0][1])))}
+    return LINKS_FORMAT if {"a", "b"} <= header else MEASUREMENTS_FORMAT
+
+
+def read_links_csv(path: str | Path, reference: str = "ref"):
+    """Read a links CSV into a :class:`fglocal.network.NetworkProblem`.
+
+    Raises:
+        InputError: one line naming the file, line and column, and the fix.
+    """
+    from fglocal.network import NetworkProblem
+
+    path = Path(path)
+    lines = _content_lines(_read_text(path))
+    if not lines:
+        raise InputError(f"{path}: the file is empty; expected a header row: {_LINK_HEADER_HINT}")
+    header_line, header_text = lines[0]
+    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
+    known = set(LINK_REQUIRED_COLUMNS) | set(LINK_OPTIONAL_COLUMNS)
+    for name in header:
+        if name not in known:
+            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns of a links file are {_LINK_HEADER_HINT}")
+        if header.count(name) > 1:
+            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
+    missing = [name for name in LINK_REQUIRED_COLUMNS if name not in header]
+    if missing:
+        raise InputError(f"{path}: missing column {missing[0]!r}; the header of a links file must name {_LINK_HEADER_HINT}")
+    if len(lines) == 1:
+        raise InputError(f"{path}: header only, no ranges; add one row per range")
+    column = {name: header.index(name) for name in header}
+    numeric = [name for name in header if name not in ("a", "b")]
+    rows: dict[str, list] = {name: [] for name in (*numeric, "a", "b")}
+    saw_reference = False
+    for number, line_text in lines[1:]:
+        cells = next(csv.reader(io.StringIO(line_text)))
+        if len(cells) != len(header):
+            kind = "short" if len(cells) < len(header) else "long"
+            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header)} ({kind} row); one value per column")
+        a, b = cells[column["a"]].strip(), cells[column["b"]].strip()
+        for name, value in (("a", a), ("b", b)):
+            if not value:
+                raise InputError(f"{path}: line {number}, column {name!r} is empty; name the agent at that end")
+        if a == b:
+            raise InputError(f"{path}: line {number}, column 'b': both ends are {a!r}; a range links two different agents")
+        saw_reference = saw_reference or reference in (a, b)
+        values = {name: _number(cells[column[name]], path, number, name) for name in numeric}
+        if values["range"] <= 0:
+            raise InputError(f"{path}: line {number}, column 'range': {values['range']:g} is not a positive distance [m]; repair or delete the row")
+        if "sigma" in values and values["sigma"] <= 0:
+            raise InputError(f"{path}: line {number}, column 'sigma': {values['sigma']:g} must be a positive standard deviation [m]")
+        for name in ("a_sigma", "b_sigma"):
+            if name in values and values[name] < 0:
+                raise InputError(f"{path}: line {number}, column {name!r}: {values[name]:g} must be >= 0 [m] (0: exact position)")
+        rows["a"].append(a)
+        rows["b"].append(b)
+        for name in numeric:
+            rows[name].append(values[name])
+    if not saw_reference:
+        raise InputError(f"{path}: no row involves the reference {reference!r}; name the reference agent with --reference NAME")
+    get = lambda name: np.array(rows[name]) if name in column else None  # noqa: E731
+    return NetworkProblem(
+        a=rows["a"], b=rows["b"],
+        a_point_m=np.column_stack([rows["a_x"], rows["a_y"], rows["a_z"]]), b_point_m=np.column_stack([rows["b_x"], rows["b_y"], rows["b_z"]]),
+        range_m=np.array(rows["range"]), sigma_m=get("sigma"),
+        a_sigma_m=None if "a_sigma" not in column else get("a_sigma")[:, None], b_sigma_m=None if "b_sigma" not in column else get("b_sigma")[:, None],
+        time_s=get("t"), reference=reference, source=str(path))
+
+
+def write_links_csv(path: str | Path, problem) -> None:
+    """Write a :class:`fglocal.network.NetworkProblem` in the format :func:`read_links_csv` reads.
+
+    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero.
+    """
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        has_time, has_sigma, has_pos = problem.time_s is not None, problem.sigma_m is not None, problem.models_position_noise
+        writer.writerow((["t"] if has_time else []) + list(LINK_REQUIRED_COLUMNS) + (["sigma"] if has_sigma else [])
+                        + (["a_sigma", "b_sigma"] if has_pos else []))
+        for k in range(problem.num_ranges):
+            row = ([repr(float(problem.time_s[k]))] if has_time else []) + [problem.a[k], problem.b[k]]
+            row += [repr(float(v)) for v in (*problem.a_point_m[k], *problem.b_point_m[k], problem.range_m[k])]
+            row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
+            row += [repr(float(problem.a_sigma_m[k].max())), repr(float(problem.b_sigma_m[k].max()))] if has_pos else []
+            writer.writerow(row)

@@ -55,3 +55,11 @@ def random_problem(rng: np.random.Generator, n: int, sigma_m: float = 0.0, offse
     offset = np.asarray(offset_m, dtype=float)
     sigma = sigma_m if (give_sigma and sigma_m > 0) else None
     return RangeProblem(ref + offset, local, ranges, sigma_m=sigma), rot, trans + offset
+
+
+
+def random_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, **kwargs):
+    """A random network (see :func:`fglocal.network_simulation.simulate_network`): (problem, truth)."""
+    from fglocal.network_simulation import simulate_network
+
+    return simulate_network(rng, reference_ranges, links, **kwargs)

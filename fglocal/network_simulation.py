@@ -1,0 +1,74 @@
+"""Simulated networks (for tests, benchmarks and examples): one reference flying a smooth path,
+GPS-denied agents with uniformly random ``world_R_local``, ranges at random common time steps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fglocal.network import DEFAULT_REFERENCE, NetworkProblem
+
+
+def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
+    """Uniform on SO(3): QR of a Gaussian matrix with the sign and determinant fixes."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def smooth_path(rng: np.random.Generator, steps: int, extent_m: float) -> np.ndarray:
+    """(steps, 3) a smooth random 3-D path about ``extent_m`` across (sum of random sinusoids) [m]."""
+    s = np.linspace(0.0, 1.0, steps)[:, None, None]
+    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
+    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
+    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
+    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=0.02 * extent_m, size=(steps, 3))
+
+
+def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, sigma_m: float = 0.0,
+                     steps: int = 60, offset_m=(0.0, 0.0, 0.0), give_sigma: bool = True,
+                     reference: str = DEFAULT_REFERENCE) -> tuple[NetworkProblem, dict]:
+    """A random network and its truth.
+
+    Args:
+        reference_ranges: ``{agent: count}`` ranges of each agent to the reference.
+        links: ``{(a, b): count}`` ranges between agents a and b.
+        sigma_m: Gaussian range noise [m]; given to the problem when ``give_sigma``.
+        steps: common time steps of all trajectories (each agent's ranges use distinct steps).
+        offset_m: shift of the world frame (UTM-sized offsets).
+
+    Returns:
+        (problem, truth) with ``truth[name] = (world_R_local, world_t_local)``.
+    """
+    links = links or {}
+    names = list(dict.fromkeys([*reference_ranges, *(n for pair in links for n in pair)]))
+    extent = rng.uniform(300.0, 1500.0)
+    ref_path = smooth_path(rng, steps, extent)
+    truth, local_paths, world = {}, {}, {}
+    for name in names:
+        rot = uniform_rotation(rng)
+        local = smooth_path(rng, steps, extent)
+        separation = rng.normal(size=3)
+        separation *= rng.uniform(500.0, 1500.0) / np.linalg.norm(separation)
+        truth[name] = (rot, separation - rot @ local.mean(axis=0) + ref_path.mean(axis=0))
+        local_paths[name], world[name] = local, local @ rot.T + truth[name][1]
+    t, a, b, a_point, b_point, true_range = [], [], [], [], [], []
+    for name, count in reference_ranges.items():
+        k = rng.choice(steps, size=count, replace=False)
+        t.append(k), a.extend([reference] * count), b.extend([name] * count)
+        a_point.append(ref_path[k]), b_point.append(local_paths[name][k])
+        true_range.append(np.linalg.norm(world[name][k] - ref_path[k], axis=1))
+    for (first, second), count in links.items():
+        k = rng.choice(steps, size=count, replace=False)
+        t.append(k), a.extend([first] * count), b.extend([second] * count)
+        a_point.append(local_paths[first][k]), b_point.append(local_paths[second][k])
+        true_range.append(np.linalg.norm(world[first][k] - world[second][k], axis=1))
+    offset = np.asarray(offset_m, dtype=float)
+    a_point = np.vstack(a_point) + np.where(np.array(a)[:, None] == reference, offset, 0.0)
+    ranges = np.concatenate(true_range)
+    ranges = ranges + sigma_m * rng.normal(size=len(ranges))
+    problem = NetworkProblem(a=a, b=b, a_point_m=a_point, b_point_m=np.vstack(b_point), range_m=ranges,
+                             sigma_m=sigma_m if (give_sigma and sigma_m > 0) else None, time_s=np.concatenate(t).astype(float),
+                             reference=reference, source="simulated network")
+    return problem, {n: (rot, trans + offset) for n, (rot, trans) in truth.items()}

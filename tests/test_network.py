@@ -1,0 +1,187 @@
+"""The network solver: recursive localization, joint refinement, position-noise options."""
+
+import numpy as np
+import pytest
+
+from fglocal import InputError, NetworkParams, NetworkProblem, ProblemError, Status, solve_agent, solve_network
+from fglocal.so3 import geodesic_angle_rad
+from tests.sampling import random_network
+from tests.tolerances import NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL, COVARIANCE_REL
+
+SERIAL = NetworkParams(workers=1)
+UTM_OFFSET_M = (5e6, 4e6, 0.0)
+
+
+def _scene_size(problem):
+    return float(np.ptp(np.vstack([problem.a_point_m, problem.b_point_m]), axis=0).max() + np.max(problem.range_m))
+
+
+def _assert_recovered(result, truth, problem, names):
+    scene = _scene_size(problem)
+    for name in names:
+        agent = result.agents[name]
+        assert agent.status == Status.OK, (name, agent.status_reason)
+        assert geodesic_angle_rad(agent.world_R_local, truth[name][0]) < NOISE_FREE_ROTATION_RAD, name
+        assert np.linalg.norm(agent.world_t_local - truth[name][1]) < NOISE_FREE_TRANSLATION_REL * scene, name
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noise_free_star_is_recovered(seed):
+    problem, truth = random_network(np.random.default_rng(seed), {f"uav{i}": 8 + i for i in range(5)})
+    result = solve_network(problem, SERIAL)
+    _assert_recovered(result, truth, problem, truth)
+    assert result.rounds == 1 and all(w.round == 0 and w.via == ("ref",) for w in result.localization.values())
+
+
+def test_noise_free_chain_ref_a_b_is_recovered(rng):
+    """B has no range to the reference at all: it is localized through A."""
+    problem, truth = random_network(rng, {"A": 10}, {("A", "B"): 10})
+    result = solve_network(problem, SERIAL)
+    _assert_recovered(result, truth, problem, ["A", "B"])
+    assert result.localization["B"].round == 1 and result.localization["B"].via == ("A",)
+
+
+def test_four_ranges_to_the_reference_and_twelve_to_a_localized_neighbour(rng):
+    problem, truth = random_network(rng, {"A": 9, "B": 4}, {("B", "A"): 12})
+    assert problem.reference_counts().tolist() == [9, 4]
+    result = solve_network(problem, SERIAL)
+    _assert_recovered(result, truth, problem, ["A", "B"])
+    where = result.localization["B"]
+    assert (where.round, set(where.via), where.num_reference_ranges, where.num_link_ranges, where.num_ranges_used) == (1, {"ref", "A"}, 4, 12, 16)
+
+
+def test_an_agent_with_too_few_ranges_overall_is_unobservable_with_null_numbers(rng):
+    problem, truth = random_network(rng, {"A": 10, "B": 3}, {("A", "B"): 3, ("B", "C"): 20})
+    result = solve_network(problem, SERIAL)
+    _assert_recovered(result, truth, problem, ["A"])
+    for name in ("B", "C"):  # C has 20 ranges, but only to B, which is never localized
+        agent = result.agents[name]
+        assert agent.status == Status.UNOBSERVABLE
+        assert "only" in agent.status_reason and "needs 7" in agent.status_reason
+        assert agent.world_R_local is None and agent.world_t_local is None and agent.covariance is None and agent.residuals_m is None
+        assert result.localization[name].round is None
+    assert "(3 to the reference, 3 of its 23 to other agents" in result.agents["B"].status_reason  # the 3 to A
+    assert "(0 to the reference, 0 of its 20 to other agents" in result.agents["C"].status_reason
+
+
+def test_a_straight_line_agent_is_unobservable():
+    rng = np.random.default_rng(5)
+    problem, _ = random_network(rng, {"A": 10, "S": 10})
+    rows = problem.reference_rows(problem.agents.index("S"))
+    b_point = np.array(problem.b_point_m)
+    b_point[rows] = np.linspace(0, 1, len(rows))[:, None] * np.array([[100.0, 0.0, 0.0]])  # S flies a straight line
+    result = solve_network(problem._replace(b_point_m=b_point), SERIAL)
+    assert result.agents["A"].status == Status.OK
+    assert result.agents["S"].status == Status.UNOBSERVABLE and result.agents["S"].covariance is None
+
+
+def test_joint_graph_of_a_star_equals_each_agent_solved_alone(rng):
+    problem, _ = random_network(rng, {"A": 12, "B": 15}, sigma_m=1.0)
+    result = solve_network(problem, SERIAL)
+    for name, single_problem in problem.star().items():
+        single = solve_agent(single_problem)
+        joint = result.agents[name]
+        assert geodesic_angle_rad(joint.world_R_local, single.world_R_local) < 1e-9
+        np.testing.assert_allclose(joint.world_t_local, single.world_t_local, atol=1e-6)
+        assert np.linalg.norm(joint.covariance - single.covariance) < COVARIANCE_REL * np.linalg.norm(single.covariance)
+
+
+def test_unknown_sigma_is_estimated_from_all_residuals(rng):
+    problem, _ = random_network(rng, {"A": 12}, {("A", "B"): 12}, sigma_m=2.0, give_sigma=False)
+    result = solve_network(problem, SERIAL)
+    ssr = np.sum(result.agents["A"].residuals_m ** 2)  # A is an end of every range
+    assert len(result.agents["A"].residuals_m) == problem.num_ranges == 24
+    assert result.sigma_estimated and result.agents["B"].sigma_estimated
+    assert result.sigma_m == pytest.approx(np.sqrt(ssr / (24 - 2 * 6)), rel=1e-9)
+    assert result.agents["B"].sigma_m == result.sigma_m
+
+
+def test_answers_do_not_change_when_the_world_frame_moves_far():
+    near, truth = random_network(np.random.default_rng(11), {"A": 10}, {("A", "B"): 9}, sigma_m=1.0)
+    far, _ = random_network(np.random.default_rng(11), {"A": 10}, {("A", "B"): 9}, sigma_m=1.0, offset_m=UTM_OFFSET_M)
+    a, b = solve_network(near, SERIAL), solve_network(far, SERIAL)
+    for name in ("A", "B"):
+        assert geodesic_angle_rad(a.agents[name].world_R_local, b.agents[name].world_R_local) < 1e-8
+        np.testing.assert_allclose(a.agents[name].world_t_local + np.array(UTM_OFFSET_M), b.agents[name].world_t_local, atol=1e-5)
+        np.testing.assert_allclose(a.agents[name].covariance, b.agents[name].covariance, rtol=1e-5, atol=1e-9 * np.abs(a.agents[name].covariance).max())
+
+
+def _translation_sigmas(result, name):
+    return np.sqrt(np.diag(result.agents[name].covariance)[3:])
+
+
+@pytest.mark.parametrize("option", ["gps_sigma_m", "ins_sigma_m"])
+def test_modelled_position_noise_makes_the_covariances_grow(rng, option):
+    problem, _ = random_network(rng, {"A": 12, "B": 10}, {("A", "B"): 6}, sigma_m=1.0)
+    plain = solve_network(problem, SERIAL)
+    tiny = solve_network(problem.with_position_noise(**{option: 1e-6}), SERIAL)
+    noisy = solve_network(problem.with_position_noise(**{option: [3.0, 3.0, 5.0]}), SERIAL)
+    for name in ("A", "B"):
+        # tiny position sigma: the plain answer again
+        assert geodesic_angle_rad(tiny.agents[name].world_R_local, plain.agents[name].world_R_local) < 1e-8
+        np.testing.assert_allclose(tiny.agents[name].world_t_local, plain.agents[name].world_t_local, atol=1e-5)
+        np.testing.assert_allclose(tiny.agents[name].covariance, plain.agents[name].covariance, rtol=1e-6, atol=1e-12)
+        # real position noise: every covariance grows (plain - noisy is negative definite)
+        assert np.all(np.linalg.eigvalsh(noisy.agents[name].covariance - plain.agents[name].covariance) > 0)
+        assert np.all(_translation_sigmas(noisy, name) > _translation_sigmas(plain, name))
+
+
+def test_position_noise_with_unknown_range_sigma_is_refused(rng):
+    problem, _ = random_network(rng, {"A": 12}, give_sigma=False)
+    with pytest.raises(ProblemError, match="range sigma is unknown"):
+        solve_network(problem.with_position_noise(gps_sigma_m=2.0), SERIAL)
+
+
+def test_simultaneous_gps_fixes_are_one_variable_shared_by_the_agents():
+    rng = np.random.default_rng(8)
+    problem, _ = random_network(rng, {"A": 10, "B": 10}, sigma_m=1.0, steps=12)  # 12 steps: at least 8 common instants
+    result = solve_network(problem.with_position_noise(gps_sigma_m=2.0), SERIAL)
+    distinct = len(np.unique(problem.a_point_m[problem.is_reference_row], axis=0))
+    assert distinct < 20
+    assert result.graph_size == {"poses": 2, "reference_points": distinct, "ins_points": 0,
+                                 "factors": 2 * 10 + distinct}  # a range factor per range, a GPS prior per fix
+
+
+def test_parallel_initialization_gives_the_serial_answer(rng):
+    problem, _ = random_network(rng, {f"u{i}": 9 for i in range(4)}, sigma_m=1.0)
+    serial = solve_network(problem, SERIAL)
+    parallel = solve_network(problem, NetworkParams(workers=2, parallel_min_agents=1))
+    for name in problem.agents:
+        np.testing.assert_array_equal(serial.agents[name].world_R_local, parallel.agents[name].world_R_local)
+        np.testing.assert_array_equal(serial.agents[name].world_t_local, parallel.agents[name].world_t_local)
+
+
+def test_dask_initialization_gives_the_serial_answer(rng):
+    pytest.importorskip("distributed")
+    problem, _ = random_network(rng, {f"u{i}": 9 for i in range(3)}, sigma_m=1.0)
+    serial = solve_network(problem, SERIAL)
+    dask = solve_network(problem, NetworkParams(workers=1, dask="local", parallel_min_agents=1))
+    for name in problem.agents:
+        np.testing.assert_array_equal(serial.agents[name].world_R_local, dask.agents[name].world_R_local)
+        np.testing.assert_array_equal(serial.agents[name].world_t_local, dask.agents[name].world_t_local)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"a": ["ref", "A"], "b": ["A", "A"]}, "both ends 'A'"),
+    ({"a": ["B", "A"], "b": ["A", "B"]}, "no range involves the reference 'ref'"),
+    ({"range_m": [10.0, -1.0]}, "range_m\\[1\\]"),
+    ({"b_point_m": [[0, 0, 0]]}, "b_point_m has shape"),
+    ({"sigma_m": [1.0, 0.0]}, "sigma_m\\[1\\]"),
+    ({"a_sigma_m": [[1.0, 0.0, 1.0], [0, 0, 0]]}, "a_sigma_m\\[0\\]"),
+    ({"reference": ""}, "reference name is empty"),
+])
+def test_bad_network_input_names_the_field(kwargs, message):
+    args = {"a": ["ref", "A"], "b": ["A", "B"], "a_point_m": np.zeros((2, 3)), "b_point_m": np.ones((2, 3)), "range_m": [10.0, 12.0]}
+    args.update(kwargs)
+    with pytest.raises(InputError, match=message):
+        NetworkProblem(**args)
+
+
+def test_the_reference_is_always_end_a():
+    problem = NetworkProblem(a=["A", "A"], b=["ref", "B"], a_point_m=[[1, 2, 3], [4, 5, 6]], b_point_m=[[7, 8, 9], [1, 1, 1]],
+                             range_m=[5.0, 6.0], a_sigma_m=[[0.1] * 3, [0.0] * 3], b_sigma_m=[[2.0] * 3, [0.0] * 3])
+    assert problem.a == ("ref", "A") and problem.b == ("A", "B") and problem.agents == ("A", "B")
+    np.testing.assert_array_equal(problem.a_point_m[0], [7, 8, 9])
+    np.testing.assert_array_equal(problem.b_point_m[0], [1, 2, 3])
+    np.testing.assert_array_equal(problem.a_sigma_m[0], [2.0] * 3)
+    assert problem.reference_counts().tolist() == [1, 0]
