@@ -33,7 +33,7 @@ def network_report_dict(result: NetworkResult, problem: NetworkProblem) -> dict:
     joint = result.joint
     network = {
         "reference": result.reference, "num_agents": len(result.agents), "num_ranges": problem.num_ranges,
-        "num_localized": sum(where.num_ranges_used > 0 for where in result.localization.values()),
+        "num_localized": sum(agent.world_R_local is not None for agent in result.agents.values()),
         "rounds": result.rounds, "sigma_m": result.sigma_m, "sigma_estimated": result.sigma_estimated,
         "position_noise": {"gps": bool((problem.a_sigma_m[problem.is_reference_row] > 0).any()),
                            "ins": bool((problem.a_sigma_m[~problem.is_reference_row] > 0).any() or (problem.b_sigma_m > 0).any())},
@@ -52,7 +52,7 @@ def network_report_json(result: NetworkResult, problem: NetworkProblem) -> str:
 
 def format_network_summary(result: NetworkResult) -> str:
     """A header for the network, the per-agent summary, and how each agent was reached."""
-    localized = [n for n, w in result.localization.items() if w.num_ranges_used]
+    localized = [n for n, agent in result.agents.items() if agent.world_R_local is not None]
     lines = [f"reference {result.reference!r}: {len(result.agents)} agent(s), {len(localized)} localized in {result.rounds} round(s)"
              + ("" if result.joint is None else f"; joint LM {result.joint.iterations} iterations")]
     lines.append(format_summary(result.star_result()))

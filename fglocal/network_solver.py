@@ -41,6 +41,7 @@ from fglocal.parallel import available_cores, map_chunks, split
 from fglocal.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.refinement import AgentGraph, Refinement, RefineSettings, _lm_params, refine_lm
 from fglocal.result import AgentResult, StarResult, Status
+from fglocal.solver import check_solvable
 from fglocal.uncertainty import POSE_DOF, FisherInformation, fisher_information, world_sigmas
 
 REFERENCE_INDEX = -1
@@ -54,8 +55,11 @@ class NetworkParams:
         workers: processes for the SDP initializations (None: every available core; 1: serial).
         dask: ``dask.distributed`` scheduler address, or "local" for a LocalCluster of
             ``workers`` processes; None for local processes (see :mod:`fglocal.parallel`).
-        parallel_min_agents: a round with fewer agents to initialise runs in this process
-            (starting processes costs about a second each; one SDP about 25 ms).
+            Given, every round runs on Dask whatever its size.
+        parallel_min_agents: a round with fewer agents to initialise runs in this process:
+            spawning a worker, importing and compiling the SDP there costs about 2 s, one SDP
+            about 20 ms, so two workers pay off from about 200 agents (scripts/bench_network.py:
+            100 agents took 2.1 s serially and 3.9 s on two spawned workers).
         chunks_per_worker: chunks per worker (a little more than 1 balances uneven chunks).
         sdp: relaxation settings.
         refine: LM settings, for each agent's own refinement and for the joint one.
@@ -64,7 +68,7 @@ class NetworkParams:
 
     workers: int | None = None
     dask: str | None = None
-    parallel_min_agents: int = 48
+    parallel_min_agents: int = 200
     chunks_per_worker: int = 3
     sdp: SdpSettings = SdpSettings()
     refine: RefineSettings = RefineSettings()
@@ -99,8 +103,6 @@ class InitOutcome:
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
     """SDP (linear fallback for N >= 16), LM on the same ranges, Fisher check: one agent."""
-    from fglocal.solver import check_solvable
-
     start = time.perf_counter()
 
     def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
@@ -259,7 +261,7 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
         if not ready:
             break
         tasks = [effective_problem(problem, i, poses) for i in ready]
-        parallel = len(ready) >= params.parallel_min_agents and (workers > 1 or params.dask is not None)
+        parallel = params.dask is not None or (workers > 1 and len(ready) >= params.parallel_min_agents)
         chunks = split(tasks, workers * params.chunks_per_worker if parallel else 1)
         results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine) for chunk in chunks],
                              workers=workers if parallel else 1, dask=params.dask if parallel else None)
@@ -357,7 +359,7 @@ def _unlocalized(name: str, status: Status, reason: str, num: int, initial=None,
     return AgentResult(agent=name, status=status, status_reason=reason, world_R_local=None, world_t_local=None, covariance=None,
                        sigma_m=None, sigma_estimated=False, residuals_m=None, residual_rms_m=None, cost=None, num_measurements=num,
                        world_sigmas=None, waypoints_world_m=None, fisher=None, initial=initial, refinement=None,
-                       timings_s=dict(timings or {}), warnings=(reason,))
+                       timings_s=dict(timings or {}), warnings=())
 
 
 def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams()) -> NetworkResult:

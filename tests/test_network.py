@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fglocal import InputError, NetworkParams, NetworkProblem, ProblemError, Status, solve_agent, solve_network
 from fglocal.so3 import geodesic_angle_rad
@@ -25,7 +27,8 @@ def _assert_recovered(result, truth, problem, names):
         assert np.linalg.norm(agent.world_t_local - truth[name][1]) < NOISE_FREE_TRANSLATION_REL * scene, name
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@settings(max_examples=4)
+@given(st.integers(0, 2**32 - 1))
 def test_noise_free_star_is_recovered(seed):
     problem, truth = random_network(np.random.default_rng(seed), {f"uav{i}": 8 + i for i in range(5)})
     result = solve_network(problem, SERIAL)
@@ -155,7 +158,7 @@ def test_dask_initialization_gives_the_serial_answer(rng):
     pytest.importorskip("distributed")
     problem, _ = random_network(rng, {f"u{i}": 9 for i in range(3)}, sigma_m=1.0)
     serial = solve_network(problem, SERIAL)
-    dask = solve_network(problem, NetworkParams(workers=1, dask="local", parallel_min_agents=1))
+    dask = solve_network(problem, NetworkParams(workers=1, dask="local"))
     for name in problem.agents:
         np.testing.assert_array_equal(serial.agents[name].world_R_local, dask.agents[name].world_R_local)
         np.testing.assert_array_equal(serial.agents[name].world_t_local, dask.agents[name].world_t_local)
