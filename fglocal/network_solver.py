@@ -11,7 +11,8 @@ joint gtsam graph over every localized agent, then marginals per agent.
    SDP against the reference positions and the neighbours' world points R_n l_n + T_n treated as
    reference positions, then LM on the same ranges (so the next round builds on refined
    neighbours).
-3. **Joint refinement**: one Levenberg-Marquardt over all localized poses with every range
+3. **Joint refinement**: one Levenberg-Marquardt (:mod:`fglocal.levenberg_marquardt`, gtsam's
+   iteration driven from Python so that its cost stays linear) over all localized poses with every range
    (reference ranges, inter-agent ranges, optional GPS / INS position variables), in centred
    coordinates: world points minus the mean reference position, each agent's INS points minus
    their mean (as :class:`fglocal.refinement.AgentGraph` does for one agent). For a star the
@@ -39,7 +40,8 @@ from fglocal.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point
 from fglocal.network import NetworkProblem
 from fglocal.parallel import available_cores, map_chunks, split
 from fglocal.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
-from fglocal.refinement import AgentGraph, Refinement, RefineSettings, _lm_params, refine_lm
+from fglocal.levenberg_marquardt import optimize_lm
+from fglocal.refinement import AgentGraph, Refinement, RefineSettings, refine_lm
 from fglocal.result import AgentResult, StarResult, Status
 from fglocal.solver import check_solvable
 from fglocal.uncertainty import POSE_DOF, FisherInformation, fisher_information, world_sigmas
@@ -390,22 +392,17 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
     covariances: dict[int, np.ndarray | None] = {}
     if localized:
         t0 = time.perf_counter()
-        initial_cost = graph.error(values)
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(params.refine))
-        estimate = optimizer.optimize()
-        iterations = optimizer.iterations()
-        final_cost = graph.error(estimate)
+        lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
+        estimate = lm.values
         for i in localized:
             world = frames[i].world_pose(estimate.atPose3(frames[i].key))
             poses[i] = (world.rotation().matrix(), np.asarray(world.translation()))
-        converged = iterations < params.refine.max_iterations
-        reason = (f"joint LM over {len(localized)} agents: cost change fell below tolerance after {iterations} iterations" if converged
-                  else f"joint LM stopped at the iteration cap ({params.refine.max_iterations}); the estimate may not be a minimum")
-        if not converged:
+        reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
+        if not lm.converged:
             notes.append(reason)
         timings["joint_lm"] = time.perf_counter() - t0
         first = poses[localized[0]]
-        joint = Refinement(first[0], first[1], "lm_joint", iterations, initial_cost, final_cost, converged, reason, timings["joint_lm"])
+        joint = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason, timings["joint_lm"])
 
         used_rows = np.flatnonzero(used)
         if problem.sigma_m is None:
