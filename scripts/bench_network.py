@@ -1,5 +1,8 @@
 """Scaling of the network solver on a star: one reference, n GPS-denied agents, 20 ranges each.
 
+Also printed: the cost of one linearisation per range for each factor fglocal can use, the joint
+LM's cost per iteration from perturbed poses, and the star with GPS / INS position variables.
+
 Prints, for n = 10, 100, 1000 (quick mode: 10, 40, serial), the wall time of each stage (SDP
 initialization + each agent's own LM, building the joint graph, the joint LM, the marginals, the
 total), the time per agent relative to the smallest n (a ratio near 1 means linear cost) and the
@@ -88,6 +91,49 @@ def factor_costs(num_agents: int = 50) -> dict:
     return out
 
 
+def joint_lm_costs(sizes) -> list[tuple[int, int, float]]:
+    """The joint LM with work to do: every pose of a star perturbed (0.02 rad, 10 m), then
+    fglocal's Python-driven LM; seconds per iteration should grow linearly with the agents."""
+    from fglocal.gtsam_integration import add_reference_ranges
+    from fglocal.levenberg_marquardt import optimize_lm
+
+    rows = []
+    print("joint LM from perturbed poses (star, 20 ranges per agent):")
+    for n in sizes:
+        problem, truth = simulate_network(np.random.default_rng(100 + n), {f"agent{i:04d}": RANGES_PER_AGENT for i in range(n)}, sigma_m=SIGMA_M)
+        rng = np.random.default_rng(0)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for i, (name, agent) in enumerate(problem.star().items()):
+            pose = gtsam.Pose3(gtsam.Rot3(truth[name][0]), truth[name][1]).compose(
+                gtsam.Pose3.Expmap(np.r_[rng.normal(scale=0.02, size=3), rng.normal(scale=10.0, size=3)]))
+            add_reference_ranges(graph, values, gtsam.symbol("x", i), agent, initial=pose)
+        start = time.perf_counter()
+        out = optimize_lm(graph, values)
+        seconds = time.perf_counter() - start
+        rows.append((n, out.iterations, seconds))
+        print(f"  {n:>5} agents: {seconds:7.2f} s, {out.iterations:3d} iterations, {1e3 * seconds / max(out.iterations, 1) / n:6.3f} ms per agent-iteration")
+    return rows
+
+
+def noise_table(sizes, workers: int) -> list[dict]:
+    """The star with GPS or INS position variables (2 m per axis): graph size and stage times."""
+    print(f"position noise modelled (2 m per axis), {workers} worker process(es):")
+    print(f"{'agents':>7} {'option':>6} {'variables':>9} {'factors':>8} {'SDP init s':>10} {'joint LM s':>10} {'LM it':>5} {'marginals s':>11} {'total s':>8}")
+    rows = []
+    for n in sizes:
+        problem, _ = simulate_network(np.random.default_rng(100 + n), {f"agent{i:04d}": RANGES_PER_AGENT for i in range(n)}, sigma_m=SIGMA_M)
+        for option in ("gps", "ins"):
+            start = time.perf_counter()
+            result = solve_network(problem.with_position_noise(**{f"{option}_sigma_m": 2.0}), NetworkParams(workers=workers))
+            wall = time.perf_counter() - start
+            size = result.graph_size
+            t = result.timings_s
+            print(f"{n:>7} {option:>6} {size['poses'] + size['reference_points'] + size['ins_points']:>9} {size['factors']:>8} "
+                  f"{t['sdp_init']:>10.2f} {t['joint_lm']:>10.2f} {result.joint.iterations:>5} {t['marginals']:>11.2f} {wall:>8.2f}")
+            rows.append({"agents": n, "option": option, "total": wall, **size})
+    return rows
+
+
 def _table(sizes, workers: int) -> list[dict]:
     rows = [_one(n, workers, seed=100 + n) for n in sizes]
     print(f"star network, {RANGES_PER_AGENT} ranges per agent, sigma {SIGMA_M} m, {workers} worker process(es) for the SDPs")
@@ -113,6 +159,10 @@ def run(quick: bool = True, workers: int | None = None) -> list[dict]:
         rows = _table((10, 40), 1 if workers is None else workers)
         print()
         factor_costs(10)
+        print()
+        joint_lm_costs((10, 40))
+        print()
+        noise_table((5,), 1)
         return rows
     factor_costs()
     print()
@@ -121,6 +171,10 @@ def run(quick: bool = True, workers: int | None = None) -> list[dict]:
     if workers > 1:
         print()
         rows += _table((10, 100, 1000), workers)
+    print()
+    joint_lm_costs((100, 1000))
+    print()
+    noise_table((100, 1000), workers)
     return rows
 
 
