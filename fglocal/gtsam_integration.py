@@ -27,6 +27,7 @@ import numpy as np
 
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors import batch_pose_pose_range_factor, batch_range_factor, range_factor_with_point_variables
+from fglocal.network import per_axis_sigmas
 from fglocal.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 
 
@@ -59,15 +60,7 @@ def _point_sigmas(value, keys, n: int, name: str, keys_name: str) -> tuple[np.nd
     """Per-row (n, 3) sigmas and keys; rows of zeros are exact (no variable)."""
     if value is None:
         return np.zeros((n, 3)), [None] * n
-    sigma = np.asarray(value, dtype=float)
-    if sigma.ndim == 1 and len(sigma) == n and n != 3:
-        sigma = sigma[:, None]
-    try:
-        sigma = np.array(np.broadcast_to(sigma, (n, 3)))
-    except ValueError:
-        raise InputError(f"{name} has shape {sigma.shape}; give a scalar, 3 per-axis values or one row per range [m]") from None
-    if not np.all(np.isfinite(sigma)) or (sigma < 0).any() or ((sigma == 0).any(axis=1) & (sigma > 0).any(axis=1)).any():
-        raise InputError(f"{name} must be three positive per-axis sigmas [m] per range, or zeros for exact positions")
+    sigma = per_axis_sigmas(value, name, n, "fglocal.gtsam_integration")
     keys = list(keys) if keys is not None else None
     if keys is None or len(keys) != n:
         raise InputError(f"{name} needs {keys_name}: one key per range (the caller's gtsam keys; repeat a key to share a position)")

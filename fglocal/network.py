@@ -41,7 +41,7 @@ def _array(value, name: str, shape_tail: tuple[int, ...], n: int | None, source:
     return array
 
 
-def _position_sigma(value, name: str, n: int, source: str) -> np.ndarray:
+def per_axis_sigmas(value, name: str, n: int, source: str) -> np.ndarray:
     """None / scalar / (3,) / (M,) / (M, 3) -> (M, 3) per-axis sigmas [m], each row all zero or all positive."""
     if value is None:
         sigma = np.zeros((n, 3))
@@ -111,8 +111,8 @@ class NetworkProblem:
             raise InputError(f"{src}: a has {len(a)} names and b {len(b)} for {n} ranges; give both ends of every range")
         a_point = _array(self.a_point_m, "a_point_m", (3,), n, src).copy()
         b_point = _array(self.b_point_m, "b_point_m", (3,), n, src).copy()
-        a_sigma = _position_sigma(self.a_sigma_m, "a_sigma_m", n, src).copy()
-        b_sigma = _position_sigma(self.b_sigma_m, "b_sigma_m", n, src).copy()
+        a_sigma = per_axis_sigmas(self.a_sigma_m, "a_sigma_m", n, src).copy()
+        b_sigma = per_axis_sigmas(self.b_sigma_m, "b_sigma_m", n, src).copy()
         if (ranges <= 0).any():
             k = int(np.argmax(ranges <= 0))
             raise InputError(f"{src}: range_m[{k}] = {ranges[k]:g} is not a positive distance [m]; repair or drop that range")
@@ -176,9 +176,9 @@ class NetworkProblem:
         a_sigma, b_sigma = np.array(self.a_sigma_m), np.array(self.b_sigma_m)
         is_ref = self.a_index < 0
         if gps_sigma_m is not None:
-            a_sigma[is_ref] = _position_sigma(gps_sigma_m, "gps_sigma_m", 1, self.source)[0]
+            a_sigma[is_ref] = per_axis_sigmas(gps_sigma_m, "gps_sigma_m", 1, self.source)[0]
         if ins_sigma_m is not None:
-            ins = _position_sigma(ins_sigma_m, "ins_sigma_m", 1, self.source)[0]
+            ins = per_axis_sigmas(ins_sigma_m, "ins_sigma_m", 1, self.source)[0]
             a_sigma[~is_ref] = ins
             b_sigma[:] = ins
         return self._replace(a_sigma_m=a_sigma, b_sigma_m=b_sigma)

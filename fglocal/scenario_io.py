@@ -57,6 +57,40 @@ def _number(cell: str, path: Path, line: int, column: str) -> float:
     return value
 
 
+def _content_lines(text: str) -> list[tuple[int, str]]:
+    """(line number, text) of every line that is neither blank nor a ``#`` comment."""
+    return [(number, line) for number, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
+
+
+def _header_columns(path: Path, lines: list[tuple[int, str]], required: tuple[str, ...], optional: tuple[str, ...], hint: str, rows_name: str) -> dict[str, int]:
+    """Column name -> index from the header row, after checking it names every required column
+    once, nothing unknown, and that rows follow."""
+    if not lines:
+        raise InputError(f"{path}: the file is empty; expected a header row: {hint}")
+    header_line, header_text = lines[0]
+    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
+    known = set(required) | set(optional)
+    for name in header:
+        if name not in known:
+            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns are {hint}")
+        if header.count(name) > 1:
+            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
+    missing = [name for name in required if name not in header]
+    if missing:
+        raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {hint}")
+    if len(lines) == 1:
+        raise InputError(f"{path}: header only, no {rows_name}; add one row per range")
+    return {name: header.index(name) for name in header}
+
+
+def _row_cells(path: Path, number: int, line_text: str, num_columns: int) -> list[str]:
+    cells = next(csv.reader(io.StringIO(line_text)))
+    if len(cells) != num_columns:
+        kind = "short" if len(cells) < num_columns else "long"
+        raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {num_columns} ({kind} row); one value per column")
+    return cells
+
+
 def read_measurements_csv(path: str | Path) -> StarProblem:
     """Read a measurement CSV into a :class:`StarProblem` (one :class:`RangeProblem` per agent).
 
@@ -64,32 +98,11 @@ def read_measurements_csv(path: str | Path) -> StarProblem:
         InputError: one line naming the file, line and column, and the fix.
     """
     path = Path(path)
-    text = _read_text(path)
-    lines = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
-             if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise InputError(f"{path}: the file is empty; expected a header row: {_HEADER_HINT}")
-    header_line, header_text = lines[0]
-    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
-    known = set(REQUIRED_COLUMNS) | set(OPTIONAL_COLUMNS)
-    for name in header:
-        if name not in known:
-            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns are {_HEADER_HINT}")
-        if header.count(name) > 1:
-            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
-    missing = [name for name in REQUIRED_COLUMNS if name not in header]
-    if missing:
-        raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {_HEADER_HINT}")
-    if len(lines) == 1:
-        raise InputError(f"{path}: header only, no measurements; add one row per range")
-
-    column = {name: header.index(name) for name in header}
+    lines = _content_lines(_read_text(path))
+    column = _header_columns(path, lines, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, _HEADER_HINT, "measurements")
     per_agent: dict[str, dict[str, list]] = {}
     for number, line_text in lines[1:]:
-        cells = next(csv.reader(io.StringIO(line_text)))
-        if len(cells) != len(header):
-            kind = "short" if len(cells) < len(header) else "long"
-            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header)} ({kind} row); one value per column")
+        cells = _row_cells(path, number, line_text, len(column))
         agent = cells[column["agent"]].strip() if "agent" in column else DEFAULT_AGENT
         if not agent:
             raise InputError(f"{path}: line {number}, column 'agent' is empty; name the agent")
@@ -152,10 +165,6 @@ MEASUREMENTS_FORMAT = "measurements"
 LINKS_FORMAT = "links"
 
 
-def _content_lines(text: str) -> list[tuple[int, str]]:
-    return [(number, line) for number, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
-
-
 def detect_csv_format(path: str | Path) -> str:
     """``LINKS_FORMAT`` when the header names columns ``a`` and ``b``, else ``MEASUREMENTS_FORMAT``
     (whose reader then reports anything wrong with the file).
@@ -180,30 +189,12 @@ def read_links_csv(path: str | Path, reference: str = "ref"):
 
     path = Path(path)
     lines = _content_lines(_read_text(path))
-    if not lines:
-        raise InputError(f"{path}: the file is empty; expected a header row: {_LINK_HEADER_HINT}")
-    header_line, header_text = lines[0]
-    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
-    known = set(LINK_REQUIRED_COLUMNS) | set(LINK_OPTIONAL_COLUMNS)
-    for name in header:
-        if name not in known:
-            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns of a links file are {_LINK_HEADER_HINT}")
-        if header.count(name) > 1:
-            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
-    missing = [name for name in LINK_REQUIRED_COLUMNS if name not in header]
-    if missing:
-        raise InputError(f"{path}: missing column {missing[0]!r}; the header of a links file must name {_LINK_HEADER_HINT}")
-    if len(lines) == 1:
-        raise InputError(f"{path}: header only, no ranges; add one row per range")
-    column = {name: header.index(name) for name in header}
-    numeric = [name for name in header if name not in ("a", "b")]
+    column = _header_columns(path, lines, LINK_REQUIRED_COLUMNS, LINK_OPTIONAL_COLUMNS, _LINK_HEADER_HINT, "ranges")
+    numeric = [name for name in column if name not in ("a", "b")]
     rows: dict[str, list] = {name: [] for name in (*numeric, "a", "b")}
     saw_reference = False
     for number, line_text in lines[1:]:
-        cells = next(csv.reader(io.StringIO(line_text)))
-        if len(cells) != len(header):
-            kind = "short" if len(cells) < len(header) else "long"
-            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header)} ({kind} row); one value per column")
+        cells = _row_cells(path, number, line_text, len(column))
         a, b = cells[column["a"]].strip(), cells[column["b"]].strip()
         for name, value in (("a", a), ("b", b)):
             if not value:

@@ -9,11 +9,9 @@ from fglocal.problem import RangeProblem
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """Uniform on SO(3) (QR of a Gaussian matrix with the sign fix)."""
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
+    from fglocal.network_simulation import uniform_rotation
+
+    return uniform_rotation(rng)
 
 
 def rotation_near(rng: np.random.Generator, angle_rad: float, axis=None) -> np.ndarray:
@@ -27,12 +25,9 @@ def rotation_near(rng: np.random.Generator, angle_rad: float, axis=None) -> np.n
 
 def smooth_trajectory(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
     """A smooth random 3-D path about ``extent_m`` across (a sum of random sinusoids)."""
-    s = np.linspace(0.0, 1.0, n)[:, None]
-    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
-    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
-    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
-    path = np.sum(amp * np.sin(2 * np.pi * freq * s[:, :, None] + phase), axis=2)
-    return path + rng.normal(scale=0.02 * extent_m, size=(n, 3))
+    from fglocal.network_simulation import smooth_path
+
+    return smooth_path(rng, n, extent_m)
 
 
 def random_problem(rng: np.random.Generator, n: int, sigma_m: float = 0.0, offset_m=(0.0, 0.0, 0.0), give_sigma: bool = True):
