@@ -447,17 +447,17 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
             continue
         rot, trans = poses[i]
         pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
+        fisher = fisher_information(effective_problem(problem, i, poses), pose)  # its ranges, the neighbours held fixed
+        if fisher.rank < POSE_DOF:
+            agents[name] = _unlocalized(name, Status.UNOBSERVABLE, f"at the joint estimate its ranges determine only {fisher.rank} "
+                                        "of the 6 degrees of freedom", len(rows), outcome.initial, agent_timings)
+            continue
         residuals = network_residuals_m(problem, poses, rows_used)
         sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
         covariance = covariances.get(i)
         local_points = problem.local_points_of(i, rows_used)
-        fisher = fisher_information(effective_problem(problem, i, {n: poses[n] for n in localized if n != i}), pose)
-        status, reason = Status.OK, ""
-        if fisher.rank < POSE_DOF:
-            status, reason = Status.UNOBSERVABLE, f"the geometry determines only {fisher.rank} of the 6 degrees of freedom"
-            covariance = None
         agents[name] = AgentResult(
-            agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
+            agent=name, status=Status.OK, status_reason="", world_R_local=rot, world_t_local=trans, covariance=covariance,
             sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else sigma_global, sigma_estimated=estimated,
             residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
             cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
