@@ -44,8 +44,17 @@ def test_noise_free_chain_ref_a_b_is_recovered(rng):
     assert result.localization["B"].round == 1 and result.localization["B"].via == ("A",)
 
 
-def test_four_ranges_to_the_reference_and_twelve_to_a_localized_neighbour(rng):
-    problem, truth = random_network(rng, {"A": 9, "B": 4}, {("B", "A"): 12})
+def test_a_three_level_chain_is_localized_round_by_round(rng):
+    problem, truth = random_network(rng, {"A": 10}, {("A", "B"): 9, ("B", "C"): 8})
+    result = solve_network(problem, SERIAL)
+    _assert_recovered(result, truth, problem, ["A", "B", "C"])
+    assert [result.localization[n].round for n in "ABC"] == [0, 1, 2] and result.localization["C"].via == ("B",)
+
+
+@settings(max_examples=5)
+@given(st.integers(0, 2**32 - 1))
+def test_four_ranges_to_the_reference_and_twelve_to_a_localized_neighbour(seed):
+    problem, truth = random_network(np.random.default_rng(seed), {"A": 9, "B": 4}, {("B", "A"): 12})
     assert problem.reference_counts().tolist() == [9, 4]
     result = solve_network(problem, SERIAL)
     _assert_recovered(result, truth, problem, ["A", "B"])
