@@ -33,17 +33,17 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
-from fglocal.errors import ProblemError, SolverError
+from fglocal.errors import ProblemError
 from fglocal.gtsam_integration import add_link_ranges, add_reference_ranges
-from fglocal.initialization import InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
+from fglocal.initialization import InitialEstimate, SdpSettings
 from fglocal.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
 from fglocal.network import NetworkProblem
 from fglocal.parallel import available_cores, map_chunks, split
 from fglocal.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.levenberg_marquardt import optimize_lm
-from fglocal.refinement import AgentGraph, Refinement, RefineSettings, refine_lm
+from fglocal.refinement import AgentGraph, Refinement, RefineSettings
 from fglocal.result import AgentResult, StarResult, Status
-from fglocal.solver import check_solvable
+from fglocal.solver import SolveParams, check_solvable, solve_agent
 from fglocal.uncertainty import POSE_DOF, FisherInformation, fisher_information, world_sigmas
 
 REFERENCE_INDEX = -1
@@ -104,7 +104,8 @@ class InitOutcome:
 
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
-    """SDP (linear fallback for N >= 16), LM on the same ranges, Fisher check: one agent."""
+    """One agent on its own: :func:`fglocal.solver.solve_agent` (SDP, the multi-hypothesis search
+    for the global minimum, LM, the observability check) against its current references."""
     start = time.perf_counter()
 
     def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
@@ -114,26 +115,15 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
         check_solvable(problem)
     except ProblemError as exc:
         return failed(str(exc), True)
-    notes = []
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            initial = sdp_initialize(problem, sdp)
-        notes = [str(w.message) for w in caught if "SDP status" in str(w.message)]
-    except SolverError as exc:
-        if problem.num_measurements < 16:
-            return failed(str(exc), False)
-        initial = linear_initialize(problem)
-        notes = [f"{exc}; fell back to the linear initializer"]
-    refinement, _ = refine_lm(problem, initial, refine)
-    pose = gtsam.Pose3(gtsam.Rot3(refinement.world_R_local), np.asarray(refinement.world_t_local, dtype=float))
-    fisher = fisher_information(problem, pose)
-    if fisher.rank < POSE_DOF:
-        return failed(f"the geometry of its ranges determines only {fisher.rank} of the 6 degrees of freedom "
-                      "(e.g. straight-line flight); fly a turn or change altitude", True, initial, fisher)
-    if not refinement.converged:
-        notes.append(f"own refinement {refinement.stop_reason}")
-    return InitOutcome(problem.agent, initial, refinement.world_R_local, np.asarray(refinement.world_t_local), fisher, "", False,
+    result = solve_agent(problem, SolveParams(sdp=sdp, refine=refine))
+    if result.status == Status.FAILED:
+        return failed(result.status_reason, False, result.initial)
+    if result.status == Status.UNOBSERVABLE:
+        return failed(result.status_reason, True, result.initial, result.fisher)
+    notes = list(result.warnings)
+    if result.alternatives:
+        notes.append(f"on its own ranges {result.status_reason}")
+    return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
                        time.perf_counter() - start, tuple(notes))
 
 

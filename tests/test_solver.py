@@ -1,4 +1,3 @@
-import gtsam
 import numpy as np
 import pytest
 from gtsam.utils.numerical_derivative import numericalDerivative11
