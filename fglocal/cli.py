@@ -37,7 +37,131 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+
+    simulate = commands.add_parser("simulate", help="draw a seeded scenario: the measurement CSV that 'solve' reads, plus its ground truth")
+    simulate.add_argument("--n", required=True, metavar="N", help="measurements per agent (>= 7)")
+    noise = simulate.add_mutually_exclusive_group(required=True)
+    noise.add_argument("--snr", metavar="DB", help="the paper's SNR: 20 log10(mean true distance / RMS noise) [dB]; 'inf' for noiseless")
+    noise.add_argument("--sigma", metavar="M", help="range noise standard deviation [m] instead of an SNR")
+    simulate.add_argument("--seed", default="0", help="random seed (integer, default 0)")
+    simulate.add_argument("--agents", default="1", metavar="K", help="GPS-denied agents ranging to the reference (default 1)")
+    simulate.add_argument("--kind", default="random_walk", help="trajectory kind: smooth, random_walk, parallel_lines, coplanar, circle, figure_eight (default random_walk)")
+    simulate.add_argument("--frame", default="so3", help="local frame: so3 (uniform rotation) or yaw (gravity-aligned); default so3")
+    simulate.add_argument("-o", "--output", required=True, metavar="SCENARIO.csv", help="measurement CSV to write; the truth goes to SCENARIO.truth.json beside it")
+
+    sweep = commands.add_parser("sweep", help="Monte Carlo sweep over SNR, N, trajectory kind and method, against the Cramer-Rao bound")
+    sweep.add_argument("--snr", required=True, metavar="DB,...", help="SNR levels [dB], e.g. 10,20,30")
+    sweep.add_argument("--n", required=True, metavar="N,...", help="measurement counts (>= 7), e.g. 7,10,30")
+    sweep.add_argument("--trials", default="200", help="random scenarios per cell (default 200)")
+    sweep.add_argument("--seed", default="1", help="root seed (default 1)")
+    sweep.add_argument("--kind", default="random_walk", metavar="KIND,...", help="trajectory kinds (default random_walk)")
+    sweep.add_argument("--method", default="sdp_lm", metavar="M,...", help="methods: sdp_lm (default), sdp_gf (the paper's gradient flow), naive_lm")
+    sweep.add_argument("--frame", default="so3", help="local frame: so3 or yaw (default so3)")
+    sweep.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    sweep.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
+    sweep.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
+    sweep.add_argument("--markdown", action="store_true", help="print the summary as a Markdown table")
+    sweep.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
+    sweep.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _int_option(text: str, option: str, minimum: int, hint: str) -> int:
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        raise InputError(f"{option} {text!r} is not an integer; {hint}") from None
+    if value < minimum:
+        raise InputError(f"{option} {value}: {hint}")
+    return value
+
+
+def _float_list(text: str, option: str, hint: str, allow_inf: bool = False) -> list[float]:
+    import math
+
+    values = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise InputError(f"{option} {item.strip()!r} is not a number; {hint}") from None
+        if math.isnan(value) or (math.isinf(value) and not (allow_inf and value > 0)):
+            raise InputError(f"{option} {item.strip()!r} is not a usable value; {hint}")
+        values.append(value)
+    return values
+
+
+def _choice_list(text: str, option: str, choices) -> list[str]:
+    values = [item.strip() for item in text.split(",") if item.strip()]
+    for value in values:
+        if value not in choices:
+            raise InputError(f"{option} {value!r} is unknown; use one of {', '.join(choices)}")
+    if not values:
+        raise InputError(f"{option} is empty; use one of {', '.join(choices)}")
+    return values
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from fglocal.problem import MIN_UNIQUE_MEASUREMENTS
+    from fglocal.simulation import FRAME_KINDS, TRAJECTORY_KINDS, simulate, write_scenario
+
+    n = _int_option(args.n, "--n", MIN_UNIQUE_MEASUREMENTS, f"give at least {MIN_UNIQUE_MEASUREMENTS} measurements (fewer do not determine R and T)")
+    seed = _int_option(args.seed, "--seed", 0, "give a non-negative integer seed")
+    agents = _int_option(args.agents, "--agents", 1, "give at least 1 GPS-denied agent")
+    kind = _choice_list(args.kind, "--kind", TRAJECTORY_KINDS)[0]
+    frame = _choice_list(args.frame, "--frame", FRAME_KINDS)[0]
+    snr = sigma = None
+    if args.snr is not None:
+        (snr,) = _float_list(args.snr, "--snr", "give the SNR in dB, e.g. --snr 30 (inf for noiseless)", allow_inf=True)
+    else:
+        (sigma,) = _float_list(args.sigma, "--sigma", "give the noise standard deviation in metres, e.g. --sigma 5")
+        if sigma < 0:
+            raise InputError(f"--sigma {args.sigma}: give a non-negative standard deviation in metres")
+    scenario = simulate(n, snr_db=snr, sigma_m=sigma, seed=seed, agents=agents, kind=kind, frame=frame)
+    csv_path, truth_path = write_scenario(args.output, scenario)
+    noise = ", ".join(f"{name} sigma {s:.3g} m" for name, s in scenario.sigma_m.items())
+    print(f"wrote {csv_path} ({agents} agent(s), {n} ranges each, {kind}, {frame} frame; {noise})")
+    print(f"wrote {truth_path}")
+    return 0
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    import json
+    import os
+
+    from fglocal.simulation import FRAME_KINDS, TRAJECTORY_KINDS
+    from fglocal.sweep import METHODS, SweepGrid, format_table, run_sweep, summarize
+
+    snr = _float_list(args.snr, "--snr", "give finite SNR levels in dB, e.g. --snr 10,20,30")
+    n = [_int_option(v, "--n", 7, "every measurement count must be >= 7, e.g. --n 7,10,30") for v in args.n.split(",")]
+    grid = SweepGrid(
+        snr_db=tuple(snr), n=tuple(n),
+        trials=_int_option(args.trials, "--trials", 1, "give at least 1 trial per cell"),
+        seed=_int_option(args.seed, "--seed", 0, "give a non-negative integer seed"),
+        kinds=tuple(_choice_list(args.kind, "--kind", TRAJECTORY_KINDS)),
+        methods=tuple(_choice_list(args.method, "--method", tuple(METHODS))),
+        frame=_choice_list(args.frame, "--frame", FRAME_KINDS)[0],
+        brute_force_starts=_int_option(args.brute_force, "--brute-force", 0, "give 0 (off) or a number of random starts"),
+    )
+    workers = None if args.workers is None else _int_option(args.workers, "--workers", 1, "give at least 1 worker")
+    text_out = sys.stderr if args.json == "-" else sys.stdout
+    import time
+
+    start = time.perf_counter()
+    records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
+    elapsed = time.perf_counter() - start
+    cells = summarize(grid, records)
+    print(format_table(cells, markdown=args.markdown), file=text_out)
+    print(f"{len(records)} trial(s) in {args.out}; this run took {elapsed:.1f} s on {args.dask and 'dask ' + args.dask or f'{workers or os.cpu_count()} local worker(s)'}", file=text_out)
+    if args.json:
+        document = json.dumps({"config": grid.config(), "cells": cells}, indent=1)
+        if args.json == "-":
+            sys.stdout.write(document + "\n")
+        else:
+            _write_text(args.json, document + "\n")
+            print(f"wrote {args.json}", file=text_out)
+    return 0
 
 
 def run_solve(args: argparse.Namespace) -> int:
@@ -96,6 +220,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "solve":
             return run_solve(args)
+        if args.command == "simulate":
+            return run_simulate(args)
+        if args.command == "sweep":
+            return run_sweep_command(args)
     except FglocalError as exc:
         print(f"fglocal: error: {exc}", file=sys.stderr)
         return 1

@@ -1,0 +1,132 @@
+"""Sweeps: seeded trials, streamed results, resume after an interruption, the same numbers on a
+process pool and on a local Dask cluster, the summary and the command line."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from fglocal.cli import main
+from fglocal.errors import InputError
+from fglocal.simulation import simulate
+from fglocal.sweep import SweepGrid, TrialSpec, brute_force_best_cost, load_results, run_sweep, run_trial, summarize
+
+SMALL = dict(snr_db=(20.0, 40.0), n=(7, 12), trials=3, seed=7, methods=("sdp_lm", "naive_lm"), brute_force_starts=3)
+
+
+def _numbers(cells):
+    """The summary without its wall-clock fields."""
+    return [{k: v for k, v in cell.items() if k != "seconds_per_solve"} for cell in cells]
+
+
+def _records_without_time(records):
+    out = {}
+    for key, record in records.items():
+        record = json.loads(json.dumps(record))
+        for method in record["methods"].values():
+            method.pop("seconds")
+        out[key] = record
+    return out
+
+
+def test_trial_is_seeded_by_kind_n_and_trial_only():
+    spec = TrialSpec("random_walk", 30.0, 9, 4, seed=3, methods=("sdp_lm",))
+    a, b = run_trial(spec), run_trial(spec)
+    assert _records_without_time({"x": a}) == _records_without_time({"x": b})
+    other_snr = run_trial(TrialSpec("random_walk", 10.0, 9, 4, seed=3, methods=("sdp_lm",)))
+    assert other_snr["sigma_m"] == pytest.approx(a["sigma_m"] * 10.0)  # same geometry, 20 dB more noise
+
+
+def test_interrupted_sweep_resumes_to_the_same_summary(tmp_path):
+    grid = SweepGrid(**SMALL)
+    whole = run_sweep(grid, tmp_path / "whole.jsonl", workers=1, progress=False)
+    path = tmp_path / "resumed.jsonl"
+    part = run_sweep(grid, path, workers=1, progress=False, max_new_trials=5)
+    assert len(part) == 5
+    with open(path, "a") as handle:  # a torn write from the interruption
+        handle.write('{"id": "random_walk|snr=20|n=7|tri')
+    assert len(load_results(path, grid)) == 5
+    resumed = run_sweep(grid, path, workers=2, progress=False)
+    assert len(resumed) == len(grid.trials_specs()) == 12
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + 12 and all(json.loads(line) for line in lines)
+    assert _numbers(summarize(grid, resumed)) == _numbers(summarize(grid, whole))
+
+
+def test_resuming_with_another_grid_is_refused(tmp_path):
+    path = tmp_path / "r.jsonl"
+    run_sweep(SweepGrid(**SMALL), path, workers=1, progress=False, max_new_trials=1)
+    with pytest.raises(InputError, match="different grid"):
+        run_sweep(SweepGrid(**(SMALL | {"trials": 4})), path, workers=1, progress=False)
+
+
+def test_dask_local_cluster_gives_the_numbers_of_the_local_pool(tmp_path):
+    pytest.importorskip("distributed")
+    grid = SweepGrid(**SMALL)
+    pool = run_sweep(grid, tmp_path / "pool.jsonl", workers=2, progress=False)
+    dask = run_sweep(grid, tmp_path / "dask.jsonl", workers=2, dask="local", progress=False)
+    assert _records_without_time(pool) == _records_without_time(dask)
+    assert _numbers(summarize(grid, pool)) == _numbers(summarize(grid, dask))
+
+
+def test_summary_cells_and_best_cost():
+    grid = SweepGrid(**SMALL)
+    records = {spec.id: run_trial(spec) for spec in grid.trials_specs()}
+    cells = summarize(grid, records)
+    assert len(cells) == 2 * 2 * 2
+    for cell in cells:
+        for key in ("snr_db", "n", "trials", "rmse_translation_m", "crlb_translation_m", "rmse_rotation_deg", "crlb_rotation_deg", "direction_error_deg_mean"):
+            assert key in cell
+        assert cell["trials"] == 3
+        assert 0.0 <= cell["best_cost_rate"] <= 1.0
+    for record in records.values():
+        assert record["best_cost"] <= min(m["cost"] for m in record["methods"].values())
+
+
+def test_brute_force_finds_the_truths_basin(rng):
+    scenario = simulate(20, snr_db=60, seed=2)
+    from fglocal.solver import solve_agent
+
+    best = brute_force_best_cost(scenario.problem(), 30, rng)
+    assert best == pytest.approx(solve_agent(scenario.problem()).cost, rel=1e-6)
+
+
+def test_sweep_command_writes_json_with_the_required_fields(tmp_path, capsys):
+    out = tmp_path / "summary.json"
+    code = main(["sweep", "--snr", "30", "--n", "7,10", "--trials", "2", "--seed", "1", "--workers", "1",
+                 "--out", str(tmp_path / "r.jsonl"), "--json", str(out), "--no-progress", "--method", "sdp_lm,sdp_gf"])
+    assert code == 0
+    cells = json.loads(out.read_text())["cells"]
+    assert [(c["n"], c["method"]) for c in cells] == [(7, "sdp_lm"), (7, "sdp_gf"), (10, "sdp_lm"), (10, "sdp_gf")]
+    assert "RMSE T m" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["sweep", "--snr", "10,nan", "--n", "7"], "--snr 'nan'"),
+    (["sweep", "--snr", "10", "--n", "3"], "--n 3"),
+    (["sweep", "--snr", "10", "--n", "7", "--kind", "zigzag"], "--kind 'zigzag'"),
+    (["sweep", "--snr", "10", "--n", "7", "--method", "bfgs"], "--method 'bfgs'"),
+    (["sweep", "--snr", "10", "--n", "7", "--trials", "0"], "--trials 0"),
+    (["simulate", "--n", "3", "--snr", "30", "-o", "x.csv"], "--n 3"),
+    (["simulate", "--n", "10", "--snr", "nan", "-o", "x.csv"], "--snr 'nan'"),
+    (["simulate", "--n", "10", "--snr", "30", "--kind", "loop", "-o", "x.csv"], "--kind 'loop'"),
+])
+def test_bad_options_give_one_line_naming_the_option(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and err.startswith("fglocal: error:")
+
+
+def test_simulate_then_solve_as_a_real_subprocess(tmp_path):
+    csv_path = tmp_path / "scenario.csv"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "fglocal.cli", *a], capture_output=True, text=True, check=True)  # noqa: E731
+    run("simulate", "--n", "10", "--snr", "30", "--seed", "1", "--agents", "2", "-o", str(csv_path))
+    truth = json.loads((tmp_path / "scenario.truth.json").read_text())
+    assert set(truth["agents"]) == {"uav2", "uav3"} and not truth["noiseless"]
+    solved = run("solve", str(csv_path), "--json", "-")
+    report = json.loads(solved.stdout)
+    assert set(report["agents"]) == {"uav2", "uav3"}
+    assert all(math.isfinite(a["residual_rms_m"]) for a in report["agents"].values())
