@@ -51,3 +51,87 @@ def plot_flight_3d(problems: dict[str, RangeProblem], results: dict[str, AgentRe
     axes.set_title(title or f"Recovered positions with {sigma_scale:g}-sigma ellipsoids")
     axes.legend(loc="upper left", fontsize=8)
     return figure
+
+
+def _new_figure(figsize):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained")
+
+
+def plot_sdp_vs_refinement(true_range_m, measured_range_m, truth, sdp, refined, title: str = "", extra=None):
+    """Paper Figs. "SDP relaxation vs gradient descent refinement".
+
+    Top: the true distances (blue line) and the noisy measurements (red line). Middle: the three
+    entries of T; bottom: the nine entries of R in the order r11, r12, r13, r21, ... Markers:
+    'o' true, '+' SDP relaxation (after Procrustes), 'x' refined.
+
+    Args:
+        true_range_m, measured_range_m: (N,) true and measured distances [m].
+        truth, sdp: (world_R_local, world_t_local) pairs.
+        refined: (label, (world_R_local, world_t_local)) of the refined estimate.
+        title: figure title.
+        extra: optional (label, (R, T)) for a further estimate (drawn as hollow squares).
+    """
+    figure = _new_figure((7.5, 8.0))
+    top, middle, bottom = figure.subplots(3, 1)
+    k = np.arange(1, len(true_range_m) + 1)
+    top.plot(k, true_range_m, "-", color="tab:blue", label="true distance z")
+    top.plot(k, measured_range_m, "-", color="tab:red", label="measured distance z~")
+    top.set_xlabel("measurement")
+    top.set_ylabel("distance [m]")
+    top.legend(fontsize=8)
+    estimates = [("true", truth, "o", "k", 8), ("SDP", sdp, "+", "tab:orange", 10), (refined[0], refined[1], "x", "tab:green", 9)]
+    if extra is not None:
+        estimates.append((extra[0], extra[1], "s", "tab:purple", 9))
+    for label, (rot, t), marker, colour, size in estimates:
+        hollow = marker in ("o", "s")
+        style = dict(marker=marker, ls="none", ms=size, label=label, color=colour)
+        if hollow:
+            style.update(mfc="none")
+        middle.plot(np.arange(1, 4), np.asarray(t), **style)
+        bottom.plot(np.arange(1, 10), np.asarray(rot).ravel(), **style)
+    middle.set_xticks([1, 2, 3], ["t1", "t2", "t3"])
+    middle.set_ylabel("T [m]")
+    middle.legend(fontsize=8, ncols=4)
+    bottom.set_xticks(np.arange(1, 10), [f"r{i}{j}" for i in range(1, 4) for j in range(1, 4)])
+    bottom.set_ylabel("R entries")
+    bottom.set_ylim(-1.1, 1.1)
+    bottom.legend(fontsize=8, ncols=4)
+    figure.suptitle(title)
+    return figure
+
+
+def plot_error_vs_measurements(cells: list[dict], metric: str = "direction_error_deg_mean", bound: str | None = "crlb_direction_deg_mean",
+                               ylabel: str = "direction error [deg]", title: str = ""):
+    """Paper Fig. "direction error vs number of measurements", one panel per method.
+
+    ``cells`` are :func:`fglocal.sweep.summarize` cells; each SNR is one colour (10 dB blue,
+    20 dB red, 30 dB yellow as in the paper, then the default cycle), ``bound`` (the Cramer-Rao
+    value of the same statistic) is drawn dashed in the same colour.
+    """
+    methods = list(dict.fromkeys(c["method"] for c in cells))
+    snrs = sorted({c["snr_db"] for c in cells})
+    palette = {10.0: "tab:blue", 20.0: "tab:red", 30.0: "gold"}
+    figure = _new_figure((4.2 * len(methods), 4.0))
+    axes = np.atleast_1d(figure.subplots(1, len(methods), sharey=True))
+    for ax, method in zip(axes, methods):
+        for index, snr in enumerate(snrs):
+            colour = palette.get(snr, f"C{index}")
+            rows = sorted((c for c in cells if c["method"] == method and c["snr_db"] == snr), key=lambda c: c["n"])
+            n = [c["n"] for c in rows]
+            ax.plot(n, [np.nan if c[metric] is None else c[metric] for c in rows], "-o", color=colour, ms=4, label=f"SNR {snr:g} dB")
+            if bound is not None:
+                ax.plot(n, [np.nan if c.get(bound) is None else c[bound] for c in rows], "--", color=colour, lw=1, label=f"CRLB {snr:g} dB")
+        ax.set_yscale("log")
+        ax.set_xlabel("number of measurements")
+        ax.set_title(method)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel(ylabel)
+    axes[0].legend(fontsize=7)
+    if title:
+        figure.suptitle(title)
+    return figure

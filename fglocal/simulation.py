@@ -238,7 +238,7 @@ def _check_choice(value: str, choices: tuple[str, ...], option: str) -> None:
 
 
 def simulate(n: int, snr_db: float | None = None, sigma_m: float | None = None, seed=0, agents: int = 1,
-             kind: str = "smooth", frame: str = "so3", extent_m: tuple[float, float] = DEFAULT_EXTENT_M,
+             kind: str = "random_walk", frame: str = "so3", extent_m: tuple[float, float] = DEFAULT_EXTENT_M,
              separation_m: tuple[float, float] = DEFAULT_SEPARATION_M, period_s: float = DEFAULT_PERIOD_S) -> Scenario:
     """Draw one scenario.
 

@@ -292,6 +292,38 @@ def load_results(path: str | Path, grid: SweepGrid | None = None) -> dict[str, d
     return records
 
 
+#: Grid fields that fix what a trial computes; two sweeps that agree on them compute identical
+#: trials for the ids they share.
+TRIAL_FIELDS = ("seed", "methods", "frame", "brute_force_starts")
+
+
+def import_trials(source: str | Path, grid: SweepGrid, results_path: str | Path) -> int:
+    """Copy into a new results file for ``grid`` the trials of another sweep's file that ``grid``
+    also has (same id, same :data:`TRIAL_FIELDS`): they would be computed identically.
+
+    Returns the number of trials copied (0 when ``results_path`` already exists).
+
+    Raises:
+        InputError: ``source`` is not a sweep file or its trials are computed differently.
+    """
+    target = Path(results_path)
+    if target.exists():
+        return 0
+    lines = Path(source).read_text().splitlines() if Path(source).exists() else []
+    header = json.loads(lines[0]) if lines else {}
+    if "fglocal_sweep" not in header:
+        raise InputError(f"{source} is not a fglocal sweep results file")
+    theirs, ours = header["config"], grid.config()
+    differ = [k for k in TRIAL_FIELDS if theirs.get(k) != ours.get(k)]
+    if differ:
+        raise InputError(f"{source} computes its trials with other {', '.join(differ)}; its trials cannot be reused for this grid")
+    wanted = {spec.id for spec in grid.trials_specs()}
+    records = load_results(source)
+    kept = [records[i] for i in sorted(wanted & set(records))]
+    target.write_text(json.dumps(_header(grid)) + "\n" + "".join(json.dumps(r) + "\n" for r in kept))
+    return len(kept)
+
+
 # ---------------------------------------------------------------------------------------------
 # Executors
 
@@ -373,7 +405,9 @@ def run_sweep(grid: SweepGrid, results_path: str | Path, workers: int | None = N
             path.write_text(json.dumps(_header(grid)) + "\n")
         except OSError as exc:
             raise InputError(f"{path}: cannot write the results file ({exc.strerror}); check the folder exists") from None
-    if dask is not None:
+    if not specs:
+        stream = iter(())
+    elif dask is not None:
         stream = _run_dask(specs, dask, workers)
     elif workers == 1 or len(specs) <= 1:
         stream = _run_serial(specs)

@@ -130,3 +130,19 @@ def test_simulate_then_solve_as_a_real_subprocess(tmp_path):
     report = json.loads(solved.stdout)
     assert set(report["agents"]) == {"uav2", "uav3"}
     assert all(math.isfinite(a["residual_rms_m"]) for a in report["agents"].values())
+
+
+def test_imported_trials_are_the_ones_the_grid_would_compute(tmp_path):
+    from fglocal.sweep import import_trials
+
+    small = SweepGrid(**(SMALL | {"n": (7,)}))
+    source = tmp_path / "small.jsonl"
+    run_sweep(small, source, workers=1, progress=False)
+    bigger = SweepGrid(**SMALL)
+    target = tmp_path / "bigger.jsonl"
+    assert import_trials(source, bigger, target) == 6
+    imported = run_sweep(bigger, target, workers=1, progress=False)
+    fresh = run_sweep(bigger, tmp_path / "fresh.jsonl", workers=1, progress=False)
+    assert _records_without_time(imported) == _records_without_time(fresh)
+    with pytest.raises(InputError, match="brute_force_starts"):
+        import_trials(source, SweepGrid(**(SMALL | {"brute_force_starts": 0})), tmp_path / "other.jsonl")
