@@ -51,6 +51,10 @@ COPLANAR_ALTITUDE_FRACTION = 0.002
 #: horizontal axis: level circles of two aircraft lie in parallel planes, which admits an exact
 #: mirror solution (paper Sec. IV-C); the tilt keeps these kinds generic.
 LOOP_TILT_DEG = (10.0, 30.0)
+#: Altitude span of "smooth" flight as a fraction of its horizontal span. Smooth flights come
+#: close to parallel planes, where a mirror solution nearly fits (paper Sec. IV-C): at 60 dB and
+#: N = 30, a few of 200 smooth trials still land in another basin (mean NEES 1620 against a median
+#: of 5.6 with this value; 307 against 5.8 with 1/4), so the sweeps default to random_walk.
 SMOOTH_ALTITUDE_FRACTION = 0.5
 #: Each loop flight covers a number of turns drawn from this range during the measurements.
 #: Two circles flown at the same angular rate are degenerate whatever their tilt: d^2(theta)
@@ -132,8 +136,8 @@ def trajectory(kind: str, n: int, extent_m: float, rng: np.random.Generator, dir
     """(n, 3) positions of one flight, centred on the origin, ``extent_m`` across [m].
 
     Kinds:
-        smooth: random smooth flight, three random harmonics per axis, altitude span 1/4 of the
-            horizontal one.
+        smooth: random smooth flight, three random harmonics per axis, altitude span
+            ``SMOOTH_ALTITUDE_FRACTION`` of the horizontal one.
         random_walk: cumulative sum of isotropic Gaussian steps.
         parallel_lines: a straight line along ``direction`` (a random unit vector if None); give
             every agent of a scenario the same direction to make the lines parallel.

@@ -360,7 +360,7 @@ def _run_dask(specs: Sequence[TrialSpec], address: str, workers: int) -> Iterabl
         client = Client(cluster)
     else:
         try:
-            client = Client(address, timeout="10s")
+            client = Client(address, timeout="5s")
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--dask {address}: cannot reach the scheduler ({exc}); start one or use --dask local") from None
     try:

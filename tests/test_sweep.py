@@ -146,3 +146,19 @@ def test_imported_trials_are_the_ones_the_grid_would_compute(tmp_path):
     assert _records_without_time(imported) == _records_without_time(fresh)
     with pytest.raises(InputError, match="brute_force_starts"):
         import_trials(source, SweepGrid(**(SMALL | {"brute_force_starts": 0})), tmp_path / "other.jsonl")
+
+
+def test_dask_address_of_a_running_scheduler(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    grid = SweepGrid(**(SMALL | {"snr_db": (30.0,), "n": (8,), "trials": 2}))
+    serial = run_sweep(grid, tmp_path / "serial.jsonl", workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        remote = run_sweep(grid, tmp_path / "remote.jsonl", dask=cluster.scheduler_address, progress=False)
+    assert _records_without_time(serial) == _records_without_time(remote)
+
+
+def test_unreachable_dask_scheduler_is_one_clear_error(tmp_path):
+    pytest.importorskip("distributed")
+    grid = SweepGrid(**(SMALL | {"trials": 1}))
+    with pytest.raises(InputError, match="--dask"):
+        run_sweep(grid, tmp_path / "r.jsonl", dask="tcp://127.0.0.1:9", progress=False)
