@@ -149,7 +149,11 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     import time
 
     start = time.perf_counter()
-    records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
+    try:
+        records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"fglocal: interrupted; the finished trials are kept in {args.out}: rerun the same command to resume", file=sys.stderr)
+        return 130
     elapsed = time.perf_counter() - start
     cells = summarize(grid, records)
     print(format_table(cells, markdown=args.markdown), file=text_out)

@@ -162,3 +162,25 @@ def test_unreachable_dask_scheduler_is_one_clear_error(tmp_path):
     grid = SweepGrid(**(SMALL | {"trials": 1}))
     with pytest.raises(InputError, match="--dask"):
         run_sweep(grid, tmp_path / "r.jsonl", dask="tcp://127.0.0.1:9", progress=False)
+
+
+def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path):
+    import signal
+    import time
+
+    argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "4", "--seed", "2", "--workers", "1", "--no-progress"]
+    path = tmp_path / "interrupted.jsonl"
+    process = subprocess.Popen([sys.executable, "-m", "fglocal.cli", *argv, "--out", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not path.exists() or len(path.read_text().splitlines()) < 3):
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    kept = len(path.read_text().splitlines()) - 1
+    assert process.returncode == 130 and "rerun the same command to resume" in err
+    assert 2 <= kept < 8
+    assert main([*argv, "--out", str(path), "--json", str(tmp_path / "resumed.json")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "whole.jsonl"), "--json", str(tmp_path / "whole.json")]) == 0
+    resumed = json.loads((tmp_path / "resumed.json").read_text())["cells"]
+    whole = json.loads((tmp_path / "whole.json").read_text())["cells"]
+    assert _numbers(resumed) == _numbers(whole)
