@@ -4,6 +4,7 @@ Method: B. Jiang, B. D. O. Anderson, H. Hmam, "3D Mobile Localization Using Dist
 Measurements" (SDP initialization, then maximum likelihood), with the refinement done by gtsam.
 """
 
+from fglocal.crlb import CramerRaoBound, cramer_rao_bound, nees, problem_crlb
 from fglocal.errors import FglocalError, InputError, ProblemError, SolverError
 from fglocal.factors import (
     batch_pose_pose_range_factor, batch_range_factor, pose_pose_range_factor, range_factor, range_factor_with_point_variables,
@@ -17,6 +18,7 @@ from fglocal.problem import RangeProblem, StarProblem
 from fglocal.refinement import RefineSettings, refine_gradient_flow, refine_lm
 from fglocal.result import AgentResult, StarResult, Status
 from fglocal.scenario_io import detect_csv_format, read_links_csv, read_measurements_csv, write_links_csv, write_measurements_csv
+from fglocal.simulation import AgentTruth, Scenario, simulate, write_scenario
 from fglocal.so3 import project_to_so3
 from fglocal.solver import SolveParams, solve, solve_agent
 
@@ -32,4 +34,6 @@ __all__ = [
     "NetworkParams", "NetworkProblem", "NetworkResult", "add_link_ranges", "add_reference_ranges", "batch_pose_pose_range_factor",
     "detect_csv_format", "initial_pose", "pose_pose_range_factor", "range_factor_with_point_variables", "read_links_csv",
     "solve_network", "write_links_csv",
+    # simulation and the Cramer-Rao bound (issue 4)
+    "AgentTruth", "CramerRaoBound", "Scenario", "cramer_rao_bound", "nees", "problem_crlb", "simulate", "write_scenario",
 ]

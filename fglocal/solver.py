@@ -125,7 +125,7 @@ def _local_minima(problem: RangeProblem, initial: InitialEstimate, params: Solve
     best ``polish`` distinct screened minima and merge those that converge together.
     """
     settings = params.hypotheses
-    if not settings.enabled or initial.method == "given":
+    if not settings.enabled:
         refinement = _refine(problem, initial, params, agent_graph)
         timings["refine"] = refinement.seconds
         return [refinement], 1
@@ -181,7 +181,9 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     start = time.perf_counter()
     timings: dict[str, float] = {}
     notes: list[str] = []
-    if initial is None:
+    if initial is not None:  # the caller's own start: refine it, no search
+        params = dataclasses.replace(params, hypotheses=dataclasses.replace(params.hypotheses, enabled=False))
+    else:
         try:
             initial, notes = _initialize(problem, params)
         except (SolverError, ProblemError) as exc:
