@@ -37,7 +37,42 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+    solve.add_argument("--model", choices=["6dof", "4dof"], default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T unknown")
+    solve.add_argument("--robust", choices=["huber", "cauchy", "tukey"], help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
+    solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
+    _add_plan_parser(commands)
     return parser
+
+
+def _add_plan_parser(commands) -> None:
+    plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories")
+    plan.add_argument("inputs", nargs="+", metavar="TRAJECTORIES.csv", help="CSV as for solve without the range column (optional sigma column); several files are compared")
+    plan.add_argument("--sigma", type=_positive_float, metavar="M", help="range noise standard deviation [m] (required unless the file has a sigma column)")
+    plan.add_argument("--model", choices=["6dof", "4dof"], default="6dof", help="pose model to plan for (default 6dof)")
+    plan.add_argument("--yaw-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
+    plan.add_argument("--pitch-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
+    plan.add_argument("--roll-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
+    plan.add_argument("--translation", type=_vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
+    plan.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
+    plan.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
+    plan.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return value
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r} must be three numbers x,y,z [m]")
+    return tuple(_finite_float(p) for p in parts)
 
 
 def run_solve(args: argparse.Namespace) -> int:
@@ -52,13 +87,24 @@ def run_solve(args: argparse.Namespace) -> int:
         star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)
     for problem in star.agents.values():  # fail fast, before any solving
         try:
-            check_solvable(problem)
+            if _field_params(args, None) is not None:
+                from fglocal.field import check_solvable_field
+
+                check_solvable_field(problem, _field_params(args, None))
+            else:
+                check_solvable(problem)
         except ProblemError as exc:
             raise ProblemError(f"{star.source}: {exc}") from None
     params = SolveParams(init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
-        result = solve(star, params)
+    field = _field_params(args, params)
+    if field is not None:  # --model 4dof / --robust / --estimate-bias: fglocal.field
+        from fglocal.field import solve_field
+
+        result = solve_field(star, field)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
+            result = solve(star, params)
     summary = format_summary(result)
     text_out = sys.stderr if args.json == "-" else sys.stdout
     print(f"{star.source}: {len(star)} agent(s)", file=text_out)
@@ -77,6 +123,45 @@ def run_solve(args: argparse.Namespace) -> int:
         from fglocal.plotting import plot_flight_3d
 
         figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
+        _prepare_output(args.plot)
+        try:
+            figure.savefig(args.plot, dpi=120)
+        except OSError as exc:
+            raise InputError(f"{args.plot}: cannot write the plot ({exc.strerror}); check the folder exists") from None
+        print(f"wrote {args.plot}", file=text_out)
+    return 0
+
+
+def _field_params(args: argparse.Namespace, base):
+    """FieldParams when a field option is set, else None (the plain solver, unchanged)."""
+    model, robust, bias = getattr(args, "model", "6dof"), getattr(args, "robust", None), getattr(args, "estimate_bias", False)
+    if model == "6dof" and robust is None and not bias:
+        return None
+    from fglocal.field import FieldParams
+    from fglocal.solver import SolveParams
+
+    return FieldParams(model=model, robust=robust, estimate_bias=bias, base=base or SolveParams())
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    from fglocal.planning import PlanParams, format_plan, plan_files, plan_report_json
+
+    params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
+                        translation_m=tuple(args.translation), estimate_bias=args.estimate_bias)
+    plans = plan_files(args.inputs, params)
+    text_out = sys.stderr if args.json == "-" else sys.stdout
+    print(format_plan(plans), file=text_out)
+    if args.json:
+        document = plan_report_json(plans, params)
+        if args.json == "-":
+            sys.stdout.write(document + "\n")
+        else:
+            _write_text(args.json, document + "\n")
+            print(f"wrote {args.json}", file=text_out)
+    if args.plot:
+        from fglocal.planning import plot_plans
+
+        figure = plot_plans(plans)
         _prepare_output(args.plot)
         try:
             figure.savefig(args.plot, dpi=120)
@@ -111,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "solve":
             return run_solve(args)
+        if args.command == "plan":
+            return run_plan(args)
     except FglocalError as exc:
         print(f"fglocal: error: {exc}", file=sys.stderr)
         return 1

@@ -268,23 +268,24 @@ def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: HypothesisSetting
     return geodesic_angle_rad(a_R, b_R) < settings.distinct_rotation_rad and np.linalg.norm(np.asarray(a_t) - b_t) < settings.distinct_translation_rel * scale_m
 
 
-def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements: int, sigma_estimated: bool, confidence: float) -> tuple[bool, float]:
+def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements: int, sigma_estimated: bool, confidence: float, dof: int = 6) -> tuple[bool, float]:
     """Is another minimum statistically indistinguishable from the best? Returns (close, p-value).
 
     ``cost`` = 0.5 sum((r / sigma)^2). If the other minimum were the truth, the likelihood ratio
-    2 (cost_other - cost_best) would be chi-square with 6 dof (Wilks); with sigma estimated from
-    the best fit's residuals, (delta SSR / 6) / (SSR_best / (N - 6)) is F(6, N - 6). "Close" means
-    the test cannot reject it at ``confidence``.
+    2 (cost_other - cost_best) would be chi-square with ``dof`` dof (Wilks; 6 for a pose, 4 for a
+    gravity-aligned one, one more with a range bias); with sigma estimated from the best fit's
+    residuals, (delta SSR / dof) / (SSR_best / (N - dof)) is F(dof, N - dof). "Close" means the
+    test cannot reject it at ``confidence``.
     """
     from scipy import stats
 
     delta = max(2.0 * (cost_other - cost_best), 0.0)
-    dof = num_measurements - 6
-    if dof <= 0:
+    residual_dof = num_measurements - dof
+    if residual_dof <= 0:
         return True, 1.0
     if sigma_estimated:
-        statistic = (delta / 6.0) / max(2.0 * cost_best / dof, 1e-300)
-        p_value = float(stats.f.sf(statistic, 6, dof))
+        statistic = (delta / dof) / max(2.0 * cost_best / residual_dof, 1e-300)
+        p_value = float(stats.f.sf(statistic, dof, residual_dof))
     else:
-        p_value = float(stats.chi2.sf(delta, 6))
+        p_value = float(stats.chi2.sf(delta, dof))
     return p_value > 1.0 - confidence, p_value

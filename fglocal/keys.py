@@ -11,3 +11,11 @@ POSE_SYMBOL = "x"
 def pose_key(agent_index: int) -> int:
     """Key of agent ``agent_index``'s ``world_T_local`` pose: ``gtsam.symbol('x', i)``."""
     return gtsam.symbol(POSE_SYMBOL, agent_index)
+
+#: Symbol character of the agents' range biases (1-vectors [m], ``--estimate-bias``).
+BIAS_SYMBOL = "b"
+
+
+def bias_key(agent_index: int) -> int:
+    """Key of agent ``agent_index``'s range bias: ``gtsam.symbol('b', i)``."""
+    return gtsam.symbol(BIAS_SYMBOL, agent_index)

@@ -107,6 +107,9 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         ref = result.refinement
         out["refinement"] = {"method": ref.method, "iterations": ref.iterations, "initial_cost": ref.initial_cost,
                              "final_cost": ref.final_cost, "converged": ref.converged, "stop_reason": ref.stop_reason}
+    extra = getattr(result, "report_fields", None)  # field options (fglocal.field): model, bias, outliers, ...
+    if extra is not None:
+        out.update(extra())
     return out
 
 
@@ -137,7 +140,7 @@ def format_summary(result: StarResult) -> str:
             continue
         yaw, pitch, roll = yaw_pitch_roll_deg(agent.world_R_local)
         lines.append(f"  N = {agent.num_measurements}, residual RMS {agent.residual_rms_m:.2f} m, "
-                     + (f"sigma {agent.sigma_m:.2f} m ({'estimated from residuals, N - 6 dof' if agent.sigma_estimated else 'given'})"
+                     + (f"sigma {agent.sigma_m:.2f} m (" + (f"estimated from residuals, N - {getattr(agent, 'dof', 6)} dof" if agent.sigma_estimated else "given") + ")"
                         if agent.sigma_m is not None else "sigma unknown"))
         lines.append(f"  rotation yaw/pitch/roll {yaw:.2f} / {pitch:.2f} / {roll:.2f} deg")
         lines.append(f"  translation {_vec(agent.world_t_local)} m")
@@ -147,6 +150,7 @@ def format_summary(result: StarResult) -> str:
         if agent.initial is not None and agent.initial.sdp is not None:
             lines.append(f"  SDP {agent.initial.sdp.status}, eigenvalue ratio {agent.initial.sdp.eigenvalue_ratio:.3g}; "
                          f"{agent.num_starts} starts screened, {agent.num_minima} distinct minima refined by {agent.refinement.method}")
+        lines.extend(getattr(agent, "summary_lines", lambda: [])())
         for k, alt in enumerate(agent.alternatives, start=1):
             yaw_a, pitch_a, roll_a = yaw_pitch_roll_deg(alt.world_R_local)
             lines.append(f"  alternative {k} (p = {alt.p_value:.2f}): {alt.note}")

@@ -1,0 +1,137 @@
+"""NLOS outliers: robust estimation against plain least squares, in the same run (issue 6).
+
+Run:  python scripts/bench_outliers.py [--quick] [--trials T] [--seed S] [--fraction F]
+
+Seeded random problems (N = 30, SNR 40 dB, the paper's definition SNR_dB = 20 log10(mean true
+distance / RMS noise), sigma known): the reference and the agent fly smooth random paths
+100-2000 m across, 500-1500 m apart, with a uniform random rotation. A fraction (20 %) of the
+ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For every trial:
+
+  clean       plain least squares (fglocal.solve_agent) on the same ranges without the outliers:
+              the reference error e_clean = |T_hat - T|
+  ls          plain least squares on the contaminated ranges
+  oracle      least squares on exactly the ranges that are not outliers (told which they are):
+              the best any outlier-rejecting estimator can do, which shows how much of the
+              criterion is lost to the 20 % of ranges that carry no information
+  huber, cauchy, tukey
+              fglocal.field.solve_agent_field(robust=...): consensus initialization over
+              seeded 7-range subsets, then gtsam LM with per-range robust factors, then least
+              squares on the ranges within 3 sigma
+
+A method succeeds on a trial when its translation error is at most twice e_clean. Printed: the
+success rate, the median error ratio e / e_clean, the median seconds per trial, and for the
+robust methods the share of injected outliers that were flagged (recall) and of clean ranges
+flagged (false alarms). Nothing here asserts; ``run()`` returns the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+ROBUST = ("huber", "cauchy", "tukey")
+METHODS = ("ls", "oracle") + ROBUST
+
+
+def _smooth_path(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
+    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
+    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
+    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=0.01 * extent_m, size=(n, 3))
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def make_problem(rng: np.random.Generator, n: int = 30, snr_db: float = 40.0, fraction: float = 0.2, low_m: float = 20.0, high_m: float = 300.0):
+    """(clean problem, contaminated problem, outlier mask, R, T)."""
+    from fglocal import RangeProblem
+
+    rot = _rotation(rng)
+    ref = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
+    local = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
+    gap = rng.normal(size=3)
+    gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
+    trans = ref.mean(axis=0) + gap - rot @ local.mean(axis=0)
+    true_range = np.linalg.norm(local @ rot.T + trans - ref, axis=1)
+    sigma = float(np.mean(true_range)) / 10 ** (snr_db / 20.0)
+    clean = np.abs(true_range + sigma * rng.normal(size=n))
+    mask = np.zeros(n, bool)
+    mask[rng.choice(n, int(round(fraction * n)), replace=False)] = True
+    dirty = clean + mask * rng.uniform(low_m, high_m, size=n)
+    return RangeProblem(ref, local, clean, sigma_m=sigma), RangeProblem(ref, local, dirty, sigma_m=sigma), mask, rot, trans
+
+
+def run_trial(seed: int, fraction: float = 0.2) -> dict:
+    from fglocal import InitialEstimate, solve_agent
+    from fglocal.field import FieldParams, solve_agent_field
+    from fglocal.refinement import refine_lm
+
+    clean, dirty, mask, _, trans = make_problem(np.random.default_rng(seed), fraction=fraction)
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        base = solve_agent(clean)
+        e_clean = float(np.linalg.norm(base.world_t_local - trans))
+        start = time.perf_counter()
+        ls = solve_agent(dirty)
+        out["ls"] = {"error": float(np.linalg.norm(ls.world_t_local - trans)), "seconds": time.perf_counter() - start}
+        start = time.perf_counter()
+        oracle, _ = refine_lm(dirty.subset(~mask), InitialEstimate(base.world_R_local, base.world_t_local, "given"))
+        out["oracle"] = {"error": float(np.linalg.norm(oracle.world_t_local - trans)), "seconds": time.perf_counter() - start}
+        for kind in ROBUST:
+            start = time.perf_counter()
+            result = solve_agent_field(dirty, FieldParams(robust=kind))
+            seconds = time.perf_counter() - start
+            flags = np.array(result.outliers)
+            big = mask & ((dirty.range_m - clean.range_m) > 3.0 * dirty.sigma_m)  # outliers a 3-sigma test can see
+            out[kind] = {"error": float(np.linalg.norm(result.world_t_local - trans)) if result.world_t_local is not None else np.inf,
+                         "seconds": seconds, "recall": float(flags[big].mean()) if big.any() else 1.0,
+                         "false_alarm": float(flags[~mask].mean())}
+    for value in out.values():
+        value["ratio"] = value["error"] / max(e_clean, 1e-12)
+    out["clean_error"] = e_clean
+    return out
+
+
+def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction: float = 0.2) -> dict:
+    """Run the benchmark and print its table; returns {"config", "rates", "trials"}."""
+    trials = trials or (8 if quick else 200)
+    start = time.perf_counter()
+    rows = [run_trial(seed + k, fraction) for k in range(trials)]
+    figures = {"config": {"quick": quick, "trials": trials, "seed": seed, "n": 30, "snr_db": 40.0, "fraction": fraction,
+                          "outlier_m": [20.0, 300.0], "success": "translation error <= 2 x the outlier-free least-squares error"},
+               "rates": {}, "trials": rows}
+    print(f"NLOS outliers: N = 30, SNR 40 dB, {fraction:.0%} of ranges +U(20, 300) m, {trials} seeded trials (seed {seed})")
+    print(f"{'method':<8} {'success':>8} {'median e/e_clean':>17} {'p95 e/e_clean':>14} {'median s':>9} {'recall':>7} {'false alarm':>12}")
+    for method in METHODS:
+        ratios = np.array([r[method]["ratio"] for r in rows])
+        rate = float(np.mean(ratios <= 2.0))
+        seconds = float(np.median([r[method]["seconds"] for r in rows]))
+        figures["rates"][method] = rate
+        recall = f"{np.mean([r[method]['recall'] for r in rows]):7.1%}" if method in ROBUST else f"{'-':>7}"
+        alarm = f"{np.mean([r[method]['false_alarm'] for r in rows]):12.1%}" if method in ROBUST else f"{'-':>12}"
+        print(f"{method:<8} {rate:8.1%} {np.median(ratios):17.2f} {np.percentile(ratios, 95):14.2f} {seconds:9.3f} {recall} {alarm}")
+    print(f"median outlier-free error {np.median([r['clean_error'] for r in rows]):.2f} m; wall time {time.perf_counter() - start:.1f} s")
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="8 trials")
+    parser.add_argument("--trials", type=int, help="number of seeded trials (default 200, quick 8)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fraction", type=float, default=0.2, help="fraction of ranges made outliers (default 0.2)")
+    args = parser.parse_args()
+    run(quick=args.quick, trials=args.trials, seed=args.seed, fraction=args.fraction)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,22 @@
+"""The field-realities benchmark runs in its quick mode (the scripts-are-tests habit)."""
+
+import importlib.util
+from pathlib import Path
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_outliers_quick(capsys):
+    figures = _load("bench_outliers").run(quick=True, trials=2, seed=3)
+    out = capsys.readouterr().out
+    assert "NLOS outliers" in out and "ls " in out and "tukey" in out
+    assert figures["config"]["quick"] is True and figures["config"]["n"] == 30
+    assert set(figures["rates"]) == {"ls", "oracle", "huber", "cauchy", "tukey"}
+    assert all(0.0 <= r <= 1.0 for r in figures["rates"].values())

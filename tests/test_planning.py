@@ -1,0 +1,112 @@
+"""Pre-flight planning: predicted CRLB, observability, waypoint information, plan CLI."""
+
+import json
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+
+from fglocal.cli import main
+from fglocal.errors import InputError
+from fglocal.factors import range_errors_and_jacobian
+from fglocal.planning import PlanParams, plan_agent, read_trajectories_csv, waypoint_information
+from fglocal.result import Status
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+GOOD, LINES = SCENARIOS / "plan_good.csv", SCENARIOS / "plan_parallel_lines.csv"
+ASSUMED = PlanParams(sigma_m=5.0, yaw_deg=30.0, translation_m=(200.0, 1000.0, 50.0))
+
+
+def _good():
+    return read_trajectories_csv(GOOD)["uav2"]
+
+
+def test_predicted_covariance_is_the_crlb():
+    traj = _good()
+    result = plan_agent(traj, ASSUMED)
+    assert result.status == Status.OK
+    pose = gtsam.Pose3(gtsam.Rot3(ASSUMED.world_R_local), np.array(ASSUMED.translation_m))
+    ranges = np.linalg.norm(traj.local_position_m @ ASSUMED.world_R_local.T + ASSUMED.translation_m - traj.ref_position_m, axis=1)
+    _, jac = range_errors_and_jacobian(pose, traj.ref_position_m, traj.local_position_m, ranges)
+    np.testing.assert_allclose(result.covariance, 25.0 * np.linalg.inv(jac.T @ jac), rtol=1e-6)
+
+
+def test_4dof_plan_is_tighter_and_has_a_yaw_sigma():
+    six = plan_agent(_good(), ASSUMED)
+    four = plan_agent(_good(), PlanParams(sigma_m=5.0, model="4dof", yaw_deg=30.0, translation_m=(200.0, 1000.0, 50.0)))
+    assert four.status == Status.OK and four.yaw_sigma_deg > 0
+    assert four.extra["rms_waypoint_sigma_m"] < six.extra["rms_waypoint_sigma_m"]
+
+
+@pytest.mark.parametrize("model", ["6dof", "4dof"])
+def test_parallel_lines_are_unobservable(model):
+    result = plan_agent(read_trajectories_csv(LINES)["uav2"], PlanParams(sigma_m=5.0, model=model, yaw_deg=30.0, translation_m=(200.0, 1000.0, 50.0)))
+    assert result.status == Status.UNOBSERVABLE and result.covariance is None and "straight" in result.status_reason
+
+
+def test_waypoint_information_matches_a_brute_force_drop():
+    result = plan_agent(_good(), ASSUMED)
+    info = result.extra["waypoint_information"]
+    assert sum(w["leverage"] for w in info) == pytest.approx(6.0, rel=1e-9)  # the leverages sum to the unknowns
+    traj = _good()
+    k = result.extra["most_informative_waypoints"][0]
+    keep = np.arange(len(traj.ref_position_m)) != k
+    dropped = plan_agent(type(traj)(traj.agent, traj.ref_position_m[keep], traj.local_position_m[keep], None, None), ASSUMED)
+    # RMS over all waypoints (the dropped one's position is still predicted) from the dropped plan's covariance.
+    from fglocal.uncertainty import point_covariances_world
+
+    pose = gtsam.Pose3(gtsam.Rot3(ASSUMED.world_R_local), np.array(ASSUMED.translation_m))
+    covs = point_covariances_world(pose, traj.local_position_m, dropped.covariance)
+    brute = np.sqrt(np.mean(np.trace(covs, axis1=1, axis2=2)))
+    assert info[k]["rms_waypoint_sigma_if_dropped_m"] == pytest.approx(brute, rel=1e-6)
+
+
+def test_plan_cli_compares_two_trajectories(tmp_path, capsys):
+    out, plot = tmp_path / "plan.json", tmp_path / "plan.png"
+    argv = ["plan", str(GOOD), str(LINES), "--sigma", "5", "--yaw-deg", "30", "--translation", "200,1000,50", "--json", str(out), "--plot", str(plot)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    ranking = [line for line in text.splitlines() if line.startswith("ranking")][0]
+    assert ranking.index("plan_good") < ranking.index("plan_parallel_lines") and "unobservable" in ranking
+    document = json.loads(out.read_text())
+    good, lines = (p["agents"]["uav2"] for p in document["plans"])
+    assert good["status"] == "ok" and np.array(good["covariance"]).shape == (6, 6) and len(good["waypoint_information"]) == 20
+    assert lines["status"] == "unobservable" and lines["covariance"] is None
+    assert plot.stat().st_size > 10_000
+
+
+def test_plan_json_single_file_has_the_solve_shape(capsys):
+    assert main(["plan", str(GOOD), "--sigma", "5", "--model", "4dof", "--translation", "200,1000,50", "--json", "-"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert set(document) >= {"fglocal_version", "source", "conventions", "agents"}
+    agent = document["agents"]["uav2"]
+    assert {"status", "covariance", "translation_sigma_m", "waypoints", "observability", "yaw_sigma_deg"} <= set(agent)
+
+
+@pytest.mark.parametrize("header, message", [
+    ("ref_x,ref_y,ref_z,local_x,local_y,local_z,range", "has no 'range' column"),
+    ("ref_x,ref_y,ref_z,local_x,local_y", "missing column 'local_z'"),
+])
+def test_bad_plan_files_are_one_line(tmp_path, capsys, header, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(header + "\n" + ",".join(["1"] * len(header.split(","))) + "\n")
+    assert main(["plan", str(path), "--sigma", "5"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+
+
+def test_plan_without_sigma_or_with_4dof_pitch_is_one_line(capsys):
+    assert main(["plan", str(GOOD), "--translation", "200,1000,50"]) == 1
+    assert "pass --sigma" in capsys.readouterr().err
+    assert main(["plan", str(GOOD), "--sigma", "5", "--model", "4dof", "--pitch-deg", "3"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "gravity-aligned" in err
+    with pytest.raises(InputError, match="sits on the reference"):
+        plan_agent(type(_good())("a", np.eye(3) * 100, np.eye(3) * 100, np.ones(3), None), PlanParams())
+
+
+def test_bad_translation_option_is_refused(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["plan", str(GOOD), "--sigma", "5", "--translation", "1,2"])
+    assert info.value.code == 2 and "--translation" in capsys.readouterr().err
