@@ -513,7 +513,8 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         try:
             covariance, model_cov, bias_var = graph.covariances(best.world_R_local, best.world_t_local, best.bias_m, variance_scale)
         except RuntimeError as exc:
-            status, reason = Status.UNOBSERVABLE, f"the information matrix is singular ({str(exc).splitlines()[0]})"
+            detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
+            status, reason = Status.UNOBSERVABLE, f"the information matrix is numerically singular ({detail}); the geometry barely determines the {params.dof} unknowns"
     timings["marginals"] = time.perf_counter() - t0
 
     cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))

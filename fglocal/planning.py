@@ -208,7 +208,8 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Fiel
         try:
             covariance, model_cov, bias_var = graph.covariances(rot, trans, 0.0)
         except RuntimeError as exc:
-            status, reason = Status.UNOBSERVABLE, f"the information matrix is singular ({str(exc).splitlines()[0]})"
+            detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
+            status, reason = Status.UNOBSERVABLE, f"the information matrix is numerically singular ({detail})"
     determined = status != Status.UNOBSERVABLE
     pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
     sigmas = world_sigmas(pose, covariance, problem.local_position_m) if covariance is not None else None
@@ -325,7 +326,10 @@ def plot_plans(plans: list[Plan]):
         for name, r in plan.results.items():
             ref = plan.trajectories[name].ref_position_m
             axes.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="tab:blue", ms=3, lw=0.8, mfc="none", label="reference (planned)" if name == next(iter(plan.results)) else None)
-            if r.waypoints_world_m is None:
+            if r.waypoints_world_m is None:  # draw the planned path anyway, without ellipsoids
+                assumed = r.extra["assumed_transform"]
+                way = plan.trajectories[name].local_position_m @ np.asarray(assumed["rotation"]).T + assumed["translation"]
+                axes.plot(way[:, 0], way[:, 1], way[:, 2], "^--", color="tab:gray", ms=4, lw=0.8, label=f"{name} (assumed transform, no covariance)")
                 title += f"\n{name}: {r.status.value}"
                 continue
             way = r.waypoints_world_m

@@ -20,3 +20,10 @@ def test_bench_outliers_quick(capsys):
     assert figures["config"]["quick"] is True and figures["config"]["n"] == 30
     assert set(figures["rates"]) == {"ls", "oracle", "huber", "cauchy", "tukey"}
     assert all(0.0 <= r <= 1.0 for r in figures["rates"].values())
+
+
+def test_bench_bias_quick(capsys):
+    figures = _load("bench_bias").run(quick=True, trials=2, seed=1)
+    assert "Range bias" in capsys.readouterr().out
+    assert set(figures["models"]) == {"6dof", "4dof"}
+    assert all(0.0 <= row["within_3_sigma"] <= 1.0 for row in figures["models"].values())
