@@ -33,7 +33,7 @@ from fglocal.factors import range_errors_and_jacobian
 from fglocal.field_factors import MODELS, batch_field_range_factor, range_factors
 from fglocal.gravity import (
     MIN_SOLVABLE_MEASUREMENTS_4DOF, MIN_UNIQUE_MEASUREMENTS_4DOF, YAW_DOF, covariance_yaw_to_pose, drz,
-    lifted_yaw_minima, rz, wrap_angle, yaw_errors_and_jacobian, yaw_of,
+    lifted_yaw_minima, rz, sdp_yaw, translation_given_yaw, wrap_angle, yaw_errors_and_jacobian, yaw_of,
 )
 from fglocal.hypotheses import likelihood_ratio_close, mirror_of, plane_reflection, same_minimum, search_minima
 from fglocal.keys import bias_key, pose_key
@@ -60,6 +60,8 @@ class FieldParams:
         outlier_sigma: a range whose residual exceeds this many sigma is flagged an outlier.
         refit_inliers: after the robust fit, refit by least squares on the ranges not flagged
             (hard rejection; the reported estimate and covariance are that fit's).
+        yaw_ring: 4 DOF: yaws spread evenly over the circle (T given each) started besides the
+            lifted minima and the SDP rounding.
         consensus: settings of the robust consensus initializer.
         base: the 6-DOF least-squares machinery (initializer, search, LM settings).
     """
@@ -70,6 +72,7 @@ class FieldParams:
     estimate_bias: bool = False
     outlier_sigma: float = 3.0
     refit_inliers: bool = True
+    yaw_ring: int = 16
     consensus: ConsensusSettings = ConsensusSettings()
     base: SolveParams = SolveParams()
 
@@ -335,9 +338,13 @@ def _yaw_starts(problem: RangeProblem, params: FieldParams, norm: Normalization,
     ref, local, ranges = norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m
     minima = lifted_yaw_minima(ref, local, ranges, weights, params.estimate_bias)
     starts = [(f"lifted_{k}", rz(psi), norm.translation_from_normalized(rz(psi), t_n), b * norm.scale_m) for k, (psi, t_n, b, _) in enumerate(minima[:6])]
-    from fglocal.gravity import translation_given_yaw
 
-    ring = np.linspace(-np.pi, np.pi, 8, endpoint=False)
+    if not params.estimate_bias:  # the small SDP keeps S = |T|^2: a further, often better start
+        psi_sdp, _ = sdp_yaw(ref, local, ranges, weights)
+        if psi_sdp is not None:
+            t_sdp, _, _ = translation_given_yaw(ref, local, ranges, np.array([psi_sdp]), weights)
+            starts.append(("sdp", rz(psi_sdp), norm.translation_from_normalized(rz(psi_sdp), t_sdp[0]), 0.0))
+    ring = np.linspace(-np.pi, np.pi, params.yaw_ring, endpoint=False)
     t_ring, b_ring, _ = translation_given_yaw(ref, local, ranges, ring, weights, params.estimate_bias)
     starts += [(f"yaw_ring_{k}", rz(p), norm.translation_from_normalized(rz(p), t), b * norm.scale_m) for k, (p, t, b) in enumerate(zip(ring, t_ring, b_ring))]
     world_plane, local_plane = plane_reflection(ref), plane_reflection(local)

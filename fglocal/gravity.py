@@ -33,6 +33,8 @@ range is one more condition on the single psi). See tests/test_gravity_aligned.p
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 #: Degrees of freedom of a gravity-aligned transform (yaw, T).
@@ -164,3 +166,57 @@ def covariance_yaw_to_pose(world_R_local: np.ndarray, covariance_4: np.ndarray) 
     jac[2, 0] = 1.0
     jac[3:, 1:] = np.asarray(world_R_local).T
     return jac @ covariance_4 @ jac.T
+
+
+def lifted_yaw_rows(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A (N, 8), b (N,) of the 4-DOF lifted system in z = [c, s, T1, T2, T3, u1, u2, |T|^2]
+    (u = the first two entries of Rz^T T), the x3 y3 term moved to the left."""
+    x, y = ref, local
+    a = np.column_stack([
+        -2 * (x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1]), -2 * (x[:, 1] * y[:, 0] - x[:, 0] * y[:, 1]),
+        -2 * x[:, 0], -2 * x[:, 1], 2 * (y[:, 2] - x[:, 2]), 2 * y[:, 0], 2 * y[:, 1], np.ones(len(x)),
+    ])
+    b = ranges**2 - np.sum(x**2, axis=1) - np.sum(y**2, axis=1) + 2 * x[:, 2] * y[:, 2]
+    return a, b
+
+
+@lru_cache(maxsize=1)
+def _compiled_yaw_sdp():
+    """The 9x9 relaxation, compiled once (DPP): X = [z; 1][z; 1]^T PSD with c^2 + s^2 = 1,
+    u = Rz^T T, T = Rz u (redundant), |T|^2 = S = u1^2 + u2^2 + T3^2."""
+    import cvxpy as cp
+
+    c, s, t1, t2, t3, u1, u2, big_s, one = range(9)
+    cost = cp.Parameter((9, 9), symmetric=True)
+    x = cp.Variable((9, 9), PSD=True)
+    cons = [x[one, one] == 1, x[c, c] + x[s, s] == 1,
+            x[c, t1] + x[s, t2] == x[u1, one], -x[s, t1] + x[c, t2] == x[u2, one],
+            x[c, u1] - x[s, u2] == x[t1, one], x[s, u1] + x[c, u2] == x[t2, one],
+            x[t1, t1] + x[t2, t2] + x[t3, t3] == x[big_s, one], x[u1, u1] + x[u2, u2] + x[t3, t3] == x[big_s, one]]
+    problem = cp.Problem(cp.Minimize(cp.trace(cost @ x)), cons)
+    cost.value = np.eye(9)
+    problem.get_problem_data(cp.CLARABEL)
+    return problem, cost, x
+
+
+def sdp_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, weights: np.ndarray | None = None) -> tuple[float | None, float]:
+    """Yaw [rad] from the small SDP relaxation (leading eigenvector, psi = atan2(s, c)) and its
+    eigenvalue ratio; (None, 0) when Clarabel fails. Unlike :func:`lifted_yaw_minima` it keeps
+    S = |T|^2, which makes it a slightly better start at low SNR (scripts/bench_yaw_init.py)."""
+    import cvxpy as cp
+
+    problem, cost, x = _compiled_yaw_sdp()
+    a, b = lifted_yaw_rows(ref, local, ranges)
+    if weights is not None:
+        a, b = a * np.sqrt(weights)[:, None], b * np.sqrt(weights)
+    m = np.hstack([a, -b[:, None]])
+    cost.value = m.T @ m / len(b)
+    try:
+        problem.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        return None, 0.0
+    if x.value is None or problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return None, 0.0
+    w, v = np.linalg.eigh((x.value + x.value.T) / 2.0)
+    lead = v[:, -1]
+    return float(np.arctan2(lead[1], lead[0]) if lead[8] >= 0 else np.arctan2(-lead[1], -lead[0])), float(w[-1] / max(w[-2], 1e-300))

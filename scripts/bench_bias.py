@@ -21,20 +21,22 @@ import warnings
 import numpy as np
 
 
-def make_problem(rng: np.random.Generator, gravity_aligned: bool, bias_m: float, n: int = 30, sigma_m: float = 5.0):
+def make_problem(rng: np.random.Generator, gravity_aligned: bool, bias_m: float, n: int = 30, sigma_m: float = 5.0, return_yaw: bool = False):
     from bench_outliers import _rotation, _smooth_path
 
     from fglocal import RangeProblem
     from fglocal.gravity import rz
 
-    rot = rz(rng.uniform(-np.pi, np.pi)) if gravity_aligned else _rotation(rng)
+    yaw = rng.uniform(-np.pi, np.pi)
+    rot = rz(yaw) if gravity_aligned else _rotation(rng)
     ref = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
     local = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
     gap = rng.normal(size=3)
     gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
     trans = ref.mean(axis=0) + gap - rot @ local.mean(axis=0)
     ranges = np.linalg.norm(local @ rot.T + trans - ref, axis=1) + bias_m + sigma_m * rng.normal(size=n)
-    return RangeProblem(ref, local, ranges, sigma_m=sigma_m)
+    problem = RangeProblem(ref, local, np.abs(ranges), sigma_m=sigma_m if sigma_m > 0 else None)
+    return (problem, yaw) if return_yaw else problem
 
 
 def run(quick: bool = False, trials: int | None = None, bias_m: float = 25.0, seed: int = 0) -> dict:

@@ -27,3 +27,10 @@ def test_bench_bias_quick(capsys):
     assert "Range bias" in capsys.readouterr().out
     assert set(figures["models"]) == {"6dof", "4dof"}
     assert all(0.0 <= row["within_3_sigma"] <= 1.0 for row in figures["models"].values())
+
+
+def test_bench_yaw_init_quick(capsys):
+    figures = _load("bench_yaw_init").run(quick=True, trials=2, seed=2)
+    assert "exact lifted yaw search vs 9x9 SDP" in capsys.readouterr().out
+    (row,) = figures["table"].values()
+    assert row["exact_ms"] > 0 and row["sdp_ms"] > 0 and 0.0 <= row["solver_reaches_best"] <= 1.0

@@ -180,3 +180,12 @@ def test_bad_model_option_is_refused(capsys):
     with pytest.raises(SystemExit) as info:
         main(["solve", str(FLIGHT), "--model", "5dof"])
     assert info.value.code == 2 and "--model" in capsys.readouterr().err
+
+
+def test_small_sdp_is_exact_without_noise(rng):
+    from fglocal.gravity import sdp_yaw
+
+    problem, rot, trans, _ = field_problem(rng, 7)
+    norm = Normalization.for_problem(problem)
+    psi, ratio = sdp_yaw(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
+    assert abs(np.sin(psi - yaw_of(rot))) < 1e-3 and np.cos(psi - yaw_of(rot)) > 0 and ratio > 1e3  # interior-point accuracy
