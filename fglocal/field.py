@@ -469,9 +469,9 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         if fit_mask.sum() > params.dof:
             fit_problem = problem.subset(fit_mask)
             graph = FieldGraph(fit_problem, params.model, fit_problem.sigma_m, None, None, params.estimate_bias)
-            record, b = graph.optimize(best.world_R_local, best.world_t_local, best.bias_m, params.base.refine)
-            best = _Minimum(record, b)
-            minima = [best] + [m for m in minima[1:] if not same_minimum(m.world_R_local, m.world_t_local, best.world_R_local, best.world_t_local, scale_m, hyp)]
+            # Every minimum is refit on the same ranges, so the alternatives' test compares like costs.
+            minima = _refine_all(graph, [("refit", m.world_R_local, m.world_t_local, m.bias_m) for m in minima], params.base.refine, scale_m, hyp)
+            best = minima[0]
     timings["refine"] = time.perf_counter() - t0
     if not best.refinement.converged:
         notes.append(f"refinement {best.refinement.stop_reason}")
@@ -496,7 +496,8 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
     observability = field_observability(problem, params, best.world_R_local, best.world_t_local, None if outliers is None else inlier)
     alternatives = []
     for other in minima[1:]:
-        close, p_value = likelihood_ratio_close(best.final_cost, other.final_cost, n, estimated and params.robust is None, hyp.confidence, params.dof)
+        unit_weights = not problem.sigma_known and (params.robust is None or fit_problem is not problem)  # costs in m^2: F form
+        close, p_value = likelihood_ratio_close(best.final_cost, other.final_cost, fit_problem.num_measurements, unit_weights, hyp.confidence, params.dof)
         if close:
             alternatives.append(_alternative(problem, best.refinement, other.refinement, p_value))
     _, unique = minimum_measurements(params)

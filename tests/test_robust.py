@@ -98,3 +98,13 @@ def test_bad_robust_option_is_refused(capsys):
     with pytest.raises(SystemExit) as info:
         main(["solve", str(FLIGHT), "--robust", "l1"])
     assert info.value.code == 2 and "--robust" in capsys.readouterr().err
+
+
+def test_robust_4dof_real_flight_keeps_the_mirror():
+    from fglocal import read_measurements_csv
+
+    problem = read_measurements_csv(FLIGHT).agents["uav2"]
+    plain, robust = solve_agent_field(problem, FieldParams(model="4dof")), solve_agent_field(problem, FieldParams(model="4dof", robust="tukey"))
+    assert not any(robust.outliers) and len(robust.alternatives) == 1 and robust.alternatives[0].note.startswith("mirror")
+    assert robust.alternatives[0].p_value == pytest.approx(plain.alternatives[0].p_value, abs=1e-6)
+    np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
