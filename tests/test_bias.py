@@ -80,3 +80,11 @@ def test_cli_estimate_bias_json(tmp_path, capsys, rng):
     assert "range bias" in capsys.readouterr().out
     agent = json.loads(out.read_text())["agents"]["agent"]
     assert abs(agent["range_bias_m"] - TRUE_BIAS_M) < 4 * agent["range_bias_sigma_m"] and agent["dof"] == 5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bias_with_outliers_4dof_robust(seed):
+    problem, rot, trans, mask = field_problem(np.random.default_rng(seed), 30, sigma_m=5.0, bias_m=TRUE_BIAS_M, outlier_fraction=0.2)
+    result = solve_agent_field(problem, FieldParams(model="4dof", robust="tukey", estimate_bias=True))
+    assert np.array_equal(np.array(result.outliers), mask)
+    assert abs(result.range_bias_m - TRUE_BIAS_M) < 3 * result.range_bias_sigma_m

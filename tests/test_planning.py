@@ -110,3 +110,13 @@ def test_bad_translation_option_is_refused(capsys):
     with pytest.raises(SystemExit) as info:
         main(["plan", str(GOOD), "--sigma", "5", "--translation", "1,2"])
     assert info.value.code == 2 and "--translation" in capsys.readouterr().err
+
+
+def test_plan_takes_the_sigma_column(tmp_path, capsys):
+    rows = GOOD.read_text().splitlines()
+    body = [r for r in rows if r and not r.startswith("#")]
+    path = tmp_path / "with_sigma.csv"
+    path.write_text("\n".join([body[0] + ",sigma"] + [r + ",5" for r in body[1:]]) + "\n")
+    assert main(["plan", str(path), "--yaw-deg", "30", "--translation", "200,1000,50", "--json", "-"]) == 0
+    agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
+    assert agent["sigma_m"] == 5.0 and agent["rms_waypoint_sigma_m"] == pytest.approx(plan_agent(_good(), ASSUMED).extra["rms_waypoint_sigma_m"])
