@@ -404,6 +404,16 @@ def _refine_all(graph: FieldGraph, starts, settings: RefineSettings, scale_m: fl
     return kept
 
 
+def _field_alternative(problem: RangeProblem, best: _Minimum, other: _Minimum, p_value: float):
+    """:func:`fglocal.solver._alternative`, with each minimum's residuals taken with its own bias."""
+    alternative = _alternative(problem, best.refinement, other.refinement, p_value)
+    if best.bias_m == 0.0 and other.bias_m == 0.0:
+        return alternative
+    rms = lambda m: float(np.sqrt(np.mean((residuals_m(problem, m.world_R_local, m.world_t_local) + m.bias_m) ** 2)))  # noqa: E731
+    note = alternative.note.rsplit("residual RMS ", 1)[0] + f"residual RMS {rms(other):.2f} m against {rms(best):.2f} m; range bias {other.bias_m:.1f} m against {best.bias_m:.1f} m"
+    return dataclasses.replace(alternative, residual_rms_m=rms(other), note=note)
+
+
 def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()) -> FieldAgentResult:
     """Estimate one agent's transform under ``params`` (4 DOF, robust, bias), with covariance,
     alternatives, outlier flags and the bias.
@@ -499,7 +509,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         unit_weights = not problem.sigma_known and (params.robust is None or fit_problem is not problem)  # costs in m^2: F form
         close, p_value = likelihood_ratio_close(best.final_cost, other.final_cost, fit_problem.num_measurements, unit_weights, hyp.confidence, params.dof)
         if close:
-            alternatives.append(_alternative(problem, best.refinement, other.refinement, p_value))
+            alternatives.append(_field_alternative(problem, best, other, p_value))
     _, unique = minimum_measurements(params)
     status, reason = Status.OK, ""
     if n < unique:

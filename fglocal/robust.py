@@ -28,7 +28,7 @@ import gtsam
 import numpy as np
 
 from fglocal.errors import InputError
-from fglocal.gravity import lifted_yaw_minima, rz_batch, translation_given_yaw
+from fglocal.gravity import lifted_yaw_minima, rz_batch
 from fglocal.hypotheses import _expmap_batch, project_to_so3_batch, random_rotations, translation_given_rotation
 from fglocal.normalization import Normalization
 from fglocal.problem import RangeProblem

@@ -10,7 +10,7 @@ import pytest
 from fglocal.cli import main
 from fglocal.errors import InputError
 from fglocal.factors import range_errors_and_jacobian
-from fglocal.planning import PlanParams, plan_agent, read_trajectories_csv, waypoint_information
+from fglocal.planning import PlanParams, plan_agent, read_trajectories_csv
 from fglocal.result import Status
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
