@@ -286,6 +286,8 @@ class FieldAgentResult(AgentResult):
         robust_k_sigma: the m-estimator's scale in sigma.
         range_bias_m: the estimated range bias b [m] (d = |.| + b), or None.
         range_bias_sigma_m: its 1-sigma [m], or None.
+        init_method: how the starts were made when not by the 6-DOF SDP ("consensus",
+            "yaw_search": the exact lifted yaw search, the small SDP, a yaw ring and mirrors).
         extra: further report fields (e.g. planning's per-waypoint information).
     """
 
@@ -297,6 +299,7 @@ class FieldAgentResult(AgentResult):
     robust_k_sigma: float | None = None
     range_bias_m: float | None = None
     range_bias_sigma_m: float | None = None
+    init_method: str | None = None
     extra: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -307,6 +310,8 @@ class FieldAgentResult(AgentResult):
     def report_fields(self) -> dict:
         """The JSON fields this result adds to :func:`fglocal.report.agent_report`."""
         out = {"model": self.model, "dof": self.dof}
+        if self.init_method is not None and self.initial is None:
+            out["initialization"] = {"method": self.init_method, "starts": self.num_starts}
         if self.model == "4dof":
             out["yaw_sigma_deg"] = self.yaw_sigma_deg
             out["yaw_covariance"] = self.model_covariance
@@ -323,6 +328,8 @@ class FieldAgentResult(AgentResult):
     def summary_lines(self) -> list[str]:
         lines = [f"  model {self.model}" + (f", yaw 1-sigma {self.yaw_sigma_deg:.2f} deg" if self.yaw_sigma_deg is not None else "")
                  + (f", robust {self.robust} (k = {self.robust_k_sigma:g} sigma)" if self.robust else "")]
+        if self.init_method is not None and self.initial is None and self.refinement is not None:
+            lines.append(f"  initialization {self.init_method}: {self.num_starts} starts, {self.num_minima} distinct minima refined by {self.refinement.method}")
         if self.outliers is not None:
             flagged = [k for k, o in enumerate(self.outliers) if o]
             lines.append(f"  outliers: {len(flagged)} of {len(self.outliers)} ranges" + (f" (rows {', '.join(map(str, flagged))})" if flagged else ""))
@@ -352,7 +359,8 @@ def _yaw_starts(problem: RangeProblem, params: FieldParams, norm: Normalization,
         m_rot, m_t = mirror_of(rot, norm.translation_to_normalized(rot, trans), world_plane, local_plane)
         psi = yaw_of(m_rot)
         starts.append((name + "+mirror", rz(psi), norm.translation_from_normalized(rz(psi), m_t), b))
-    return starts
+    # A wrong yaw can put the lifted T many scene sizes away, where the cost is flat and LM stalls.
+    return [st for st in starts if np.linalg.norm(norm.translation_to_normalized(st[1], st[2])) <= 10.0]
 
 
 def _least_squares_starts(problem: RangeProblem, params: FieldParams, notes: list[str], timings: dict):
@@ -557,6 +565,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         model=params.model, robust=params.robust, yaw_sigma_deg=yaw_sigma,
         model_covariance=model_cov if (params.model == "4dof" and determined) else None,
         outliers=outliers, robust_k_sigma=k_sigma,
+        init_method="consensus" if params.robust is not None else ("yaw_search" if params.model == "4dof" else None),
         range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
         range_bias_sigma_m=(float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None),
     )
