@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     from fglocal.network_cli import add_network_arguments
 
     add_network_arguments(solve)
+    solve.add_argument("--model", choices=["6dof", "4dof"], default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T unknown")
+    solve.add_argument("--robust", choices=["huber", "cauchy", "tukey"], help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
+    solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
 
     simulate = commands.add_parser("simulate", help="draw a seeded scenario: the measurement CSV that 'solve' reads, plus its ground truth")
     simulate.add_argument("--n", required=True, metavar="N", help="measurements per agent (>= 7)")
@@ -68,7 +71,40 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
     sweep.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_plan_parser(commands)
     return parser
+
+
+def _add_plan_parser(commands) -> None:
+    plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories")
+    plan.add_argument("inputs", nargs="+", metavar="TRAJECTORIES.csv", help="CSV as for solve without the range column (optional sigma column); several files are compared")
+    plan.add_argument("--sigma", type=_positive_float, metavar="M", help="range noise standard deviation [m] (required unless the file has a sigma column)")
+    plan.add_argument("--model", choices=["6dof", "4dof"], default="6dof", help="pose model to plan for (default 6dof)")
+    plan.add_argument("--yaw-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
+    plan.add_argument("--pitch-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
+    plan.add_argument("--roll-deg", type=_finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
+    plan.add_argument("--translation", type=_vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
+    plan.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
+    plan.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
+    plan.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return value
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r} must be three numbers x,y,z [m]")
+    return tuple(_finite_float(p) for p in parts)
+
 
 
 def _int_option(text: str, option: str, minimum: int, hint: str) -> int:
@@ -184,20 +220,34 @@ def run_solve(args: argparse.Namespace) -> int:
 
     csv_format = detect_csv_format(args.input)
     if wants_network(args, csv_format):  # links CSV or a network option: one joint graph
+        if _field_params(args, None) is not None or args.no_search:
+            raise InputError(f"{args.input}: --model 4dof, --robust, --estimate-bias and --no-search apply to agent-by-agent solves, "
+                             "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
         return run_network_solve(args, csv_format)
     star = read_measurements_csv(args.input)
     if args.sigma is not None:
         star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)
     for problem in star.agents.values():  # fail fast, before any solving
         try:
-            check_solvable(problem)
+            if _field_params(args, None) is not None:
+                from fglocal.field import check_solvable_field
+
+                check_solvable_field(problem, _field_params(args, None))
+            else:
+                check_solvable(problem)
         except ProblemError as exc:
             raise ProblemError(f"{star.source}: {exc}") from None
     params = SolveParams(init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
                          hypotheses=HypothesisSettings(enabled=not args.no_search))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
-        result = solve(star, params)
+    field = _field_params(args, params)
+    if field is not None:  # --model 4dof / --robust / --estimate-bias: fglocal.field
+        from fglocal.field import solve_field
+
+        result = solve_field(star, field)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # solver chatter; anything unclean is in result.warnings
+            result = solve(star, params)
     summary = format_summary(result)
     text_out = sys.stderr if args.json == "-" else sys.stdout
     print(f"{star.source}: {len(star)} agent(s)", file=text_out)
@@ -216,6 +266,45 @@ def run_solve(args: argparse.Namespace) -> int:
         from fglocal.plotting import plot_flight_3d
 
         figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
+        _prepare_output(args.plot)
+        try:
+            figure.savefig(args.plot, dpi=120)
+        except OSError as exc:
+            raise InputError(f"{args.plot}: cannot write the plot ({exc.strerror}); check the folder exists") from None
+        print(f"wrote {args.plot}", file=text_out)
+    return 0
+
+
+def _field_params(args: argparse.Namespace, base):
+    """FieldParams when a field option is set, else None (the plain solver, unchanged)."""
+    model, robust, bias = getattr(args, "model", "6dof"), getattr(args, "robust", None), getattr(args, "estimate_bias", False)
+    if model == "6dof" and robust is None and not bias:
+        return None
+    from fglocal.field import FieldParams
+    from fglocal.solver import SolveParams
+
+    return FieldParams(model=model, robust=robust, estimate_bias=bias, base=base or SolveParams())
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    from fglocal.planning import PlanParams, format_plan, plan_files, plan_report_json
+
+    params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
+                        translation_m=tuple(args.translation), estimate_bias=args.estimate_bias)
+    plans = plan_files(args.inputs, params)
+    text_out = sys.stderr if args.json == "-" else sys.stdout
+    print(format_plan(plans), file=text_out)
+    if args.json:
+        document = plan_report_json(plans, params)
+        if args.json == "-":
+            sys.stdout.write(document + "\n")
+        else:
+            _write_text(args.json, document + "\n")
+            print(f"wrote {args.json}", file=text_out)
+    if args.plot:
+        from fglocal.planning import plot_plans
+
+        figure = plot_plans(plans)
         _prepare_output(args.plot)
         try:
             figure.savefig(args.plot, dpi=120)
@@ -254,6 +343,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_simulate(args)
         if args.command == "sweep":
             return run_sweep_command(args)
+        if args.command == "plan":
+            return run_plan(args)
     except FglocalError as exc:
         print(f"fglocal: error: {exc}", file=sys.stderr)
         return 1

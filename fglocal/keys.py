@@ -26,3 +26,12 @@ def reference_point_key(index: int) -> int:
 def local_point_key(index: int) -> int:
     """Key of the ``index``-th distinct INS point variable (over all agents): ``gtsam.symbol('l', i)``."""
     return gtsam.symbol(LOCAL_POINT_SYMBOL, index)
+
+
+#: Symbol character of the agents' range biases (1-vectors [m], ``--estimate-bias``).
+BIAS_SYMBOL = "b"
+
+
+def bias_key(agent_index: int) -> int:
+    """Key of agent ``agent_index``'s range bias: ``gtsam.symbol('b', i)``."""
+    return gtsam.symbol(BIAS_SYMBOL, agent_index)

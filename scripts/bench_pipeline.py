@@ -173,7 +173,7 @@ def _per_call_s(fn, target_s: float = 0.01, batches: int = 5) -> float:
     return _median(samples)
 
 
-def _lm_params() -> gtsam.LevenbergMarquardtParams:
+def _default_lm_params() -> gtsam.LevenbergMarquardtParams:
     """The parameters ``refine_lm`` uses."""
     return lm_params(RefineSettings())
 
@@ -263,7 +263,7 @@ def build_variant(variant: str, problem: RangeProblem, agent_graph: AgentGraph, 
 
 
 def compare_factors(problems, repeats: int) -> dict:
-    params = _lm_params()
+    params = _default_lm_params()
     per_variant = {v: {"lm_s": [], "linearize_s": [], "error_s": [], "iterations": [], "costs": [], "graph_errors": [],
                        "pin_moved_m": []} for v in VARIANTS}
     for index, problem in enumerate(problems):
