@@ -200,11 +200,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     print(f"{len(records)} trial(s) in {args.out}; this run took {elapsed:.1f} s on {args.dask and 'dask ' + args.dask or f'{workers or os.cpu_count()} local worker(s)'}", file=text_out)
     if args.json:
         document = json.dumps({"config": grid.config(), "cells": cells}, indent=1)
-        if args.json == "-":
-            sys.stdout.write(document + "\n")
-        else:
-            _write_text(args.json, document + "\n")
-            print(f"wrote {args.json}", file=text_out)
+        emit_json(args.json, document, text_out)
     return 0
 
 
@@ -257,21 +253,12 @@ def run_solve(args: argparse.Namespace) -> int:
             print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason.split('; ')[0]}", file=sys.stderr)
     if args.json:
         document = report_json(result, star)
-        if args.json == "-":
-            sys.stdout.write(document + "\n")
-        else:
-            _write_text(args.json, document + "\n")
-            print(f"wrote {args.json}", file=text_out)
+        emit_json(args.json, document, text_out)
     if args.plot:
         from fglocal.plotting import plot_flight_3d
 
         figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
-        _prepare_output(args.plot)
-        try:
-            figure.savefig(args.plot, dpi=120)
-        except OSError as exc:
-            raise InputError(f"{args.plot}: cannot write the plot ({exc.strerror}); check the folder exists") from None
-        print(f"wrote {args.plot}", file=text_out)
+        save_figure(figure, args.plot, text_out)
     return 0
 
 
@@ -296,22 +283,32 @@ def run_plan(args: argparse.Namespace) -> int:
     print(format_plan(plans), file=text_out)
     if args.json:
         document = plan_report_json(plans, params)
-        if args.json == "-":
-            sys.stdout.write(document + "\n")
-        else:
-            _write_text(args.json, document + "\n")
-            print(f"wrote {args.json}", file=text_out)
+        emit_json(args.json, document, text_out)
     if args.plot:
         from fglocal.planning import plot_plans
 
         figure = plot_plans(plans)
-        _prepare_output(args.plot)
-        try:
-            figure.savefig(args.plot, dpi=120)
-        except OSError as exc:
-            raise InputError(f"{args.plot}: cannot write the plot ({exc.strerror}); check the folder exists") from None
-        print(f"wrote {args.plot}", file=text_out)
+        save_figure(figure, args.plot, text_out)
     return 0
+
+
+def emit_json(target: str, document: str, text_out) -> None:
+    """Write a JSON document to ``target`` ('-' for stdout) and say where it went."""
+    if target == "-":
+        sys.stdout.write(document + "\n")
+    else:
+        _write_text(target, document + "\n")
+        print(f"wrote {target}", file=text_out)
+
+
+def save_figure(figure, path: str, text_out) -> None:
+    """Save a matplotlib Figure as ``path`` (folder created), one-line error if it cannot."""
+    _prepare_output(path)
+    try:
+        figure.savefig(path, dpi=120)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the plot ({exc.strerror}); check the folder exists") from None
+    print(f"wrote {path}", file=text_out)
 
 
 def _prepare_output(path: str) -> None:

@@ -52,7 +52,7 @@ def wants_network(args: argparse.Namespace, csv_format: str) -> bool:
 
 
 def run_network_solve(args: argparse.Namespace, csv_format: str) -> int:
-    from fglocal.cli import _write_text
+    from fglocal.cli import emit_json
     from fglocal.errors import InputError
     from fglocal.initialization import SdpSettings
     from fglocal.network import NetworkProblem
@@ -84,9 +84,5 @@ def run_network_solve(args: argparse.Namespace, csv_format: str) -> int:
             print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason}", file=sys.stderr)
     if args.json:
         document = network_report_json(result, problem)
-        if args.json == "-":
-            sys.stdout.write(document + "\n")
-        else:
-            _write_text(args.json, document + "\n")
-            print(f"wrote {args.json}", file=text_out)
+        emit_json(args.json, document, text_out)
     return 0

@@ -160,6 +160,8 @@ def _method_record(result, truth, seconds: float) -> dict:
     from fglocal.crlb import direction_error_rad, nees, pose_error_xi
     from fglocal.so3 import geodesic_angle_rad
 
+    if result is not None and result.status.value == "unobservable":  # no pose is reported for these
+        return {"status": "unobservable", "seconds": seconds}
     if result is None or result.world_R_local is None:
         return {"status": "failed", "seconds": seconds}
     record = {
@@ -455,7 +457,7 @@ def summarize(grid: SweepGrid, records: dict[str, dict]) -> list[dict]:
 
 def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dict], brute_force: bool) -> dict:
     rows = [(t, t["methods"][method]) for t in trials if method in t["methods"]]
-    ok = [(t, m) for t, m in rows if m["status"] != "failed"]
+    ok = [(t, m) for t, m in rows if m["status"] not in ("failed", "unobservable")]
     bounded = [(t, m) for t, m in ok if not t["crlb"]["singular"]]
     tr = [m["translation_error_m"] for _, m in ok]
     rot = [m["rotation_error_deg"] for _, m in ok]
@@ -477,8 +479,8 @@ def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dic
     reached = [m["reached_best"] for _, m in ok if "reached_best" in m]
     cell = {
         "kind": kind, "snr_db": snr, "n": n, "method": method, "trials": len(rows),
-        "failed": len(rows) - len(ok),
-        "unobservable": sum(1 for _, m in ok if m["status"] == "unobservable"),
+        "failed": sum(1 for _, m in rows if m["status"] == "failed"),
+        "unobservable": sum(1 for _, m in rows if m["status"] == "unobservable"),
         "crlb_singular": sum(1 for t, _ in ok if t["crlb"]["singular"]),
         "translation_error_m_mean": _stat(tr, np.mean), "translation_error_m_median": _stat(tr, np.median),
         "rotation_error_deg_mean": _stat(rot, np.mean), "rotation_error_deg_median": _stat(rot, np.median),

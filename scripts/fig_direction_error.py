@@ -22,7 +22,7 @@ FULL = dict(snr_db=(10.0, 20.0, 30.0), n=(7, 10, 15, 20, 30), trials=200, brute_
 # The full grid uses the headline sweep's seed, methods and brute force, so its N = 7, 10, 30
 # trials can be reused from that sweep's results (--reuse).
 QUICK = dict(snr_db=(10.0, 20.0, 30.0), n=(7, 12), trials=2, brute_force_starts=0)
-METHODS = ("sdp_lm", "sdp_gf", "naive_lm")  # the order of the headline sweep, so its trials can be reused
+METHODS = ("sdp_lm", "fglocal", "sdp_gf", "naive_lm")  # the order of the headline sweep, so its trials can be reused
 SEED = 1
 KIND = "random_walk"
 
