@@ -37,7 +37,6 @@ class HypothesisSettings:
         enabled: False gives the paper's single SDP rounding + LM.
         random_starts: extra rotations from a fixed seed (T solved given R).
         screen_iterations: vectorised LM iterations for screening.
-        screen_subset: above this many ranges, screen first on an evenly spread subset of them.
         polish: distinct screened minima refined by gtsam LM.
         seed: seed of the random starts (the search is deterministic).
         confidence: level of the likelihood-ratio test that calls a minimum "statistically
@@ -49,7 +48,6 @@ class HypothesisSettings:
     enabled: bool = True
     random_starts: int = 48
     screen_iterations: int = 100
-    screen_subset: int = 24
     polish: int = 4
     seed: int = 0
     confidence: float = 0.95
@@ -197,22 +195,16 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 #: Screening stops a start when an accepted step lowers its cost by less than this fraction
 #: (gtsam's polish then converges the survivors fully).
 _SCREEN_REL_TOL = 1e-10
-#: After this many iterations, starts whose cost is above _PRUNE_FACTOR x the best so far stop.
-_PRUNE_AFTER = 15
-_PRUNE_FACTOR = 10.0
-#: Every _MERGE_EVERY iterations, active starts within _MERGE_TOL of each other (rotation entries
-#: and normalised translation together) are merged into the cheapest of them.
-_MERGE_EVERY = 5
-_MERGE_TOL = 1e-4
 
 
 def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
     """Vectorised LM over all starts at once (right perturbation R Exp(omega), t + R v).
 
     A start leaves the batch once its cost stops decreasing (relative change below
-    _SCREEN_REL_TOL on an accepted step), its damping explodes, or, after _PRUNE_AFTER
-    iterations, its cost is still _PRUNE_FACTOR times the best one's; so converged and hopeless
-    starts cost nothing further.
+    _SCREEN_REL_TOL on an accepted step) or its damping explodes, so converged starts cost
+    nothing further. (Pruning starts far above the best, merging starts that meet, and screening
+    on a subset of the ranges were measured too: no faster, and the subset lost the global
+    minimum in up to 10 % of noisy N = 100 problems.)
     Returns (rotations (K, 3, 3), translations_n (K, 3), costs (K,)) with cost = sum w r^2 in
     normalised units.
     """
@@ -221,8 +213,7 @@ def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
     damping = np.full(len(starts), 1e-3)
     diff, dist, residual, cost = _batch_cost(rot, t, ref, local, ranges, weights)
     active = np.arange(len(starts))
-    alias = np.arange(len(starts))
-    for iteration in range(iterations):
+    for _ in range(iterations):
         if not len(active):
             break
         r_a, t_a = rot[active], t[active]
@@ -244,35 +235,8 @@ def screen(starts: list[Start], ref, local, ranges, weights, iterations: int):
         rot[idx], t[idx] = new_rot[better], new_t[better]
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
         damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
-        if iteration >= _PRUNE_AFTER:  # far above the best so far: not heading for a competitive minimum
-            done |= cost[active] > _PRUNE_FACTOR * cost.min() + 1e-30
         active = active[~done]
-        if iteration % _MERGE_EVERY == _MERGE_EVERY - 1 and len(active) > 1:
-            active = _merge_coincident(active, rot, t, cost, alias)
-    for k in range(len(starts)):  # starts merged into another take its final state
-        root = alias[k]
-        while alias[root] != root:
-            root = alias[root]
-        rot[k], t[k], cost[k] = rot[root], t[root], cost[root]
     return project_to_so3_batch(rot), t, cost
-
-
-def _merge_coincident(active: np.ndarray, rot, t, cost, alias) -> np.ndarray:
-    """Keep one of each group of active starts that have met (same pose to _MERGE_TOL); the
-    others follow it (``alias``) instead of repeating its iterations."""
-    r = rot[active].reshape(len(active), 9)
-    pose = np.hstack([r, t[active]])
-    distance = np.sqrt(np.sum((pose[:, None, :] - pose[None, :, :]) ** 2, axis=2))
-    order = np.argsort(cost[active])
-    keep = np.ones(len(active), dtype=bool)
-    for i in order:
-        if not keep[i]:
-            continue
-        twins = (distance[i] < _MERGE_TOL) & keep
-        twins[i] = False
-        keep[twins] = False
-        alias[active[twins]] = active[i]
-    return active[keep]
 
 
 def distinct_minima(problem: RangeProblem, starts: list[Start], rotations, translations_n, costs, norm: Normalization, settings: HypothesisSettings) -> list[Screened]:
@@ -306,30 +270,13 @@ class Search:
 
 
 def search_minima(problem: RangeProblem, initial: InitialEstimate, settings: HypothesisSettings = HypothesisSettings(), norm: Normalization | None = None) -> Search:
-    """Generate every start, screen them together, return the distinct minima.
-
-    With more than ``screen_subset`` ranges, the starts are first screened on an evenly spread
-    subset of that many (the basins are found at a fraction of the cost), then the best
-    ``2 * polish + 4`` distinct minima are screened again on every range and re-clustered.
-    """
+    """Generate every start, screen them together, return the distinct minima."""
     start = time.perf_counter()
     norm = norm or Normalization.for_problem(problem)
     ref, local, ranges, weights = _normalized(problem, norm)
     starts = candidate_starts(problem, initial, settings, norm)
-    n = len(ranges)
-    if n > settings.screen_subset:
-        pick = np.unique(np.linspace(0, n - 1, settings.screen_subset).round().astype(int))
-        rotations, translations, costs = screen(starts, ref[pick], local[pick], ranges[pick], weights[pick], settings.screen_iterations)
-        coarse = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
-        survivors = [Start(m.name, m.world_R_local, norm.translation_to_normalized(m.world_R_local, m.world_t_local))
-                     for m in coarse[: 2 * settings.polish + 4]]
-        counts = {m.name: m.count for m in coarse}
-        rotations, translations, costs = screen(survivors, ref, local, ranges, weights, settings.screen_iterations)
-        minima = distinct_minima(problem, survivors, rotations, translations, costs, norm, settings)
-        minima = [dataclasses.replace(m, count=counts.get(m.name, m.count)) for m in minima]
-    else:
-        rotations, translations, costs = screen(starts, ref, local, ranges, weights, settings.screen_iterations)
-        minima = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
+    rotations, translations, costs = screen(starts, ref, local, ranges, weights, settings.screen_iterations)
+    minima = distinct_minima(problem, starts, rotations, translations, costs, norm, settings)
     return Search(tuple(minima), len(starts), time.perf_counter() - start)
 
 
