@@ -18,8 +18,10 @@ ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For
               seeded 7-range subsets, then gtsam LM with per-range robust factors, then least
               squares on the ranges within 3 sigma
 
-A method succeeds on a trial when its translation error is at most twice e_clean. Printed: the
-success rate, the median error ratio e / e_clean, the median seconds per trial, and for the
+A method succeeds on a trial when its translation error is at most twice e_clean ("success");
+"vs oracle" is the same test against twice the oracle's error (the other reading of the issue's
+"outlier-free error": least squares with the outliers removed). Printed: both success rates,
+the median error ratio e / e_clean, the median seconds per trial, and for the
 robust methods the share of injected outliers that were flagged (recall) and of clean ranges
 flagged (false alarms). Nothing here asserts; ``run()`` returns the figures.
 """
@@ -110,15 +112,19 @@ def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction:
                           "outlier_m": [20.0, 300.0], "success": "translation error <= 2 x the outlier-free least-squares error"},
                "rates": {}, "trials": rows}
     print(f"NLOS outliers: N = 30, SNR 40 dB, {fraction:.0%} of ranges +U(20, 300) m, {trials} seeded trials (seed {seed})")
-    print(f"{'method':<8} {'success':>8} {'median e/e_clean':>17} {'p95 e/e_clean':>14} {'median s':>9} {'recall':>7} {'false alarm':>12}")
+    print(f"{'method':<8} {'success':>8} {'vs oracle':>10} {'median e/e_clean':>17} {'p95 e/e_clean':>14} {'median s':>9} {'recall':>7} {'false alarm':>12}")
+    figures["rates_vs_oracle"] = {}
     for method in METHODS:
         ratios = np.array([r[method]["ratio"] for r in rows])
         rate = float(np.mean(ratios <= 2.0))
+        # the other reading of "outlier-free error": least squares on the same trial with the outliers removed
+        vs_oracle = float(np.mean([r[method]["error"] <= 2.0 * r["oracle"]["error"] for r in rows]))
+        figures["rates_vs_oracle"][method] = vs_oracle
         seconds = float(np.median([r[method]["seconds"] for r in rows]))
         figures["rates"][method] = rate
         recall = f"{np.mean([r[method]['recall'] for r in rows]):7.1%}" if method in ROBUST else f"{'-':>7}"
         alarm = f"{np.mean([r[method]['false_alarm'] for r in rows]):12.1%}" if method in ROBUST else f"{'-':>12}"
-        print(f"{method:<8} {rate:8.1%} {np.median(ratios):17.2f} {np.percentile(ratios, 95):14.2f} {seconds:9.3f} {recall} {alarm}")
+        print(f"{method:<8} {rate:8.1%} {vs_oracle:10.1%} {np.median(ratios):17.2f} {np.percentile(ratios, 95):14.2f} {seconds:9.3f} {recall} {alarm}")
     print(f"median outlier-free error {np.median([r['clean_error'] for r in rows]):.2f} m; wall time {time.perf_counter() - start:.1f} s")
     return figures
 
