@@ -58,6 +58,9 @@ class FieldParams:
             :data:`fglocal.robust.ESTIMATOR_K`).
         estimate_bias: estimate one constant range offset b [m] per agent jointly.
         outlier_sigma: a range whose residual exceeds this many sigma is flagged an outlier.
+        one_sided: NLOS only lengthens a range, so only ranges *longer* than the fit by more than
+            ``outlier_sigma`` are outliers (a short range is noise or a wrong fit, and is kept).
+            Measured by ``scripts/bench_outliers.py`` against the two-sided test; False for two-sided.
         refit_inliers: after the robust fit, refit by least squares on the ranges not flagged
             (hard rejection; the reported estimate and covariance are that fit's).
         yaw_ring: 4 DOF: yaws spread evenly over the circle (T given each) started besides the
@@ -71,6 +74,7 @@ class FieldParams:
     robust_k: float | None = None
     estimate_bias: bool = False
     outlier_sigma: float = 3.0
+    one_sided: bool = True
     refit_inliers: bool = True
     yaw_ring: int = 16
     consensus: ConsensusSettings = ConsensusSettings()
@@ -422,6 +426,11 @@ def _field_alternative(problem: RangeProblem, best: _Minimum, other: _Minimum, p
     return dataclasses.replace(alternative, residual_rms_m=rms(other), note=note)
 
 
+def _is_outlier(residuals_m: np.ndarray, limit_m, one_sided: bool) -> np.ndarray:
+    """Residual = predicted - measured range: NLOS ranges come out too long, residual < -limit."""
+    return residuals_m < -limit_m if one_sided else np.abs(residuals_m) > limit_m
+
+
 def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()) -> FieldAgentResult:
     """Estimate one agent's transform under ``params`` (4 DOF, robust, bias), with covariance,
     alternatives, outlier flags and the bias.
@@ -483,7 +492,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
     if params.robust is not None and params.refit_inliers:
         # Hard rejection: least squares on the ranges within outlier_sigma of the robust fit.
         r = residuals_m(problem, best.world_R_local, best.world_t_local) + best.bias_m
-        fit_mask = np.abs(r) <= params.outlier_sigma * np.asarray(problem.sigma_m if problem.sigma_known else robust_scale)
+        fit_mask = ~_is_outlier(r, params.outlier_sigma * np.asarray(problem.sigma_m if problem.sigma_known else robust_scale), params.one_sided)
         if fit_mask.sum() > params.dof:
             fit_problem = problem.subset(fit_mask)
             graph = FieldGraph(fit_problem, params.model, fit_problem.sigma_m, None, None, params.estimate_bias)
@@ -507,7 +516,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
     outliers = None
     if params.robust is not None:
         sigma_ref = problem.sigma_m if problem.sigma_known else (sigma if sigma is not None else robust_scale)
-        outliers = tuple(bool(x) for x in np.abs(residuals) > params.outlier_sigma * np.asarray(sigma_ref))
+        outliers = tuple(bool(x) for x in _is_outlier(residuals, params.outlier_sigma * np.asarray(sigma_ref), params.one_sided))
     inlier = fit_mask if fit_problem is not problem else (np.ones(n, bool) if outliers is None else ~np.array(outliers))
 
     # 4. Observability, alternatives, status.

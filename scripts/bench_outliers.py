@@ -16,7 +16,9 @@ ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For
   huber, cauchy, tukey
               fglocal.field.solve_agent_field(robust=...): consensus initialization over
               seeded 7-range subsets, then gtsam LM with per-range robust factors, then least
-              squares on the ranges within 3 sigma
+              squares on the ranges not flagged (default: not longer than the fit by > 3 sigma)
+  tukey2      tukey with the two-sided outlier test (|residual| > 3 sigma) instead of the default
+              one-sided one (only ranges longer than the fit by > 3 sigma: NLOS only lengthens)
 
 A method succeeds on a trial when its translation error is at most twice e_clean ("success");
 "vs oracle" is the same test against twice the oracle's error (the other reading of the issue's
@@ -34,7 +36,7 @@ import warnings
 
 import numpy as np
 
-ROBUST = ("huber", "cauchy", "tukey")
+ROBUST = ("huber", "cauchy", "tukey", "tukey2")  # tukey2: Tukey with the two-sided outlier test
 METHODS = ("ls", "oracle") + ROBUST
 
 
@@ -90,7 +92,7 @@ def run_trial(seed: int, fraction: float = 0.2) -> dict:
         out["oracle"] = {"error": float(np.linalg.norm(oracle.world_t_local - trans)), "seconds": time.perf_counter() - start}
         for kind in ROBUST:
             start = time.perf_counter()
-            result = solve_agent_field(dirty, FieldParams(robust=kind))
+            result = solve_agent_field(dirty, FieldParams(robust=kind.rstrip("2"), one_sided=not kind.endswith("2")))
             seconds = time.perf_counter() - start
             flags = np.array(result.outliers)
             big = mask & ((dirty.range_m - clean.range_m) > 3.0 * dirty.sigma_m)  # outliers a 3-sigma test can see

@@ -18,7 +18,7 @@ def test_bench_outliers_quick(capsys):
     out = capsys.readouterr().out
     assert "NLOS outliers" in out and "ls " in out and "tukey" in out
     assert figures["config"]["quick"] is True and figures["config"]["n"] == 30
-    assert set(figures["rates"]) == {"ls", "oracle", "huber", "cauchy", "tukey"}
+    assert set(figures["rates"]) == {"ls", "oracle", "huber", "cauchy", "tukey", "tukey2"}
     assert all(0.0 <= r <= 1.0 for r in figures["rates"].values())
 
 

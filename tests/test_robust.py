@@ -108,3 +108,13 @@ def test_robust_4dof_real_flight_keeps_the_mirror():
     assert not any(robust.outliers) and len(robust.alternatives) == 1 and robust.alternatives[0].note.startswith("mirror")
     assert robust.alternatives[0].p_value == pytest.approx(plain.alternatives[0].p_value, abs=1e-6)
     np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
+
+
+def test_outlier_test_is_one_sided_by_default():
+    """NLOS only lengthens ranges: a range shorter than the fit is noise, not an outlier."""
+    from fglocal.field import FieldParams, _is_outlier
+
+    residuals = np.array([-10.0, -2.0, 0.0, 2.0, 10.0])  # predicted - measured [m]
+    assert FieldParams().one_sided
+    np.testing.assert_array_equal(_is_outlier(residuals, 3.0, True), [True, False, False, False, False])
+    np.testing.assert_array_equal(_is_outlier(residuals, 3.0, False), [True, False, False, False, True])
