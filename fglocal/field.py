@@ -43,7 +43,7 @@ from fglocal.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, 
 from fglocal.refinement import AgentGraph, Refinement, RefineSettings, lm_params, residuals_m
 from fglocal.result import AgentResult, StarResult, Status
 from fglocal.robust import ESTIMATOR_K, ESTIMATORS, ConsensusSettings, consensus, robust_noise_model
-from fglocal.solver import STATIONARY_RELATIVE_TOL, SolveParams, _alternative, _initialize, _search_only_start
+from fglocal.solver import SolveParams, _alternative, _initialize, _search_only_start, check_trajectories_move
 from fglocal.uncertainty import RANK_RELATIVE_TOL, FisherInformation, world_sigmas
 
 
@@ -116,14 +116,7 @@ def check_solvable_field(problem: RangeProblem, params: FieldParams) -> None:
         bias = " and the range bias" if params.estimate_bias else ""
         raise ProblemError(f"agent {problem.agent!r}: {n} measurements cannot determine the {params.dof} unknowns of {what}{bias} "
                            f"(--model {params.model}); give at least {unique} ({solvable} can be solved but stay ambiguous)")
-    scale = float(np.mean(problem.range_m))
-    for name, points, fix in (
-        ("reference positions (ref_x, ref_y, ref_z)", problem.ref_position_m, "the reference must move during the measurements"),
-        ("INS positions (local_x, local_y, local_z)", problem.local_position_m, "the agent must move during the measurements"),
-    ):
-        spread = np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1)))
-        if spread <= STATIONARY_RELATIVE_TOL * scale:
-            raise ProblemError(f"agent {problem.agent!r}: the {name} do not move, so the pose is not determined; {fix}")
+    check_trajectories_move(problem, "pose")
 
 
 class FieldGraph:

@@ -8,22 +8,38 @@ import numpy as np
 from fglocal.network import DEFAULT_REFERENCE, NetworkProblem
 
 
-def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
-    """Uniform on SO(3): QR of a Gaussian matrix with the sign and determinant fixes."""
+def uniform_rotation(rng: np.random.Generator, negate: bool = False) -> np.ndarray:
+    """Uniform on SO(3): QR of a Gaussian matrix with the sign and determinant fixes (the
+    determinant by flipping the first column, or with ``negate`` the whole matrix: the draws the
+    benchmark scripts were measured with)."""
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
     if np.linalg.det(q) < 0:
+        if negate:
+            return -q
         q[:, 0] = -q[:, 0]
     return q
 
 
-def smooth_path(rng: np.random.Generator, steps: int, extent_m: float) -> np.ndarray:
-    """(steps, 3) a smooth random 3-D path about ``extent_m`` across (sum of random sinusoids) [m]."""
+def random_pair(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The benchmarks' two-agent geometry: (ref (n, 3), local (n, 3), R, T) with smooth paths
+    100-2000 m across, the agent 500-1500 m from the reference, a uniform random frame."""
+    rot = uniform_rotation(rng, negate=True)
+    ref = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
+    local = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
+    gap = rng.normal(size=3)
+    gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
+    return ref, local, rot, ref.mean(axis=0) + gap - rot @ local.mean(axis=0)
+
+
+def smooth_path(rng: np.random.Generator, steps: int, extent_m: float, jitter: float = 0.02) -> np.ndarray:
+    """(steps, 3) a smooth random 3-D path about ``extent_m`` across (sum of random sinusoids
+    plus Gaussian jitter of ``jitter`` x extent) [m]."""
     s = np.linspace(0.0, 1.0, steps)[:, None, None]
     freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
     phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
     amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
-    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=0.02 * extent_m, size=(steps, 3))
+    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=jitter * extent_m, size=(steps, 3))
 
 
 def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, sigma_m: float = 0.0,

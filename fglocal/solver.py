@@ -72,6 +72,12 @@ def check_solvable(problem: RangeProblem) -> None:
             f"agent {problem.agent!r}: {n} measurements cannot determine the 6 unknowns of R and T; "
             f"give at least {MIN_UNIQUE_MEASUREMENTS} (6 can be solved but stay ambiguous)"
         )
+    check_trajectories_move(problem, "rotation")
+
+
+def check_trajectories_move(problem: RangeProblem, unknown: str) -> None:
+    """Raise :class:`ProblemError` when the reference or the agent stands still (RMS spread below
+    STATIONARY_RELATIVE_TOL of the mean range): then ``unknown`` is not determined."""
     scale = float(np.mean(problem.range_m))
     for name, points, fix in (
         ("reference positions (ref_x, ref_y, ref_z)", problem.ref_position_m, "the reference must move during the measurements"),
@@ -79,7 +85,7 @@ def check_solvable(problem: RangeProblem) -> None:
     ):
         spread = np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1)))
         if spread <= STATIONARY_RELATIVE_TOL * scale:
-            raise ProblemError(f"agent {problem.agent!r}: the {name} do not move, so the rotation is not determined; {fix}")
+            raise ProblemError(f"agent {problem.agent!r}: the {name} do not move, so the {unknown} is not determined; {fix}")
 
 
 def _initialize(problem: RangeProblem, params: SolveParams) -> tuple[InitialEstimate, list[str]]:

@@ -22,15 +22,14 @@ import numpy as np
 
 
 def make_problem(rng: np.random.Generator, gravity_aligned: bool, bias_m: float, n: int = 30, sigma_m: float = 5.0, return_yaw: bool = False):
-    from bench_outliers import _rotation, _smooth_path
-
     from fglocal import RangeProblem
     from fglocal.gravity import rz
+    from fglocal.network_simulation import smooth_path, uniform_rotation
 
     yaw = rng.uniform(-np.pi, np.pi)
-    rot = rz(yaw) if gravity_aligned else _rotation(rng)
-    ref = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
-    local = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
+    rot = rz(yaw) if gravity_aligned else uniform_rotation(rng, negate=True)
+    ref = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
+    local = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
     gap = rng.normal(size=3)
     gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
     trans = ref.mean(axis=0) + gap - rot @ local.mean(axis=0)

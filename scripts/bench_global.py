@@ -30,6 +30,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from fglocal.network_simulation import random_pair, uniform_rotation
+
 FULL_SNRS = (10.0, 20.0, 30.0, 40.0, float("inf"))
 FULL_SIZES = (7, 10, 30, 100)
 QUICK_SNRS = (20.0, float("inf"))
@@ -38,31 +40,11 @@ METHODS = ("paper", "identity", "restart10", "brute200", "fglocal")
 BEST_REL_TOL = 1e-6
 
 
-def _smooth_path(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
-    s = np.linspace(0.0, 1.0, n)[:, None, None]
-    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
-    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
-    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
-    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=0.01 * extent_m, size=(n, 3))
-
-
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
-
-
 def make_problem(rng: np.random.Generator, n: int, snr_db: float):
     """A random two-agent problem at the paper's SNR; returns (problem, R, T)."""
     from fglocal import RangeProblem
 
-    rot = _rotation(rng)
-    extent = rng.uniform(100.0, 2000.0)
-    ref = _smooth_path(rng, n, extent)
-    local = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
-    gap = rng.normal(size=3)
-    gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
-    trans = ref.mean(axis=0) + gap - rot @ local.mean(axis=0)
+    ref, local, rot, trans = random_pair(rng, n)
     true_range = np.linalg.norm(local @ rot.T + trans - ref, axis=1)
     if np.isfinite(snr_db):
         sigma = float(np.mean(true_range)) / 10 ** (snr_db / 20.0)
@@ -92,7 +74,7 @@ def _random_starts(problem, rng, count, solve_t=False):
     centre_w, centre_l = problem.ref_position_m.mean(axis=0), problem.local_position_m.mean(axis=0)
     norm = Normalization.for_problem(problem)
     for _ in range(count):
-        rot = _rotation(rng)
+        rot = uniform_rotation(rng, negate=True)
         if solve_t:
             t_n = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, rot)
             trans = norm.translation_from_normalized(rot, t_n)

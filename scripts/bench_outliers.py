@@ -36,34 +36,17 @@ import warnings
 
 import numpy as np
 
+from fglocal.network_simulation import random_pair
+
 ROBUST = ("huber", "cauchy", "tukey", "tukey2")  # tukey2: Tukey with the two-sided outlier test
 METHODS = ("ls", "oracle") + ROBUST
-
-
-def _smooth_path(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
-    s = np.linspace(0.0, 1.0, n)[:, None, None]
-    freq = rng.uniform(0.3, 1.5, size=(1, 3, 3))
-    phase = rng.uniform(0, 2 * np.pi, size=(1, 3, 3))
-    amp = rng.uniform(0.2, 1.0, size=(1, 3, 3)) * extent_m / 2
-    return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=0.01 * extent_m, size=(n, 3))
-
-
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
 
 
 def make_problem(rng: np.random.Generator, n: int = 30, snr_db: float = 40.0, fraction: float = 0.2, low_m: float = 20.0, high_m: float = 300.0):
     """(clean problem, contaminated problem, outlier mask, R, T)."""
     from fglocal import RangeProblem
 
-    rot = _rotation(rng)
-    ref = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
-    local = _smooth_path(rng, n, rng.uniform(100.0, 2000.0))
-    gap = rng.normal(size=3)
-    gap *= rng.uniform(500.0, 1500.0) / np.linalg.norm(gap)
-    trans = ref.mean(axis=0) + gap - rot @ local.mean(axis=0)
+    ref, local, rot, trans = random_pair(rng, n)
     true_range = np.linalg.norm(local @ rot.T + trans - ref, axis=1)
     sigma = float(np.mean(true_range)) / 10 ** (snr_db / 20.0)
     clean = np.abs(true_range + sigma * rng.normal(size=n))

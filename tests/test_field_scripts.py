@@ -1,20 +1,10 @@
 """The field-realities benchmark runs in its quick mode (the scripts-are-tests habit)."""
 
-import importlib.util
-from pathlib import Path
-
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.scripts_loader import load_script
 
 
 def test_bench_outliers_quick(capsys):
-    figures = _load("bench_outliers").run(quick=True, trials=2, seed=3)
+    figures = load_script("bench_outliers").run(quick=True, trials=2, seed=3)
     out = capsys.readouterr().out
     assert "NLOS outliers" in out and "ls " in out and "tukey" in out
     assert figures["config"]["quick"] is True and figures["config"]["n"] == 30
@@ -23,14 +13,14 @@ def test_bench_outliers_quick(capsys):
 
 
 def test_bench_bias_quick(capsys):
-    figures = _load("bench_bias").run(quick=True, trials=2, seed=1)
+    figures = load_script("bench_bias").run(quick=True, trials=2, seed=1)
     assert "Range bias" in capsys.readouterr().out
     assert set(figures["models"]) == {"6dof", "4dof"}
     assert all(0.0 <= row["within_3_sigma"] <= 1.0 for row in figures["models"].values())
 
 
 def test_bench_yaw_init_quick(capsys):
-    figures = _load("bench_yaw_init").run(quick=True, trials=2, seed=2)
+    figures = load_script("bench_yaw_init").run(quick=True, trials=2, seed=2)
     assert "exact lifted yaw search vs 9x9 SDP" in capsys.readouterr().out
     (row,) = figures["table"].values()
     assert row["exact_ms"] > 0 and row["sdp_ms"] > 0 and 0.0 <= row["solver_reaches_best"] <= 1.0

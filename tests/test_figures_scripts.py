@@ -1,18 +1,12 @@
 """Every scripts/fig_*.py runs in quick mode and writes what it says."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
+from tests.scripts_loader import load_script
+
 SCRIPTS = sorted((Path(__file__).resolve().parent.parent / "scripts").glob("fig_*.py"))
-
-
-def _load(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_the_three_figure_scripts_exist():
@@ -21,7 +15,7 @@ def test_the_three_figure_scripts_exist():
 
 @pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: p.stem)
 def test_script_runs_quick_and_writes_pngs(path, tmp_path):
-    written = _load(path).run(tmp_path / "figures", quick=True)
+    written = load_script(path).run(tmp_path / "figures", quick=True)
     pngs = [p for p in written if p.suffix == ".png"]
     assert pngs
     for p in written:
@@ -31,7 +25,7 @@ def test_script_runs_quick_and_writes_pngs(path, tmp_path):
 
 
 def test_direction_error_script_resumes_its_sweep(tmp_path):
-    module = _load(next(p for p in SCRIPTS if p.stem == "fig_direction_error"))
+    module = load_script(next(p for p in SCRIPTS if p.stem == "fig_direction_error"))
     module.run(tmp_path, quick=True)
     results = tmp_path / "fig_direction_error_quick.jsonl"
     before = results.read_text()

@@ -1,21 +1,10 @@
 """Every script runs in its quick mode (pymanopt's habit: examples are tests)."""
 
-import importlib.util
-from pathlib import Path
-
-
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.scripts_loader import load_script
 
 
 def test_bench_pipeline_quick(capsys):
-    figures = _load("bench_pipeline").run(quick=True, repeats=1, problems=2)
+    figures = load_script("bench_pipeline").run(quick=True, repeats=1, problems=2)
     out = capsys.readouterr().out
     assert "pipeline stages" in out and "Factor variants" in out
     assert figures["config"]["quick"] is True
@@ -25,7 +14,7 @@ def test_bench_pipeline_quick(capsys):
 
 
 def test_bench_global_quick(capsys):
-    figures = _load("bench_global").run(quick=True, trials=3, workers=1, seed=5)
+    figures = load_script("bench_global").run(quick=True, trials=3, workers=1, seed=5)
     out = capsys.readouterr().out
     assert "fglocal/paper time" in out
     assert set(figures["overall"]) == {"paper", "identity", "restart10", "brute200", "fglocal"}
