@@ -450,7 +450,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         hypotheses = consensus(problem, params.model, params.consensus, params.estimate_bias)
         starts = [(f"consensus_{k}", h.world_R_local, h.world_t_local, h.bias_m) for k, h in enumerate(hypotheses)]
         robust_scale = hypotheses[0].scale_m
-        num_starts = params.consensus.subsets
+        num_starts = params.consensus.num_subsets(params.model)
         w_plane, l_plane = plane_reflection(norm.world(problem.ref_position_m)), plane_reflection(norm.local(problem.local_position_m))
         flat = all(shape_of(p, NEAR_SHAPE_TOL) in ("plane", "line") for p in (problem.ref_position_m, problem.local_position_m))
         for name, rot, trans, b in (list(starts) if flat else []):  # nearly coplanar: the mirror of each consensus solution

@@ -4,15 +4,15 @@ Non-line-of-sight ranges are too long by metres to hundreds of metres. Least squ
 them; a robust refinement does not, *if it starts near the truth*. So:
 
 1. **Consensus initialization** (RANSAC / MSAC style, seeded and deterministic): draw
-   ``subsets`` random subsets of the minimal size that determines the pose uniquely (7 ranges for
-   6 DOF, 5 for 4 DOF), solve each by the fast path of :mod:`fglocal.hypotheses` (all subsets and
+   random subsets (6 DOF: 300 of N // 3 ranges clamped to [7, 10]; 4 DOF: 80 of the minimal 5,
+   see :class:`ConsensusSettings`), solve each by the fast path of :mod:`fglocal.hypotheses` (all subsets and
    ``starts`` random rotations with T given R screened together by one batched
    Levenberg-Marquardt; for 4 DOF the exact lifted yaw search of :mod:`fglocal.gravity`), and
    score every subset's solution on *all* ranges: sum min((r / sigma)^2, tau^2) with tau = 3
    when sigma is known (MSAC), the median of r^2 when it is not (LMedS). With a range bias the
    residuals are scored after removing their median (the bias a hypothesis implies).
-   With 20 % outliers a 7-subset is clean with probability C(24,7)/C(30,7) = 0.17, so 80 subsets
-   miss every clean one with probability 0.83^80 = 3e-7.
+   With 20 % outliers at N = 30 a 10-subset is clean with probability C(24,10)/C(30,10) = 0.065,
+   so 300 subsets miss every clean one with probability 2e-9.
 2. **Robust refinement**: gtsam LM with one range factor per measurement wrapped in
    ``noiseModel.Robust`` (Huber k = 1.345, Cauchy k = 2.385, Tukey k = 4.685, in units of sigma:
    the 95 %-efficiency constants), from the best few consensus solutions.
@@ -53,7 +53,15 @@ def robust_noise_model(kind: str, sigma_m: float, k_sigma: float | None = None) 
 @dataclasses.dataclass(frozen=True)
 class ConsensusSettings:
     """Attributes:
-        subsets: random minimal subsets drawn.
+        subsets: random subsets drawn; None: 300 for 6 DOF (all solved in one batch), 80 for
+            4 DOF (one exact yaw search per subset).
+        subset_size: ranges per subset; None: N // 3 clamped to [7, 10] for 6 DOF, the minimal 5
+            for 4 DOF (one more with a bias). A 7-range solution at 1 % range noise is dominated by
+            the noise, so the score cannot tell a clean subset from a contaminated one; 10 ranges
+            are clean less often (C(24,10)/C(30,10) = 0.065 at 20 % outliers, so 300 subsets miss
+            every clean one with probability 2e-9) but each solution is far more accurate.
+            Measured (scripts/bench_outliers.py, N = 30, 20 % outliers): within twice the oracle's
+            error in 87.0 % of trials with 80 minimal subsets, 90.0 % with 300 of 10 ranges.
         starts: random rotations (T given R) per subset for 6 DOF.
         iterations: batched LM iterations per subset.
         keep: best-scoring distinct hypotheses handed to the robust refinement.
@@ -61,12 +69,24 @@ class ConsensusSettings:
         seed: the draw is seeded, so the result is deterministic.
     """
 
-    subsets: int = 80
+    subsets: int | None = None
+    subset_size: int | None = None
     starts: int = 12
     iterations: int = 40
     keep: int = 3
     inlier_sigma: float = 3.0
     seed: int = 0
+
+    def num_subsets(self, model: str) -> int:
+        return self.subsets if self.subsets is not None else (80 if model == "4dof" else 300)
+
+    def size(self, model: str, num_measurements: int, with_bias: bool) -> int:
+        minimal = (5 if model == "4dof" else 7) + int(with_bias)
+        if self.subset_size is not None:
+            wanted = max(self.subset_size, minimal)
+        else:
+            wanted = minimal if model == "4dof" else min(max(num_measurements // 3, 7), 10) + int(with_bias)
+        return min(wanted, num_measurements)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,10 +156,9 @@ def consensus(problem: RangeProblem, model: str = "6dof", settings: ConsensusSet
     norm = Normalization.for_problem(problem)
     ref, local, ranges = norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m
     n = problem.num_measurements
-    size = (5 if model == "4dof" else 7) + int(with_bias)
-    size = min(size, n)
+    size = settings.size(model, n, with_bias)
     rng = np.random.default_rng(settings.seed)
-    subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.subsets)])
+    subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.num_subsets(model))])
     rotations, translations = _subset_solutions(model, ref, local, ranges, subsets, settings, with_bias)
     # Residuals of every hypothesis on every range, in metres.
     world_t = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rotations, translations)])

@@ -15,7 +15,7 @@ ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For
               criterion is lost to the 20 % of ranges that carry no information
   huber, cauchy, tukey
               fglocal.field.solve_agent_field(robust=...): consensus initialization over
-              seeded 7-range subsets, then gtsam LM with per-range robust factors, then least
+              300 seeded 10-range subsets, then gtsam LM with per-range robust factors, then least
               squares on the ranges not flagged (default: not longer than the fit by > 3 sigma)
   tukey2      tukey with the two-sided outlier test (|residual| > 3 sigma) instead of the default
               one-sided one (only ranges longer than the fit by > 3 sigma: NLOS only lengthens)
@@ -26,6 +26,12 @@ A method succeeds on a trial when its translation error is at most twice e_clean
 the median error ratio e / e_clean, the median seconds per trial, and for the
 robust methods the share of injected outliers that were flagged (recall) and of clean ranges
 flagged (false alarms). Nothing here asserts; ``run()`` returns the figures.
+
+Also printed, the ceiling of the first test for an ideal estimator: with Gaussian errors, an
+efficient estimator on the 24 clean ranges has error e_clean + eta, eta independent with
+covariance (30/24 - 1) C (C the 30-range covariance), and |e_clean + eta| <= 2 |e_clean| holds in
+95 % of trials only when the error is isotropic; range-only errors are elongated (the 1-sigma
+ellipsoids of the README have axes 10:1 and more), and there it holds in about 83 %.
 """
 
 from __future__ import annotations
@@ -88,11 +94,29 @@ def run_trial(seed: int, fraction: float = 0.2) -> dict:
     return out
 
 
-def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction: float = 0.2) -> dict:
+def gaussian_ceiling(axes, fraction: float = 0.2, samples: int = 200_000, seed: int = 0) -> float:
+    """P(|e_clean + eta| <= 2 |e_clean|) for an efficient estimator with Gaussian errors along
+    ``axes`` (standard deviations) that drops ``fraction`` of the ranges (module docstring)."""
+    rng = np.random.default_rng(seed)
+    axes = np.asarray(axes, dtype=float)
+    e_clean = rng.normal(size=(samples, 3)) * axes
+    eta = rng.normal(size=(samples, 3)) * axes * np.sqrt(1.0 / (1.0 - fraction) - 1.0)
+    return float(np.mean(np.linalg.norm(e_clean + eta, axis=1) <= 2.0 * np.linalg.norm(e_clean, axis=1)))
+
+
+def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction: float = 0.2, workers: int = 1) -> dict:
     """Run the benchmark and print its table; returns {"config", "rates", "trials"}."""
     trials = trials or (8 if quick else 200)
     start = time.perf_counter()
-    rows = [run_trial(seed + k, fraction) for k in range(trials)]
+    seeds = [seed + k for k in range(trials)]
+    if workers > 1:  # each trial is seeded by its own number, so the figures do not depend on workers
+        from concurrent.futures import ProcessPoolExecutor
+        from functools import partial
+
+        with ProcessPoolExecutor(workers) as pool:
+            rows = list(pool.map(partial(run_trial, fraction=fraction), seeds))
+    else:
+        rows = [run_trial(k, fraction) for k in seeds]
     figures = {"config": {"quick": quick, "trials": trials, "seed": seed, "n": 30, "snr_db": 40.0, "fraction": fraction,
                           "outlier_m": [20.0, 300.0], "success": "translation error <= 2 x the outlier-free least-squares error"},
                "rates": {}, "trials": rows}
@@ -110,6 +134,10 @@ def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction:
         recall = f"{np.mean([r[method]['recall'] for r in rows]):7.1%}" if method in ROBUST else f"{'-':>7}"
         alarm = f"{np.mean([r[method]['false_alarm'] for r in rows]):12.1%}" if method in ROBUST else f"{'-':>12}"
         print(f"{method:<8} {rate:8.1%} {vs_oracle:10.1%} {np.median(ratios):17.2f} {np.percentile(ratios, 95):14.2f} {seconds:9.3f} {recall} {alarm}")
+    ceiling = {"isotropic": gaussian_ceiling((1.0, 1.0, 1.0), fraction), "elongated_10_to_1": gaussian_ceiling((1.0, 0.1, 0.1), fraction)}
+    figures["ceiling"] = ceiling
+    print(f"ceiling of 'success' for an efficient estimator told the outliers, Gaussian errors: "
+          f"{ceiling['isotropic']:.1%} isotropic, {ceiling['elongated_10_to_1']:.1%} elongated 10:1")
     print(f"median outlier-free error {np.median([r['clean_error'] for r in rows]):.2f} m; wall time {time.perf_counter() - start:.1f} s")
     return figures
 
@@ -120,8 +148,9 @@ def main() -> None:
     parser.add_argument("--trials", type=int, help="number of seeded trials (default 200, quick 8)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fraction", type=float, default=0.2, help="fraction of ranges made outliers (default 0.2)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (the figures do not depend on it)")
     args = parser.parse_args()
-    run(quick=args.quick, trials=args.trials, seed=args.seed, fraction=args.fraction)
+    run(quick=args.quick, trials=args.trials, seed=args.seed, fraction=args.fraction, workers=args.workers)
 
 
 if __name__ == "__main__":

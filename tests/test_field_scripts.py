@@ -12,6 +12,15 @@ def test_bench_outliers_quick(capsys):
     assert all(0.0 <= r <= 1.0 for r in figures["rates"].values())
 
 
+def test_bench_outliers_gaussian_ceiling():
+    bench = load_script("bench_outliers")
+    # An efficient estimator that drops 20 % of the ranges: the per-trial "2x the outlier-free error" test
+    # passes in ~95 % of trials for isotropic errors, far fewer for elongated ones, none fewer with no loss.
+    assert abs(bench.gaussian_ceiling((1, 1, 1), 0.2) - 0.95) < 0.01
+    assert bench.gaussian_ceiling((1, 0.1, 0.1), 0.2) < 0.88
+    assert bench.gaussian_ceiling((1, 0.1, 0.1), 0.0) == 1.0
+
+
 def test_bench_bias_quick(capsys):
     figures = load_script("bench_bias").run(quick=True, trials=2, seed=1)
     assert "Range bias" in capsys.readouterr().out

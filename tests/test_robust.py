@@ -10,7 +10,7 @@ import pytest
 from fglocal import solve_agent
 from fglocal.cli import main
 from fglocal.field import FieldParams, solve_agent_field
-from fglocal.robust import ESTIMATOR_K, consensus, robust_noise_model
+from fglocal.robust import ESTIMATOR_K, ConsensusSettings, consensus, robust_noise_model
 from fglocal.so3 import geodesic_angle_rad
 from tests.field_sampling import field_problem
 
@@ -62,6 +62,22 @@ def test_consensus_is_deterministic_and_near_the_truth():
     a, b = consensus(dirty), consensus(dirty)
     assert all(np.array_equal(x.world_R_local, y.world_R_local) and np.array_equal(x.world_t_local, y.world_t_local) for x, y in zip(a, b))
     assert geodesic_angle_rad(a[0].world_R_local, rot) < np.radians(15)  # a start inside the capture region, not the answer
+
+
+def test_consensus_subset_sizes():
+    auto = ConsensusSettings()
+    assert [auto.size("6dof", n, False) for n in (7, 14, 21, 30, 100)] == [7, 7, 7, 10, 10]
+    assert auto.size("6dof", 30, True) == 11 and auto.size("4dof", 30, False) == 5 and auto.size("4dof", 30, True) == 6
+    assert (auto.num_subsets("6dof"), auto.num_subsets("4dof")) == (300, 80)
+    fixed = ConsensusSettings(subsets=50, subset_size=3)
+    assert fixed.size("6dof", 30, False) == 7 and fixed.num_subsets("6dof") == 50  # never below the minimal size
+    assert ConsensusSettings(subset_size=12).size("6dof", 9, False) == 9  # never more than N
+
+
+def test_consensus_with_minimal_subsets_still_works():
+    _, dirty, rot, _, _ = _pair(7)
+    (best, *_) = consensus(dirty, settings=ConsensusSettings(subsets=80, subset_size=7))
+    assert geodesic_angle_rad(best.world_R_local, rot) < np.radians(15)
 
 
 def test_robust_on_clean_data_matches_least_squares():
