@@ -375,6 +375,15 @@ def _least_squares_starts(problem: RangeProblem, params: FieldParams, notes: lis
     return initial, [(s.name, s.world_R_local, s.world_t_local, 0.0) for s in search.minima[: params.base.hypotheses.polish]], search.num_starts
 
 
+def _model_starts(problem: RangeProblem, params: FieldParams) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
+    """The least-squares starts of ``params.model`` on ``problem``: the yaw search (4 DOF) or the
+    SDP and multi-hypothesis search (6 DOF)."""
+    if params.model == "4dof":
+        weights = None if problem.sigma_m is None else (problem.sigma_m.min() / problem.sigma_m) ** 2
+        return _yaw_starts(problem, params, Normalization.for_problem(problem), weights)
+    return _least_squares_starts(problem, params, [], {})[1]
+
+
 @dataclasses.dataclass
 class _Minimum:
     refinement: Refinement
@@ -417,6 +426,10 @@ def _field_alternative(problem: RangeProblem, best: _Minimum, other: _Minimum, p
     rms = lambda m: float(np.sqrt(np.mean((residuals_m(problem, m.world_R_local, m.world_t_local) + m.bias_m) ** 2)))  # noqa: E731
     note = alternative.note.rsplit("residual RMS ", 1)[0] + f"residual RMS {rms(other):.2f} m against {rms(best):.2f} m; range bias {other.bias_m:.1f} m against {best.bias_m:.1f} m"
     return dataclasses.replace(alternative, residual_rms_m=rms(other), note=note)
+
+
+#: Rounds of hard rejection and least-squares refit at most (in practice 1-3 settle the set).
+REJECTION_ROUNDS = 5
 
 
 def _is_outlier(residuals_m: np.ndarray, limit_m, one_sided: bool) -> np.ndarray:
@@ -483,15 +496,26 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         best = minima[0]
     fit_problem, fit_mask = problem, np.ones(n, bool)
     if params.robust is not None and params.refit_inliers:
-        # Hard rejection: least squares on the ranges within outlier_sigma of the robust fit.
-        r = residuals_m(problem, best.world_R_local, best.world_t_local) + best.bias_m
-        fit_mask = ~_is_outlier(r, params.outlier_sigma * np.asarray(problem.sigma_m if problem.sigma_known else robust_scale), params.one_sided)
-        if fit_mask.sum() > params.dof:
-            fit_problem = problem.subset(fit_mask)
+        # Hard rejection, iterated until the set of ranges stops changing: least squares on the
+        # ranges within outlier_sigma of the fit (sigma given, or re-estimated from the inliers of
+        # the previous round), so the ranges flagged are exactly the ranges left out.
+        scale = np.asarray(problem.sigma_m if problem.sigma_known else robust_scale)
+        for _ in range(REJECTION_ROUNDS):
+            r = residuals_m(problem, best.world_R_local, best.world_t_local) + best.bias_m
+            mask = ~_is_outlier(r, params.outlier_sigma * scale, params.one_sided)
+            if mask.sum() <= params.dof or (fit_problem is not problem and np.array_equal(mask, fit_mask)):
+                break
+            fit_mask, fit_problem = mask, problem.subset(mask)
             graph = FieldGraph(fit_problem, params.model, fit_problem.sigma_m, None, None, params.estimate_bias)
-            # Every minimum is refit on the same ranges, so the alternatives' test compares like costs.
-            minima = _refine_all(graph, [("refit", m.world_R_local, m.world_t_local, m.bias_m) for m in minima], params.base.refine, scale_m, hyp)
+            # Every minimum is refit on the same ranges, so the alternatives' test compares like costs;
+            # with them the least-squares starts on those ranges, because a robust minimum can lie in
+            # the basin of a worse least-squares minimum.
+            minima = _refine_all(graph, [("refit", m.world_R_local, m.world_t_local, m.bias_m) for m in minima] + _model_starts(fit_problem, params),
+                                 params.base.refine, scale_m, hyp)
             best = minima[0]
+            if not problem.sigma_known:
+                r = residuals_m(problem, best.world_R_local, best.world_t_local) + best.bias_m
+                scale = np.asarray(np.sqrt(np.sum(r[mask] ** 2) / max(mask.sum() - params.dof, 1)))
     timings["refine"] = time.perf_counter() - t0
     if not best.refinement.converged:
         notes.append(f"refinement {best.refinement.stop_reason}")
@@ -509,7 +533,8 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
     outliers = None
     if params.robust is not None:
         sigma_ref = problem.sigma_m if problem.sigma_known else (sigma if sigma is not None else robust_scale)
-        outliers = tuple(bool(x) for x in _is_outlier(residuals, params.outlier_sigma * np.asarray(sigma_ref), params.one_sided))
+        flags = ~fit_mask if fit_problem is not problem else _is_outlier(residuals, params.outlier_sigma * np.asarray(sigma_ref), params.one_sided)
+        outliers = tuple(bool(x) for x in flags)
     inlier = fit_mask if fit_problem is not problem else (np.ones(n, bool) if outliers is None else ~np.array(outliers))
 
     # 4. Observability, alternatives, status.

@@ -126,6 +126,35 @@ def test_robust_4dof_real_flight_keeps_the_mirror():
     np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
 
 
+def test_robust_6dof_real_flight_matches_least_squares():
+    """No range of the real flight is an outlier, so the robust answer is the least-squares one
+    (it used to stop in the basin of a worse least-squares minimum: RMS 4.82 against 4.65 m)."""
+    from fglocal import read_measurements_csv
+
+    problem = read_measurements_csv(FLIGHT).agents["uav2"]
+    plain, robust = solve_agent(problem), solve_agent_field(problem, FieldParams(robust="tukey"))
+    assert not any(robust.outliers) and robust.residual_rms_m == pytest.approx(plain.residual_rms_m, rel=1e-6)
+    np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
+    assert len(robust.alternatives) == 1 and robust.alternatives[0].note.startswith("mirror")
+
+
+@pytest.mark.parametrize(("n", "seed"), [(12, 0), (12, 1), (12, 2), (30, 1)])
+def test_outlier_flags_are_exactly_the_ranges_left_out(n, seed):
+    """sigma unknown: the rejection is iterated to a consistent set, so the estimate is the
+    least-squares fit of the ranges not flagged, and every range flagged lies beyond 3 sigma of it
+    (at N = 12 a single rejection with the consensus scale broke this in 11 of 15 seeds)."""
+    from fglocal import InitialEstimate
+    from fglocal.refinement import refine_lm, residuals_m
+
+    dirty, _, _, mask = field_problem(np.random.default_rng(seed), n, sigma_m=8.0, gravity_aligned=False, outlier_fraction=0.1 if n < 20 else 0.2, give_sigma=False)
+    result = solve_agent_field(dirty, FieldParams(robust="tukey"))
+    flags = np.array(result.outliers)
+    refit, _ = refine_lm(dirty.subset(~flags), InitialEstimate(result.world_R_local, result.world_t_local, "given"))
+    np.testing.assert_allclose(refit.world_t_local, result.world_t_local, atol=1e-3)
+    r = residuals_m(dirty, result.world_R_local, result.world_t_local)
+    assert np.all(r[flags] < -3 * result.sigma_m) and np.all(r[~flags] >= -3 * result.sigma_m)
+
+
 def test_outlier_test_is_one_sided_by_default():
     """NLOS only lengthens ranges: a range shorter than the fit is noise, not an outlier."""
     from fglocal.field import FieldParams, _is_outlier
