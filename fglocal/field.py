@@ -8,7 +8,8 @@ the CLI keeps calling :func:`fglocal.solver.solve_agent`, unchanged.
 
 Pipeline per agent: starting values (6 DOF least squares: the SDP + multi-hypothesis search of
 :mod:`fglocal.solver`; 4 DOF: the exact lifted yaw search and the mirror of every start; robust:
-the consensus of :mod:`fglocal.robust`), then gtsam LM of every start on the model's graph (in
+the consensus of :mod:`fglocal.robust`, then an iterated least-squares refit on the inliers),
+then gtsam LM of every start on the model's graph (in
 centred coordinates, as :class:`fglocal.refinement.AgentGraph`), distinct minima, the
 likelihood-ratio test for alternatives with the model's degrees of freedom, gtsam marginals, and
 the observability verdict on the model's own Fisher information.
@@ -62,7 +63,9 @@ class FieldParams:
             ``outlier_sigma`` are outliers (a short range is noise or a wrong fit, and is kept).
             Measured by ``scripts/bench_outliers.py`` against the two-sided test; False for two-sided.
         refit_inliers: after the robust fit, refit by least squares on the ranges not flagged
-            (hard rejection; the reported estimate and covariance are that fit's).
+            (hard rejection, iterated until the set stops changing, each round from the robust
+            minima and the model's least-squares starts; the reported estimate and covariance are
+            that fit's, and the ranges flagged are exactly those left out).
         yaw_ring: 4 DOF: yaws spread evenly over the circle (T given each) started besides the
             lifted minima and the SDP rounding.
         consensus: settings of the robust consensus initializer.

@@ -61,7 +61,8 @@ class ConsensusSettings:
             are clean less often (C(24,10)/C(30,10) = 0.065 at 20 % outliers, so 300 subsets miss
             every clean one with probability 2e-9) but each solution is far more accurate.
             Measured (scripts/bench_outliers.py, N = 30, 20 % outliers): within twice the oracle's
-            error in 87.0 % of trials with 80 minimal subsets, 90.0 % with 300 of 10 ranges.
+            error in 87.0 % of trials with 80 minimal subsets, 90.0 % with 300 of 10 ranges (both
+            with a single hard rejection).
         starts: random rotations (T given R) per subset for 6 DOF.
         iterations: batched LM iterations per subset.
         keep: best-scoring distinct hypotheses handed to the robust refinement.
