@@ -13,10 +13,13 @@ ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For
   oracle      least squares on exactly the ranges that are not outliers (told which they are):
               the best any outlier-rejecting estimator can do, which shows how much of the
               criterion is lost to the 20 % of ranges that carry no information
+  genie3      least squares without only the outliers longer than 3 sigma (told which): what a
+              perfect 3-sigma detector would give, small NLOS offsets left in
   huber, cauchy, tukey
               fglocal.field.solve_agent_field(robust=...): consensus initialization over
               300 seeded 10-range subsets, then gtsam LM with per-range robust factors, then least
-              squares on the ranges not flagged (default: not longer than the fit by > 3 sigma)
+              squares on the ranges not flagged (default: not longer than the fit by > 3 sigma),
+              iterated until the set stops changing
   tukey2      tukey with the two-sided outlier test (|residual| > 3 sigma) instead of the default
               one-sided one (only ranges longer than the fit by > 3 sigma: NLOS only lengthens)
 
@@ -25,7 +28,8 @@ A method succeeds on a trial when its translation error is at most twice e_clean
 "outlier-free error": least squares with the outliers removed). Printed: both success rates,
 the median error ratio e / e_clean, the median seconds per trial, and for the
 robust methods the share of injected outliers that were flagged (recall) and of clean ranges
-flagged (false alarms). Nothing here asserts; ``run()`` returns the figures.
+flagged (false alarms), and the causes of Tukey's misses against the oracle (failure_causes).
+Nothing here asserts; ``run()`` returns the figures.
 
 Also printed, the ceiling of the first test for an ideal estimator: with Gaussian errors, an
 efficient estimator on the 24 clean ranges has error e_clean + eta, eta independent with
@@ -45,7 +49,7 @@ import numpy as np
 from fglocal.network_simulation import random_pair
 
 ROBUST = ("huber", "cauchy", "tukey", "tukey2")  # tukey2: Tukey with the two-sided outlier test
-METHODS = ("ls", "oracle") + ROBUST
+METHODS = ("ls", "oracle", "genie3") + ROBUST
 
 
 def make_problem(rng: np.random.Generator, n: int = 30, snr_db: float = 40.0, fraction: float = 0.2, low_m: float = 20.0, high_m: float = 300.0):
@@ -64,7 +68,7 @@ def make_problem(rng: np.random.Generator, n: int = 30, snr_db: float = 40.0, fr
 
 def run_trial(seed: int, fraction: float = 0.2) -> dict:
     from fglocal import InitialEstimate, solve_agent
-    from fglocal.field import FieldParams, solve_agent_field
+    from fglocal.field import FieldGraph, FieldParams, solve_agent_field
     from fglocal.refinement import refine_lm
 
     clean, dirty, mask, _, trans = make_problem(np.random.default_rng(seed), fraction=fraction)
@@ -79,19 +83,44 @@ def run_trial(seed: int, fraction: float = 0.2) -> dict:
         start = time.perf_counter()
         oracle, _ = refine_lm(dirty.subset(~mask), InitialEstimate(base.world_R_local, base.world_t_local, "given"))
         out["oracle"] = {"error": float(np.linalg.norm(oracle.world_t_local - trans)), "seconds": time.perf_counter() - start}
+        seen = mask & ((dirty.range_m - clean.range_m) > 3.0 * dirty.sigma_m)  # outliers a 3-sigma test can see
+        start = time.perf_counter()
+        genie, _ = refine_lm(dirty.subset(~seen), InitialEstimate(base.world_R_local, base.world_t_local, "given"))
+        out["genie3"] = {"error": float(np.linalg.norm(genie.world_t_local - trans)), "seconds": time.perf_counter() - start}
+        # The Tukey cost's own local minimum next to the truth (reached from the oracle's pose), to
+        # tell a failure of the search from a failure of the cost itself (see failure_causes).
+        tukey_graph = FieldGraph(dirty, "6dof", dirty.sigma_m, "tukey")
+        near, _ = tukey_graph.optimize(oracle.world_R_local, oracle.world_t_local, 0.0, FieldParams().base.refine)
+        out["tukey_near_truth"] = {"error": float(np.linalg.norm(near.world_t_local - trans)), "cost": near.final_cost}
         for kind in ROBUST:
             start = time.perf_counter()
             result = solve_agent_field(dirty, FieldParams(robust=kind.rstrip("2"), one_sided=not kind.endswith("2")))
             seconds = time.perf_counter() - start
             flags = np.array(result.outliers)
-            big = mask & ((dirty.range_m - clean.range_m) > 3.0 * dirty.sigma_m)  # outliers a 3-sigma test can see
             out[kind] = {"error": float(np.linalg.norm(result.world_t_local - trans)) if result.world_t_local is not None else np.inf,
-                         "seconds": seconds, "recall": float(flags[big].mean()) if big.any() else 1.0,
+                         "seconds": seconds, "recall": float(flags[seen].mean()) if seen.any() else 1.0,
                          "false_alarm": float(flags[~mask].mean())}
+            if kind == "tukey":
+                out[kind]["cost"] = tukey_graph.graph.error(tukey_graph.values(result.world_R_local, result.world_t_local))
     for value in out.values():
         value["ratio"] = value["error"] / max(e_clean, 1e-12)
     out["clean_error"] = e_clean
     return out
+
+
+def failure_causes(rows: list[dict]) -> dict:
+    """Why Tukey misses twice the oracle's error, trial by trial: "cost" when the Tukey cost's
+    own local minimum next to the truth (LM from the oracle's pose) already misses it, or when
+    the answer has a lower Tukey cost than that minimum (no optimiser of this cost can do
+    better); "search" when that minimum succeeds with the lower cost (the estimator missed it)."""
+    causes = {"cost": 0, "search": 0}
+    for r in rows:
+        oracle, tukey, near = r["oracle"]["error"], r["tukey"], r["tukey_near_truth"]
+        if tukey["error"] <= 2.0 * oracle:
+            continue
+        near_fails = near["error"] > 2.0 * oracle
+        causes["cost" if near_fails or tukey["cost"] <= near["cost"] else "search"] += 1
+    return causes
 
 
 def gaussian_ceiling(axes, fraction: float = 0.2, samples: int = 200_000, seed: int = 0) -> float:
@@ -134,6 +163,10 @@ def run(quick: bool = False, trials: int | None = None, seed: int = 0, fraction:
         recall = f"{np.mean([r[method]['recall'] for r in rows]):7.1%}" if method in ROBUST else f"{'-':>7}"
         alarm = f"{np.mean([r[method]['false_alarm'] for r in rows]):12.1%}" if method in ROBUST else f"{'-':>12}"
         print(f"{method:<8} {rate:8.1%} {vs_oracle:10.1%} {np.median(ratios):17.2f} {np.percentile(ratios, 95):14.2f} {seconds:9.3f} {recall} {alarm}")
+    causes = failure_causes(rows)
+    figures["tukey_failure_causes"] = causes
+    print(f"tukey misses 2x the oracle's error in {sum(causes.values())} trials: {causes['cost']} where no optimiser of the Tukey cost "
+          f"could do better (its local minimum next to the truth misses too, or costs more), {causes['search']} where the search missed that minimum")
     ceiling = {"isotropic": gaussian_ceiling((1.0, 1.0, 1.0), fraction), "elongated_10_to_1": gaussian_ceiling((1.0, 0.1, 0.1), fraction)}
     figures["ceiling"] = ceiling
     print(f"ceiling of 'success' for an efficient estimator told the outliers, Gaussian errors: "

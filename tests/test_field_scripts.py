@@ -8,7 +8,8 @@ def test_bench_outliers_quick(capsys):
     out = capsys.readouterr().out
     assert "NLOS outliers" in out and "ls " in out and "tukey" in out
     assert figures["config"]["quick"] is True and figures["config"]["n"] == 30
-    assert set(figures["rates"]) == {"ls", "oracle", "huber", "cauchy", "tukey", "tukey2"}
+    assert set(figures["rates"]) == {"ls", "oracle", "genie3", "huber", "cauchy", "tukey", "tukey2"}
+    assert figures["rates_vs_oracle"]["oracle"] == 1.0 and set(figures["tukey_failure_causes"]) == {"cost", "search"}
     assert all(0.0 <= r <= 1.0 for r in figures["rates"].values())
 
 
