@@ -44,7 +44,7 @@ from fglocal.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, 
 from fglocal.refinement import AgentGraph, Refinement, RefineSettings, lm_params, residuals_m
 from fglocal.result import AgentResult, StarResult, Status
 from fglocal.robust import ESTIMATOR_K, ESTIMATORS, ConsensusSettings, consensus, robust_noise_model
-from fglocal.solver import SolveParams, _alternative, _initialize, _search_only_start, check_trajectories_move
+from fglocal.solver import SolveParams, _alternative, _initialize, _search_only_start, ambiguity_verdict, check_trajectories_move
 from fglocal.uncertainty import RANK_RELATIVE_TOL, FisherInformation, world_sigmas
 
 
@@ -549,14 +549,7 @@ def solve_agent_field(problem: RangeProblem, params: FieldParams = FieldParams()
         if close:
             alternatives.append(_field_alternative(problem, best, other, p_value))
     _, unique = minimum_measurements(params)
-    status, reason = Status.OK, ""
-    if n < unique:
-        status, reason = Status.AMBIGUOUS, observability.reasons[0]
-    elif alternatives:
-        coplanar = [r for r in observability.reasons if "coplanar" in r]
-        status = Status.AMBIGUOUS
-        reason = (f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
-                  + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives" + (f"; {coplanar[0]}" if coplanar else ""))
+    status, reason = ambiguity_verdict(alternatives, observability, n < unique)
 
     # 5. Covariance.
     t0 = time.perf_counter()

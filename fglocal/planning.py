@@ -38,7 +38,7 @@ from fglocal.field import FieldAgentResult, FieldGraph, FieldParams, field_obser
 from fglocal.gravity import drz, rz, yaw_errors_and_jacobian
 from fglocal.problem import RangeProblem
 from fglocal.result import Status
-from fglocal.scenario_io import _number, _read_text
+from fglocal.scenario_io import _content_lines, _header_columns, _header_names, _number, _read_text
 from fglocal.so3 import rotation_from_yaw_pitch_roll_deg, skew
 from fglocal.uncertainty import world_sigmas
 
@@ -93,29 +93,16 @@ def read_trajectories_csv(path: str | Path) -> dict[str, Trajectories]:
     """Read a planning CSV (the measurement CSV without ``range``); one-line errors like the solver's."""
     path = Path(path)
     text = _read_text(path)
-    lines = [(k, line) for k, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
-    if not lines:
-        raise InputError(f"{path}: the file is empty; expected a header row: {_HEADER_HINT}")
-    header_line, header_text = lines[0]
-    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
-    for name in header:
-        if name == "range":
-            raise InputError(f"{path}: line {header_line}: a planning file has no 'range' column (ranges are predicted); drop it, or run 'fglocal solve'")
-        if name not in set(PLAN_COLUMNS) | {"t", "agent", "sigma"}:
-            raise InputError(f"{path}: line {header_line}: unknown column {name!r}; the columns are {_HEADER_HINT}")
-        if header.count(name) > 1:
-            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
-    missing = [name for name in PLAN_COLUMNS if name not in header]
-    if missing:
-        raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {_HEADER_HINT}")
-    if len(lines) == 1:
-        raise InputError(f"{path}: header only, no waypoints; add one row per planned measurement")
-    column = {name: header.index(name) for name in header}
+    lines = _content_lines(text)
+    if lines and "range" in _header_names(lines[0][1]):
+        raise InputError(f"{path}: line {lines[0][0]}: a planning file has no 'range' column (ranges are predicted); drop it, or run 'fglocal solve'")
+    column = _header_columns(path, lines, PLAN_COLUMNS, ("t", "agent", "sigma"), _HEADER_HINT, "waypoints", "planned measurement")
+    num_columns = len(column)
     store: dict[str, dict[str, list]] = {}
     for number, line_text in lines[1:]:
         cells = next(csv.reader(io.StringIO(line_text)))
-        if len(cells) != len(header):
-            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header)}; one value per column")
+        if len(cells) != num_columns:
+            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {num_columns}; one value per column")
         agent = cells[column["agent"]].strip() if "agent" in column else "agent"
         if not agent:
             raise InputError(f"{path}: line {number}, column 'agent' is empty; name the agent")

@@ -62,13 +62,19 @@ def _content_lines(text: str) -> list[tuple[int, str]]:
     return [(number, line) for number, line in enumerate(text.splitlines(), start=1) if line.strip() and not line.lstrip().startswith("#")]
 
 
-def _header_columns(path: Path, lines: list[tuple[int, str]], required: tuple[str, ...], optional: tuple[str, ...], hint: str, rows_name: str) -> dict[str, int]:
+def _header_names(header_text: str) -> list[str]:
+    """The header row's column names, stripped and lower-cased."""
+    return [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
+
+
+def _header_columns(path: Path, lines: list[tuple[int, str]], required: tuple[str, ...], optional: tuple[str, ...], hint: str, rows_name: str,
+                    row_name: str = "range") -> dict[str, int]:
     """Column name -> index from the header row, after checking it names every required column
     once, nothing unknown, and that rows follow."""
     if not lines:
         raise InputError(f"{path}: the file is empty; expected a header row: {hint}")
     header_line, header_text = lines[0]
-    header = [name.strip().lower() for name in next(csv.reader(io.StringIO(header_text)))]
+    header = _header_names(header_text)
     known = set(required) | set(optional)
     for name in header:
         if name not in known:
@@ -79,7 +85,7 @@ def _header_columns(path: Path, lines: list[tuple[int, str]], required: tuple[st
     if missing:
         raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {hint}")
     if len(lines) == 1:
-        raise InputError(f"{path}: header only, no {rows_name}; add one row per range")
+        raise InputError(f"{path}: header only, no {rows_name}; add one row per {row_name}")
     return {name: header.index(name) for name in header}
 
 

@@ -113,6 +113,18 @@ def _search_only_start(problem: RangeProblem) -> InitialEstimate:
     return InitialEstimate(np.eye(3), norm.translation_from_normalized(np.eye(3), t_n), "search_only")
 
 
+def ambiguity_verdict(alternatives, observability, too_few_for_unique: bool) -> tuple[Status, str]:
+    """(status, reason) before the covariance: ambiguous with fewer ranges than make the solution
+    unique, or when other minima fit statistically as well (named, with the coplanarity finding)."""
+    if too_few_for_unique:
+        return Status.AMBIGUOUS, observability.reasons[0]
+    if not alternatives:
+        return Status.OK, ""
+    coplanar = [r for r in observability.reasons if "coplanar" in r]
+    return Status.AMBIGUOUS, (f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
+                              + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives" + (f"; {coplanar[0]}" if coplanar else ""))
+
+
 def _failed(problem: RangeProblem, reason: str, timings: dict[str, float]) -> AgentResult:
     return AgentResult(problem.agent, Status.FAILED, reason, None, None, None, None, False, None, None, None,
                        problem.num_measurements, None, None, None, None, None, timings, (reason,))
@@ -225,14 +237,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         if close:
             alternatives.append(_alternative(problem, refinement, other, p_value))
 
-    status, reason = Status.OK, ""
-    if problem.num_measurements < MIN_UNIQUE_MEASUREMENTS:
-        status, reason = Status.AMBIGUOUS, observability.reasons[0]
-    elif alternatives:
-        coplanar = [r for r in observability.reasons if "coplanar" in r]
-        status = Status.AMBIGUOUS
-        reason = (f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
-                  + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives" + (f"; {coplanar[0]}" if coplanar else ""))
+    status, reason = ambiguity_verdict(alternatives, observability, problem.num_measurements < MIN_UNIQUE_MEASUREMENTS)
     covariance = None
     t0 = time.perf_counter()
     if not observability.observable:
