@@ -4,7 +4,7 @@ Run:  python scripts/bench_bias.py [--quick] [--trials T] [--bias M] [--seed S]
 
 Seeded random problems (N = 30, sigma 5 m known, the paths of scripts/bench_outliers.py): every
 range carries the same bias b (default +25 m). For each model (6 DOF with a random rotation,
-4 DOF with a random yaw) fglocal.field.solve_agent_field(estimate_bias=True) reports
+4 DOF with a random yaw) fglocal.solve_agent(SolveParams(estimate_bias=True)) reports
 ``range_bias_m`` and ``range_bias_sigma_m``; printed are the normalised errors
 z = (b_hat - b) / sigma_hat: their mean (near 0 if unbiased), standard deviation (near 1 if the
 reported sigma is honest), the share within 3 sigma, the median |b_hat - b| and sigma_hat, and
@@ -23,11 +23,11 @@ import numpy as np
 
 def make_problem(rng: np.random.Generator, gravity_aligned: bool, bias_m: float, n: int = 30, sigma_m: float = 5.0, return_yaw: bool = False):
     from fglocal import RangeProblem
-    from fglocal.gravity import rz
-    from fglocal.network_simulation import smooth_path, uniform_rotation
+    from fglocal.core.so3 import random_rotation_qr, rz
+    from fglocal.network.simulation import smooth_path
 
     yaw = rng.uniform(-np.pi, np.pi)
-    rot = rz(yaw) if gravity_aligned else uniform_rotation(rng, negate=True)
+    rot = rz(yaw) if gravity_aligned else random_rotation_qr(rng, negate=True)
     ref = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
     local = smooth_path(rng, n, rng.uniform(100.0, 2000.0), jitter=0.01)
     gap = rng.normal(size=3)
@@ -43,7 +43,7 @@ def run(quick: bool = False, trials: int | None = None, bias_m: float = 25.0, se
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from fglocal.field import FieldParams, solve_agent_field
+    from fglocal import SolveParams, solve_agent
 
     trials = trials or (4 if quick else 200)
     figures = {"config": {"quick": quick, "trials": trials, "bias_m": bias_m, "n": 30, "sigma_m": 5.0, "seed": seed}, "models": {}}
@@ -56,7 +56,7 @@ def run(quick: bool = False, trials: int | None = None, bias_m: float = 25.0, se
             start = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                result = solve_agent_field(problem, FieldParams(model=model, estimate_bias=True))
+                result = solve_agent(problem, SolveParams(model=model, estimate_bias=True))
             secs.append(time.perf_counter() - start)
             if result.range_bias_sigma_m is None:  # the geometry did not determine the bias (status unobservable)
                 undetermined += 1

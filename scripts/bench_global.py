@@ -30,7 +30,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from fglocal.network_simulation import random_pair, uniform_rotation
+from fglocal.core.so3 import random_rotation_qr
+from fglocal.network.simulation import random_pair
 
 FULL_SNRS = (10.0, 20.0, 30.0, 40.0, float("inf"))
 FULL_SIZES = (7, 10, 30, 100)
@@ -56,9 +57,9 @@ def make_problem(rng: np.random.Generator, n: int, snr_db: float):
 def _lm_from(problem, rotations, translations):
     """Best cost (sum of squared whitened residuals) of gtsam LM from each start."""
     from fglocal import InitialEstimate, RefineSettings
-    from fglocal.refinement import AgentGraph, refine_lm
+    from fglocal.pipeline.refine import AgentGraph, refine_lm
 
-    graph = AgentGraph.build(problem, problem.sigma_m)
+    graph = AgentGraph(problem, "6dof", problem.sigma_m)
     best = np.inf
     for rot, trans in zip(rotations, translations):
         refinement, _ = refine_lm(problem, InitialEstimate(rot, trans, "given"), RefineSettings(), graph)
@@ -67,14 +68,14 @@ def _lm_from(problem, rotations, translations):
 
 
 def _random_starts(problem, rng, count, solve_t=False):
-    from fglocal.hypotheses import translation_given_rotation
-    from fglocal.normalization import Normalization
+    from fglocal.core.normalization import Normalization
+    from fglocal.initialization.starts import translation_given_rotation
 
     rotations, translations = [], []
     centre_w, centre_l = problem.ref_position_m.mean(axis=0), problem.local_position_m.mean(axis=0)
     norm = Normalization.for_problem(problem)
     for _ in range(count):
-        rot = uniform_rotation(rng, negate=True)
+        rot = random_rotation_qr(rng, negate=True)
         if solve_t:
             t_n = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, rot)
             trans = norm.translation_from_normalized(rot, t_n)
@@ -87,7 +88,7 @@ def _random_starts(problem, rng, count, solve_t=False):
 
 
 def _cost(problem, rot, trans):
-    from fglocal.refinement import residuals_m
+    from fglocal.pipeline.refine import residuals_m
 
     r = residuals_m(problem, rot, trans)
     w = 1.0 if problem.sigma_m is None else problem.sigma_m
@@ -99,7 +100,7 @@ def run_trial(args):
     import warnings
 
     from fglocal import SolveParams, solve_agent
-    from fglocal.hypotheses import HypothesisSettings
+    from fglocal.pipeline.search import SearchSettings
 
     seed, cell, trial, n, snr_db = args
     rng = np.random.default_rng(np.random.SeedSequence([seed, cell, trial]))
@@ -108,7 +109,7 @@ def run_trial(args):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         start = time.perf_counter()
-        paper = solve_agent(problem, SolveParams(hypotheses=HypothesisSettings(enabled=False)))
+        paper = solve_agent(problem, SolveParams(search=SearchSettings(enabled=False)))
         out["paper"] = (_cost_of(problem, paper), time.perf_counter() - start)
         start = time.perf_counter()
         out["identity"] = (_lm_from(problem, [np.eye(3)], [np.zeros(3)]), time.perf_counter() - start)

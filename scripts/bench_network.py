@@ -24,9 +24,9 @@ import time
 import gtsam
 import numpy as np
 
-from fglocal.network_simulation import simulate_network
-from fglocal.network_solver import NetworkParams, solve_network
-from fglocal.parallel import available_cores
+from fglocal.core.parallel import available_cores
+from fglocal.network.simulation import simulate_network
+from fglocal.network.solver import NetworkParams, solve_network
 
 RANGES_PER_AGENT = 20
 SIGMA_M = 1.0
@@ -94,8 +94,8 @@ def factor_costs(num_agents: int = 50) -> dict:
 def joint_lm_costs(sizes) -> list[tuple[int, int, float]]:
     """The joint LM with work to do: every pose of a star perturbed (0.02 rad, 10 m), then
     fglocal's Python-driven LM; seconds per iteration should grow linearly with the agents."""
-    from fglocal.gtsam_integration import add_reference_ranges
-    from fglocal.levenberg_marquardt import optimize_lm
+    from fglocal.factors.integration import add_reference_ranges
+    from fglocal.pipeline.lm import optimize_lm
 
     rows = []
     print("joint LM from perturbed poses (star, 20 ranges per agent):")

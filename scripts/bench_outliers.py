@@ -16,7 +16,7 @@ ranges, chosen at random, is lengthened by U(20, 300) m (non-line-of-sight). For
   genie3      least squares without only the outliers longer than 3 sigma (told which): what a
               perfect 3-sigma detector would give, small NLOS offsets left in
   huber, cauchy, tukey
-              fglocal.field.solve_agent_field(robust=...): consensus initialization over
+              fglocal.solve_agent(SolveParams(robust=...)): consensus initialization over
               300 seeded 10-range subsets, then gtsam LM with per-range robust factors, then least
               squares on the ranges not flagged (default: not longer than the fit by > 3 sigma),
               iterated until the set stops changing
@@ -46,7 +46,7 @@ import warnings
 
 import numpy as np
 
-from fglocal.network_simulation import random_pair
+from fglocal.network.simulation import random_pair
 
 ROBUST = ("huber", "cauchy", "tukey", "tukey2")  # tukey2: Tukey with the two-sided outlier test
 METHODS = ("ls", "oracle", "genie3") + ROBUST
@@ -67,9 +67,8 @@ def make_problem(rng: np.random.Generator, n: int = 30, snr_db: float = 40.0, fr
 
 
 def run_trial(seed: int, fraction: float = 0.2) -> dict:
-    from fglocal import InitialEstimate, solve_agent
-    from fglocal.field import FieldGraph, FieldParams, solve_agent_field
-    from fglocal.refinement import refine_lm
+    from fglocal import InitialEstimate, RefineSettings, SolveParams, solve_agent
+    from fglocal.pipeline.refine import AgentGraph, refine_lm
 
     clean, dirty, mask, _, trans = make_problem(np.random.default_rng(seed), fraction=fraction)
     out = {}
@@ -89,12 +88,12 @@ def run_trial(seed: int, fraction: float = 0.2) -> dict:
         out["genie3"] = {"error": float(np.linalg.norm(genie.world_t_local - trans)), "seconds": time.perf_counter() - start}
         # The Tukey cost's own local minimum next to the truth (reached from the oracle's pose), to
         # tell a failure of the search from a failure of the cost itself (see failure_causes).
-        tukey_graph = FieldGraph(dirty, "6dof", dirty.sigma_m, "tukey")
-        near, _ = tukey_graph.optimize(oracle.world_R_local, oracle.world_t_local, 0.0, FieldParams().base.refine)
+        tukey_graph = AgentGraph(dirty, "6dof", dirty.sigma_m, robust="tukey")
+        near = tukey_graph.optimize(oracle.world_R_local, oracle.world_t_local, 0.0, RefineSettings())
         out["tukey_near_truth"] = {"error": float(np.linalg.norm(near.world_t_local - trans)), "cost": near.final_cost}
         for kind in ROBUST:
             start = time.perf_counter()
-            result = solve_agent_field(dirty, FieldParams(robust=kind.rstrip("2"), one_sided=not kind.endswith("2")))
+            result = solve_agent(dirty, SolveParams(robust=kind.rstrip("2"), one_sided=not kind.endswith("2")))
             seconds = time.perf_counter() - start
             flags = np.array(result.outliers)
             out[kind] = {"error": float(np.linalg.norm(result.world_t_local - trans)) if result.world_t_local is not None else np.inf,

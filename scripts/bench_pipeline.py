@@ -14,7 +14,7 @@ agent each fly a smooth random 3D trajectory (a few random sinusoids per axis pl
 (sigma = 1 m, passed to the solver as known).
 
 Tables 1a and 1b, "pipeline stages" (per N, medians over P problems x R repeats): 1a for the
-paper's pipeline (one SDP rounding + LM, ``HypothesisSettings(enabled=False)``), 1b for fglocal's
+paper's pipeline (one SDP rounding + LM, ``SearchSettings(enabled=False)``), 1b for fglocal's
 default (the same SDP, then the multi-hypothesis search and gtsam polish of its best minima):
     compile      ``CompiledSdp(SdpSettings()).compile_s`` of a *fresh* process-level compile:
                  the ``compiled_sdp`` cache is cleared, then ``sdp_initialize`` builds a new
@@ -78,11 +78,12 @@ import numpy as np
 
 import fglocal
 from fglocal import RangeProblem, SdpSettings, SolveParams, solve_agent
-from fglocal import initialization
-from fglocal.hypotheses import HypothesisSettings
-from fglocal.initialization import sdp_initialize
-from fglocal.refinement import AgentGraph, RefineSettings, lm_params
-from fglocal.so3 import geodesic_angle_rad
+from fglocal.core.so3 import geodesic_angle_rad
+from fglocal.initialization import sdp as initialization
+from fglocal.initialization.sdp import sdp_initialize
+from fglocal.pipeline.lm import RefineSettings, lm_params
+from fglocal.pipeline.refine import AgentGraph
+from fglocal.pipeline.search import SearchSettings
 
 FULL_SIZES = (7, 10, 30, 100)
 QUICK_SIZES = (7, 10)
@@ -237,8 +238,8 @@ def time_stages(problems, truths, repeats: int, params: SolveParams) -> dict:
 def build_variant(variant: str, problem: RangeProblem, agent_graph: AgentGraph, centred_initial: gtsam.Pose3):
     """(graph, initial values, pose key) of one variant, in the centred coordinates of ``agent_graph``."""
     key = agent_graph.key
-    ref = problem.ref_position_m - agent_graph.world_centre_m
-    local = problem.local_position_m - agent_graph.local_centre_m
+    ref = problem.ref_position_m - agent_graph.frame.world_centre_m
+    local = problem.local_position_m - agent_graph.frame.local_centre_m
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     values.insert(key, centred_initial)
@@ -267,9 +268,9 @@ def compare_factors(problems, repeats: int) -> dict:
     per_variant = {v: {"lm_s": [], "linearize_s": [], "error_s": [], "iterations": [], "costs": [], "graph_errors": [],
                        "pin_moved_m": []} for v in VARIANTS}
     for index, problem in enumerate(problems):
-        agent_graph = AgentGraph.build(problem, problem.sigma_m)
+        agent_graph = AgentGraph(problem, "6dof", problem.sigma_m)
         initial = sdp_initialize(problem, SdpSettings())
-        centred_initial = agent_graph.centred_pose(initial.world_R_local, initial.world_t_local)
+        centred_initial = agent_graph.frame.centred_pose(initial.world_R_local, initial.world_t_local)
         built = {v: build_variant(v, problem, agent_graph, centred_initial) for v in VARIANTS}
         order = list(VARIANTS)
         for r in range(repeats):
@@ -282,18 +283,18 @@ def compare_factors(problems, repeats: int) -> dict:
                 per_variant[v]["lm_s"].append(time.perf_counter() - start)
                 if r == 0:
                     centred = result.atPose3(key)
-                    world = agent_graph.world_pose(centred)
+                    world = agent_graph.frame.world_pose(centred)
                     per_variant[v]["iterations"].append(optimizer.iterations())
                     per_variant[v]["costs"].append(range_cost(problem, world.rotation().matrix(), world.translation()))
                     per_variant[v]["graph_errors"].append(graph.error(result))
                     if v in ("c", "c'"):
-                        ref = problem.ref_position_m - agent_graph.world_centre_m
+                        ref = problem.ref_position_m - agent_graph.frame.world_centre_m
                         per_variant[v]["pin_moved_m"].append(max(
                             float(np.linalg.norm(result.atPoint3(gtsam.symbol("r", k)) - ref[k])) for k in range(problem.num_measurements)))
         for v in order:
             graph, values, _ = built[v]
-            per_variant[v]["linearize_s"].append(_per_call_s(lambda: graph.linearize(values), batches=max(3, repeats)))
-            per_variant[v]["error_s"].append(_per_call_s(lambda: graph.error(values), batches=max(3, repeats)))
+            per_variant[v]["linearize_s"].append(_per_call_s(lambda graph=graph, values=values: graph.linearize(values), batches=max(3, repeats)))
+            per_variant[v]["error_s"].append(_per_call_s(lambda graph=graph, values=values: graph.error(values), batches=max(3, repeats)))
     base_costs = np.array(per_variant["a"]["costs"])
     out = {}
     for v in VARIANTS:
@@ -395,7 +396,7 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
 
     rng = np.random.default_rng(seed)
     stages, paper_stages, factors = {}, {}, {}
-    paper = SolveParams(init="sdp", hypotheses=HypothesisSettings(enabled=False))
+    paper = SolveParams(init="sdp", search=SearchSettings(enabled=False))
     for n in sizes:
         generated = [make_problem(n, rng) for _ in range(num_problems)]
         batch = [g[0] for g in generated]

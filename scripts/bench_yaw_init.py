@@ -10,7 +10,7 @@ z = [c, s, T1, T2, T3, u1 = cT1 + sT2, u2 = -sT1 + cT2, S = |T|^2] (c = cos psi,
 
 Two ways to get an initial (psi, T) from it, both on centred, scaled coordinates:
 
-  exact   fglocal.gravity.lifted_yaw_minima: S freed, T eliminated given psi (a 4x4 solve), the
+  exact   fglocal.initialization.yaw_search.lifted_yaw_minima: S freed, T eliminated given psi (a 4x4 solve), the
           1-D cost f(psi) gridded at 0.5 deg and Brent-refined: the global minimum of the lifted
           cost with S free
   sdp     a 9x9 SDP (X = [z; 1][z; 1]^T, PSD) with c^2 + s^2 = 1, the links u = Rz^T T,
@@ -20,7 +20,8 @@ Two ways to get an initial (psi, T) from it, both on centred, scaled coordinates
 Printed per cell (N, SNR): the median solve time of each, the median yaw error against the truth
 and the share of trials within 10 deg of it, and the median eigenvalue ratio of the SDP solution
 (large = tight), and "solver=best": the share of trials in which fglocal's 4-DOF solve (every
-lifted minimum, a ring of 8 yaws and the mirrors, each refined by gtsam LM) reaches the best cost
+lifted minimum, the small SDP, a ring of 16 yaws and the mirrors, screened together and the best
+distinct minima refined by gtsam LM) reaches the best cost
 of 36 LMs started 10 deg apart in yaw (within 1e-4 relative). Nothing here asserts; ``run()`` returns the figures.
 """
 
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
+
 import numpy as np
 
 
@@ -39,11 +41,11 @@ def run(quick: bool = False, trials: int | None = None, seed: int = 0, final: bo
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_bias import make_problem
 
-    from fglocal import RangeProblem
-    from fglocal.field import FieldGraph, FieldParams, solve_agent_field
-    from fglocal.gravity import _compiled_yaw_sdp, lifted_yaw_minima, rz, sdp_yaw, translation_given_yaw
-    from fglocal.normalization import Normalization
-    from fglocal.refinement import RefineSettings
+    from fglocal import RangeProblem, RefineSettings, SolveParams, solve_agent
+    from fglocal.core.normalization import Normalization
+    from fglocal.core.so3 import rz
+    from fglocal.initialization.yaw_search import _compiled_yaw_sdp, lifted_yaw_minima, sdp_yaw, translation_given_yaw
+    from fglocal.pipeline.refine import AgentGraph
 
     trials = trials or (3 if quick else 100)
     sizes, snrs = ((7, 30), (10.0, 20.0, 40.0, float("inf"))) if not quick else ((7,), (40.0,))
@@ -79,11 +81,11 @@ def run(quick: bool = False, trials: int | None = None, seed: int = 0, final: bo
                     noisy = RangeProblem(problem.ref_position_m, problem.local_position_m, ranges, sigma_m=sigma if sigma > 0 else None)
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")
-                        result = solve_agent_field(noisy, FieldParams(model="4dof"))
-                    graph = FieldGraph(noisy, "4dof", noisy.sigma_m)
+                        result = solve_agent(noisy, SolveParams(model="4dof"))
+                    graph = AgentGraph(noisy, "4dof", noisy.sigma_m)
                     ring = np.radians(np.arange(-180, 180, 10.0))
                     t_ring, _, _ = translation_given_yaw(ref, local, d, ring)
-                    brute = min(graph.optimize(rz(p), norm.translation_from_normalized(rz(p), t), 0.0, RefineSettings())[0].final_cost
+                    brute = min(graph.optimize(rz(p), norm.translation_from_normalized(rz(p), t), 0.0, RefineSettings()).final_cost
                                 for p, t in zip(ring, t_ring))
                     reached.append(result.refinement.final_cost <= brute * (1 + 1e-4) + 1e-9)  # LM stops within ~1e-5 of a minimum
             row = {"exact_ms": 1e3 * float(np.median(t_exact)), "sdp_ms": 1e3 * float(np.median(t_sdp)),

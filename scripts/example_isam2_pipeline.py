@@ -22,8 +22,8 @@ import gtsam
 import numpy as np
 
 import fglocal
-from fglocal.network_simulation import smooth_path, uniform_rotation
-from fglocal.so3 import yaw_pitch_roll_deg
+from fglocal.core.so3 import random_rotation_qr, yaw_pitch_roll_deg
+from fglocal.network.simulation import smooth_path
 
 WINDOW = 10  #: ranges buffered before the first update (>= 7 for a unique SDP answer)
 RANGE_SIGMA_M = 0.5  #: range noise [m]
@@ -37,7 +37,7 @@ def X(k: int) -> int:
 
 def simulate(rng: np.random.Generator, steps: int):
     """Truth frames (drifting), reference path [world m], INS path [local m], measured ranges [m]."""
-    truth = [gtsam.Pose3(gtsam.Rot3(uniform_rotation(rng)), rng.normal(scale=400.0, size=3))]
+    truth = [gtsam.Pose3(gtsam.Rot3(random_rotation_qr(rng)), rng.normal(scale=400.0, size=3))]
     for _ in range(steps - 1):
         truth.append(truth[-1].compose(gtsam.Pose3.Expmap(DRIFT_SIGMA * rng.normal(size=6))))
     ref = smooth_path(rng, steps, 1500.0)

@@ -33,8 +33,8 @@ def run(out_dir, quick: bool = True, workers: int | None = None, dask: str | Non
     ``reuse``: another sweep's results file (e.g. the headline sweep's) whose trials this grid
     shares; they are copied instead of recomputed (:func:`fglocal.sweep.import_trials`).
     """
-    from fglocal.plotting import plot_error_vs_measurements
-    from fglocal.sweep import SweepGrid, import_trials, run_sweep, summarize
+    from fglocal.io.plotting import plot_error_vs_measurements
+    from fglocal.simulation.sweep import SweepGrid, import_trials, run_sweep, summarize
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -22,10 +22,10 @@ DATA = Path(__file__).resolve().parent.parent / "scenarios" / "dstg_flight.csv"
 
 def run(out_dir, quick: bool = True) -> list[Path]:
     """Solve the flight with both refiners and draw the 3D figure; returns the written paths."""
-    from fglocal.plotting import plot_flight_3d
-    from fglocal.scenario_io import read_measurements_csv
-    from fglocal.so3 import geodesic_angle_rad
-    from fglocal.solver import SolveParams, solve
+    from fglocal.core.so3 import geodesic_angle_rad
+    from fglocal.io.csv_files import read_measurements_csv
+    from fglocal.io.plotting import plot_flight_3d
+    from fglocal.pipeline.solve import SolveParams, solve
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -29,11 +29,12 @@ CASES = (("noiseless", math.inf), ("snr30", 30.0), ("snr10", 10.0))
 def run(out_dir, quick: bool = True) -> list[Path]:
     """Draw the three figures into ``out_dir``; returns the written paths. ``quick`` lowers the
     resolution only (the figures are cheap)."""
-    from fglocal.initialization import sdp_initialize
-    from fglocal.plotting import plot_sdp_vs_refinement
-    from fglocal.refinement import refine_gradient_flow, refine_lm
-    from fglocal.simulation import simulate
-    from fglocal.so3 import geodesic_angle_rad
+    from fglocal.core.so3 import geodesic_angle_rad
+    from fglocal.initialization.sdp import sdp_initialize
+    from fglocal.io.plotting import plot_sdp_vs_refinement
+    from fglocal.pipeline.gradient_flow import refine_gradient_flow
+    from fglocal.pipeline.refine import refine_lm
+    from fglocal.simulation.scenario import simulate
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fglocal.gravity import rz
-from fglocal.problem import RangeProblem
+from fglocal.core.problem import RangeProblem
+from fglocal.core.so3 import rz
 from tests.sampling import random_rotation, smooth_trajectory
 
 

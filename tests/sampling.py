@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from fglocal.problem import RangeProblem
+from fglocal.core.problem import RangeProblem
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """Uniform on SO(3) (QR of a Gaussian matrix with the sign fix)."""
-    from fglocal.network_simulation import uniform_rotation
+    from fglocal.core.so3 import random_rotation_qr
 
-    return uniform_rotation(rng)
+    return random_rotation_qr(rng)
 
 
 def rotation_near(rng: np.random.Generator, angle_rad: float, axis=None) -> np.ndarray:
@@ -25,7 +25,7 @@ def rotation_near(rng: np.random.Generator, angle_rad: float, axis=None) -> np.n
 
 def smooth_trajectory(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:
     """A smooth random 3-D path about ``extent_m`` across (a sum of random sinusoids)."""
-    from fglocal.network_simulation import smooth_path
+    from fglocal.network.simulation import smooth_path
 
     return smooth_path(rng, n, extent_m)
 
@@ -55,6 +55,6 @@ def random_problem(rng: np.random.Generator, n: int, sigma_m: float = 0.0, offse
 
 def random_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, **kwargs):
     """A random network (see :func:`fglocal.network_simulation.simulate_network`): (problem, truth)."""
-    from fglocal.network_simulation import simulate_network
+    from fglocal.network.simulation import simulate_network
 
     return simulate_network(rng, reference_ranges, links, **kwargs)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gtsam.utils.numerical_derivative import numericalDerivative11
 
-from fglocal.cli import main
-from fglocal.field import FieldParams, solve_agent_field
-from fglocal.field_factors import batch_field_range_factor, range_factors
+from fglocal import SolveParams, solve_agent
+from fglocal.cli.main import main
+from fglocal.factors.model import model_range_factor, model_range_factors
 from tests.field_sampling import field_problem
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
 
@@ -21,7 +21,7 @@ def test_bias_factor_matches_gtsam_range_factor_with_transform_bias(rng):
     pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(scale=800.0, size=3))
     ref, local = rng.normal(scale=500.0, size=3), rng.normal(scale=500.0, size=3)
     noise = gtsam.noiseModel.Isotropic.Sigma(1, 1.5)
-    (ours,) = range_factors("6dof", KEY, ref, local, 900.0, noise, BIAS)
+    (ours,) = model_range_factors("6dof", KEY, ref, local, 900.0, noise, BIAS)
     builtin = gtsam.RangeFactorWithTransformBias3D(KEY, POINT, BIAS, 900.0, noise, gtsam.Pose3(gtsam.Rot3(), local))
     mine, theirs = gtsam.Values(), gtsam.Values()
     for values in (mine, theirs):
@@ -34,7 +34,7 @@ def test_bias_factor_matches_gtsam_range_factor_with_transform_bias(rng):
 
 def test_bias_factor_jacobians_match_numerical_derivatives(rng):
     ref, local = rng.normal(scale=500.0, size=(6, 3)), rng.normal(scale=500.0, size=(6, 3))
-    factor = batch_field_range_factor("6dof", KEY, ref, local, rng.uniform(500, 1500, 6), None, BIAS)
+    factor = model_range_factor("6dof", KEY, ref, local, rng.uniform(500, 1500, 6), None, BIAS)
     pose, bias = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(scale=800.0, size=3)), np.array([3.0])
 
     def error_at(p, b):
@@ -57,7 +57,7 @@ def test_bias_is_recovered_within_its_reported_sigma(model, aligned, trials):
     z = []
     for seed in range(trials):
         problem, *_ = field_problem(np.random.default_rng(seed), 30, sigma_m=5.0, gravity_aligned=aligned, bias_m=TRUE_BIAS_M)
-        result = solve_agent_field(problem, FieldParams(model=model, estimate_bias=True))
+        result = solve_agent(problem, SolveParams(model=model, estimate_bias=True))
         z.append((result.range_bias_m - TRUE_BIAS_M) / result.range_bias_sigma_m)
     z = np.array(z)
     assert np.all(np.abs(z) < 3.5), z
@@ -66,7 +66,7 @@ def test_bias_is_recovered_within_its_reported_sigma(model, aligned, trials):
 
 def test_zero_bias_is_estimated_near_zero_and_sigma_is_estimated_with_one_more_dof(rng):
     problem, *_ = field_problem(rng, 20, sigma_m=4.0, give_sigma=False)
-    result = solve_agent_field(problem, FieldParams(model="4dof", estimate_bias=True))
+    result = solve_agent(problem, SolveParams(model="4dof", estimate_bias=True))
     assert abs(result.range_bias_m) < 4 * result.range_bias_sigma_m and result.dof == 5
     assert result.sigma_m == pytest.approx(np.sqrt(np.sum(result.residuals_m**2) / 15), rel=1e-9)
 
@@ -85,6 +85,6 @@ def test_cli_estimate_bias_json(tmp_path, capsys, rng):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_bias_with_outliers_4dof_robust(seed):
     problem, rot, trans, mask = field_problem(np.random.default_rng(seed), 30, sigma_m=5.0, bias_m=TRUE_BIAS_M, outlier_fraction=0.2)
-    result = solve_agent_field(problem, FieldParams(model="4dof", robust="tukey", estimate_bias=True))
+    result = solve_agent(problem, SolveParams(model="4dof", robust="tukey", estimate_bias=True))
     assert np.array_equal(np.array(result.outliers), mask)
     assert abs(result.range_bias_m - TRUE_BIAS_M) < 3 * result.range_bias_sigma_m

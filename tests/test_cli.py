@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fglocal.cli import main
+from fglocal.cli.main import main
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 HEADER = "agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range\n"

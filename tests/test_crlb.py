@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fglocal.crlb import cramer_rao_bound, direction_error_rad, fisher_information_m, nees, pose_error_xi, problem_crlb, range_jacobian
-from fglocal.simulation import simulate
-from fglocal.so3 import geodesic_angle_rad
-from fglocal.sweep import SweepGrid, run_sweep, summarize
+from fglocal.core.so3 import geodesic_angle_rad
+from fglocal.simulation.crlb import cramer_rao_bound, direction_error_rad, fisher_information_m, nees, pose_error_xi, problem_crlb, range_jacobian
+from fglocal.simulation.scenario import simulate
+from fglocal.simulation.sweep import SweepGrid, run_sweep, summarize
 
 NUMERICAL_STEP = 1e-6
 JACOBIAN_RELATIVE_TOL = 1e-5
@@ -118,7 +118,7 @@ def test_efficient_at_60_db_with_30_measurements(tmp_path):
 
 def test_noise_free_estimate_is_exact():
     scenario = simulate(10, snr_db=math.inf, seed=4)
-    from fglocal.solver import solve_agent
+    from fglocal.pipeline.solve import solve_agent
 
     result = solve_agent(scenario.problem())
     truth = scenario.truth_of()
@@ -133,8 +133,8 @@ def test_rmse_meets_the_bound_for_one_geometry_over_200_noise_draws():
     are not Gaussian even at 60 dB: seed 11 (bound 30 m at sigma 0.75 m) gives RMSE/CRLB 1.06 but a mean NEES
     of 8.0 with a heavy tail, against the bound as much as against the reported covariance.
     """
-    from fglocal.problem import RangeProblem
-    from fglocal.solver import solve_agent
+    from fglocal.core.problem import RangeProblem
+    from fglocal.pipeline.solve import solve_agent
 
     scenario = simulate(30, snr_db=60, seed=12)
     truth, problem = scenario.truth_of(), scenario.problem()

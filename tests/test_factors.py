@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import fglocal
-from fglocal.factors import range_errors_and_jacobian
+from fglocal.factors.range import range_errors_and_jacobian
 from tests.sampling import random_rotation, rotation_near
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
 

@@ -10,21 +10,29 @@ from gtsam.utils.numerical_derivative import numericalDerivative11
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fglocal import ProblemError, Status, read_measurements_csv, solve_agent
-from fglocal.cli import main
-from fglocal.factors import range_errors_and_jacobian
-from fglocal.field import FieldParams, check_solvable_field, solve_agent_field
-from fglocal.field_factors import batch_field_range_factor, yaw_range_factor
-from fglocal.gravity import covariance_yaw_to_pose, lifted_yaw_minima, rz, yaw_errors_and_jacobian, yaw_of
-from fglocal.normalization import Normalization
-from fglocal.so3 import geodesic_angle_rad, yaw_pitch_roll_deg
+from fglocal import GravityAligned, ProblemError, SolveParams, Status, read_measurements_csv, solve_agent
+from fglocal.cli.main import main
+from fglocal.core.normalization import Normalization
+from fglocal.core.so3 import geodesic_angle_rad, rz, yaw_of, yaw_pitch_roll_deg
+from fglocal.factors.model import model_range_factor, model_range_factors
+from fglocal.factors.range import range_errors_and_jacobian
+from fglocal.initialization.yaw_search import lifted_yaw_minima
+from fglocal.models.base import range_geometry
+from fglocal.pipeline.solve import check_solvable
 from tests.field_sampling import field_problem
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL
 
 seeds = st.integers(0, 2**32 - 1)
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 KEY, BIAS = gtsam.symbol("y", 3), gtsam.symbol("c", 3)  # a caller's own keys
-FOUR = FieldParams(model="4dof")
+FOUR = SolveParams(model="4dof")
+
+
+def yaw_errors_and_jacobian(params, ref, local, ranges):
+    """Errors and the 4-DOF model's Jacobian at [psi, T] (through the model's basis)."""
+    rot = rz(params[0])
+    diff, dist = range_geometry(rot, params[1:], ref, local)
+    return dist - ranges, GravityAligned().jacobian(rot, local, diff, dist)
 
 
 def _scene(problem, trans):
@@ -37,7 +45,7 @@ def _scene(problem, trans):
 def test_yaw_factor_jacobian_matches_numerical_derivative(seed, with_bias):
     rng = np.random.default_rng(seed)
     ref, local = rng.normal(scale=500.0, size=(5, 3)), rng.normal(scale=500.0, size=(5, 3))
-    factor = batch_field_range_factor("4dof", KEY, ref, local, rng.uniform(500, 1500, 5), 2.0, BIAS if with_bias else None)
+    factor = model_range_factor("4dof", KEY, ref, local, rng.uniform(500, 1500, 5), 2.0, BIAS if with_bias else None)
     params, bias = np.concatenate([[rng.uniform(-np.pi, np.pi)], rng.normal(scale=800.0, size=3)]), np.array([rng.normal(scale=20.0)])
     values = gtsam.Values()
     values.insert(KEY, params)
@@ -68,7 +76,7 @@ def test_yaw_factor_equals_the_pose3_factor_at_a_gravity_aligned_pose(rng):
     # d/dpsi = d/domega_z (right perturbation about the shared vertical); d/dT = d/dv R^T.
     np.testing.assert_allclose(j4[:, 0], j6[:, 2], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(j4[:, 1:], j6[:, 3:] @ rz(psi).T, rtol=1e-9, atol=1e-12)
-    single = yaw_range_factor(KEY, ref[0], local[0], ranges[0], gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
+    (single,) = model_range_factors("4dof", KEY, ref[0], local[0], ranges[0], gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
     values = gtsam.Values()
     values.insert(KEY, np.concatenate([[psi], trans]))
     assert abs(single.unwhitenedError(values)[0] - e4[0]) < FACTOR_ERROR_M
@@ -86,7 +94,7 @@ def test_lifted_yaw_search_is_exact_without_noise(rng):
 @given(seeds, st.integers(5, 30))
 def test_noise_free_4dof_recovery_is_exact(seed, n):
     problem, rot, trans, _ = field_problem(np.random.default_rng(seed), n)
-    result = solve_agent_field(problem, FOUR)
+    result = solve_agent(problem, FOUR)
     assert result.status in (Status.OK, Status.AMBIGUOUS), result.status_reason
     assert geodesic_angle_rad(result.world_R_local, rot) < NOISE_FREE_ROTATION_RAD
     assert np.linalg.norm(result.world_t_local - trans) < NOISE_FREE_TRANSLATION_REL * _scene(problem, trans)
@@ -96,19 +104,19 @@ def test_noise_free_4dof_recovery_is_exact(seed, n):
 
 def test_minimum_measurements_depend_on_the_model(rng):
     problem, *_ = field_problem(rng, 4)
-    check_solvable_field(problem, FOUR)  # 4 ranges: solvable, finitely many solutions
+    check_solvable(problem, FOUR)  # 4 ranges: solvable, finitely many solutions
     with pytest.raises(ProblemError, match="give at least 5"):
-        check_solvable_field(problem.subset(np.arange(3)), FOUR)
+        check_solvable(problem.subset(np.arange(3)), FOUR)
     with pytest.raises(ProblemError, match="give at least 8"):
-        check_solvable_field(problem, FieldParams(estimate_bias=True))
-    result = solve_agent_field(problem, FOUR)
+        check_solvable(problem, SolveParams(estimate_bias=True))
+    result = solve_agent(problem, FOUR)
     assert result.status == Status.AMBIGUOUS and "5th range" in result.status_reason
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_6dof_and_4dof_agree_on_gravity_aligned_truth(seed):
     problem, rot, trans, _ = field_problem(np.random.default_rng(seed), 25, sigma_m=3.0)
-    six, four = solve_agent(problem), solve_agent_field(problem, FOUR)
+    six, four = solve_agent(problem), solve_agent(problem, FOUR)
     assert six.status == Status.OK and four.status == Status.OK
     yaw6, pitch6, roll6 = yaw_pitch_roll_deg(six.world_R_local)
     sig6 = six.world_sigmas.rotation_sigma_deg
@@ -123,20 +131,20 @@ def test_6dof_and_4dof_agree_on_gravity_aligned_truth(seed):
 
 def test_4dof_covariance_is_the_inverse_information_in_the_6x6_shape(rng):
     problem, rot, trans, _ = field_problem(rng, 15, sigma_m=2.0)
-    result = solve_agent_field(problem, FOUR)
+    result = solve_agent(problem, FOUR)
     cov = result.covariance
     assert cov.shape == (6, 6) and np.all(cov[:2] == 0) and np.all(cov[:, :2] == 0)
     _, jac = yaw_errors_and_jacobian(np.concatenate([[yaw_of(result.world_R_local)], result.world_t_local]),
                                      problem.ref_position_m, problem.local_position_m, problem.range_m)
     expected = np.linalg.inv(jac.T @ jac / 4.0)  # sigma = 2 m
     np.testing.assert_allclose(result.model_covariance, expected, rtol=1e-6)
-    np.testing.assert_allclose(cov, covariance_yaw_to_pose(result.world_R_local, expected), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(cov, GravityAligned().pose_covariance(result.world_R_local, expected), rtol=1e-6, atol=1e-12)
     assert result.yaw_sigma_deg == pytest.approx(np.degrees(np.sqrt(expected[0, 0])), rel=1e-6)
 
 
 @pytest.fixture(scope="module")
 def flight():
-    return solve_agent_field(read_measurements_csv(FLIGHT).agents["uav2"], FOUR)
+    return solve_agent(read_measurements_csv(FLIGHT).agents["uav2"], FOUR)
 
 
 def test_real_flight_under_4dof(flight):
@@ -183,7 +191,7 @@ def test_bad_model_option_is_refused(capsys):
 
 
 def test_small_sdp_is_exact_without_noise(rng):
-    from fglocal.gravity import sdp_yaw
+    from fglocal.initialization.yaw_search import sdp_yaw
 
     problem, rot, trans, _ = field_problem(rng, 7)
     norm = Normalization.for_problem(problem)

@@ -4,13 +4,17 @@ import gtsam
 import numpy as np
 import pytest
 from gtsam.utils.numerical_derivative import (
-    numericalDerivative21, numericalDerivative22, numericalDerivative31, numericalDerivative32, numericalDerivative33,
+    numericalDerivative21,
+    numericalDerivative22,
+    numericalDerivative31,
+    numericalDerivative32,
+    numericalDerivative33,
 )
 from hypothesis import given
 from hypothesis import strategies as st
 
 import fglocal
-from fglocal.factors import pose_pose_range_errors_and_jacobians
+from fglocal.factors.links import pose_pose_range_errors_and_jacobians
 from tests.sampling import random_problem, random_rotation, rotation_near
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
 

@@ -3,12 +3,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fglocal.core.normalization import Normalization
+from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.errors import ProblemError
-from fglocal.initialization import (
-    ConstraintSet, DIM, SdpSettings, constraint_matrices, lifted_system, linear_initialize, sdp_initialize, theta_from_pose,
+from fglocal.initialization.sdp import (
+    DIM,
+    ConstraintSet,
+    SdpSettings,
+    constraint_matrices,
+    lifted_system,
+    linear_initialize,
+    sdp_initialize,
+    theta_from_pose,
 )
-from fglocal.normalization import Normalization
-from fglocal.so3 import geodesic_angle_rad
 from tests.sampling import random_problem
 
 seeds = st.integers(0, 2**32 - 1)

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 import fglocal
-from fglocal.levenberg_marquardt import optimize_lm
-from fglocal.refinement import RefineSettings, lm_params
+from fglocal.pipeline.lm import RefineSettings, lm_params, optimize_lm
 from tests.sampling import random_network, random_problem
 
 

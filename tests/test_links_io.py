@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fglocal import InputError, detect_csv_format, read_links_csv, write_links_csv
-from fglocal.cli import main
+from fglocal.cli.main import main
 from tests.sampling import random_network
 
 HEADER = "t,a,b,a_x,a_y,a_z,b_x,b_y,b_z,range\n"

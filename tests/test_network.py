@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fglocal import InputError, NetworkParams, NetworkProblem, ProblemError, Status, solve_agent, solve_network
-from fglocal.so3 import geodesic_angle_rad
+from fglocal.core.so3 import geodesic_angle_rad
 from tests.sampling import random_network
-from tests.tolerances import NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL, COVARIANCE_REL
+from tests.tolerances import COVARIANCE_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL
 
 SERIAL = NetworkParams(workers=1)
 UTM_OFFSET_M = (5e6, 4e6, 0.0)

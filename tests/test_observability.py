@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from fglocal import RangeProblem, Status, read_measurements_csv, solve_agent
-from fglocal.observability import shape_of
-from fglocal.so3 import rotation_from_yaw_pitch_roll_deg
+from fglocal.core.so3 import rotation_from_yaw_pitch_roll_deg
+from fglocal.pipeline.observability import shape_of
 from tests.sampling import random_problem, random_rotation
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"

@@ -7,11 +7,12 @@ import gtsam
 import numpy as np
 import pytest
 
-from fglocal.cli import main
+from fglocal.cli.main import main
 from fglocal.errors import InputError
-from fglocal.factors import range_errors_and_jacobian
-from fglocal.planning import PlanParams, plan_agent, read_trajectories_csv
-from fglocal.result import Status
+from fglocal.factors.range import range_errors_and_jacobian
+from fglocal.io.csv_files import read_trajectories_csv
+from fglocal.pipeline.result import Status
+from fglocal.planning.plan import PlanParams, plan_agent
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 GOOD, LINES = SCENARIOS / "plan_good.csv", SCENARIOS / "plan_parallel_lines.csv"
@@ -36,7 +37,7 @@ def test_4dof_plan_is_tighter_and_has_a_yaw_sigma():
     six = plan_agent(_good(), ASSUMED)
     four = plan_agent(_good(), PlanParams(sigma_m=5.0, model="4dof", yaw_deg=30.0, translation_m=(200.0, 1000.0, 50.0)))
     assert four.status == Status.OK and four.yaw_sigma_deg > 0
-    assert four.extra["rms_waypoint_sigma_m"] < six.extra["rms_waypoint_sigma_m"]
+    assert four.prediction.rms_waypoint_sigma_m < six.prediction.rms_waypoint_sigma_m
 
 
 @pytest.mark.parametrize("model", ["6dof", "4dof"])
@@ -47,14 +48,14 @@ def test_parallel_lines_are_unobservable(model):
 
 def test_waypoint_information_matches_a_brute_force_drop():
     result = plan_agent(_good(), ASSUMED)
-    info = result.extra["waypoint_information"]
+    info = result.prediction.waypoint_information
     assert sum(w["leverage"] for w in info) == pytest.approx(6.0, rel=1e-9)  # the leverages sum to the unknowns
     traj = _good()
-    k = result.extra["most_informative_waypoints"][0]
+    k = result.prediction.most_informative_waypoints[0]
     keep = np.arange(len(traj.ref_position_m)) != k
     dropped = plan_agent(type(traj)(traj.agent, traj.ref_position_m[keep], traj.local_position_m[keep], None, None), ASSUMED)
     # RMS over all waypoints (the dropped one's position is still predicted) from the dropped plan's covariance.
-    from fglocal.uncertainty import point_covariances_world
+    from fglocal.pipeline.uncertainty import point_covariances_world
 
     pose = gtsam.Pose3(gtsam.Rot3(ASSUMED.world_R_local), np.array(ASSUMED.translation_m))
     covs = point_covariances_world(pose, traj.local_position_m, dropped.covariance)
@@ -119,4 +120,4 @@ def test_plan_takes_the_sigma_column(tmp_path, capsys):
     path.write_text("\n".join([body[0] + ",sigma"] + [r + ",5" for r in body[1:]]) + "\n")
     assert main(["plan", str(path), "--yaw-deg", "30", "--translation", "200,1000,50", "--json", "-"]) == 0
     agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
-    assert agent["sigma_m"] == 5.0 and agent["rms_waypoint_sigma_m"] == pytest.approx(plan_agent(_good(), ASSUMED).extra["rms_waypoint_sigma_m"])
+    assert agent["sigma_m"] == 5.0 and agent["rms_waypoint_sigma_m"] == pytest.approx(plan_agent(_good(), ASSUMED).prediction.rms_waypoint_sigma_m)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fglocal import read_measurements_csv, solve_agent
-from fglocal.so3 import yaw_pitch_roll_deg
+from fglocal.core.so3 import yaw_pitch_roll_deg
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 

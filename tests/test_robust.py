@@ -7,11 +7,11 @@ import gtsam
 import numpy as np
 import pytest
 
-from fglocal import solve_agent
-from fglocal.cli import main
-from fglocal.field import FieldParams, solve_agent_field
-from fglocal.robust import ESTIMATOR_K, ConsensusSettings, consensus, robust_noise_model
-from fglocal.so3 import geodesic_angle_rad
+from fglocal import SolveParams, solve_agent
+from fglocal.cli.main import main
+from fglocal.core.so3 import geodesic_angle_rad
+from fglocal.initialization.consensus import ConsensusSettings, consensus
+from fglocal.pipeline.robust import ESTIMATOR_K, robust_noise_model
 from tests.field_sampling import field_problem
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
@@ -48,7 +48,7 @@ def test_robust_survives_20_percent_outliers_where_least_squares_fails(seed):
     clean, dirty, rot, trans, mask = _pair(seed)
     e_clean = np.linalg.norm(solve_agent(clean).world_t_local - trans)
     e_ls = np.linalg.norm(solve_agent(dirty).world_t_local - trans)
-    result = solve_agent_field(dirty, FieldParams(robust="cauchy"))
+    result = solve_agent(dirty, SolveParams(robust="cauchy"))
     e_robust = np.linalg.norm(result.world_t_local - trans)
     assert e_ls > 3 * e_clean  # plain least squares follows the outliers
     assert e_robust <= 2 * e_clean, (e_robust, e_clean)
@@ -82,7 +82,7 @@ def test_consensus_with_minimal_subsets_still_works():
 
 def test_robust_on_clean_data_matches_least_squares():
     clean, _, rot, trans, _ = _pair(4)
-    ls, robust = solve_agent(clean), solve_agent_field(clean, FieldParams(robust="huber"))
+    ls, robust = solve_agent(clean), solve_agent(clean, SolveParams(robust="huber"))
     assert not any(robust.outliers)
     assert geodesic_angle_rad(ls.world_R_local, robust.world_R_local) < 1e-6
     np.testing.assert_allclose(robust.world_t_local, ls.world_t_local, atol=1e-4)
@@ -91,7 +91,7 @@ def test_robust_on_clean_data_matches_least_squares():
 
 def test_robust_4dof_with_unknown_sigma():
     dirty, rot, trans, mask = field_problem(np.random.default_rng(11), 30, sigma_m=5.0, outlier_fraction=0.2, give_sigma=False)
-    result = solve_agent_field(dirty, FieldParams(model="4dof", robust="tukey"))
+    result = solve_agent(dirty, SolveParams(model="4dof", robust="tukey"))
     flags = np.array(result.outliers)
     assert flags[mask].mean() >= 0.8 and not flags[~mask].any()
     assert result.sigma_estimated and 3.0 < result.sigma_m < 8.0
@@ -120,7 +120,7 @@ def test_robust_4dof_real_flight_keeps_the_mirror():
     from fglocal import read_measurements_csv
 
     problem = read_measurements_csv(FLIGHT).agents["uav2"]
-    plain, robust = solve_agent_field(problem, FieldParams(model="4dof")), solve_agent_field(problem, FieldParams(model="4dof", robust="tukey"))
+    plain, robust = solve_agent(problem, SolveParams(model="4dof")), solve_agent(problem, SolveParams(model="4dof", robust="tukey"))
     assert not any(robust.outliers) and len(robust.alternatives) == 1 and robust.alternatives[0].note.startswith("mirror")
     assert robust.alternatives[0].p_value == pytest.approx(plain.alternatives[0].p_value, abs=1e-6)
     np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
@@ -132,7 +132,7 @@ def test_robust_6dof_real_flight_matches_least_squares():
     from fglocal import read_measurements_csv
 
     problem = read_measurements_csv(FLIGHT).agents["uav2"]
-    plain, robust = solve_agent(problem), solve_agent_field(problem, FieldParams(robust="tukey"))
+    plain, robust = solve_agent(problem), solve_agent(problem, SolveParams(robust="tukey"))
     assert not any(robust.outliers) and robust.residual_rms_m == pytest.approx(plain.residual_rms_m, rel=1e-6)
     np.testing.assert_allclose(robust.world_t_local, plain.world_t_local, atol=1e-3)
     assert len(robust.alternatives) == 1 and robust.alternatives[0].note.startswith("mirror")
@@ -144,10 +144,10 @@ def test_outlier_flags_are_exactly_the_ranges_left_out(n, seed):
     least-squares fit of the ranges not flagged, and every range flagged lies beyond 3 sigma of it
     (at N = 12 a single rejection with the consensus scale broke this in 11 of 15 seeds)."""
     from fglocal import InitialEstimate
-    from fglocal.refinement import refine_lm, residuals_m
+    from fglocal.pipeline.refine import refine_lm, residuals_m
 
     dirty, _, _, mask = field_problem(np.random.default_rng(seed), n, sigma_m=8.0, gravity_aligned=False, outlier_fraction=0.1 if n < 20 else 0.2, give_sigma=False)
-    result = solve_agent_field(dirty, FieldParams(robust="tukey"))
+    result = solve_agent(dirty, SolveParams(robust="tukey"))
     flags = np.array(result.outliers)
     refit, _ = refine_lm(dirty.subset(~flags), InitialEstimate(result.world_R_local, result.world_t_local, "given"))
     np.testing.assert_allclose(refit.world_t_local, result.world_t_local, atol=1e-3)
@@ -157,9 +157,9 @@ def test_outlier_flags_are_exactly_the_ranges_left_out(n, seed):
 
 def test_outlier_test_is_one_sided_by_default():
     """NLOS only lengthens ranges: a range shorter than the fit is noise, not an outlier."""
-    from fglocal.field import FieldParams, _is_outlier
+    from fglocal.pipeline.robust import is_outlier
 
     residuals = np.array([-10.0, -2.0, 0.0, 2.0, 10.0])  # predicted - measured [m]
-    assert FieldParams().one_sided
-    np.testing.assert_array_equal(_is_outlier(residuals, 3.0, True), [True, False, False, False, False])
-    np.testing.assert_array_equal(_is_outlier(residuals, 3.0, False), [True, False, False, False, True])
+    assert SolveParams().one_sided
+    np.testing.assert_array_equal(is_outlier(residuals, 3.0, True), [True, False, False, False, False])
+    np.testing.assert_array_equal(is_outlier(residuals, 3.0, False), [True, False, False, False, True])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fglocal import InputError, read_measurements_csv, write_measurements_csv
-from fglocal.problem import RangeProblem, StarProblem
+from fglocal.core.problem import RangeProblem, StarProblem
 
 HEADER = "t,agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range"
 ROW = "0.0,a,1,2,3,4,5,6,100"
@@ -33,7 +33,8 @@ def test_optional_columns_and_comments(tmp_path):
 
 
 def test_round_trip(tmp_path, rng):
-    problems = {name: RangeProblem(rng.normal(size=(7, 3)) * 1e6, rng.normal(size=(7, 3)), rng.uniform(1, 9, 7), sigma_m=rng.uniform(1, 2, 7), time_s=np.arange(7.0), agent=name) for name in ("a", "b")}
+    problems = {name: RangeProblem(rng.normal(size=(7, 3)) * 1e6, rng.normal(size=(7, 3)), rng.uniform(1, 9, 7), sigma_m=rng.uniform(1, 2, 7),
+                                   time_s=np.arange(7.0), agent=name) for name in ("a", "b")}
     path = tmp_path / "rt.csv"
     write_measurements_csv(path, StarProblem(problems))
     back = read_measurements_csv(path)

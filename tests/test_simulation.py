@@ -8,9 +8,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fglocal.errors import InputError
-from fglocal.scenario_io import read_measurements_csv
-from fglocal.simulation import (
-    FRAME_KINDS, TRAJECTORY_KINDS, read_truth, sigma_from_snr, simulate, snr_db_of, trajectory, uniform_rotation, write_scenario,
+from fglocal.io.csv_files import read_measurements_csv
+from fglocal.simulation.scenario import (
+    FRAME_KINDS,
+    TRAJECTORY_KINDS,
+    random_frame,
+    read_truth,
+    sigma_from_snr,
+    simulate,
+    snr_db_of,
+    trajectory,
+    write_scenario,
 )
 
 ORTHONORMAL_TOL = 1e-12
@@ -83,7 +91,7 @@ def test_parallel_lines_are_straight_and_parallel(seed):
 
 
 def test_parallel_lines_leave_the_pose_unobservable():
-    from fglocal.crlb import problem_crlb
+    from fglocal.simulation.crlb import problem_crlb
 
     scenario = simulate(15, snr_db=30, seed=2, kind="parallel_lines")
     truth = scenario.truth_of()
@@ -123,7 +131,7 @@ def test_yaw_frames_are_gravity_aligned_and_so3_frames_uniform(rng):
     for seed in range(5):
         rot = simulate(8, snr_db=30, seed=seed, frame="yaw").truth_of().world_R_local
         assert np.allclose(rot[2], [0, 0, 1]) and np.allclose(rot[:, 2], [0, 0, 1])
-    rotations = np.stack([uniform_rotation(rng) for _ in range(4000)])
+    rotations = np.stack([random_frame("so3", rng) for _ in range(4000)])
     assert np.allclose(np.einsum("nij,nkj->nik", rotations, rotations), np.eye(3), atol=ORTHONORMAL_TOL)
     assert np.allclose(np.linalg.det(rotations), 1.0)
     # Haar measure: E[R] = 0 and the trace is distributed with mean 0.

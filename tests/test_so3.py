@@ -2,7 +2,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fglocal.so3 import geodesic_angle_rad, project_to_so3, rotation_from_yaw_pitch_roll_deg, skew, yaw_pitch_roll_deg
+from fglocal.core.so3 import geodesic_angle_rad, project_to_so3, rotation_from_yaw_pitch_roll_deg, skew, yaw_pitch_roll_deg
 from tests.sampling import random_rotation, rotation_near
 from tests.tolerances import ORTHONORMAL_ABS
 

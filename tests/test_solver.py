@@ -5,11 +5,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fglocal import InitialEstimate, ProblemError, RangeProblem, SolveParams, Status, solve_agent
-from fglocal.refinement import residuals_m
-from fglocal.so3 import geodesic_angle_rad
+from fglocal.core.so3 import geodesic_angle_rad
+from fglocal.pipeline.refine import residuals_m
 from tests.sampling import random_problem, random_rotation
 from tests.tolerances import (
-    COVARIANCE_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL, OFFSET_ROTATION_RAD, OFFSET_TRANSLATION_REL,
+    COVARIANCE_REL,
+    NOISE_FREE_ROTATION_RAD,
+    NOISE_FREE_TRANSLATION_REL,
+    OFFSET_ROTATION_RAD,
+    OFFSET_TRANSLATION_REL,
 )
 
 seeds = st.integers(0, 2**32 - 1)
@@ -148,15 +152,16 @@ def test_timings_and_diagnostics_are_recorded(rng):
 
 
 def test_a_failed_sdp_falls_back_to_the_multi_start_search(rng, monkeypatch):
-    from fglocal import SolverError, solver
+    from fglocal import SearchSettings, SolverError
+    from fglocal.initialization import sdp
 
     def broken(*args, **kwargs):
         raise SolverError("agent 'agent': SDP relaxation failed (Clarabel status solver_error)")
 
-    monkeypatch.setattr(solver, "sdp_initialize", broken)
+    monkeypatch.setattr(sdp, "sdp_initialize", broken)
     problem, rot, trans = random_problem(rng, 10)
     result = solve_agent(problem)
     assert result.initial.method == "search_only" and "multi-start search alone" in result.warnings[0]
     assert geodesic_angle_rad(result.world_R_local, rot) < NOISE_FREE_ROTATION_RAD
-    paper = solve_agent(problem, SolveParams(init="sdp", hypotheses=solver.HypothesisSettings(enabled=False)))
+    paper = solve_agent(problem, SolveParams(init="sdp", search=SearchSettings(enabled=False)))
     assert paper.status == Status.FAILED and paper.world_R_local is None and "SDP relaxation failed" in paper.status_reason

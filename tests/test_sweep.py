@@ -8,10 +8,10 @@ import sys
 
 import pytest
 
-from fglocal.cli import main
+from fglocal.cli.main import main
 from fglocal.errors import InputError
-from fglocal.simulation import simulate
-from fglocal.sweep import SweepGrid, TrialSpec, brute_force_best_cost, load_results, run_sweep, run_trial, summarize
+from fglocal.simulation.scenario import simulate
+from fglocal.simulation.sweep import SweepGrid, TrialSpec, brute_force_best_cost, load_results, run_sweep, run_trial, summarize
 
 SMALL = dict(snr_db=(20.0, 40.0), n=(7, 12), trials=3, seed=7, methods=("sdp_lm", "naive_lm"), brute_force_starts=3)
 
@@ -87,7 +87,7 @@ def test_summary_cells_and_best_cost():
 
 def test_brute_force_finds_the_truths_basin(rng):
     scenario = simulate(20, snr_db=60, seed=2)
-    from fglocal.solver import solve_agent
+    from fglocal.pipeline.solve import solve_agent
 
     best = brute_force_best_cost(scenario.problem(), 30, rng)
     assert best == pytest.approx(solve_agent(scenario.problem()).cost, rel=1e-6)
@@ -133,7 +133,7 @@ def test_simulate_then_solve_as_a_real_subprocess(tmp_path):
 
 
 def test_imported_trials_are_the_ones_the_grid_would_compute(tmp_path):
-    from fglocal.sweep import import_trials
+    from fglocal.simulation.sweep import import_trials
 
     small = SweepGrid(**(SMALL | {"n": (7,)}))
     source = tmp_path / "small.jsonl"

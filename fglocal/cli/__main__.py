@@ -1,0 +1,7 @@
+"""``python -m fglocal.cli``: the fglocal command."""
+
+import sys
+
+from fglocal.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,44 @@
+"""``fglocal plan``: pre-flight predicted covariance (CRLB), verdict and waypoint information."""
+
+from __future__ import annotations
+
+import argparse
+
+from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, finite_float, positive_float, save_figure, text_stream, vector3
+
+
+def add_parser(commands) -> None:
+    from fglocal.models import MODEL_NAMES
+
+    plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories")
+    plan.add_argument("inputs", nargs="+", metavar="TRAJECTORIES.csv", help="CSV as for solve without the range column (optional sigma column); several files are compared")
+    plan.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (required unless the file has a sigma column)")
+    plan.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model to plan for (default 6dof)")
+    plan.add_argument("--yaw-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
+    plan.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
+    plan.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
+    plan.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
+    plan.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
+    plan.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
+    plan.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
+    plan.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fglocal.io.plan_report import format_plan, plan_report_json
+    from fglocal.planning.plan import PlanParams, plan_files
+
+    check_output_file(args.json, "--json", allow_stdout=True)
+    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+    params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
+                        translation_m=tuple(args.translation), estimate_bias=args.estimate_bias)
+    plans = plan_files(args.inputs, params)
+    text_out = text_stream(args.json)
+    print(format_plan(plans), file=text_out)
+    if args.json:
+        emit_json(args.json, plan_report_json(plans), text_out)
+    if args.plot:
+        from fglocal.io.plotting import plot_plans
+
+        save_figure(plot_plans(plans), args.plot, text_out)
+    return 0

@@ -1,0 +1,86 @@
+"""``fglocal solve``: the measurement CSV (a star, agent by agent) or a links CSV (a network)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, positive_float, save_figure, text_stream
+from fglocal.errors import InputError, ProblemError
+
+
+def add_parser(commands) -> None:
+    from fglocal.cli import network
+    from fglocal.models import MODEL_NAMES
+    from fglocal.pipeline.robust import ESTIMATORS
+
+    solve = commands.add_parser("solve", help="localize every GPS-denied agent in a measurement CSV (or a links CSV)")
+    solve.add_argument("input", help="CSV with columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]")
+    solve.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
+    solve.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
+    solve.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with 1-sigma ellipsoids")
+    solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
+    solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
+    solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+    solve.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
+    network.add_arguments(solve)
+    solve.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T unknown")
+    solve.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
+    solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
+    solve.set_defaults(run=run)
+
+
+def solve_params(args: argparse.Namespace):
+    """The pipeline's parameters from the arguments."""
+    from fglocal.initialization.sdp import SdpSettings
+    from fglocal.pipeline.params import SolveParams
+    from fglocal.pipeline.search import SearchSettings
+
+    return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, init=args.init, refiner=args.refiner,
+                       sdp=SdpSettings(rlt=args.rlt), search=SearchSettings(enabled=not args.no_search))
+
+
+def run(args: argparse.Namespace) -> int:
+    from fglocal.cli import network
+    from fglocal.core.problem import StarProblem
+    from fglocal.io.csv_files import detect_csv_format, read_measurements_csv, read_text
+    from fglocal.io.report import format_summary, report_json
+    from fglocal.models import DEFAULT_MODEL
+    from fglocal.pipeline.solve import check_solvable, solve
+
+    check_output_file(args.json, "--json", allow_stdout=True)
+    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+    text = read_text(args.input)  # read once: the input may be a pipe
+    csv_format = detect_csv_format(args.input, text)
+    if network.wanted(args, csv_format):  # links CSV or a network option: one joint graph
+        if args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.no_search:
+            raise InputError(f"{args.input}: --model 4dof, --robust, --estimate-bias and --no-search apply to agent-by-agent solves, "
+                             "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
+        return network.run(args, csv_format, text)
+    params = solve_params(args)
+    star = read_measurements_csv(args.input, text)
+    if args.sigma is not None:
+        star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)
+    for problem in star.agents.values():  # fail fast, before any solving
+        try:
+            check_solvable(problem, params)
+        except ProblemError as exc:
+            raise ProblemError(f"{star.source}: {exc}") from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the results' warnings
+        result = solve(star, params)
+    text_out = text_stream(args.json)
+    print(f"{star.source}: {len(star)} agent(s)", file=text_out)
+    print(format_summary(result), file=text_out)
+    for name, agent in result.agents.items():
+        if agent.status.value != "ok":
+            print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason.split('; ')[0]}", file=sys.stderr)
+    if args.json:
+        emit_json(args.json, report_json(result, star), text_out)
+    if args.plot:
+        from fglocal.io.plotting import plot_flight_3d
+
+        figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
+        save_figure(figure, args.plot, text_out)
+    return 0

@@ -1,0 +1,73 @@
+"""``fglocal sweep``: Monte Carlo over SNR, N, trajectory kind and method, against the Cramer-Rao bound."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from fglocal.cli.common import check_output_file, choice_list, emit_json, float_list, int_option, text_stream
+from fglocal.cli.simulate import MAX_SNR_DB
+
+
+def add_parser(commands) -> None:
+    sweep = commands.add_parser("sweep", help="Monte Carlo sweep over SNR, N, trajectory kind and method, against the Cramer-Rao bound")
+    sweep.add_argument("--snr", required=True, metavar="DB,...", help="SNR levels [dB], e.g. 10,20,30")
+    sweep.add_argument("--n", required=True, metavar="N,...", help="measurement counts (>= 7), e.g. 7,10,30")
+    sweep.add_argument("--trials", default="200", help="random scenarios per cell (default 200)")
+    sweep.add_argument("--seed", default="1", help="root seed (default 1)")
+    sweep.add_argument("--kind", default="random_walk", metavar="KIND,...", help="trajectory kinds (default random_walk)")
+    sweep.add_argument("--method", default="sdp_lm", metavar="M,...",
+                       help="methods: sdp_lm (default; the paper: one SDP rounding + LM), fglocal (SDP + multi-hypothesis search), "
+                            "sdp_gf (the paper's gradient flow), naive_lm")
+    sweep.add_argument("--frame", default="so3", help="local frame: so3 or yaw (default so3)")
+    sweep.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    sweep.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
+    sweep.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
+    sweep.add_argument("--markdown", action="store_true", help="print the summary as a Markdown table")
+    sweep.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
+    sweep.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS
+    from fglocal.simulation.sweep import METHODS, SweepGrid, format_table, run_sweep, summarize
+
+    snr = float_list(args.snr, "--snr", f"give finite SNR levels in dB up to {MAX_SNR_DB:g}, e.g. --snr 10,20,30", maximum=MAX_SNR_DB)
+    n_hint = "every measurement count must be 7 to 100000, e.g. --n 7,10,30"
+    n = [int_option(v, "--n", 7, n_hint, 100_000) for v in args.n.split(",")]
+    if len(set(n)) != len(n):
+        from fglocal.errors import InputError
+
+        raise InputError(f"--n {args.n}: a value is given twice; give each once")
+    grid = SweepGrid(
+        snr_db=tuple(snr), n=tuple(n),
+        trials=int_option(args.trials, "--trials", 1, "give 1 to 1000000 trials per cell", 1_000_000),
+        seed=int_option(args.seed, "--seed", 0, "give a non-negative integer seed"),
+        kinds=tuple(choice_list(args.kind, "--kind", TRAJECTORY_KINDS)),
+        methods=tuple(choice_list(args.method, "--method", tuple(METHODS))),
+        frame=choice_list(args.frame, "--frame", FRAME_KINDS)[0],
+        brute_force_starts=int_option(args.brute_force, "--brute-force", 0, "give 0 (off) or up to 100000 random starts", 100_000),
+    )
+    workers = None if args.workers is None else int_option(args.workers, "--workers", 1, "give 1 to 1024 workers", 1024)
+    check_output_file(args.out, "--out")
+    check_output_file(args.json, "--json", allow_stdout=True)
+    text_out = text_stream(args.json)
+    start = time.perf_counter()
+    try:
+        records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"fglocal: interrupted; the finished trials are kept in {args.out}: rerun the same command to resume", file=sys.stderr)
+        return 130
+    elapsed = time.perf_counter() - start
+    cells = summarize(grid, records)
+    print(format_table(cells, markdown=args.markdown), file=text_out)
+    where = f"dask {args.dask}" if args.dask else f"{workers or os.cpu_count()} local worker(s)"
+    print(f"{len(records)} trial(s) in {args.out}; this run took {elapsed:.1f} s on {where}", file=text_out)
+    if args.json:
+        emit_json(args.json, json.dumps({"config": grid.config(), "cells": cells}, indent=1), text_out)
+    return 0

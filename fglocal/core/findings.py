@@ -1,0 +1,101 @@
+"""Findings: what a stage learned, as ``(code, message)``.
+
+Every stage of the pipeline reports what it found as :class:`Finding` s. The status of a result is
+decided from the codes alone (:func:`fglocal.pipeline.status.decide_status`), never from the text;
+the message is for people: one sentence that says what to do differently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+
+class Effect(str, enum.Enum):
+    """What a finding does to the verdict."""
+
+    UNOBSERVABLE = "unobservable"  #: the geometry or the data do not determine the unknowns
+    AMBIGUOUS = "ambiguous"  #: more than one solution fits
+    SUSPECT = "suspect"  #: the data do not fit the model as stated (sigma too small, inconsistent ranges)
+    GEOMETRY = "geometry"  #: a property of the geometry worth knowing (weak height, a mirror)
+    WARNING = "warning"  #: a stage did not run cleanly (solver status, iteration cap)
+
+
+class Code(str, enum.Enum):
+    """The codes a stage can report. The value is what the JSON report writes."""
+
+    # measurement count and geometry (observability)
+    TOO_FEW_FOR_UNIQUE = "too_few_for_unique"
+    PARALLEL_LINES = "parallel_lines"
+    BOTH_LINES = "both_lines"
+    AGENT_LINE = "agent_line"
+    REFERENCE_LINE = "reference_line"
+    RANK_DEFICIENT = "rank_deficient"
+    SINGULAR_INFORMATION = "singular_information"
+    NEARLY_COPLANAR = "nearly_coplanar"
+    LIFTED_RANK_DEFICIENT = "lifted_rank_deficient"
+    # solutions
+    OTHER_MINIMA = "other_minima"
+    # data against the model
+    FIT_REJECTED = "fit_rejected"
+    INCONSISTENT_RANGES = "inconsistent_ranges"
+    # how the stages ran
+    SDP_NOT_OPTIMAL = "sdp_not_optimal"
+    SDP_FAILED = "sdp_failed"
+    REFINEMENT_CAP = "refinement_cap"
+    NO_SIGMA_DOF = "no_sigma_dof"
+
+    @property
+    def effect(self) -> Effect:
+        return _EFFECTS[self]
+
+
+_EFFECTS = {
+    Code.TOO_FEW_FOR_UNIQUE: Effect.AMBIGUOUS,
+    Code.PARALLEL_LINES: Effect.UNOBSERVABLE,
+    Code.BOTH_LINES: Effect.UNOBSERVABLE,
+    Code.AGENT_LINE: Effect.UNOBSERVABLE,
+    Code.REFERENCE_LINE: Effect.UNOBSERVABLE,
+    Code.RANK_DEFICIENT: Effect.UNOBSERVABLE,
+    Code.SINGULAR_INFORMATION: Effect.UNOBSERVABLE,
+    Code.NEARLY_COPLANAR: Effect.GEOMETRY,
+    Code.LIFTED_RANK_DEFICIENT: Effect.GEOMETRY,
+    Code.OTHER_MINIMA: Effect.AMBIGUOUS,
+    Code.FIT_REJECTED: Effect.SUSPECT,
+    Code.INCONSISTENT_RANGES: Effect.SUSPECT,
+    Code.SDP_NOT_OPTIMAL: Effect.WARNING,
+    Code.SDP_FAILED: Effect.WARNING,
+    Code.REFINEMENT_CAP: Effect.WARNING,
+    Code.NO_SIGMA_DOF: Effect.WARNING,
+}
+
+#: Codes about the geometry: reported under ``observability.reasons``.
+GEOMETRY_CODES = frozenset({
+    Code.TOO_FEW_FOR_UNIQUE, Code.PARALLEL_LINES, Code.BOTH_LINES, Code.AGENT_LINE, Code.REFERENCE_LINE,
+    Code.RANK_DEFICIENT, Code.NEARLY_COPLANAR, Code.LIFTED_RANK_DEFICIENT,
+})
+
+
+@dataclasses.dataclass(frozen=True)
+class Finding:
+    """One thing a stage found: a code (decides the status) and a sentence (for people)."""
+
+    code: Code
+    message: str
+
+    @property
+    def effect(self) -> Effect:
+        return self.code.effect
+
+    def as_dict(self) -> dict:
+        return {"code": self.code.value, "message": self.message}
+
+
+def messages(findings, codes=None, effect: Effect | None = None) -> list[str]:
+    """The messages of ``findings`` whose code is in ``codes`` and/or whose effect is ``effect``."""
+    return [f.message for f in findings if (codes is None or f.code in codes) and (effect is None or f.effect == effect)]
+
+
+def has(findings, *codes: Code) -> bool:
+    """True when any finding carries one of ``codes``."""
+    return any(f.code in codes for f in findings)

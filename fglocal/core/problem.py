@@ -1,0 +1,176 @@
+"""The measurement data model: one validated, immutable :class:`RangeProblem` per GPS-denied agent.
+
+Conventions (docs/design.md): measurement k pairs the reference (GPS) position
+``ref_position_m[k]`` in world coordinates with the agent's INS position ``local_position_m[k]``
+in its own local frame and the measured range ``range_m[k]``; the unknown transform maps
+``p_world = R p_local + T`` (paper eq. distance norm).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from types import MappingProxyType
+
+import numpy as np
+
+from fglocal.errors import InputError
+
+#: Fewest measurements that generically determine R and T uniquely (paper Sec. II-B).
+MIN_UNIQUE_MEASUREMENTS = 7
+#: Fewest measurements that can be solved at all (6 give up to 40 solutions, paper Sec. II-B).
+MIN_SOLVABLE_MEASUREMENTS = 6
+
+
+#: Largest coordinate or range magnitude accepted [m]: a million kilometres, beyond any terrestrial
+#: or near-Earth frame; larger values overflow the squared distances of the lifted system.
+MAX_ABS_COORDINATE_M = 1e9
+#: A given range sigma below this fraction of the mean range is not a physical noise level.
+MIN_RELATIVE_SIGMA = 1e-9
+
+
+def as_real_array(value, name: str, where: str) -> np.ndarray:
+    """``value`` as a float array, refusing booleans, complex numbers, strings and objects.
+
+    Raises:
+        InputError: naming ``name`` (prefixed by ``where``) and the fix.
+    """
+    raw = np.asarray(value) if not isinstance(value, np.ndarray) else value
+    if raw.dtype.kind == "b":
+        raise InputError(f"{where}{name} holds booleans; pass numbers [m]")
+    if raw.dtype.kind == "c":
+        raise InputError(f"{where}{name} holds complex numbers; pass real numbers [m]")
+    if raw.dtype.kind not in "iuf":
+        raise InputError(f"{where}{name} must be numeric (got {raw.dtype.name} values); pass an array of floats [m]")
+    return np.array(raw, dtype=float)
+
+
+def _frozen_array(value, name: str, shape_tail: tuple[int, ...], agent: str) -> np.ndarray:
+    try:
+        array = as_real_array(value, name, f"agent {agent!r}: ")
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"agent {agent!r}: {name} must be numeric; pass an array of floats") from None
+    expected = "(N, 3)" if shape_tail else "(N,)"
+    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
+        raise InputError(f"agent {agent!r}: {name} has shape {array.shape}, expected {expected}")
+    bad = ~np.isfinite(array)
+    if bad.any():
+        row = int(np.argwhere(bad)[0][0])
+        raise InputError(
+            f"agent {agent!r}: {name} has a NaN or infinite value at measurement {row}; "
+            "remove or repair that measurement"
+        )
+    huge = np.abs(array) > MAX_ABS_COORDINATE_M
+    if huge.any():
+        row = int(np.argwhere(huge)[0][0])
+        raise InputError(f"agent {agent!r}: {name} at measurement {row} is {array[np.nonzero(huge)][0]:.3g} m, beyond "
+                         f"{MAX_ABS_COORDINATE_M:.0e} m; give positions and ranges in metres in a local or UTM frame")
+    array.setflags(write=False)
+    return array
+
+
+@dataclasses.dataclass(frozen=True)
+class RangeProblem:
+    """Range measurements between the reference and one GPS-denied agent.
+
+    Attributes:
+        ref_position_m: (N, 3) reference (GPS) positions in world coordinates [m].
+        local_position_m: (N, 3) the agent's INS positions in its local frame [m].
+        range_m: (N,) measured distances between the two at each instant [m], > 0.
+        sigma_m: (N,) standard deviation of each range [m], or None when unknown (then it is
+            estimated from the residuals with N - 6 degrees of freedom).
+        time_s: (N,) measurement times [s], or None.
+        agent: the GPS-denied agent's name.
+    """
+
+    ref_position_m: np.ndarray
+    local_position_m: np.ndarray
+    range_m: np.ndarray
+    sigma_m: np.ndarray | None = None
+    time_s: np.ndarray | None = None
+    agent: str = "agent"
+
+    def __post_init__(self) -> None:
+        agent = str(self.agent)
+        object.__setattr__(self, "agent", agent)
+        ref = _frozen_array(self.ref_position_m, "ref_position_m", (3,), agent)
+        local = _frozen_array(self.local_position_m, "local_position_m", (3,), agent)
+        rng = _frozen_array(self.range_m, "range_m", (), agent)
+        n = len(rng)
+        if n == 0:
+            raise InputError(f"agent {agent!r}: no measurements; give at least {MIN_UNIQUE_MEASUREMENTS}")
+        if len(ref) != n or len(local) != n:
+            raise InputError(
+                f"agent {agent!r}: mismatched lengths: ref_position_m has {len(ref)} rows, "
+                f"local_position_m {len(local)}, range_m {n}; give one row of each per measurement"
+            )
+        if (rng <= 0).any():
+            k = int(np.argmax(rng <= 0))
+            raise InputError(
+                f"agent {agent!r}: range_m[{k}] = {rng[k]:g} is not positive; ranges are distances "
+                "in metres, drop or repair that measurement"
+            )
+        object.__setattr__(self, "ref_position_m", ref)
+        object.__setattr__(self, "local_position_m", local)
+        object.__setattr__(self, "range_m", rng)
+        if self.sigma_m is not None:
+            raw_sigma = as_real_array(self.sigma_m, "sigma_m", f"agent {agent!r}: ")
+            sigma = _frozen_array(np.broadcast_to(raw_sigma, (n,)) if raw_sigma.ndim == 0 else raw_sigma, "sigma_m", (), agent)
+            if len(sigma) != n:
+                raise InputError(f"agent {agent!r}: sigma_m has {len(sigma)} entries for {n} measurements; give one per measurement or a scalar")
+            if (sigma <= 0).any():
+                raise InputError(f"agent {agent!r}: sigma_m must be positive [m]; omit it to estimate it from the residuals")
+            floor = MIN_RELATIVE_SIGMA * float(np.mean(rng))
+            if (sigma < floor).any():
+                raise InputError(f"agent {agent!r}: sigma_m = {float(sigma.min()):.3g} m is below {MIN_RELATIVE_SIGMA:g} of the mean range "
+                                 f"({float(np.mean(rng)):.3g} m), not a physical range noise; give the ranging sensor's standard deviation in metres")
+            object.__setattr__(self, "sigma_m", sigma)
+        if self.time_s is not None:
+            time = _frozen_array(self.time_s, "time_s", (), agent)
+            if len(time) != n:
+                raise InputError(f"agent {agent!r}: time_s has {len(time)} entries for {n} measurements")
+            object.__setattr__(self, "time_s", time)
+
+    @property
+    def num_measurements(self) -> int:
+        return len(self.range_m)
+
+    @property
+    def sigma_known(self) -> bool:
+        return self.sigma_m is not None
+
+    def with_sigma(self, sigma_m) -> RangeProblem:
+        """A copy with the range noise set (scalar or per measurement) [m]."""
+        return dataclasses.replace(self, sigma_m=sigma_m)
+
+    def subset(self, index) -> RangeProblem:
+        """A copy keeping only the measurements selected by ``index`` (mask or integer array)."""
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return RangeProblem(
+            self.ref_position_m[index], self.local_position_m[index], self.range_m[index],
+            pick(self.sigma_m), pick(self.time_s), self.agent,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class StarProblem:
+    """Several GPS-denied agents, each ranging to one reference (star topology).
+
+    Each agent is solved on its own; ``agents`` maps the agent's name to its problem.
+    """
+
+    agents: Mapping[str, RangeProblem]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.agents:
+            raise InputError(f"{self.source or 'problem'}: no agents; give at least one agent's measurements")
+        for name, problem in self.agents.items():
+            if not isinstance(problem, RangeProblem) or problem.agent != name:
+                raise InputError(f"agent {name!r}: expected a RangeProblem named {name!r}")
+        object.__setattr__(self, "agents", MappingProxyType(dict(self.agents)))
+
+    def __len__(self) -> int:
+        return len(self.agents)

@@ -1,0 +1,165 @@
+"""Drop-in use in a caller's gtsam pipeline: fglocal's factors and initial values, the caller's keys.
+
+fglocal never owns the graph (docs/design.md, "gtsam integration"): every function here appends factors
+to the caller's ``gtsam.NonlinearFactorGraph`` and inserts initial values into the caller's
+``gtsam.Values`` under keys the caller chooses; nothing is optimised here.
+
+Conventions: a pose key holds an agent's ``world_T_local`` (``gtsam.Pose3``, p_world = R p_local + T);
+a reference-point key holds a reference (GPS) position in world coordinates and an INS-point key
+an agent's INS position in its own frame (``gtsam.Point3``, the noisy-position options). Values
+already present in ``values`` are left alone, and a position key already in ``values`` is taken to
+carry its prior already (so two agents ranging to one GPS fix can share its key).
+
+Factors used (measured in ``scripts/bench_network.py`` and the tests):
+- known positions: :func:`fglocal.factors.range.batch_range_factor` / ``batch_pose_pose_range_factor``
+  (one vectorised factor per agent or agent pair);
+- a reference position as a variable: gtsam's C++ ``RangeFactorWithTransform3D`` (pose, point,
+  body_T_sensor = the INS point) plus ``PriorFactorPoint3`` (GPS sigma per axis): about 60x cheaper
+  to linearise than a Python factor per range;
+- an INS point as a variable: :func:`fglocal.factors.links.range_factor_with_point_variables` plus
+  ``PriorFactorPoint3`` at the INS value in the agent's frame.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
+from fglocal.errors import InputError, ProblemError
+from fglocal.factors.links import batch_pose_pose_range_factor, range_factor_with_point_variables
+from fglocal.factors.range import batch_range_factor
+
+
+def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
+    """An initial ``world_T_local`` for one agent from its ranges alone: the paper's SDP
+    (Sec. III-A/B), then, when ``refine``, Levenberg-Marquardt on the same ranges.
+
+    Raises:
+        ProblemError: fewer than 7 ranges (the SDP's answer would not be unique, paper Sec. II-B).
+        SolverError: the SDP failed.
+    """
+    from fglocal.initialization.sdp import sdp_initialize
+    from fglocal.pipeline.refine import refine_lm
+
+    if problem.num_measurements < MIN_UNIQUE_MEASUREMENTS:
+        raise ProblemError(f"agent {problem.agent!r}: {problem.num_measurements} ranges cannot give a unique initial pose; "
+                           f"give {MIN_UNIQUE_MEASUREMENTS} or more, or pass initial=")
+    estimate = sdp_initialize(problem)
+    if refine:
+        refinement, _ = refine_lm(problem, estimate)
+        return gtsam.Pose3(gtsam.Rot3(refinement.world_R_local), np.asarray(refinement.world_t_local, dtype=float))
+    return gtsam.Pose3(gtsam.Rot3(estimate.world_R_local), np.asarray(estimate.world_t_local, dtype=float))
+
+
+def _range_noise(sigma_m) -> gtsam.noiseModel.Base:
+    return gtsam.noiseModel.Unit.Create(1) if sigma_m is None else gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m))
+
+
+def _point_sigmas(value, keys, n: int, name: str, keys_name: str) -> tuple[np.ndarray, list]:
+    """Per-row (n, 3) sigmas and keys; rows of zeros are exact (no variable)."""
+    if value is None:
+        return np.zeros((n, 3)), [None] * n
+    from fglocal.network.problem import per_axis_sigmas
+
+    sigma = per_axis_sigmas(value, name, n, "fglocal.factors.integration")
+    keys = list(keys) if keys is not None else None
+    if keys is None or len(keys) != n:
+        raise InputError(f"{name} needs {keys_name}: one key per range (the caller's gtsam keys; repeat a key to share a position)")
+    return sigma, keys
+
+
+def _add_position_variable(graph, values, key: int, position: np.ndarray, sigma: np.ndarray, added: set) -> None:
+    if values.exists(key) or key in added:
+        return
+    graph.add(gtsam.PriorFactorPoint3(key, position, gtsam.noiseModel.Diagonal.Sigmas(sigma)))
+    values.insert(key, gtsam.Point3(position))
+    added.add(key)
+
+
+def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, pose_key: int, problem: RangeProblem, *,
+                         initial: gtsam.Pose3 | None = None, insert_initial: bool = True,
+                         gps_sigma_m=None, reference_point_keys=None,
+                         ins_sigma_m=None, local_point_keys=None) -> gtsam.Pose3 | None:
+    """Add one agent's ranges to the reference to ``graph`` (and its initial pose to ``values``).
+
+    Args:
+        graph, values: the caller's graph and values; appended to, never cleared.
+        pose_key: the caller's key of the agent's ``world_T_local`` (Pose3).
+        problem: the ranges (reference positions in world coordinates, INS points in the agent's
+            frame, ranges, range sigmas [m]; unit weights when ``problem.sigma_m`` is None).
+        initial: the pose to insert; default: :func:`initial_pose` (SDP + LM) of ``problem``.
+        insert_initial: insert a pose when ``pose_key`` is not yet in ``values``.
+        gps_sigma_m: 1-sigma per axis of each reference position [m] (scalar, 3 values or (N, 3);
+            rows of zeros exact). Given, each reference position becomes a Point3 variable with a
+            ``PriorFactorPoint3``; ``reference_point_keys`` names them (one per range).
+        ins_sigma_m, local_point_keys: likewise for the agent's INS points (Point3 in its frame).
+
+    Returns:
+        The pose inserted into ``values``, or None when none was.
+    """
+    n = problem.num_measurements
+    ref_sigma, ref_keys = _point_sigmas(gps_sigma_m, reference_point_keys, n, "gps_sigma_m", "reference_point_keys")
+    ins_sigma, ins_keys = _point_sigmas(ins_sigma_m, local_point_keys, n, "ins_sigma_m", "local_point_keys")
+    ref_var, ins_var = ref_sigma[:, 0] > 0, ins_sigma[:, 0] > 0
+    sigmas = problem.sigma_m
+    exact = ~(ref_var | ins_var)
+    if exact.any():
+        rows = np.flatnonzero(exact)
+        graph.add(batch_range_factor(pose_key, problem.ref_position_m[rows], problem.local_position_m[rows], problem.range_m[rows],
+                                     None if sigmas is None else sigmas[rows]))
+    added: set = set()
+    for k in np.flatnonzero(~exact):
+        noise = _range_noise(None if sigmas is None else sigmas[k])
+        if ref_var[k]:
+            _add_position_variable(graph, values, ref_keys[k], problem.ref_position_m[k], ref_sigma[k], added)
+        if ins_var[k]:
+            _add_position_variable(graph, values, ins_keys[k], problem.local_position_m[k], ins_sigma[k], added)
+            graph.add(range_factor_with_point_variables(
+                noise, problem.range_m[k], a_pose_key=pose_key, a_point_key=ins_keys[k],
+                b_point_key=ref_keys[k] if ref_var[k] else None, b_point=None if ref_var[k] else problem.ref_position_m[k]))
+        else:  # C++ factor: range from pose * body_T_sensor (the INS point) to the reference point
+            graph.add(gtsam.RangeFactorWithTransform3D(pose_key, ref_keys[k], float(problem.range_m[k]), noise,
+                                                        gtsam.Pose3(gtsam.Rot3(), problem.local_position_m[k])))
+    if insert_initial and not values.exists(pose_key):
+        pose = initial if initial is not None else initial_pose(problem)
+        values.insert(pose_key, pose)
+        return pose
+    return None
+
+
+def add_link_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, a_key: int, b_key: int, a_local_m, b_local_m, range_m, sigma_m=None, *,
+                    a_ins_sigma_m=None, a_point_keys=None, b_ins_sigma_m=None, b_point_keys=None) -> None:
+    """Add ranges between two GPS-denied agents a and b (each end an INS point of its own agent).
+
+    Args:
+        graph, values: the caller's; ``values`` only receives INS-point variables (the poses'
+            initial values are the caller's: e.g. from :func:`add_reference_ranges`).
+        a_key, b_key: the caller's keys of the two agents' ``world_T_local``.
+        a_local_m, b_local_m: (M, 3) INS points of a and b at each range, in their frames [m].
+        range_m: (M,) distances [m]; sigma_m: (M,) or scalar range sigma [m], None for unit weights.
+        a_ins_sigma_m, a_point_keys, b_ins_sigma_m, b_point_keys: the INS-noise option per end
+            (see :func:`add_reference_ranges`).
+    """
+    a_local = np.atleast_2d(np.asarray(a_local_m, dtype=float))
+    b_local = np.atleast_2d(np.asarray(b_local_m, dtype=float))
+    ranges = np.atleast_1d(np.asarray(range_m, dtype=float))
+    n = len(ranges)
+    sigmas = None if sigma_m is None else np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))
+    a_sigma, a_keys = _point_sigmas(a_ins_sigma_m, a_point_keys, n, "a_ins_sigma_m", "a_point_keys")
+    b_sigma, b_keys = _point_sigmas(b_ins_sigma_m, b_point_keys, n, "b_ins_sigma_m", "b_point_keys")
+    a_var, b_var = a_sigma[:, 0] > 0, b_sigma[:, 0] > 0
+    exact = ~(a_var | b_var)
+    if exact.any():
+        rows = np.flatnonzero(exact)
+        graph.add(batch_pose_pose_range_factor(a_key, b_key, a_local[rows], b_local[rows], ranges[rows], None if sigmas is None else sigmas[rows]))
+    added: set = set()
+    for k in np.flatnonzero(~exact):
+        if a_var[k]:
+            _add_position_variable(graph, values, a_keys[k], a_local[k], a_sigma[k], added)
+        if b_var[k]:
+            _add_position_variable(graph, values, b_keys[k], b_local[k], b_sigma[k], added)
+        graph.add(range_factor_with_point_variables(
+            _range_noise(None if sigmas is None else sigmas[k]), ranges[k],
+            a_pose_key=a_key, a_point_key=a_keys[k] if a_var[k] else None, a_point=None if a_var[k] else a_local[k],
+            b_pose_key=b_key, b_point_key=b_keys[k] if b_var[k] else None, b_point=None if b_var[k] else b_local[k]))

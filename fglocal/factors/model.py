@@ -1,0 +1,83 @@
+"""Range factors for any pose model (:mod:`fglocal.models`), with an optional range-bias variable.
+
+Like :mod:`fglocal.factors.range`, every constructor takes the caller's keys and returns
+``gtsam.CustomFactor`` s for the caller's graph. The pose key holds the model's gtsam variable
+(``Pose3`` for 6 DOF, the Vector [psi, T] for 4 DOF); the optional bias key a 1-vector b [m], the
+constant offset of every range of one agent (d = |R l + T - x| + b + noise, de/db = 1; for a Pose3
+this is the model of gtsam's ``RangeFactorWithTransformBias3D``, vectorised). The Jacobian is
+the model's (:meth:`fglocal.models.base.Model.jacobian`), so one formula serves every model.
+
+Robust m-estimators: gtsam's ``noiseModel.Robust`` applies its loss to the *norm of the whole
+whitened error* of a factor (verified: a 3-dimensional Huber factor's error equals
+rho(|e|), not sum rho(e_i)). A robust model around an N-dimensional batch factor would therefore
+down-weight all ranges together; robust graphs use one factor per range (:func:`model_range_factors`).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fglocal.errors import InputError
+from fglocal.factors.range import range_noise
+from fglocal.models import Model, get_model
+from fglocal.models.base import range_geometry
+
+
+def _arrays(ref_position_m, local_position_m, range_m):
+    ref = np.ascontiguousarray(np.atleast_2d(ref_position_m), dtype=float)
+    local = np.ascontiguousarray(np.atleast_2d(local_position_m), dtype=float)
+    ranges = np.ascontiguousarray(np.atleast_1d(range_m), dtype=float)
+    n = len(ranges)
+    if ref.shape != (n, 3) or local.shape != (n, 3):
+        raise InputError(f"ref_position_m {ref.shape} and local_position_m {local.shape} must both be ({n}, 3)")
+    return ref, local, ranges
+
+
+def _factor(model: Model, noise, keys, ref, local, ranges) -> gtsam.CustomFactor:
+    ones = np.ones((len(ranges), 1))
+    with_bias = len(keys) > 1
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+        rotation, translation = model.from_values(values, keys[0])
+        diff, dist = range_geometry(rotation, translation, ref, local)
+        err = dist - ranges
+        if with_bias:
+            err = err + values.atVector(keys[1])[0]
+        if jacobians is not None:
+            jacobians[0] = model.jacobian(rotation, local, diff, dist)
+            if with_bias:
+                jacobians[1] = ones
+        return err
+
+    return gtsam.CustomFactor(noise, list(keys), error)
+
+
+def model_range_factor(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, sigma_m=None,
+                       bias_key: int | None = None) -> gtsam.CustomFactor:
+    """All of one agent's ranges as one factor on the model's variable.
+
+    Args:
+        model: the pose model (or its name) whose variable ``pose_key`` holds.
+        ref_position_m, local_position_m: (N, 3) [m]; range_m: (N,) [m].
+        sigma_m: scalar or (N,) range standard deviation [m]; None for unit weights.
+        bias_key: key of a 1-vector range bias b [m] (d = |.| + b), or None for no bias.
+    """
+    model = get_model(model)
+    ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
+    keys = [pose_key] if bias_key is None else [pose_key, bias_key]
+    return _factor(model, range_noise(len(ranges), sigma_m), keys, ref, local, ranges)
+
+
+def model_range_factors(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, noise_models,
+                        bias_key: int | None = None) -> list[gtsam.CustomFactor]:
+    """One factor per range (what a robust noise model needs, see the module docstring).
+
+    ``noise_models``: one 1-dimensional gtsam noise model per range, or a single one for all.
+    """
+    model = get_model(model)
+    ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
+    if not isinstance(noise_models, (list, tuple)):
+        noise_models = [noise_models] * len(ranges)
+    keys = [pose_key] if bias_key is None else [pose_key, bias_key]
+    return [_factor(model, noise_models[k], keys, ref[k:k + 1], local[k:k + 1], ranges[k:k + 1]) for k in range(len(ranges))]

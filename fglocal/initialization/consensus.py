@@ -1,0 +1,124 @@
+"""Consensus initialization for robust estimation against NLOS outliers (RANSAC / MSAC style).
+
+Non-line-of-sight ranges are too long by metres to hundreds of metres. Least squares follows
+them; a robust refinement does not, *if it starts near the truth*. So: draw random subsets (seeded,
+deterministic; their number and size are the model's, :attr:`fglocal.models.base.Model.consensus_subsets`),
+solve each by the model's fast path (:meth:`fglocal.models.base.Model.subset_solutions`: for
+6 DOF one batched LM over all subsets and ``starts`` random rotations with T given R; for 4 DOF the
+exact lifted yaw search), and score every subset's solution on *all* ranges: sum min((r / sigma)^2,
+tau^2) with tau = 3 when sigma is known (MSAC), the median of r^2 when it is not (LMedS). With a
+range bias the residuals are scored after removing their median (the bias a hypothesis implies).
+
+Subset size for 6 DOF: N // 3 clamped to [7, 10] (+1 with a bias), not the minimal 7: a 7-range
+solution at 1 % range noise is dominated by the noise, so the score cannot tell a clean subset
+from a contaminated one; 10 ranges are clean less often (C(24,10)/C(30,10) = 0.065 at 20 %
+outliers, so 300 subsets miss every clean one with probability 2e-9) but each solution is far
+more accurate (scripts/bench_outliers.py: within twice the oracle's error in 87.0 % of trials with
+80 minimal subsets, 90.0 % with 300 of 10 ranges, both with a single hard rejection).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fglocal.core.problem import RangeProblem
+from fglocal.initialization.starts import Start
+
+#: Normal-consistency factor of the median absolute deviation.
+MAD_TO_SIGMA = 1.4826
+
+
+@dataclasses.dataclass(frozen=True)
+class ConsensusSettings:
+    """Attributes:
+        subsets: random subsets drawn; None: the model's default (300 for 6 DOF, all solved in one
+            batch; 80 for 4 DOF, one exact yaw search each).
+        subset_size: ranges per subset; None: the model's rule (see the module docstring).
+        starts: random rotations (T given R) per subset for 6 DOF.
+        iterations: batched LM iterations per subset.
+        keep: best-scoring distinct hypotheses handed to the robust refinement.
+        inlier_sigma: tau of the MSAC score, in sigma.
+        seed: the draw is seeded, so the result is deterministic.
+    """
+
+    subsets: int | None = None
+    subset_size: int | None = None
+    starts: int = 12
+    iterations: int = 40
+    keep: int = 3
+    inlier_sigma: float = 3.0
+    seed: int = 0
+
+    def num_subsets(self, model) -> int:
+        from fglocal.models import get_model
+
+        return self.subsets if self.subsets is not None else get_model(model).consensus_subsets
+
+    def size(self, model, num_measurements: int, with_bias: bool) -> int:
+        """Ranges per subset: the setting, else the model's rule; never fewer than the model's
+        unique minimum (+1 with a bias), never more than N."""
+        from fglocal.models import get_model
+
+        model = get_model(model)
+        minimal = model.min_unique + int(with_bias)
+        if self.subset_size is not None:
+            wanted = max(self.subset_size, minimal)
+        elif model.consensus_subset_cap is None:
+            wanted = minimal
+        else:
+            wanted = min(max(num_measurements // 3, model.min_unique), model.consensus_subset_cap) + int(with_bias)
+        return min(wanted, num_measurements)
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothesis:
+    """A consensus solution in world units, with its score on all ranges and its residual scale."""
+
+    world_R_local: np.ndarray
+    world_t_local: np.ndarray
+    bias_m: float
+    score: float
+    scale_m: float
+
+
+def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings = ConsensusSettings(), with_bias: bool = False) -> list[Hypothesis]:
+    """The best ``settings.keep`` distinct consensus solutions, best score first (see the module docstring)."""
+    from fglocal.models import get_model
+
+    model = get_model(model)
+    norm = model.normalization(problem)
+    data = norm.apply(problem)
+    n = problem.num_measurements
+    size = settings.size(model, n, with_bias)
+    rng = np.random.default_rng(settings.seed)
+    subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.num_subsets(model))])
+    rotations, translations = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, with_bias)
+    # Residuals of every hypothesis on every range, in metres.
+    world_t = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rotations, translations)])
+    points = np.einsum("kij,nj->kni", rotations, problem.local_position_m) + (world_t[:, None, :] - problem.ref_position_m[None])
+    residual = np.linalg.norm(points, axis=2) - problem.range_m[None]
+    bias = np.median(residual, axis=1) if with_bias else np.zeros(len(residual))
+    residual = residual - bias[:, None]
+    if problem.sigma_m is not None:
+        z2 = (residual / problem.sigma_m[None]) ** 2
+        score = np.sum(np.minimum(z2, settings.inlier_sigma**2), axis=1)
+    else:
+        score = np.median(residual**2, axis=1)
+    order = np.argsort(score)
+    kept: list[Hypothesis] = []
+    for j in order:
+        if any(np.linalg.norm(h.world_t_local - world_t[j]) < 1e-3 * norm.scale_m for h in kept):
+            continue
+        scale = MAD_TO_SIGMA * float(np.median(np.abs(residual[j]))) * (1.0 + 5.0 / max(n - size, 1))
+        kept.append(Hypothesis(rotations[j], world_t[j], float(-bias[j]), float(score[j]), max(scale, 1e-9)))
+        if len(kept) == settings.keep:
+            break
+    return kept
+
+
+def hypothesis_starts(hypotheses: list[Hypothesis], norm) -> list[Start]:
+    """The consensus solutions as starts in normalised coordinates."""
+    return [Start(f"consensus_{k}", h.world_R_local, norm.translation_to_normalized(h.world_R_local, h.world_t_local), h.bias_m / norm.scale_m)
+            for k, h in enumerate(hypotheses)]

@@ -1,0 +1,324 @@
+"""Initial values for (R, T): the paper's SDP relaxation (Sec. III-A), its rank-1 rounding and
+Procrustes projection (Sec. III-B), and the plain linear least squares for N >= 16.
+
+Everything here runs on centred, scaled coordinates (:mod:`fglocal.core.normalization`).
+
+The lifted unknown follows the paper's order (docs/design.md)::
+
+    Theta = [r11 r12 r13 r21 r22 r23 r31 r32 r33 | t1 t2 t3 | (R^T T)_1..3 | |T|^2]   (16)
+
+and eq. (short z2) reads, per measurement, A[k] Theta = b[k] with
+A[k] = [-2 vec(x y^T), -2 x, 2 y, 1] and b[k] = d^2 - |x|^2 - |y|^2.
+We homogenise with x = [Theta; +1] (the paper writes -1; the relaxation is the same up to the
+sign of the last row and column) and X = x x^T, so <Q, X> = 0 encodes each quadratic constraint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+import warnings
+from functools import lru_cache
+
+import numpy as np
+
+from fglocal.core.normalization import Normalization
+from fglocal.core.problem import RangeProblem
+from fglocal.core.so3 import project_to_so3
+from fglocal.errors import ProblemError, SolverError
+
+DIM = 17  # 16 lifted unknowns + the homogeneous coordinate
+ONE = 16  # index of the homogeneous coordinate
+
+
+def _r(i: int, j: int) -> int:
+    return 3 * i + j
+
+
+def _t(i: int) -> int:
+    return 9 + i
+
+
+def _u(i: int) -> int:  # (R^T T)_i
+    return 12 + i
+
+
+_S = 15  # |T|^2
+
+
+class ConstraintSet(str, enum.Enum):
+    """Which valid equalities the relaxation imposes on X."""
+
+    PAPER = "paper"  #: the 10 of the appendix plus the 4 redundant ones (C1-C14)
+    EXTENDED = "extended"  #: PAPER plus R R^T = I, T = R (R^T T) and det R = +1 as cross products
+
+
+def lifted_system(ref_n: np.ndarray, local_n: np.ndarray, range_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A (N, 16) and b (N,) of eq. (short z2) on normalised coordinates."""
+    x, y = np.asarray(ref_n), np.asarray(local_n)
+    n = len(range_n)
+    a = np.empty((n, 16))
+    a[:, 0:9] = -2.0 * (x[:, :, None] * y[:, None, :]).reshape(n, 9)  # r_ij multiplies -2 x_i y_j
+    a[:, 9:12] = -2.0 * x
+    a[:, 12:15] = 2.0 * y
+    a[:, 15] = 1.0
+    b = np.asarray(range_n) ** 2 - np.sum(x**2, axis=1) - np.sum(y**2, axis=1)
+    return a, b
+
+
+def theta_from_pose(world_R_local: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The lifted 16-vector of a transform (used by tests and for warm starts)."""
+    return np.concatenate([world_R_local.ravel(), t, world_R_local.T @ t, [t @ t]])
+
+
+def _quadratic_form(terms: list[tuple[float, int, int]]) -> np.ndarray:
+    """Symmetric Q with x^T Q x = sum(coef * x_i * x_j) over ``terms`` (use ONE for linear/constant)."""
+    q = np.zeros((DIM, DIM))
+    for coef, i, j in terms:
+        q[i, j] += coef / 2.0
+        q[j, i] += coef / 2.0
+    return q
+
+
+def _dot(a: list[int], b: list[int]) -> list[tuple[float, int, int]]:
+    return [(1.0, i, j) for i, j in zip(a, b)]
+
+
+def constraint_matrices(constraints: ConstraintSet = ConstraintSet.PAPER) -> list[np.ndarray]:
+    """The Q_i of <Q_i, X> = 0 (constants folded into Q[ONE, ONE]); paper appendix, C1 to C14 first."""
+    row = [[_r(i, j) for j in range(3)] for i in range(3)]
+    col = [[_r(i, j) for i in range(3)] for j in range(3)]
+    t = [_t(i) for i in range(3)]
+    u = [_u(i) for i in range(3)]
+    unit = [(-1.0, ONE, ONE)]
+    paper = [
+        _dot(row[0], row[0]) + unit,  # C1
+        _dot(row[1], row[1]) + unit,  # C2
+        _dot(row[2], row[2]) + unit,  # C3
+        _dot(col[0], col[0]) + unit,  # C4
+        _dot(col[1], col[1]) + unit,  # C5
+        _dot(col[0], col[1]),  # C6
+        _dot(col[0], t) + [(-1.0, u[0], ONE)],  # C7: (R^T T)_1
+        _dot(col[1], t) + [(-1.0, u[1], ONE)],  # C8
+        _dot(t, t) + [(-1.0, _S, ONE)],  # C9: |T|^2
+        _dot(u, u) + [(-1.0, _S, ONE)],  # C10: |R^T T|^2 = |T|^2
+        _dot(col[2], col[2]) + unit,  # C11 (redundant)
+        _dot(col[0], col[2]),  # C12
+        _dot(col[1], col[2]),  # C13
+        _dot(col[2], t) + [(-1.0, u[2], ONE)],  # C14
+    ]
+    forms = list(paper)
+    if constraints == ConstraintSet.EXTENDED:
+        forms += [_dot(row[a], row[b]) for a, b in ((0, 1), (0, 2), (1, 2))]  # R R^T = I
+        forms += [_dot(row[i], u) + [(-1.0, t[i], ONE)] for i in range(3)]  # T = R (R^T T)
+        for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):  # det R = +1: col_a x col_b = col_c
+            for k in range(3):
+                k1, k2 = (k + 1) % 3, (k + 2) % 3
+                forms.append([(1.0, col[a][k1], col[b][k2]), (-1.0, col[a][k2], col[b][k1]), (-1.0, col[c][k], ONE)])
+    return [_quadratic_form(f) for f in forms]
+
+
+def _rlt_pairs() -> list[tuple[int, int]]:
+    return [(a, b) for a in range(9) for b in range(a, 9)]
+
+
+@dataclasses.dataclass(frozen=True)
+class SdpSettings:
+    """How the relaxation is built and solved.
+
+    Attributes:
+        constraints: which valid equalities to impose (see :class:`ConstraintSet`).
+        rlt: add reformulation-linearisation bounds from -1 <= r_ij <= 1 (paper Sec. III-A).
+        max_iter: Clarabel's iteration cap.
+    """
+
+    constraints: ConstraintSet = ConstraintSet.EXTENDED
+    rlt: bool = False
+    max_iter: int = 200
+
+
+class CompiledSdp:
+    """The relaxation of paper eq. (SDP) without the rank constraint, compiled once (DPP).
+
+    ``min <P, X>  s.t.  <Q_i, X> = 0,  X[17,17] = 1,  X PSD``; only P changes between solves, so
+    cvxpy canonicalises the problem once and each solve just refills the parameter.
+    """
+
+    def __init__(self, settings: SdpSettings):
+        import cvxpy as cp
+
+        start = time.perf_counter()  # after the import: compile_s is the canonicalisation alone
+        self.settings = settings
+        self.cost = cp.Parameter((DIM, DIM), symmetric=True, name="P")
+        self.X = cp.Variable((DIM, DIM), PSD=True, name="X")
+        qs = constraint_matrices(settings.constraints)
+        q_stack = np.stack([q.ravel() for q in qs])  # <Q, X> = vec(Q) . vec(X)
+        vec_x = cp.reshape(self.X, (DIM * DIM,), order="C")
+        cons = [q_stack @ vec_x == 0, self.X[ONE, ONE] == 1]
+        if settings.rlt:
+            pairs = _rlt_pairs()
+            xab = cp.hstack([self.X[a, b] for a, b in pairs])
+            xa = cp.hstack([self.X[a, ONE] for a, _ in pairs])
+            xb = cp.hstack([self.X[b, ONE] for _, b in pairs])
+            cons += [xab - xa - xb + 1 >= 0, xab + xa + xb + 1 >= 0, -xab + xb - xa + 1 >= 0, -xab - xb + xa + 1 >= 0]
+        self.problem = cp.Problem(cp.Minimize(cp.trace(self.cost @ self.X)), cons)
+        if not self.problem.is_dcp(dpp=True):  # type: ignore[call-arg]  # construction invariant, not user input
+            raise SolverError("the SDP relaxation is not DPP-compliant (a bug in fglocal)")
+        # Canonicalise now so that the first real solve costs what every later one does.
+        self.cost.value = np.eye(DIM)
+        self.problem.get_problem_data(cp.CLARABEL)
+        self._warm = False
+        self.compile_s = time.perf_counter() - start
+
+    def solve(self, cost: np.ndarray) -> tuple[np.ndarray | None, str, float]:
+        """Solve for one cost matrix P; returns (X or None, cvxpy status, solve seconds)."""
+        import cvxpy as cp
+
+        self.cost.value = (cost + cost.T) / 2.0
+        start = time.perf_counter()
+        try:
+            self.problem.solve(solver=cp.CLARABEL, max_iter=self.settings.max_iter, ignore_dpp=False)
+            status = self.problem.status
+        except cp.error.SolverError as exc:  # Clarabel raised (numerical failure)
+            status = f"solver_error: {exc}".splitlines()[0]
+        elapsed = time.perf_counter() - start
+        value = self.X.value if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) else None
+        return value, status, elapsed
+
+
+@lru_cache(maxsize=8)
+def compiled_sdp(settings: SdpSettings = SdpSettings()) -> CompiledSdp:
+    """The process-wide compiled relaxation for ``settings`` (compiled on first use)."""
+    return CompiledSdp(settings)
+
+
+@dataclasses.dataclass(frozen=True)
+class SdpDiagnostics:
+    """What the relaxation reported.
+
+    Attributes:
+        status: cvxpy's status string ("optimal", "optimal_inaccurate", "infeasible", ...).
+        eigenvalues: the three largest eigenvalues of X, descending.
+        eigenvalue_ratio: lambda_1 / lambda_2; large means X is close to rank 1 (tight).
+        objective: <P, X> on normalised coordinates (mean squared lifted residual).
+        rotation_singular_values: singular values of the 3x3 block before Procrustes (1 if tight).
+        compile_s: seconds this call spent building and canonicalising the relaxation, not
+            counting the import of cvxpy (only the first call per process and settings pays;
+            later calls hit the cache and report 0).
+        solve_s: seconds in this solve.
+    """
+
+    status: str
+    eigenvalues: tuple[float, ...]
+    eigenvalue_ratio: float
+    objective: float
+    rotation_singular_values: tuple[float, float, float]
+    compile_s: float
+    solve_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialEstimate:
+    """An initial transform ``p_world = R p_local + T``.
+
+    Attributes:
+        world_R_local: 3x3 rotation.
+        world_t_local: translation [m].
+        method: "sdp", "linear" or "given".
+        sdp: SDP diagnostics (None unless method is "sdp").
+        procrustes_s: seconds spent in rank-1 rounding and Procrustes projection.
+        alternatives: further roundings the SDP solution offers, as (name, R, T) with T [m]: the
+            homogeneous column X[:, 17] and the next eigenvectors, each Procrustes-projected.
+            Multi-hypothesis initialization (:mod:`fglocal.hypotheses`) starts from them too.
+    """
+
+    world_R_local: np.ndarray
+    world_t_local: np.ndarray
+    method: str
+    sdp: SdpDiagnostics | None = None
+    procrustes_s: float = 0.0
+    alternatives: tuple = ()
+
+    @property
+    def world_T_local(self):
+        """The estimate as a ``gtsam.Pose3``."""
+        import gtsam
+
+        return gtsam.Pose3(gtsam.Rot3(self.world_R_local), np.asarray(self.world_t_local, dtype=float))
+
+    @classmethod
+    def from_pose(cls, world_T_local, method: str = "given") -> InitialEstimate:
+        """An estimate from a ``gtsam.Pose3`` (a caller's own initial value)."""
+        return cls(world_T_local.rotation().matrix(), np.asarray(world_T_local.translation(), dtype=float), method)
+
+
+def _normalized_system(problem: RangeProblem, norm: Normalization):
+    return lifted_system(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
+
+
+def _round_theta(theta: np.ndarray, norm: Normalization) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    raw_r = theta[:9].reshape(3, 3)
+    world_R_local = project_to_so3(raw_r)  # paper Sec. III-B
+    return world_R_local, norm.translation_from_normalized(world_R_local, theta[9:12]), np.linalg.svd(raw_r, compute_uv=False)
+
+
+def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(), norm: Normalization | None = None, warn: bool = True) -> InitialEstimate:
+    """Paper Sec. III-A/B: solve the relaxation, take its rank-1 part, project R onto SO(3).
+
+    Raises:
+        SolverError: Clarabel failed or reported the problem infeasible.
+    """
+    norm = norm or Normalization.for_problem(problem)
+    a, b = _normalized_system(problem, norm)
+    if problem.sigma_m is not None:  # weight each lifted equation by 1 / sigma (relative)
+        w = problem.sigma_m.min() / problem.sigma_m
+        a, b = a * w[:, None], b * w
+    m = np.hstack([a, -b[:, None]])  # A Theta - b = M [Theta; 1]
+    cost = m.T @ m / len(b)
+    misses = compiled_sdp.cache_info().misses
+    sdp = compiled_sdp(settings)  # compiles on first use, then a cache hit
+    compile_s = sdp.compile_s if compiled_sdp.cache_info().misses > misses else 0.0
+    x, status, solve_s = sdp.solve(cost)
+    if x is None:
+        raise SolverError(f"agent {problem.agent!r}: SDP relaxation failed (Clarabel status {status}); try --init linear (N >= 16) or check the input")
+    if status != "optimal" and warn:  # the status is in the result's diagnostics either way
+        warnings.warn(f"agent {problem.agent!r}: SDP status {status}; the initial value may be poor", stacklevel=2)
+    start = time.perf_counter()
+    eigval, eigvec = np.linalg.eigh((x + x.T) / 2.0)
+    eigval, eigvec = eigval[::-1], eigvec[:, ::-1]
+    lead = eigvec[:, 0] * np.sqrt(max(eigval[0], 0.0))
+    if abs(lead[ONE]) < 1e-9:
+        raise SolverError(f"agent {problem.agent!r}: SDP solution has no usable rank-1 part (homogeneous entry 0)")
+    theta = lead[:16] / lead[ONE]  # dehomogenise the rank-1 part
+    world_R_local, world_t_local, singular = _round_theta(theta, norm)
+    alternatives = [("sdp_column", *_round_theta(x[:16, ONE] / max(x[ONE, ONE], 1e-12), norm)[:2])]
+    for k in (1, 2):  # the next eigenvectors, when they carry a homogeneous part
+        if abs(eigvec[ONE, k]) > 1e-6:
+            alternatives.append((f"sdp_eigenvector_{k + 1}", *_round_theta(eigvec[:16, k] / eigvec[ONE, k], norm)[:2]))
+    procrustes_s = time.perf_counter() - start
+    ratio = float(eigval[0] / max(eigval[1], 1e-300))
+    diagnostics = SdpDiagnostics(
+        status=status, eigenvalues=tuple(float(v) for v in eigval[:3]), eigenvalue_ratio=ratio,
+        objective=float(np.sum(cost * x)), rotation_singular_values=(float(singular[0]), float(singular[1]), float(singular[2])),
+        compile_s=compile_s, solve_s=solve_s,
+    )
+    return InitialEstimate(world_R_local, world_t_local, "sdp", diagnostics, procrustes_s, tuple(alternatives))
+
+
+def linear_initialize(problem: RangeProblem, norm: Normalization | None = None) -> InitialEstimate:
+    """Paper Sec. III-A, first part: unconstrained least squares of A Theta = b (N >= 16), then Procrustes.
+
+    Raises:
+        ProblemError: fewer than 16 measurements, or A is rank deficient.
+    """
+    if problem.num_measurements < 16:
+        raise ProblemError(f"agent {problem.agent!r}: the linear initializer needs >= 16 measurements, got {problem.num_measurements}; use the SDP initializer")
+    norm = norm or Normalization.for_problem(problem)
+    a, b = _normalized_system(problem, norm)
+    theta, _, rank, _ = np.linalg.lstsq(a, b, rcond=None)
+    if rank < 16:
+        raise ProblemError(f"agent {problem.agent!r}: the lifted system has rank {rank} < 16 (degenerate trajectory); use the SDP initializer")
+    start = time.perf_counter()
+    world_R_local, world_t_local, _ = _round_theta(theta, norm)
+    return InitialEstimate(world_R_local, world_t_local, "linear", None, time.perf_counter() - start)

@@ -1,0 +1,133 @@
+"""Starting values for the search: what every model hands the pipeline, and the 6-DOF model's own.
+
+The SDP relaxation is not always tight (paper Sec. III-A; at N = 7 its eigenvalue ratio is often
+~10), and a single rounding followed by LM lands in a local minimum in a few percent of problems.
+Nearly coplanar flight adds a *mirror* minimum that fits almost as well. So the 6-DOF model starts
+from every value the SDP offers and a few cheap others (all in normalised coordinates,
+:class:`fglocal.core.normalization.Normalization`):
+
+  * the SDP's rank-1 rounding, its homogeneous column, its next eigenvectors;
+  * each of those rotations with T re-solved given R: |R l + T - x|^2 = d^2 is linear in
+    (T, |T|^2), a 4-unknown least squares;
+  * the mirror of each: reflect the agent's world trajectory about the reference's best-fit plane
+    and its local trajectory about its own (two reflections make a rotation);
+  * the sign ambiguities the lifted variables admit: R diag(s) with det = +1;
+  * ``random_starts`` rotations drawn from a fixed seed (reproducible), T given R.
+
+The pipeline screens them all at once (:mod:`fglocal.pipeline.search`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fglocal.core.findings import Finding
+from fglocal.core.normalization import Normalization, NormalizedData
+from fglocal.core.so3 import random_rotations
+
+
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """A starting value in normalised coordinates: rotation, t' = (R c_l + T - c_w) / s and the
+    range bias b' = b / s (0 without a bias)."""
+
+    name: str
+    rotation: np.ndarray
+    translation_n: np.ndarray
+    bias_n: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Initialization:
+    """What a model's initializer produced.
+
+    Attributes:
+        starts: the starting values, in normalised coordinates.
+        method: "sdp", "linear", "yaw_search", "consensus", "given" or "search_only".
+        estimate: the 6-DOF SDP or linear estimate with its diagnostics (``InitialEstimate``), or None.
+        findings: what the initializer found (an SDP status that is not clean, a fallback).
+        timings_s: seconds per initializer step ("sdp_compile", "sdp_solve", "procrustes", "yaw_search", ...).
+    """
+
+    starts: tuple[Start, ...]
+    method: str
+    estimate: object | None = None
+    findings: tuple[Finding, ...] = ()
+    timings_s: dict = dataclasses.field(default_factory=dict)
+
+
+def translation_given_rotation(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, rotation: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """T minimising sum w (|R l + T - x|^2 - d^2)^2 with |T|^2 freed: 2 (R l - x).T + s = d^2 - |R l - x|^2.
+
+    ``rotation`` may be one (3, 3) matrix or a stack (K, 3, 3); the result is (3,) or (K, 3).
+    """
+    stack = np.asarray(rotation)
+    single = stack.ndim == 2
+    stack = stack[None] if single else stack
+    q = np.einsum("kij,nj->kni", stack, local) - ref[None]  # R l - x
+    a = np.concatenate([2.0 * q, np.ones(q.shape[:2] + (1,))], axis=2)
+    b = ranges[None] ** 2 - np.sum(q**2, axis=2)
+    w = np.ones(len(ranges)) if weights is None else weights
+    normal = np.einsum("kni,n,knj->kij", a, w, a) + 1e-12 * np.eye(4)
+    solution = np.linalg.solve(normal, np.einsum("kni,n,kn->ki", a, w, b)[..., None])[..., 0]
+    return solution[0, :3] if single else solution[:, :3]
+
+
+def plane_reflection(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reflection about the best-fit plane through the centroid: p -> H p + h."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    normal = vt[-1]
+    householder = np.eye(3) - 2.0 * np.outer(normal, normal)
+    return householder, centre - householder @ centre
+
+
+def mirror_of(rotation: np.ndarray, translation: np.ndarray, world_plane, local_plane) -> tuple[np.ndarray, np.ndarray]:
+    """The transform whose world points are H_w (R (G_l l + g) + T) + h: reflections about the
+    reference's plane (world) and the agent's own plane (local); det = (-1)(+1)(-1) = +1."""
+    (h_w, o_w), (g_l, o_l) = world_plane, local_plane
+    return h_w @ rotation @ g_l, h_w @ (rotation @ o_l + translation) + o_w
+
+
+def mirror_starts(starts, data: NormalizedData, project=None) -> list[Start]:
+    """The mirror of each start (``project`` maps the mirrored pose onto the model's poses)."""
+    world_plane, local_plane = plane_reflection(data.ref), plane_reflection(data.local)
+    out = []
+    for start in starts:
+        rotation, translation = mirror_of(start.rotation, start.translation_n, world_plane, local_plane)
+        if project is not None:
+            rotation, translation = project(rotation, translation)
+        out.append(Start(start.name + "+mirror", rotation, translation, start.bias_n))
+    return out
+
+
+_SIGN_FLIPS = (np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]))
+
+
+def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, data: NormalizedData) -> list[Start]:
+    """Every 6-DOF start (see the module docstring) from an SDP or linear ``estimate``."""
+    ref, local, ranges = data.ref, data.local, data.ranges
+    seeds = [("sdp", estimate.world_R_local, estimate.world_t_local)] + list(estimate.alternatives)
+    starts: list[Start] = []
+    world_plane, local_plane = plane_reflection(ref), plane_reflection(local)
+
+    def add(name, rotation, translation_n):
+        starts.append(Start(name, rotation, translation_n))
+        starts.append(Start(name + "+T|R", rotation, translation_given_rotation(ref, local, ranges, rotation)))
+
+    for name, rotation, translation in seeds:
+        t_n = norm.translation_to_normalized(rotation, translation)
+        add(name, rotation, t_n)
+        add(name + "+mirror", *mirror_of(rotation, t_n, world_plane, local_plane))
+    base = estimate.world_R_local
+    for k, flip in enumerate(_SIGN_FLIPS):
+        for name, rotation in ((f"sign_right_{k}", base @ flip), (f"sign_left_{k}", flip @ base)):
+            starts.append(Start(name + "+T|R", rotation, translation_given_rotation(ref, local, ranges, rotation)))
+    if random_starts:
+        rotations = random_rotations(np.random.default_rng(seed), random_starts)
+        translations = translation_given_rotation(ref, local, ranges, rotations)
+        starts += [Start(f"random_{k}", rotations[k], translations[k]) for k in range(random_starts)]
+    return starts
+

@@ -1,0 +1,371 @@
+"""Reading and writing the CSV files (docs/design.md, "Input files"):
+
+* the **measurement CSV**, one range between the reference and a GPS-denied agent per row (a star)::
+
+      t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]
+
+* the **trajectories CSV** of ``fglocal plan``: the same without ``range`` (ranges are predicted);
+* the **links CSV**, one range between any two agents per row (a network)::
+
+      t, a, b, a_x, a_y, a_z, b_x, b_y, b_z, range[, sigma][, a_sigma][, b_sigma]
+
+``t`` and ``agent`` are optional (one agent named "agent" by default); a sigma column, when
+present, is filled on every row. Blank lines and lines starting with ``#`` are skipped (a line that
+starts with ``#`` but reads as a full data row is refused: quote the name). Rows end at ``\\n``
+(``\\r\\n`` too) only. Every problem is reported as one line naming the file, the line and the column.
+"""
+
+from __future__ import annotations
+
+import array
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from fglocal.core.problem import RangeProblem, StarProblem
+from fglocal.errors import InputError
+
+REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
+OPTIONAL_COLUMNS = ("t", "agent", "sigma")
+DEFAULT_AGENT = "agent"
+_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]"
+
+PLAN_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z")
+_PLAN_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma]"
+
+LINK_REQUIRED_COLUMNS = ("a", "b", "a_x", "a_y", "a_z", "b_x", "b_y", "b_z", "range")
+LINK_OPTIONAL_COLUMNS = ("t", "sigma", "a_sigma", "b_sigma")
+_LINK_HEADER_HINT = "t, a, b, a_x, a_y, a_z, b_x, b_y, b_z, range[, sigma][, a_sigma][, b_sigma]"
+
+#: The two CSV formats ``fglocal solve`` reads.
+MEASUREMENTS_FORMAT = "measurements"
+LINKS_FORMAT = "links"
+
+#: The longest cell a measurement file can sensibly hold (the csv module's own limit).
+MAX_CELL_CHARS = 131072
+
+
+def read_text(path: str | Path) -> str:
+    """The file's text (UTF-8, a BOM allowed), read once; one-line errors for anything else."""
+    path = Path(path)
+    if str(path) == "":
+        raise InputError("the input path is empty; give a CSV file")
+    try:
+        with open(path, "rb") as handle:  # one read: works for pipes and /dev/stdin too
+            data = handle.read()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file; check the path") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory; give a CSV file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror}); check the permissions") from None
+    if b"\x00" in data:
+        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {_HEADER_HINT}")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.start}); save the CSV as UTF-8") from None
+
+
+def parse_number(cell: str, path, line: int, column: str) -> float:
+    text = cell.strip()
+    if not text:
+        raise InputError(f"{path}: line {line}, column {column!r} is empty; fill it in or delete the row")
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"{path}: line {line}, column {column!r}: {text[:40]!r} is not a number") from None
+    if not math.isfinite(value):
+        raise InputError(f"{path}: line {line}, column {column!r}: {text} is not finite; repair or delete the row")
+    return value
+
+
+def _split(path, number: int, line: str) -> list[str]:
+    if '"' not in line:
+        cells = line.split(",")
+    else:
+        try:
+            cells = next(csv.reader([line]))
+        except csv.Error as exc:
+            raise InputError(f"{path}: line {number} is not a CSV row ({exc}); check the quoting") from None
+    if any(len(c) > MAX_CELL_CHARS for c in cells):
+        raise InputError(f"{path}: line {number} has a cell longer than {MAX_CELL_CHARS} characters; this is not a measurement table")
+    return cells
+
+
+def header_names(header_text: str) -> list[str]:
+    """The header row's column names, stripped and lower-cased."""
+    return [name.strip().lower() for name in _split("header", 1, header_text)]
+
+
+def _lines(text: str):
+    """(line number, text) of every line, split at \\n only (\\r\\n allowed)."""
+    for number, line in enumerate(text.split("\n"), start=1):
+        yield number, line[:-1] if line.endswith("\r") else line
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """A CSV table: its columns (name -> index) and its data rows (line number, cells)."""
+
+    path: str
+    column: dict[str, int]
+    rows: list[tuple[int, list[str]]]
+
+    def number(self, number: int, cells: list[str], name: str) -> float:
+        return parse_number(cells[self.column[name]], self.path, number, name)
+
+
+def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint: str, rows_name: str, row_name: str = "range",
+               text: str | None = None) -> Table:
+    """Read ``path`` (or the given ``text`` read from it) as a table with a header naming every
+    required column once and nothing unknown, and at least one data row."""
+    path = str(path)
+    text = read_text(path) if text is None else text
+    header = None
+    rows: list[tuple[int, list[str]]] = []
+    for number, line in _lines(text):
+        if not line.strip():
+            continue
+        if line.lstrip().startswith("#"):
+            if header is not None and _reads_as_row(path, number, line, header):
+                raise InputError(f"{path}: line {number} starts with '#' but reads as a data row; quote a name that starts with '#' "
+                                 "(\"#x\") or delete the line")
+            continue
+        if header is None:
+            header = (number, header_names(line))
+            continue
+        cells = _split(path, number, line)
+        if len(cells) != len(header[1]):
+            kind = "short" if len(cells) < len(header[1]) else "long"
+            raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header[1])} ({kind} row); one value per column")
+        rows.append((number, cells))
+    if header is None:
+        raise InputError(f"{path}: the file is empty; expected a header row: {hint}")
+    header_line, names = header
+    known = set(required) | set(optional)
+    for name in names:
+        if name not in known:
+            raise InputError(f"{path}: line {header_line}: unknown column {name[:40]!r}; the columns are {hint}")
+        if names.count(name) > 1:
+            raise InputError(f"{path}: line {header_line}: column {name!r} appears twice; keep one")
+    missing = [name for name in required if name not in names]
+    if missing:
+        raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {hint}")
+    if not rows:
+        raise InputError(f"{path}: header only, no {rows_name}; add one row per {row_name}")
+    return Table(path, {name: names.index(name) for name in names}, rows)
+
+
+#: Columns that hold names, not numbers.
+_NAME_COLUMNS = ("agent", "a", "b")
+
+
+def _reads_as_row(path, number: int, line: str, header) -> bool:
+    """True when a '#' line has the header's cells and every number column parses: a data row
+    whose first name starts with '#', not a comment."""
+    cells = line.split(",")
+    if len(cells) != len(header[1]):
+        return False
+    for name, cell in zip(header[1], cells):
+        if name in _NAME_COLUMNS:
+            continue
+        try:
+            float(cell)
+        except ValueError:
+            return False
+    return True
+
+
+def _agent_name(table: Table, number: int, cells: list[str]) -> str:
+    if "agent" not in table.column:
+        return DEFAULT_AGENT
+    agent = cells[table.column["agent"]].strip()
+    if not agent:
+        raise InputError(f"{table.path}: line {number}, column 'agent' is empty; name the agent")
+    return agent
+
+
+def _positive(table: Table, number: int, value: float, name: str, what: str) -> float:
+    if value <= 0:
+        raise InputError(f"{table.path}: line {number}, column {name!r}: {value:g} {what}")
+    return value
+
+
+class _Columns:
+    """Numeric columns gathered per agent in compact arrays (8 bytes per value)."""
+
+    def __init__(self, names):
+        self.names = names
+        self.store: dict[str, dict[str, array.array]] = {}
+
+    def add(self, agent: str, values: dict[str, float]) -> None:
+        columns = self.store.get(agent)
+        if columns is None:
+            columns = self.store[agent] = {name: array.array("d") for name in self.names}
+        for name, value in values.items():
+            columns[name].append(value)
+
+    def arrays(self, agent: str) -> dict[str, np.ndarray]:
+        """Every column of ``agent`` (columns the file does not have are absent)."""
+        return {name: np.frombuffer(column, dtype=float) for name, column in self.store[agent].items() if len(column)}
+
+
+def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProblem:
+    """Read a measurement CSV into a :class:`StarProblem` (one :class:`RangeProblem` per agent).
+
+    Raises:
+        InputError: one line naming the file, line and column, and the fix.
+    """
+    if not isinstance(path, (str, Path)):
+        raise InputError(f"read_measurements_csv takes a file path (str or pathlib.Path), got {type(path).__name__}")
+    table = read_table(path, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, _HEADER_HINT, "measurements", text=text)
+    extras = [name for name in ("sigma", "t") if name in table.column]
+    columns = _Columns(REQUIRED_COLUMNS + tuple(extras))
+    for number, cells in table.rows:
+        agent = _agent_name(table, number, cells)
+        values = {name: table.number(number, cells, name) for name in REQUIRED_COLUMNS + tuple(extras)}
+        _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
+        if "sigma" in values:
+            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+        columns.add(agent, values)
+    problems = {}
+    for agent in columns.store:
+        c = columns.arrays(agent)
+        problems[agent] = RangeProblem(
+            ref_position_m=np.column_stack([c["ref_x"], c["ref_y"], c["ref_z"]]),
+            local_position_m=np.column_stack([c["local_x"], c["local_y"], c["local_z"]]),
+            range_m=c["range"], sigma_m=c.get("sigma"), time_s=c.get("t"), agent=agent,
+        )
+    return StarProblem(problems, source=str(path))
+
+
+def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
+    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip)."""
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        has_sigma = all(p.sigma_known for p in star.agents.values())
+        has_time = all(p.time_s is not None for p in star.agents.values())
+        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else []))
+        for problem in star.agents.values():
+            time_s, sigma_m = problem.time_s, problem.sigma_m
+            for k in range(problem.num_measurements):
+                row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
+                row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
+                row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
+                writer.writerow(row)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    """One agent's planned trajectory pair: (N, 3) reference and INS positions, optional sigma and t."""
+
+    agent: str
+    ref_position_m: np.ndarray
+    local_position_m: np.ndarray
+    sigma_m: np.ndarray | None
+    time_s: np.ndarray | None
+
+
+def read_trajectories_csv(path: str | Path, text: str | None = None) -> dict[str, Trajectories]:
+    """Read a planning CSV (the measurement CSV without ``range``); one-line errors like the solver's."""
+    text = read_text(path) if text is None else text
+    first = next((line for _, line in _lines(text) if line.strip() and not line.lstrip().startswith("#")), None)
+    if first is not None and "range" in header_names(first):
+        raise InputError(f"{path}: a planning file has no 'range' column (ranges are predicted); drop it, or run 'fglocal solve'")
+    table = read_table(path, PLAN_COLUMNS, ("t", "agent", "sigma"), _PLAN_HEADER_HINT, "waypoints", "planned measurement", text=text)
+    extras = [name for name in ("sigma", "t") if name in table.column]
+    columns = _Columns(PLAN_COLUMNS + tuple(extras))
+    for number, cells in table.rows:
+        values = {name: table.number(number, cells, name) for name in PLAN_COLUMNS + tuple(extras)}
+        if "sigma" in values:
+            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+        columns.add(_agent_name(table, number, cells), values)
+    out = {}
+    for agent in columns.store:
+        c = columns.arrays(agent)
+        out[agent] = Trajectories(agent, np.column_stack([c["ref_x"], c["ref_y"], c["ref_z"]]),
+                                  np.column_stack([c["local_x"], c["local_y"], c["local_z"]]), c.get("sigma"), c.get("t"))
+    return out
+
+
+def detect_csv_format(path: str | Path, text: str | None = None) -> str:
+    """``LINKS_FORMAT`` when the header names columns ``a`` and ``b``, else ``MEASUREMENTS_FORMAT``
+    (whose reader then reports anything wrong with the file).
+
+    Raises:
+        InputError: the file is missing, unreadable or binary.
+    """
+    text = read_text(path) if text is None else text
+    first = next((line for _, line in _lines(text) if line.strip() and not line.lstrip().startswith("#")), None)
+    if first is None:
+        return MEASUREMENTS_FORMAT
+    return LINKS_FORMAT if {"a", "b"} <= set(header_names(first)) else MEASUREMENTS_FORMAT
+
+
+def read_links_csv(path: str | Path, reference: str = "ref", text: str | None = None):
+    """Read a links CSV into a :class:`fglocal.network.problem.NetworkProblem`.
+
+    Raises:
+        InputError: one line naming the file, line and column, and the fix.
+    """
+    from fglocal.network.problem import NetworkProblem
+
+    table = read_table(path, LINK_REQUIRED_COLUMNS, LINK_OPTIONAL_COLUMNS, _LINK_HEADER_HINT, "ranges", text=text)
+    numeric = [name for name in table.column if name not in ("a", "b")]
+    rows: dict[str, list] = {name: [] for name in (*numeric, "a", "b")}
+    saw_reference = False
+    for number, cells in table.rows:
+        a, b = cells[table.column["a"]].strip(), cells[table.column["b"]].strip()
+        for name, value in (("a", a), ("b", b)):
+            if not value:
+                raise InputError(f"{path}: line {number}, column {name!r} is empty; name the agent at that end")
+        if a == b:
+            raise InputError(f"{path}: line {number}, column 'b': both ends are {a!r}; a range links two different agents")
+        saw_reference = saw_reference or reference in (a, b)
+        values = {name: table.number(number, cells, name) for name in numeric}
+        _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
+        if "sigma" in values:
+            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+        for name in ("a_sigma", "b_sigma"):
+            if name in values and values[name] < 0:
+                raise InputError(f"{path}: line {number}, column {name!r}: {values[name]:g} must be >= 0 [m] (0: exact position)")
+        rows["a"].append(a)
+        rows["b"].append(b)
+        for name in numeric:
+            rows[name].append(values[name])
+    if not saw_reference:
+        raise InputError(f"{path}: no row involves the reference {reference!r}; name the reference agent with --reference NAME")
+    def get(name: str) -> np.ndarray | None:
+        return np.array(rows[name]) if name in table.column else None
+
+    def per_end(name: str) -> np.ndarray:
+        return np.array(rows[name])[:, None] if name in table.column else np.zeros((len(rows["range"]), 3))
+
+    return NetworkProblem(
+        a=rows["a"], b=rows["b"],
+        a_point_m=np.column_stack([rows["a_x"], rows["a_y"], rows["a_z"]]), b_point_m=np.column_stack([rows["b_x"], rows["b_y"], rows["b_z"]]),
+        range_m=np.array(rows["range"]), sigma_m=get("sigma"),
+        a_sigma_m=per_end("a_sigma"), b_sigma_m=per_end("b_sigma"),
+        time_s=get("t"), reference=reference, source=str(path))
+
+
+def write_links_csv(path: str | Path, problem) -> None:
+    """Write a :class:`fglocal.network.problem.NetworkProblem` in the format :func:`read_links_csv` reads.
+
+    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero.
+    """
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        has_time, has_sigma, has_pos = problem.time_s is not None, problem.sigma_m is not None, problem.models_position_noise
+        writer.writerow((["t"] if has_time else []) + list(LINK_REQUIRED_COLUMNS) + (["sigma"] if has_sigma else [])
+                        + (["a_sigma", "b_sigma"] if has_pos else []))
+        for k in range(problem.num_ranges):
+            row = ([repr(float(problem.time_s[k]))] if has_time else []) + [problem.a[k], problem.b[k]]
+            row += [repr(float(v)) for v in (*problem.a_point_m[k], *problem.b_point_m[k], problem.range_m[k])]
+            row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
+            row += [repr(float(problem.a_sigma_m[k].max())), repr(float(problem.b_sigma_m[k].max()))] if has_pos else []
+            writer.writerow(row)

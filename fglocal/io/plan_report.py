@@ -1,0 +1,60 @@
+"""The summary and JSON report of ``fglocal plan``: the same per-agent objects as ``solve``
+(:func:`fglocal.io.report.agent_report`) plus the prediction, and a ranking of several plans."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from fglocal.io.report import CONVENTIONS, agent_report, clean
+from fglocal.planning.plan import Plan, plan_score
+
+
+def _vec(values, fmt="{:.2f}") -> str:
+    return "[" + ", ".join(fmt.format(v) for v in values) + "]"
+
+
+def format_plan(plans: list[Plan]) -> str:
+    lines = []
+    for plan in plans:
+        lines.append(f"{plan.source}: {len(plan.results)} agent(s), predicted (CRLB at the assumed transform, sigma given)")
+        for name, r in plan.results.items():
+            lines.append(f"agent {name}: {r.status.value}" + (f" ({r.status_reason})" if r.status_reason else ""))
+            lines.append(f"  N = {r.num_measurements}, sigma {r.sigma_m:.2f} m, model {r.model}" + (" + range bias" if r.estimate_bias else "")
+                         + f", Fisher rank {r.fisher.rank} of {r.dof}, condition {r.fisher.condition:.3g}")
+            if r.world_sigmas is None:
+                continue
+            lines.append(f"  predicted RMS waypoint 1-sigma {r.prediction.rms_waypoint_sigma_m:.2f} m")
+            lines.append(f"  predicted 1-sigma translation (world x, y, z) {_vec(r.world_sigmas.translation_sigma_m)} m, rotation {_vec(r.world_sigmas.rotation_sigma_deg)} deg"
+                         + (f", yaw {r.yaw_sigma_deg:.3f} deg" if r.yaw_sigma_deg is not None else "")
+                         + (f", range bias {r.range_bias_sigma_m:.2f} m" if r.range_bias_sigma_m is not None else ""))
+            info = r.prediction.waypoint_information
+            top = ", ".join(f"#{k} (share {info[k]['information_share']:.0%}, RMS sigma {info[k]['rms_waypoint_sigma_if_dropped_m']:.2f} m if dropped)"
+                            for k in r.prediction.most_informative_waypoints[:3])
+            lines.append(f"  most informative waypoints (row from 0): {top}")
+            for reason in r.observability.reasons:
+                lines.append(f"  geometry: {reason}")
+    if len(plans) > 1:
+        ranked = sorted(plans, key=plan_score)
+        lines.append("ranking (worst agent's RMS predicted waypoint 1-sigma, best first): "
+                     + "; ".join(f"{p.source} {plan_score(p):.2f} m" if np.isfinite(plan_score(p)) else f"{p.source} unobservable" for p in ranked))
+    return "\n".join(lines)
+
+
+def _plan_document(plan: Plan) -> dict:
+    from fglocal import __version__
+
+    agents = {name: agent_report(r, plan.trajectories[name].time_s) for name, r in plan.results.items()}
+    conventions = dict(CONVENTIONS, predicted="covariance = CRLB sigma^2 (J^T J)^-1 at the assumed transform; residuals are zero by construction")
+    return clean({"fglocal_version": __version__, "source": plan.source, "command": "plan", "conventions": conventions, "agents": agents})
+
+
+def plan_report_json(plans: list[Plan]) -> str:
+    """One input: the shape of ``solve``'s report. Several: {"plans": [...], "ranking": [...]}."""
+    if len(plans) == 1:
+        return json.dumps(_plan_document(plans[0]), indent=2, allow_nan=False)
+    ranked = sorted(plans, key=plan_score)
+    document = {"plans": [_plan_document(p) for p in plans],
+                "ranking": [{"source": p.source, "rms_waypoint_sigma_m": plan_score(p) if np.isfinite(plan_score(p)) else None} for p in ranked]}
+    return json.dumps(document, indent=2, allow_nan=False)

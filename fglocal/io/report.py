@@ -1,0 +1,208 @@
+"""The JSON report (a contract other tools read) and the human-readable summary.
+
+Every agent object has the same keys whatever its status, model or options; a value that does not
+apply or is not determined is ``null`` (docs/report.md lists them). Non-finite numbers are written
+as null (JSON has no NaN).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from fglocal.core.problem import StarProblem
+from fglocal.core.so3 import yaw_pitch_roll_deg
+from fglocal.models import DEFAULT_MODEL, get_model
+from fglocal.pipeline.result import AgentResult, StarResult
+
+CONVENTIONS = {
+    "transform": "p_world = rotation @ p_local + translation (world_T_local)",
+    "rotation": "world_R_local, 3x3, rows",
+    "translation": "world_t_local [m]",
+    "covariance": "gtsam marginal of world_T_local: 6x6 in the tangent space at the estimate, "
+                  "order [rotation rad (x, y, z), translation m (x, y, z)], right perturbation "
+                  "world_T_local * Exp(xi), axes of the local frame",
+    "world_axes": "translation_sigma_m, rotation_sigma_deg and waypoint sigmas are 1-sigma along world x, y, z",
+    "yaw_pitch_roll_deg": "rotation = Rz(yaw) Ry(pitch) Rx(roll)",
+    "model_covariance": "covariance of the model's own parameters at world_T_local, in the order of 'parameters' "
+                        "(4dof: [yaw rad, t_x, t_y, t_z m in world axes])",
+}
+
+
+def clean(value):
+    """numpy -> JSON-ready Python, non-finite -> None."""
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray):
+        return [clean(v) for v in value.tolist()] if value.ndim else clean(value.item())
+    if isinstance(value, (list, tuple)):
+        return [clean(v) for v in value]
+    if isinstance(value, dict):
+        return {k: clean(v) for k, v in value.items()}
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    return value
+
+
+def _waypoints(result: AgentResult, time_s) -> list | None:
+    if result.waypoints_world_m is None:
+        return None
+    sigmas = None if result.world_sigmas is None else result.world_sigmas.waypoint_sigma_m
+    return [{"t": None if time_s is None else time_s[k], "world_m": position, "sigma_m": None if sigmas is None else sigmas[k]}
+            for k, position in enumerate(result.waypoints_world_m)]
+
+
+def _initialization(result: AgentResult) -> dict:
+    sdp = None if result.initial is None else getattr(result.initial, "sdp", None)
+    return {
+        "method": result.init_method or getattr(result.initial, "method", None),
+        "starts": result.num_starts,
+        "sdp": None if sdp is None else {"status": sdp.status, "eigenvalue_ratio": sdp.eigenvalue_ratio, "eigenvalues": sdp.eigenvalues,
+                                         "objective": sdp.objective, "rotation_singular_values": sdp.rotation_singular_values},
+    }
+
+
+def _observability(result: AgentResult) -> dict | None:
+    obs = result.observability
+    if obs is None:
+        return None
+    return {"observable": obs.observable, "fisher_rank": obs.fisher.rank, "fisher_condition": obs.fisher.condition,
+            "p_rank": obs.p_rank, "a_rank": obs.a_rank, "num_measurements": obs.num_measurements,
+            "min_unique_measurements": obs.min_unique, "reference_shape": obs.ref_shape, "agent_shape": obs.agent_shape,
+            "spreads_m": obs.spreads_m, "nearly_coplanar": obs.nearly_coplanar, "reasons": list(obs.reasons)}
+
+
+def _prediction(result: AgentResult) -> dict:
+    p = result.prediction
+    if p is None:
+        return {}
+    return {"predicted": True,
+            "assumed_transform": {"rotation": p.assumed_R_local, "translation": p.assumed_t_local, "yaw_pitch_roll_deg": list(p.assumed_yaw_pitch_roll_deg)},
+            "rms_waypoint_sigma_m": p.rms_waypoint_sigma_m, "waypoint_information": list(p.waypoint_information),
+            "most_informative_waypoints": list(p.most_informative_waypoints)}
+
+
+def agent_report(result: AgentResult, time_s=None) -> dict:
+    """The JSON object for one agent (every key present; see docs/report.md)."""
+    determined = result.world_R_local is not None
+    sigmas = result.world_sigmas
+    ref = result.refinement
+    model = get_model(result.model)
+    out = {
+        "status": result.status.value,
+        "status_reason": result.status_reason,
+        "model": result.model,
+        "dof": result.dof,
+        "rotation": result.world_R_local,
+        "translation": result.world_t_local,
+        "covariance": result.covariance,
+        "yaw_pitch_roll_deg": None if result.world_R_local is None else list(yaw_pitch_roll_deg(result.world_R_local)),
+        "translation_sigma_m": None if sigmas is None else sigmas.translation_sigma_m,
+        "rotation_sigma_deg": None if sigmas is None else sigmas.rotation_sigma_deg,
+        "residual_rms_m": result.residual_rms_m,
+        "residuals_m": result.residuals_m if determined else None,
+        "sigma_m": result.sigma_m,
+        "sigma_estimated": result.sigma_estimated,
+        "num_measurements": result.num_measurements,
+        "cost": result.cost,
+        "waypoints": _waypoints(result, time_s),
+        "model_covariance": None if result.model_covariance is None else {"parameters": list(model.parameter_names), "matrix": result.model_covariance},
+        "yaw_sigma_deg": result.yaw_sigma_deg,
+        "yaw_covariance": result.model_covariance if "yaw" in model.parameter_names else None,
+        "range_bias_m": result.range_bias_m,
+        "range_bias_sigma_m": result.range_bias_sigma_m,
+        "robust": None if result.robust is None else {"estimator": result.robust, "k_sigma": result.robust_k_sigma},
+        "outliers": None if result.outliers is None else list(result.outliers),
+        "num_outliers": result.num_outliers,
+        "fisher": None if result.fisher is None else {"rank": result.fisher.rank, "condition": result.fisher.condition,
+                                                       "singular_values": result.fisher.singular_values},
+        "initialization": _initialization(result),
+        "search": {"starts": result.num_starts, "distinct_minima": result.num_minima},
+        "refinement": None if ref is None else {"method": ref.method, "iterations": ref.iterations, "initial_cost": ref.initial_cost,
+                                                "final_cost": ref.final_cost, "converged": ref.converged, "stop_reason": ref.stop_reason},
+        "alternatives": [
+            {"rotation": alt.world_R_local, "translation": alt.world_t_local, "residual_rms_m": alt.residual_rms_m,
+             "cost": alt.cost, "p_value": alt.p_value, "mean_altitude_m": alt.mean_altitude_m,
+             "yaw_pitch_roll_deg": list(yaw_pitch_roll_deg(alt.world_R_local)), "range_bias_m": alt.range_bias_m, "note": alt.note}
+            for alt in result.alternatives],
+        "observability": _observability(result),
+        "findings": [f.as_dict() for f in result.findings],
+        "warnings": list(result.warnings),
+        "timings_s": dict(result.timings_s),
+    }
+    out.update(_prediction(result))
+    return out
+
+
+def report_dict(result: StarResult, star: StarProblem | None = None, extra: dict | None = None) -> dict:
+    """The JSON-ready report of a star solve (``extra``: further top-level fields)."""
+    from fglocal import __version__
+
+    agents = {}
+    for name, agent in result.agents.items():
+        time_s = None if star is None else star.agents[name].time_s
+        agents[name] = agent_report(agent, time_s)
+    document = {"fglocal_version": __version__, "source": result.source, "conventions": CONVENTIONS, **(extra or {}), "agents": agents}
+    return clean(document)
+
+
+def report_json(result: StarResult, star: StarProblem | None = None) -> str:
+    return json.dumps(report_dict(result, star), indent=2, allow_nan=False)
+
+
+def _vec(values, fmt="{:.1f}") -> str:
+    return "[" + ", ".join(fmt.format(v) for v in values) + "]"
+
+
+def agent_summary(name: str, agent: AgentResult) -> list[str]:
+    """A few readable lines for one agent."""
+    lines = [f"agent {name}: {agent.status.value}" + (f" ({agent.status_reason})" if agent.status_reason else "")]
+    if agent.world_R_local is None:
+        return lines
+    yaw, pitch, roll = yaw_pitch_roll_deg(agent.world_R_local)
+    sigma = (f"sigma {agent.sigma_m:.2f} m (" + (f"estimated from residuals, N - {agent.dof} dof" if agent.sigma_estimated else "given") + ")"
+             if agent.sigma_m is not None else "sigma unknown")
+    lines.append(f"  N = {agent.num_measurements}, residual RMS {agent.residual_rms_m:.2f} m, {sigma}")
+    lines.append(f"  rotation yaw/pitch/roll {yaw:.2f} / {pitch:.2f} / {roll:.2f} deg")
+    lines.append(f"  translation {_vec(agent.world_t_local)} m")
+    if agent.world_sigmas is not None:
+        lines.append(f"  1-sigma translation (world x, y, z) {_vec(agent.world_sigmas.translation_sigma_m)} m, "
+                     f"rotation {_vec(agent.world_sigmas.rotation_sigma_deg, '{:.2f}')} deg")
+    method = agent.refinement.method if agent.refinement is not None else "-"
+    sdp = getattr(agent.initial, "sdp", None)
+    if sdp is not None:
+        lines.append(f"  SDP {sdp.status}, eigenvalue ratio {sdp.eigenvalue_ratio:.3g}; "
+                     f"{agent.num_starts} starts screened, {agent.num_minima} distinct minima refined by {method}")
+    else:
+        lines.append(f"  initialization {agent.init_method}: {agent.num_starts} starts, {agent.num_minima} distinct minima refined by {method}")
+    if agent.model != DEFAULT_MODEL or agent.robust:
+        lines.append(f"  model {agent.model}" + (f", yaw 1-sigma {agent.yaw_sigma_deg:.2f} deg" if agent.yaw_sigma_deg is not None else "")
+                     + (f", robust {agent.robust} (k = {agent.robust_k_sigma:g} sigma)" if agent.robust else ""))
+    if agent.outliers is not None:
+        flagged = [k for k, o in enumerate(agent.outliers) if o]
+        lines.append(f"  outliers: {len(flagged)} of {len(agent.outliers)} ranges" + (f" (rows {', '.join(map(str, flagged))})" if flagged else ""))
+    if agent.range_bias_m is not None:
+        sigma_b = f" +- {agent.range_bias_sigma_m:.2f}" if agent.range_bias_sigma_m is not None else ""
+        lines.append(f"  range bias {agent.range_bias_m:.2f}{sigma_b} m")
+    for k, alt in enumerate(agent.alternatives, start=1):
+        yaw_a, pitch_a, roll_a = yaw_pitch_roll_deg(alt.world_R_local)
+        lines.append(f"  alternative {k} (p = {alt.p_value:.2f}): {alt.note}")
+        lines.append(f"    yaw/pitch/roll {yaw_a:.2f} / {pitch_a:.2f} / {roll_a:.2f} deg, translation {_vec(alt.world_t_local)} m")
+    if agent.observability is not None:
+        for reason in agent.observability.reasons:
+            if reason not in agent.status_reason:
+                lines.append(f"  geometry: {reason}")
+    for warning in agent.warnings:
+        lines.append(f"  warning: {warning}")
+    return lines
+
+
+def format_summary(result: StarResult) -> str:
+    """A few readable lines per agent."""
+    return "\n".join(line for name, agent in result.agents.items() for line in agent_summary(name, agent))

@@ -1,0 +1,473 @@
+"""Localizing a network: recursive initialization in the order of the counting conditions, then one
+joint gtsam graph over every localized agent, then marginals per agent.
+
+1. **Order** (paper Sec. II-B): two globally rigid frameworks joined by 7 or more bars form one
+   globally rigid framework. The reference plus every agent already localized is one such
+   framework, so an agent can be localized once it has >= 7 ranges in total to the reference
+   and/or to agents already localized. Round 0 holds the agents with >= 7 ranges to the
+   reference (the paper's Remark, Sec. III: a star is a collection of two-agent problems); round
+   r + 1 those that rounds 0..r make reachable. Agents never reached are ``unobservable``.
+2. **Initialization** of each agent of a round, in parallel (:mod:`fglocal.core.parallel`): the paper's
+   SDP against the reference positions and the neighbours' world points R_n l_n + T_n treated as
+   reference positions, then LM on the same ranges (so the next round builds on refined
+   neighbours).
+3. **Joint refinement**: one Levenberg-Marquardt (:mod:`fglocal.pipeline.lm`, gtsam's
+   iteration driven from Python so that its cost stays linear) over all localized poses with every range
+   (reference ranges, inter-agent ranges, optional GPS / INS position variables), in centred
+   coordinates: world points minus the mean reference position, each agent's INS points minus
+   their mean (:class:`fglocal.pipeline.refine.CentredFrame`, as for one agent). For a star the
+   graph is block diagonal and elimination stays linear in the number of agents
+   (``scripts/bench_network.py`` measures it).
+4. **Uncertainty**: ``gtsam.Marginals`` of the joint graph, one 6x6 right-tangent covariance per
+   agent, mapped from centred to ``world_T_local`` coordinates. With GPS or INS position
+   variables the marginal includes their error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from collections.abc import Mapping
+
+import gtsam
+import numpy as np
+
+from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
+from fglocal.core.parallel import available_cores, map_chunks, split
+from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
+from fglocal.errors import ProblemError
+from fglocal.factors.integration import add_link_ranges, add_reference_ranges
+from fglocal.initialization.sdp import InitialEstimate, SdpSettings
+from fglocal.network.problem import NetworkProblem
+from fglocal.pipeline.lm import RefineSettings, optimize_lm
+from fglocal.pipeline.refine import CentredFrame, Refinement
+from fglocal.pipeline.result import AgentResult, StarResult, Status
+from fglocal.pipeline.solve import SolveParams, check_solvable, solve_agent
+from fglocal.pipeline.uncertainty import FisherInformation, fisher_information, world_sigmas
+
+#: Degrees of freedom of each agent's world_T_local in the joint graph.
+POSE_DOF = 6
+
+REFERENCE_INDEX = -1
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkParams:
+    """How to solve a network.
+
+    Attributes:
+        workers: processes for the SDP initializations (None: every available core; 1: serial).
+        dask: ``dask.distributed`` scheduler address, or "local" for a LocalCluster of
+            ``workers`` processes; None for local processes (see :mod:`fglocal.parallel`).
+            Given, every round runs on Dask whatever its size.
+        parallel_min_agents: a round with fewer agents to initialise runs in this process:
+            spawning a worker, importing and compiling the SDP there costs about 2 s, one SDP
+            about 20 ms, so two workers pay off from about 200 agents (scripts/bench_network.py:
+            100 agents took 2.1 s serially and 3.9 s on two spawned workers).
+        chunks_per_worker: chunks per worker (a little more than 1 balances uneven chunks).
+        sdp: relaxation settings.
+        refine: LM settings, for each agent's own refinement and for the joint one.
+        marginals: compute per-agent covariances.
+    """
+
+    workers: int | None = None
+    dask: str | None = None
+    parallel_min_agents: int = 200
+    chunks_per_worker: int = 3
+    sdp: SdpSettings = SdpSettings()
+    refine: RefineSettings = RefineSettings()
+    marginals: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class InitOutcome:
+    """One agent's initialization (picklable: it comes back from worker processes).
+
+    Attributes:
+        agent: name.
+        initial: the SDP (or linear fallback) estimate, None when it failed.
+        world_R_local, world_t_local: after LM on the agent's own ranges; None when failed.
+        fisher: Fisher information of those ranges at that estimate.
+        failure: "" or one sentence: why the agent was not localized.
+        unobservable: True when the data cannot determine the agent (else a solver failure).
+        seconds: wall time.
+        notes: sentences about anything not clean (SDP status, iteration caps).
+    """
+
+    agent: str
+    initial: InitialEstimate | None
+    world_R_local: np.ndarray | None
+    world_t_local: np.ndarray | None
+    fisher: FisherInformation | None
+    failure: str
+    unobservable: bool
+    seconds: float
+    notes: tuple[str, ...] = ()
+
+
+def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
+    """One agent on its own: :func:`fglocal.pipeline.solve.solve_agent` (SDP, the multi-hypothesis search
+    for the global minimum, LM, the observability check) against its current references."""
+    start = time.perf_counter()
+
+    def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
+        return InitOutcome(problem.agent, initial, None, None, fisher, reason, unobservable, time.perf_counter() - start)
+
+    try:
+        check_solvable(problem)
+    except ProblemError as exc:
+        return failed(str(exc), True)
+    result = solve_agent(problem, SolveParams(sdp=sdp, refine=refine))
+    if result.status == Status.FAILED:
+        return failed(result.status_reason, False, result.initial)
+    if result.status == Status.UNOBSERVABLE:
+        return failed(result.status_reason, True, result.initial, result.fisher)
+    notes = list(result.warnings)
+    if result.alternatives:
+        notes.append(f"on its own ranges {result.status_reason}")
+    return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
+                       time.perf_counter() - start, tuple(notes))
+
+
+def _initialize_chunk(task) -> list[InitOutcome]:
+    """Worker entry point (module level, so that processes and Dask can import it)."""
+    problems, sdp, refine = task
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return [initialize_agent(problem, sdp, refine) for problem in problems]
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentLocalization:
+    """How an agent was reached.
+
+    Attributes:
+        round: initialization round (0: from the reference alone), None when never localized.
+        via: names whose positions its initialization used (the reference and/or neighbours).
+        num_reference_ranges: its ranges to the reference.
+        num_link_ranges: its ranges to other GPS-denied agents.
+        num_ranges_used: its ranges in the joint graph (both ends localized).
+        rows: indices (into the problem's ranges) of those ranges, in the order of the agent's
+            ``residuals_m`` and ``waypoints_world_m``.
+    """
+
+    round: int | None
+    via: tuple[str, ...]
+    num_reference_ranges: int
+    num_link_ranges: int
+    num_ranges_used: int
+    rows: tuple[int, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkResult:
+    """Every agent of a network.
+
+    Attributes:
+        agents: per-agent results (the same :class:`AgentResult` as a single agent's), input order.
+        localization: per agent, how it was reached (:class:`AgentLocalization`).
+        reference: the reference's name.
+        source: where the problem came from.
+        sigma_m: range sigma used when one sigma holds for all (estimated), else None.
+        sigma_estimated: True when estimated from all residuals (M - 6 n degrees of freedom).
+        joint: the joint LM's record (its pose fields hold the first agent's pose; costs are
+            those of the whole graph).
+        rounds: number of initialization rounds.
+        timings_s: "sdp_init" (all rounds, wall), "graph", "joint_lm", "marginals", "total".
+        warnings: sentences about anything not clean.
+        graph_size: the joint graph's "poses", "reference_points" (GPS variables), "ins_points"
+            (INS variables) and "factors".
+    """
+
+    agents: Mapping[str, AgentResult]
+    localization: Mapping[str, AgentLocalization]
+    reference: str
+    source: str
+    sigma_m: float | None
+    sigma_estimated: bool
+    joint: Refinement | None
+    rounds: int
+    timings_s: Mapping[str, float]
+    warnings: tuple[str, ...] = ()
+    graph_size: Mapping[str, int] = dataclasses.field(default_factory=dict)
+
+    def star_result(self) -> StarResult:
+        """The per-agent results as a :class:`StarResult` (for the existing report and summary)."""
+        return StarResult(self.agents, self.source)
+
+
+def _other_end(problem: NetworkProblem, agent: int, rows: np.ndarray) -> np.ndarray:
+    return np.where(problem.a_index[rows] == agent, problem.b_index[rows], problem.a_index[rows])
+
+
+def _world_points(problem: NetworkProblem, rows: np.ndarray, other: np.ndarray, poses: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """World positions of the far ends of ``rows``: the reference's as given, a neighbour's R_n l_n + T_n."""
+    points = np.empty((len(rows), 3))
+    for j, (row, n) in enumerate(zip(rows, other)):
+        if n == REFERENCE_INDEX:
+            points[j] = problem.a_point_m[row]
+        else:
+            local = problem.a_point_m[row] if problem.a_index[row] == n else problem.b_point_m[row]
+            rot, trans = poses[n]
+            points[j] = rot @ local + trans
+    return points
+
+
+def effective_problem(problem: NetworkProblem, agent: int, poses: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> RangeProblem:
+    """The agent's ranges to the reference and to the localized agents in ``poses`` as a
+    two-agent problem: their world points act as reference positions (the recursion's step)."""
+    rows = problem.rows_of(agent)
+    other = _other_end(problem, agent, rows)
+    keep = (other == REFERENCE_INDEX) | np.isin(other, list(poses))
+    rows, other = rows[keep], other[keep]
+    return RangeProblem(
+        _world_points(problem, rows, other, poses), problem.local_points_of(agent, rows), problem.range_m[rows],
+        None if problem.sigma_m is None else problem.sigma_m[rows], None if problem.time_s is None else problem.time_s[rows],
+        problem.agents[agent])
+
+
+def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int]) -> str:
+    rows = problem.rows_of(agent)
+    other = _other_end(problem, agent, rows)
+    n_ref = int(np.sum(other == REFERENCE_INDEX))
+    n_links = len(rows) - n_ref
+    n_known = int(np.sum(np.isin(other, list(localized))))
+    return (f"only {n_ref + n_known} ranges to the reference and to localized agents ({n_ref} to the reference, "
+            f"{n_known} of its {n_links} to other agents reach localized ones); localizing it needs "
+            f"{MIN_UNIQUE_MEASUREMENTS} (paper Sec. II-B), so the graph does not determine it")
+
+
+def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
+    """Recursive initialization; returns outcomes of localized agents, rounds, vias, reasons for the rest."""
+    workers = available_cores() if params.workers is None else params.workers
+    outcomes: dict[int, InitOutcome] = {}
+    attempted: dict[int, InitOutcome] = {}
+    round_of: dict[int, int] = {}
+    via: dict[int, tuple[str, ...]] = {}
+    pending = set(range(len(problem.agents)))
+    rows_of = {i: problem.rows_of(i) for i in pending}
+    other_of = {i: _other_end(problem, i, rows_of[i]) for i in pending}
+    poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    rounds = 0
+    while pending:
+        known = np.array([REFERENCE_INDEX, *poses], dtype=int)
+        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= MIN_UNIQUE_MEASUREMENTS)
+        if not ready:
+            break
+        tasks = [effective_problem(problem, i, poses) for i in ready]
+        parallel = params.dask is not None or (workers > 1 and len(ready) >= params.parallel_min_agents)
+        chunks = split(tasks, workers * params.chunks_per_worker if parallel else 1)
+        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine) for chunk in chunks],
+                             workers=workers if parallel else 1, dask=params.dask if parallel else None)
+        for i, outcome in zip(ready, (o for chunk in results for o in chunk)):
+            attempted[i] = outcome
+            round_of[i] = rounds
+            used = other_of[i][np.isin(other_of[i], known)]
+            via[i] = tuple(problem.reference if n == REFERENCE_INDEX else problem.agents[n] for n in dict.fromkeys(used.tolist()))
+            if not outcome.failure:
+                outcomes[i] = outcome
+        for i in ready:  # a round only builds on earlier rounds
+            rot, trans = (outcomes[i].world_R_local, outcomes[i].world_t_local) if i in outcomes else (None, None)
+            if rot is not None and trans is not None:
+                poses[i] = (rot, trans)
+        pending -= set(ready)
+        rounds += 1
+    reasons = {i: _unreached_reason(problem, i, set(poses)) for i in pending}
+    return outcomes, attempted, round_of, via, reasons, rounds
+
+
+def _distinct_keys(points: np.ndarray, make_key, offset: int = 0) -> tuple[np.ndarray, int]:
+    """One key per distinct row of ``points`` (exactly equal rows share a key), numbered from
+    ``offset``; returns the keys and the next free number."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64), offset
+    _, inverse = np.unique(points, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return np.array([make_key(offset + int(j)) for j in inverse], dtype=np.int64), offset + int(inverse.max()) + 1
+
+
+@dataclasses.dataclass(frozen=True)
+class _AgentFrame(CentredFrame):
+    """An agent's centring in the joint graph and the key of its centred pose."""
+
+    key: int = 0
+
+
+def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray):
+    """The joint graph in centred coordinates; returns (graph, values, used-row mask)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    sigma = problem.sigma_m
+    is_loc = np.zeros(len(problem.agents) + 1, dtype=bool)  # index -1 -> the last slot, the reference
+    is_loc[localized] = True
+    is_loc[REFERENCE_INDEX] = True
+    used = is_loc[problem.a_index] & is_loc[problem.b_index]
+    ref_rows_all = np.flatnonzero(problem.is_reference_row & used)
+    ref_keys = np.zeros(problem.num_ranges, dtype=np.int64)
+    ref_keys[ref_rows_all] = _distinct_keys(problem.a_point_m[ref_rows_all], reference_point_key)[0]
+    ins_keys_a, ins_keys_b = np.zeros(problem.num_ranges, dtype=np.int64), np.zeros(problem.num_ranges, dtype=np.int64)
+    if np.any(problem.a_sigma_m[~problem.is_reference_row] > 0) or np.any(problem.b_sigma_m > 0):
+        next_key = 0
+        for i in localized:  # one INS-point variable per distinct point of each agent
+            rows = problem.rows_of(i)
+            keys, next_key = _distinct_keys(problem.local_points_of(i, rows), local_point_key, next_key)
+            at_a = problem.a_index[rows] == i
+            ins_keys_a[rows[at_a]] = keys[at_a]
+            ins_keys_b[rows[~at_a]] = keys[~at_a]
+    for i in localized:
+        frame = frames[i]
+        rot, trans = poses[i]
+        values.insert(frame.key, frame.centred_pose(rot, trans))
+        rows = problem.reference_rows(i)
+        rows = rows[used[rows]]
+        if not len(rows):
+            continue
+        centred = RangeProblem(problem.a_point_m[rows] - world_centre, problem.b_point_m[rows] - frame.local_centre_m,
+                               problem.range_m[rows], None if sigma is None else sigma[rows], agent=problem.agents[i])
+        gps, ins = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
+        add_reference_ranges(graph, values, frame.key, centred, insert_initial=False,
+                             gps_sigma_m=gps if gps.any() else None, reference_point_keys=ref_keys[rows].tolist(),
+                             ins_sigma_m=ins if ins.any() else None, local_point_keys=ins_keys_b[rows].tolist())
+    link_rows = np.flatnonzero(~problem.is_reference_row & used)
+    pairs: dict[tuple[int, int], list[int]] = {}
+    for row in link_rows:
+        pairs.setdefault((int(problem.a_index[row]), int(problem.b_index[row])), []).append(int(row))
+    for (a, b), row_list in pairs.items():
+        rows = np.array(row_list)
+        fa, fb = frames[a], frames[b]
+        sa, sb = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
+        add_link_ranges(graph, values, fa.key, fb.key, problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m,
+                        problem.range_m[rows], None if sigma is None else sigma[rows],
+                        a_ins_sigma_m=sa if sa.any() else None, a_point_keys=ins_keys_a[rows].tolist(),
+                        b_ins_sigma_m=sb if sb.any() else None, b_point_keys=ins_keys_b[rows].tolist())
+    return graph, values, used
+
+
+def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.ndarray, np.ndarray]], rows: np.ndarray) -> np.ndarray:
+    """|p_a - p_b| - range [m] at ``rows`` for the given world poses and the measured positions."""
+    def ends(index, points):
+        out = points[rows].copy()
+        for n in np.unique(index[rows]):
+            if n != REFERENCE_INDEX:
+                sel = index[rows] == n
+                rot, trans = poses[n]
+                out[sel] = out[sel] @ rot.T + trans
+        return out
+
+    diff = ends(problem.a_index, problem.a_point_m) - ends(problem.b_index, problem.b_point_m)
+    return np.linalg.norm(diff, axis=1) - problem.range_m[rows]
+
+
+def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams()) -> NetworkResult:
+    """Localize every agent of ``problem`` that its ranges determine; report the others.
+
+    Raises:
+        ProblemError: position noise is modelled but the range sigma is unknown.
+    """
+    start = time.perf_counter()
+    if problem.models_position_noise and problem.sigma_m is None:
+        raise ProblemError(f"{problem.source}: GPS/INS position noise is modelled but the range sigma is unknown; "
+                           "give a sigma column or --sigma (an estimated sigma cannot be split from known position noise)")
+    notes: list[str] = []
+    t0 = time.perf_counter()
+    outcomes, attempted, round_of, via, reasons, rounds = _initialize_rounds(problem, params)
+    timings = {"sdp_init": time.perf_counter() - t0}
+    localized = sorted(outcomes)
+    poses = {i: (outcomes[i].world_R_local, outcomes[i].world_t_local) for i in localized}
+
+    t0 = time.perf_counter()
+    ref_rows = problem.is_reference_row
+    world_centre = problem.a_point_m[ref_rows].mean(axis=0)
+    frames = {i: _AgentFrame(world_centre, problem.local_points_of(i).mean(axis=0), pose_key(i)) for i in localized}
+    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre)
+    timings["graph"] = time.perf_counter() - t0
+
+    joint: Refinement | None = None
+    variance_scale: float | None = 1.0
+    sigma_global: float | None = None
+    estimated = False
+    covariances: dict[int, np.ndarray | None] = {}
+    if localized:
+        t0 = time.perf_counter()
+        lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
+        estimate = lm.values
+        for i in localized:
+            world = frames[i].world_pose(estimate.atPose3(frames[i].key))
+            poses[i] = (world.rotation().matrix(), np.asarray(world.translation()))
+        reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
+        if not lm.converged:
+            notes.append(reason)
+        timings["joint_lm"] = time.perf_counter() - t0
+        first = poses[localized[0]]
+        joint = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason, timings["joint_lm"])
+
+        used_rows = np.flatnonzero(used)
+        if problem.sigma_m is None:
+            dof = len(used_rows) - POSE_DOF * len(localized)
+            residuals = network_residuals_m(problem, poses, used_rows)
+            estimated = True
+            if dof > 0:
+                sigma_global = float(np.sqrt(np.sum(residuals**2) / dof))
+                variance_scale = sigma_global**2
+            else:
+                variance_scale = None
+                notes.append("sigma unknown and no redundancy (ranges - 6 x agents <= 0): no covariances; pass --sigma")
+        t0 = time.perf_counter()
+        if params.marginals and variance_scale is not None:
+            try:
+                marginals = gtsam.Marginals(graph, estimate)
+                for i in localized:
+                    covariances[i] = frames[i].covariance_to_world(marginals.marginalCovariance(frames[i].key) * variance_scale)
+            except RuntimeError as exc:  # gtsam: indeterminant linear system
+                notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
+        timings["marginals"] = time.perf_counter() - t0
+
+    agents: dict[str, AgentResult] = {}
+    localization: dict[str, AgentLocalization] = {}
+    for i, name in enumerate(problem.agents):
+        rows = problem.rows_of(i)
+        n_ref = int(np.sum(problem.a_index[rows] == REFERENCE_INDEX))
+        rows_used = rows[used[rows]]
+        localized_here = i in outcomes
+        localization[name] = AgentLocalization(round_of.get(i), via.get(i, ()), n_ref, len(rows) - n_ref,
+                                               len(rows_used) if localized_here else 0, tuple(rows_used.tolist()) if localized_here else ())
+        outcome = attempted.get(i)
+        agent_timings = {} if outcome is None else {"sdp_init": outcome.seconds}
+        if outcome is not None and outcome.initial is not None and outcome.initial.sdp is not None:
+            agent_timings.update(sdp_compile=outcome.initial.sdp.compile_s, sdp_solve=outcome.initial.sdp.solve_s)
+        if i not in outcomes:
+            if outcome is None:
+                agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE)
+            else:
+                status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
+                agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=agent_timings)
+            continue
+        rot, trans = poses[i]
+        pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
+        fisher = fisher_information(effective_problem(problem, i, poses), rot, trans)  # its ranges, the neighbours held fixed
+        if fisher.rank < POSE_DOF:
+            agents[name] = AgentResult.failed(name, f"at the joint estimate its ranges determine only {fisher.rank} of the 6 degrees of freedom",
+                                              len(rows), status=Status.UNOBSERVABLE, initial=outcome.initial, timings_s=agent_timings)
+            continue
+        residuals = network_residuals_m(problem, poses, rows_used)
+        sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
+        covariance = covariances.get(i)
+        local_points = problem.local_points_of(i, rows_used)
+        agents[name] = AgentResult(
+            agent=name, status=Status.OK, status_reason="", world_R_local=rot, world_t_local=trans, covariance=covariance,
+            sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else sigma_global, sigma_estimated=estimated,
+            residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
+            cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
+            world_sigmas=None if covariance is None else world_sigmas(pose, covariance, local_points),
+            waypoints_world_m=local_points @ rot.T + trans, fisher=fisher, initial=outcome.initial,
+            refinement=None if joint is None else dataclasses.replace(joint, world_R_local=rot, world_t_local=trans),
+            timings_s=agent_timings, warnings=outcome.notes)
+    dropped = int(np.sum(~used))
+    if dropped:
+        notes.append(f"{dropped} ranges touch agents that are not localized and are left out of the joint graph")
+    keys = [gtsam.Symbol(key).chr() for key in values.keys()]
+    graph_size = {"poses": len(localized), "reference_points": keys.count(ord(REFERENCE_POINT_SYMBOL)),
+                  "ins_points": keys.count(ord(LOCAL_POINT_SYMBOL)), "factors": graph.size()}
+    timings["total"] = time.perf_counter() - start
+    return NetworkResult(agents, localization, problem.reference, problem.source, sigma_global, estimated, joint, rounds, timings,
+                         tuple(notes), graph_size)

@@ -1,0 +1,168 @@
+"""What the geometry determines, measured before a solution is trusted.
+
+* the Fisher information of the model's unknowns at the estimate (its rank and conditioning,
+  in normalised units; :func:`fglocal.pipeline.uncertainty.fisher_information`);
+* the rank of the paper's P = [A b]^T [A b] (Sec. III-A) on normalised coordinates;
+* the count of measurements against the model's generic minimum (7 for 6 DOF, paper Sec. II-B);
+* the shape of each trajectory (point, line, plane, volume) and whether the reference and the
+  agent's recovered world trajectory share a plane (then a mirror solution exists);
+
+and each finding as a :class:`fglocal.core.findings.Finding`: a code that decides the status and a
+sentence that says what to fly differently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fglocal.core.findings import Code, Effect, Finding
+from fglocal.core.normalization import Normalization
+from fglocal.core.problem import RangeProblem
+from fglocal.initialization.sdp import lifted_system
+from fglocal.models import Model, get_model
+from fglocal.pipeline.uncertainty import FisherInformation, fisher_information
+
+#: A trajectory whose second (third) principal spread is below this fraction of its first is
+#: treated as a straight line (a plane) exactly: the pose is then not determined.
+EXACT_SHAPE_TOL = 1e-6
+#: ... and below this fraction as *nearly* a line or a plane (weakly determined, mirror-prone).
+NEAR_SHAPE_TOL = 0.02
+
+
+def _principal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    centred = points - points.mean(axis=0)
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    s = np.concatenate([s, np.zeros(3 - len(s))]) / np.sqrt(len(points))
+    return s, vt
+
+
+def shape_of(points: np.ndarray, tol: float) -> str:
+    """"point", "line", "plane" or "volume" by the principal spreads of ``points``."""
+    s, _ = _principal(points)
+    if s[0] <= 1e-12:
+        return "point"
+    if s[1] <= tol * s[0]:
+        return "line"
+    if s[2] <= tol * s[0]:
+        return "plane"
+    return "volume"
+
+
+def is_nearly_flat(problem: RangeProblem) -> bool:
+    """Both trajectories lie close to a plane (or a line): a mirror solution nearly fits."""
+    return all(shape_of(p, NEAR_SHAPE_TOL) in ("plane", "line") for p in (problem.ref_position_m, problem.local_position_m))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryShapes:
+    """Exact and near shapes of both trajectories and their principal directions."""
+
+    ref_exact: str
+    agent_exact: str
+    ref_shape: str
+    agent_shape: str
+    ref_direction: np.ndarray
+    agent_direction: np.ndarray
+    ref_spreads_m: np.ndarray
+    agent_spreads_m: np.ndarray
+
+
+def trajectory_shapes(problem: RangeProblem) -> TrajectoryShapes:
+    ref_s, ref_v = _principal(problem.ref_position_m)
+    agent_s, agent_v = _principal(problem.local_position_m)
+    return TrajectoryShapes(shape_of(problem.ref_position_m, EXACT_SHAPE_TOL), shape_of(problem.local_position_m, EXACT_SHAPE_TOL),
+                            shape_of(problem.ref_position_m, NEAR_SHAPE_TOL), shape_of(problem.local_position_m, NEAR_SHAPE_TOL),
+                            ref_v[0], agent_v[0], ref_s, agent_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class Observability:
+    """Attributes:
+        fisher: Fisher information of the model's unknowns at the estimate (rank, condition, weakest direction).
+        p_rank: numerical rank of the paper's P = [A b]^T [A b] (at most 17; 16 without noise).
+        a_rank: numerical rank of the lifted A (at most 16); below min(N, 16) the lifted system
+            is degenerate (e.g. a flat reference trajectory).
+        num_measurements: N; ``min_unique`` is the count that generic uniqueness needs (7 for 6 DOF).
+        ref_shape, agent_shape: "line", "plane", "volume" (near tolerance NEAR_SHAPE_TOL).
+        spreads_m: principal RMS spreads [m] of the reference, the agent's INS trajectory and the
+            two together in world coordinates.
+        nearly_coplanar: each trajectory lies close to a plane (the paper's "nearly coplanar"):
+            reflecting the agent about the reference's plane then keeps the ranges, a mirror.
+        observable: every unknown of the model is determined.
+        findings: what the geometry shows, each with a code and a sentence.
+    """
+
+    fisher: FisherInformation
+    p_rank: int
+    a_rank: int
+    num_measurements: int
+    min_unique: int
+    ref_shape: str
+    agent_shape: str
+    spreads_m: dict
+    nearly_coplanar: bool
+    observable: bool
+    findings: tuple[Finding, ...]
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        """The findings' sentences (the JSON report's ``observability.reasons``)."""
+        return tuple(f.message for f in self.findings)
+
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{x:.2f}" for x in v) + "]"
+
+
+def _rank(m: np.ndarray) -> int:
+    sv = np.linalg.svd(m, compute_uv=False)
+    return int(np.sum(sv > 1e-9 * sv[0]))
+
+
+def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, model: str | Model = "6dof",
+           with_bias: bool = False, mask=None) -> Observability:
+    """Observability of ``problem`` under ``model`` at the estimate (``mask``: the ranges used)."""
+    model = get_model(model)
+    rotation = np.asarray(world_R_local, dtype=float)
+    fisher = fisher_information(problem, rotation, world_t_local, model, with_bias, mask)
+    dof = model.dof + int(with_bias)
+    norm = Normalization.for_problem(problem)
+    a, b = lifted_system(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
+    p_rank = _rank(np.hstack([a, b[:, None]]))  # P = [A b]^T [A b] has the rank of [A b]
+    a_rank = _rank(a)
+
+    shapes = trajectory_shapes(problem)
+    agent_world = problem.local_position_m @ rotation.T + np.asarray(world_t_local)
+    joint_s, _ = _principal(np.vstack([problem.ref_position_m, agent_world]))
+    # Reflecting the agent's world points about the reference's plane keeps every range when the
+    # reference is planar; it maps to a proper rotation when the agent's own points are planar too.
+    nearly_coplanar = shapes.ref_shape in ("plane", "line") and shapes.agent_shape in ("plane", "line")
+
+    findings: list[Finding] = []
+    n = problem.num_measurements
+    unique = model.min_unique + int(with_bias)
+    if n < unique:
+        findings.append(Finding(Code.TOO_FEW_FOR_UNIQUE, f"only {n} measurements: finitely many transforms fit them exactly "
+                                f"({'up to 40, ' if model.uses_lifted_system else ''}paper Sec. II-B); a {unique}th range disambiguates"))
+    findings += model.line_findings(problem, rotation, shapes, fisher.rank == dof)
+    blocked = any(f.effect == Effect.UNOBSERVABLE for f in findings)
+    if fisher.rank < dof and not blocked:
+        names = "[" + ", ".join(model.parameter_names + (("bias",) if with_bias else ())) + "]"
+        findings.append(Finding(Code.RANK_DEFICIENT, f"the geometry determines only {fisher.rank} of the {dof} unknowns (weakest direction "
+                                f"{names} = {_fmt(fisher.weakest_direction)}); change the flight pattern"
+                                + ("; a range bias needs ranges of varied length" if with_bias else "")))
+    observable = not any(f.effect == Effect.UNOBSERVABLE for f in findings)
+    if nearly_coplanar and observable:
+        findings.append(Finding(Code.NEARLY_COPLANAR,
+            f"the trajectories are nearly coplanar (out-of-plane spread {shapes.ref_spreads_m[2]:.1f} m for the reference and "
+            f"{shapes.agent_spreads_m[2]:.1f} m for the agent, against {shapes.ref_spreads_m[0]:.0f} m and {shapes.agent_spreads_m[0]:.0f} m "
+            "in plane): reflecting the agent about the reference's plane keeps every range nearly unchanged, so the height is weakly "
+            "determined and a mirror solution fits almost as well; vary the altitude of either agent"))
+    if model.uses_lifted_system and a_rank < min(16, n) and observable:
+        findings.append(Finding(Code.LIFTED_RANK_DEFICIENT, f"the lifted system A has rank {a_rank} of {min(16, n)} (paper's P: rank {p_rank}): "
+                                "the SDP start is unreliable and the multi-start search carries the solution"))
+    spreads = {"reference": shapes.ref_spreads_m.tolist(), "agent": shapes.agent_spreads_m.tolist(), "joint": joint_s.tolist()}
+    return Observability(fisher, p_rank, a_rank, n, unique, shapes.ref_shape, shapes.agent_shape, spreads, bool(nearly_coplanar),
+                         bool(observable), tuple(findings))

@@ -1,0 +1,92 @@
+"""How to solve each agent: one parameter set for every model and option of the one pipeline."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from fglocal.errors import InputError
+from fglocal.initialization.consensus import ConsensusSettings
+from fglocal.initialization.sdp import SdpSettings
+from fglocal.models import Model, Pose6, get_model
+from fglocal.pipeline.lm import RefineSettings
+from fglocal.pipeline.robust import ESTIMATORS
+from fglocal.pipeline.search import SearchSettings
+
+INITIALIZERS = ("sdp", "linear", "auto")
+REFINERS = ("lm", "gradient_flow")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveParams:
+    """How to solve each agent.
+
+    Attributes:
+        model: the pose model, a :class:`fglocal.models.Model` or its name ("6dof", "4dof").
+        robust: None (least squares) or the m-estimator "huber", "cauchy", "tukey".
+        robust_k: the m-estimator's scale in units of sigma (None: the 95 %-efficiency constant).
+        estimate_bias: estimate one constant range offset b [m] per agent jointly.
+        outlier_sigma: a range whose residual exceeds this many sigma is an outlier (robust).
+        one_sided: NLOS only lengthens a range, so only ranges *longer* than the fit by more than
+            ``outlier_sigma`` are outliers (a short range is noise or a wrong fit, and is kept).
+            Measured by ``scripts/bench_outliers.py`` against the two-sided test; False for two-sided.
+        refit_inliers: after the robust fit, refit by least squares on the ranges not flagged
+            (hard rejection, iterated; the reported estimate and covariance are that fit's).
+        consensus: settings of the robust consensus initializer.
+        init: 6 DOF: "sdp" (paper III-A/B), "linear" (unconstrained lifted least squares,
+            N >= 16), or "auto" (SDP, falling back to linear when the SDP fails and N >= 16).
+        refiner: "lm" (gtsam Levenberg-Marquardt) or "gradient_flow" (the paper's, for
+            comparison; 6 DOF least squares only).
+        sdp: relaxation settings.
+        search: multi-start search settings (``enabled=False`` gives the paper's single SDP
+            rounding + refinement).
+        refine: Levenberg-Marquardt settings.
+    """
+
+    model: Model = Pose6()  # or its name: normalised to the Model
+    robust: str | None = None
+    robust_k: float | None = None
+    estimate_bias: bool = False
+    outlier_sigma: float = 3.0
+    one_sided: bool = True
+    refit_inliers: bool = True
+    consensus: ConsensusSettings = ConsensusSettings()
+    init: str = "auto"
+    refiner: str = "lm"
+    sdp: SdpSettings = SdpSettings()
+    search: SearchSettings = SearchSettings()
+    refine: RefineSettings = RefineSettings()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model", get_model(self.model))
+        if self.init not in INITIALIZERS:
+            raise InputError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
+        if self.refiner not in REFINERS:
+            raise InputError(f"refiner must be one of {', '.join(REFINERS)}, got {self.refiner!r}")
+        if self.robust is not None and self.robust not in ESTIMATORS:
+            raise InputError(f"robust must be one of {', '.join(ESTIMATORS)} (or None), got {self.robust!r}")
+        if self.robust_k is not None and not self.robust_k > 0:
+            raise InputError(f"robust_k must be a positive number of sigmas, got {self.robust_k!r}")
+        if not self.outlier_sigma > 0:
+            raise InputError(f"outlier_sigma must be a positive number of sigmas, got {self.outlier_sigma!r}")
+        if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.estimate_bias):
+            raise InputError("the gradient-flow refiner is the paper's 6-DOF least-squares comparison; "
+                             "drop --refiner gradient_flow, or drop --model/--robust/--estimate-bias")
+
+    @property
+    def dof(self) -> int:
+        """Unknowns per agent: the model's, plus one for the bias."""
+        return self.model.dof + int(self.estimate_bias)
+
+    @property
+    def min_solvable(self) -> int:
+        return self.model.min_solvable + int(self.estimate_bias)
+
+    @property
+    def min_unique(self) -> int:
+        return self.model.min_unique + int(self.estimate_bias)
+
+    @property
+    def robust_k_sigma(self) -> float | None:
+        from fglocal.pipeline.robust import ESTIMATOR_K
+
+        return None if self.robust is None else (self.robust_k or ESTIMATOR_K[self.robust])

@@ -1,0 +1,396 @@
+"""The one pipeline: problem -> result for every model and option (docs/design.md, "Data flow").
+
+``solve_agent`` runs one GPS-denied agent through short stages:
+
+    initialize -> search -> refine -> reject outliers (robust only) -> noise level
+        -> observability -> alternatives -> uncertainty -> status
+
+Each stage reads what the earlier ones left in a :class:`_Run` and adds its findings; the status
+is decided from the findings' codes at the end. ``solve`` runs every agent of a star problem on its
+own (paper Remark, Sec. III: a star is a collection of two-agent problems). Networks, planning,
+sweeps and the CLI call these functions or their stages; nothing re-implements a stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import gtsam
+import numpy as np
+
+from fglocal.core.findings import Code, Effect, Finding
+from fglocal.core.normalization import Normalization, NormalizedData
+from fglocal.core.problem import RangeProblem, StarProblem
+from fglocal.errors import InputError, ProblemError, SolverError
+from fglocal.initialization.starts import Initialization, Start
+from fglocal.models import Model
+from fglocal.pipeline.ambiguity import Alternative, describe_alternative, likelihood_ratio_close
+from fglocal.pipeline.gradient_flow import refine_gradient_flow
+from fglocal.pipeline.observability import Observability, assess
+from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.refine import AgentGraph, Covariances, Refinement, residuals_m
+from fglocal.pipeline.result import AgentResult, StarResult, Status
+from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
+from fglocal.pipeline.search import Candidate, same_minimum, search
+from fglocal.pipeline.status import decide_status
+from fglocal.pipeline.uncertainty import world_sigmas
+
+#: A trajectory whose RMS spread is below this fraction of the mean range counts as stationary.
+STATIONARY_RELATIVE_TOL = 1e-6
+#: Two refinements into one minimum: the later replaces the earlier only when cheaper by more than
+#: this (relative, absolute), so that round-off (a frame moved to UTM coordinates) cannot flip the choice.
+MERGE_REL_TOL, MERGE_ABS_TOL = 1e-9, 1e-12
+
+
+# --- checks before any work --------------------------------------------------------------------------
+
+
+def check_solvable(problem: RangeProblem, params: SolveParams = SolveParams()) -> None:
+    """Raise :class:`ProblemError` when no estimate could mean anything: fewer ranges than the
+    model can solve (paper Sec. IV-B: five or fewer leave a 6-DOF manifold of exact solutions), or a
+    reference or agent that does not move."""
+    n, model = problem.num_measurements, params.model
+    if n < params.min_solvable:
+        bias = " and the range bias" if params.estimate_bias else ""
+        raise ProblemError(f"agent {problem.agent!r}: {n} measurements cannot determine the {params.dof} unknowns of {model.unknowns}{bias} "
+                           f"(model {model.name}); give at least {params.min_unique} ({params.min_solvable} can be solved but stay ambiguous)")
+    check_trajectories_move(problem, "pose")
+
+
+def check_trajectories_move(problem: RangeProblem, unknown: str = "pose") -> None:
+    """Raise :class:`ProblemError` when the reference or the agent stands still (RMS spread below
+    STATIONARY_RELATIVE_TOL of the mean range): then ``unknown`` is not determined."""
+    scale = float(np.mean(problem.range_m))
+    for name, points, fix in (
+        ("reference positions (ref_x, ref_y, ref_z)", problem.ref_position_m, "the reference must move during the measurements"),
+        ("INS positions (local_x, local_y, local_z)", problem.local_position_m, "the agent must move during the measurements"),
+    ):
+        spread = np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1)))
+        if spread <= STATIONARY_RELATIVE_TOL * scale:
+            raise ProblemError(f"agent {problem.agent!r}: the {name} do not move, so the {unknown} is not determined; {fix}")
+
+
+# --- the state of one solve ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Run:
+    """What one solve carries from stage to stage."""
+
+    problem: RangeProblem
+    params: SolveParams
+    model: Model
+    norm: Normalization
+    data: NormalizedData
+    started: float
+    timings: dict = dataclasses.field(default_factory=dict)
+    findings: list = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def begin(cls, problem: RangeProblem, params: SolveParams) -> _Run:
+        norm = params.model.normalization(problem)
+        return cls(problem, params, params.model, norm, norm.apply(problem), time.perf_counter())
+
+    @property
+    def with_bias(self) -> bool:
+        return self.params.estimate_bias
+
+    def candidate(self, start: Start) -> Candidate:
+        """A start in world units."""
+        return Candidate(start.name, start.rotation, self.norm.translation_from_normalized(start.rotation, start.translation_n),
+                         start.bias_n * self.norm.scale_m, float("nan"), 1)
+
+
+@dataclasses.dataclass
+class _Fit:
+    """The minima and the ranges they were fitted to (all of them, or the robust inliers)."""
+
+    minima: list[Refinement]
+    graph: AgentGraph  # the graph of the reported fit (for its marginals)
+    problem: RangeProblem  # the ranges fitted (a subset after hard rejection)
+    mask: np.ndarray  # which of the problem's ranges those are
+    refit: bool = False  # True after a hard rejection
+    robust_scale_m: float | None = None  # the residual scale of a robust graph when sigma is unknown
+
+    @property
+    def best(self) -> Refinement:
+        return self.minima[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Noise:
+    sigma_m: float | None
+    estimated: bool
+    variance_scale: float | None  # multiplies the graph's marginals (sigma_hat^2 for a unit-weight graph)
+
+
+# --- stages ------------------------------------------------------------------------------------------------
+
+
+def _initialize(run: _Run, initial) -> tuple[Initialization, float | None]:
+    """Stage 1: the starts (the caller's, the robust consensus's, or the model's own)."""
+    t0 = time.perf_counter()
+    robust_scale = None
+    if initial is not None:
+        from fglocal.initialization.sdp import InitialEstimate
+
+        estimate = initial if isinstance(initial, InitialEstimate) else _as_initial_estimate(initial)
+        rotation, translation = run.model.project(estimate.world_R_local, np.asarray(estimate.world_t_local, dtype=float))
+        start = Start(estimate.method, rotation, run.norm.translation_to_normalized(rotation, translation))
+        init = Initialization((start,), estimate.method, estimate,
+                              timings_s={} if estimate.sdp is None else {"sdp_compile": estimate.sdp.compile_s, "sdp_solve": estimate.sdp.solve_s,
+                                                                         "procrustes": estimate.procrustes_s})
+    elif run.params.robust is not None:
+        robust = robust_starts(run.problem, run.model, run.norm, run.data, run.params)
+        init, robust_scale = robust.initialization, robust.scale_m
+    else:
+        init = run.model.initial_starts(run.problem, run.norm, run.params)
+    run.timings.update(init.timings_s)
+    run.timings["initialization"] = time.perf_counter() - t0
+    run.findings.extend(init.findings)
+    return init, robust_scale
+
+
+def _as_initial_estimate(initial):
+    from fglocal.initialization.sdp import InitialEstimate
+
+    if isinstance(initial, gtsam.Pose3):
+        return InitialEstimate.from_pose(initial)
+    if hasattr(initial, "world_R_local") and hasattr(initial, "world_t_local"):
+        return InitialEstimate(np.asarray(initial.world_R_local, dtype=float), np.asarray(initial.world_t_local, dtype=float), "given")
+    raise InputError(f"initial must be a gtsam.Pose3 (world_T_local) or an InitialEstimate, got {type(initial).__name__}")
+
+
+def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Candidate], int]:
+    """Stage 2: screen every start at once and keep the best distinct minima (or, without the
+    search, the starts themselves)."""
+    if not searching:
+        return [run.candidate(s) for s in init.starts], len(init.starts)
+    outcome = search(run.model, list(init.starts), run.norm, run.data, run.params.search, run.with_bias)
+    run.timings["hypotheses"] = outcome.seconds
+    return list(outcome.candidates[: run.params.search.polish]), outcome.num_starts
+
+
+def _refine(run: _Run, graph: AgentGraph, candidates) -> list[Refinement]:
+    """Stage 3: refine every candidate on ``graph``; minima that meet are merged (the cheaper kept)."""
+    t0 = time.perf_counter()
+    kept: list[Refinement] = []
+    for c in candidates:
+        if run.params.refiner == "gradient_flow":
+            refinement = refine_gradient_flow(graph.problem, c, run.params.refine)
+        else:
+            refinement = graph.optimize(c.world_R_local, c.world_t_local, c.bias_m, run.params.refine)
+        if not np.isfinite(refinement.final_cost):
+            continue
+        twin = next((i for i, k in enumerate(kept) if same_minimum(k.world_R_local, k.world_t_local, refinement.world_R_local,
+                                                                    refinement.world_t_local, run.norm.scale_m, run.params.search)), None)
+        if twin is None:
+            kept.append(refinement)
+        elif refinement.final_cost < kept[twin].final_cost * (1.0 - MERGE_REL_TOL) - MERGE_ABS_TOL:
+            kept[twin] = refinement  # the cheaper of two runs into one minimum, unless they tie to round-off
+    run.timings["refine"] = run.timings.get("refine", 0.0) + time.perf_counter() - t0
+    kept.sort(key=lambda r: r.final_cost)
+    if not kept:
+        raise SolverError(f"agent {run.problem.agent!r}: every refinement diverged; check the input")
+    return kept
+
+
+def _as_candidates(minima: list[Refinement]) -> list[Candidate]:
+    return [Candidate("refit", m.world_R_local, m.world_t_local, m.bias_m, m.final_cost, 1) for m in minima]
+
+
+def _least_squares_graph(run: _Run, problem: RangeProblem) -> AgentGraph:
+    return AgentGraph(problem, run.model, problem.sigma_m, with_bias=run.with_bias)
+
+
+def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
+    """Stage 4 (robust only): rescale the robust graph when sigma is unknown, then the iterated hard
+    rejection and least-squares refit (:mod:`fglocal.pipeline.robust`)."""
+    problem, params = run.problem, run.params
+    scale = fit.robust_scale_m if fit.robust_scale_m is not None else 1.0
+    if problem.sigma_m is None:  # re-estimate sigma from the inliers of the first robust fit and refine again at that scale
+        r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+        scale = inlier_sigma(r, np.abs(r) <= params.outlier_sigma * scale, params.dof)
+        graph = AgentGraph(problem, run.model, scale, robust=params.robust, robust_k=params.robust_k, with_bias=run.with_bias)
+        fit = _Fit(_refine(run, graph, _as_candidates(fit.minima)), graph, problem, fit.mask, robust_scale_m=scale)
+    if not params.refit_inliers:
+        return fit
+    limit = np.asarray(problem.sigma_m if problem.sigma_m is not None else scale)
+    for _ in range(REJECTION_ROUNDS):
+        r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+        mask = ~is_outlier(r, params.outlier_sigma * limit, params.one_sided)
+        if mask.sum() <= params.dof or (fit.refit and np.array_equal(mask, fit.mask)):
+            break
+        subset = problem.subset(mask)
+        graph = _least_squares_graph(run, subset)
+        # Every minimum is refit on the same ranges, so the alternatives' test compares like costs; with
+        # them the model's least-squares starts on those ranges, because a robust minimum can lie in the
+        # basin of a worse least-squares minimum.
+        candidates = _as_candidates(fit.minima) + _least_squares_candidates(run, subset)
+        fit = _Fit(_refine(run, graph, candidates), graph, subset, mask, refit=True, robust_scale_m=fit.robust_scale_m)
+        if not problem.sigma_known:
+            r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+            limit = np.asarray(inlier_sigma(r, mask, params.dof))
+    return fit
+
+
+def _least_squares_candidates(run: _Run, problem: RangeProblem) -> list[Candidate]:
+    """The model's least-squares starts on ``problem``, searched: what a plain solve would refine."""
+    sub = _Run.begin(problem, dataclasses.replace(run.params, robust=None))
+    init = sub.model.initial_starts(problem, sub.norm, sub.params)
+    return _search(sub, init, sub.params.search.enabled)[0]
+
+
+def _noise_level(run: _Run, fit: _Fit) -> _Noise:
+    """Stage 5: the sigma in use (given, or from the residuals of the fitted ranges with N - dof)."""
+    problem = run.problem
+    if problem.sigma_m is not None:
+        return _Noise(float(np.mean(problem.sigma_m)), False, 1.0)
+    if run.params.robust is not None and not fit.refit:
+        return _Noise(fit.robust_scale_m, True, 1.0)  # the robust graph already carries the scale
+    residuals = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+    redundancy = fit.problem.num_measurements - run.params.dof
+    sigma = float(np.sqrt(np.sum(residuals[fit.mask] ** 2) / redundancy)) if redundancy > 0 else None
+    return _Noise(sigma, True, None if sigma is None else sigma**2)
+
+
+def _outlier_flags(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -> tuple[bool, ...] | None:
+    if run.params.robust is None:
+        return None
+    if fit.refit:
+        return tuple(bool(x) for x in ~fit.mask)
+    sigma_ref = run.problem.sigma_m if run.problem.sigma_known else (noise.sigma_m if noise.sigma_m is not None else fit.robust_scale_m)
+    return tuple(bool(x) for x in is_outlier(residuals, run.params.outlier_sigma * np.asarray(sigma_ref), run.params.one_sided))
+
+
+def _observability(run: _Run, fit: _Fit, inliers: np.ndarray | None) -> Observability:
+    """Stage 6: what the geometry determines at the estimate."""
+    best = fit.best
+    observability = assess(run.problem, best.world_R_local, best.world_t_local, run.model, run.with_bias, inliers)
+    run.findings.extend(observability.findings)
+    return observability
+
+
+def _alternatives(run: _Run, fit: _Fit) -> list[Alternative]:
+    """Stage 7: the other minima the likelihood-ratio test cannot reject."""
+    problem, params = run.problem, run.params
+    unit_weights = not problem.sigma_known and (params.robust is None or fit.refit)  # costs in m^2: the F form
+    alternatives = []
+    for other in fit.minima[1:]:
+        close, p_value = likelihood_ratio_close(fit.best.final_cost, other.final_cost, fit.problem.num_measurements, unit_weights,
+                                                params.search.confidence, params.dof)
+        if close:
+            alternatives.append(describe_alternative(problem, fit.best, other, p_value, run.with_bias))
+    if alternatives:
+        run.findings.append(Finding(Code.OTHER_MINIMA, f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
+                                    + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives"))
+    return alternatives
+
+
+def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observability) -> Covariances | None:
+    """Stage 8: gtsam marginals at the estimate (none when the geometry does not determine it)."""
+    t0 = time.perf_counter()
+    covariances = None
+    if not observability.observable:
+        pass
+    elif noise.variance_scale is None:
+        run.findings.append(Finding(Code.NO_SIGMA_DOF, f"sigma unknown and N - {run.params.dof} = 0 degrees of freedom: no covariance; pass --sigma"))
+    else:
+        best = fit.best
+        try:
+            covariances = fit.graph.covariances(best.world_R_local, best.world_t_local, best.bias_m, noise.variance_scale)
+        except RuntimeError as exc:  # gtsam: indeterminant linear system
+            detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
+            run.findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail}); "
+                                        f"the geometry barely determines the {run.params.dof} unknowns"))
+    run.timings["marginals"] = time.perf_counter() - t0
+    return covariances
+
+
+# --- the pipeline ---------------------------------------------------------------------------------------
+
+
+def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), initial=None) -> AgentResult:
+    """Estimate ``world_T_local`` for one agent, with its covariance, alternatives and diagnostics.
+
+    Args:
+        problem: the agent's measurements.
+        params: the model, the options (robust, bias), initializer, search, refiner and their settings.
+        initial: a caller's own initial value (a ``gtsam.Pose3`` world_T_local, or an
+            ``InitialEstimate``): refined without the search.
+
+    Raises:
+        ProblemError: too few measurements for the model, or a stationary trajectory (see :func:`check_solvable`).
+        InputError: ``problem`` or ``initial`` is not of the expected type.
+    """
+    if not isinstance(problem, RangeProblem):
+        raise InputError(f"solve_agent takes a RangeProblem (one agent's measurements), got {type(problem).__name__}; "
+                         "build one with fglocal.RangeProblem(ref_position_m, local_position_m, range_m) or read a CSV")
+    if not isinstance(params, SolveParams):
+        raise InputError(f"params must be a fglocal.SolveParams, got {type(params).__name__}")
+    check_solvable(problem, params)
+    run = _Run.begin(problem, params)
+    try:
+        init, robust_scale = _initialize(run, initial)
+    except SolverError as exc:  # the initializer failed and the search, which could carry on, is off
+        run.timings["total"] = time.perf_counter() - run.started
+        return AgentResult.failed(problem.agent, str(exc), problem.num_measurements, timings_s=run.timings, model=run.model.name, dof=params.dof)
+    searching = initial is None and params.robust is None and params.search.enabled
+    candidates, num_starts = _search(run, init, searching)
+    if params.robust is None:
+        graph = _least_squares_graph(run, problem)
+    else:
+        sigma = problem.sigma_m if problem.sigma_known else robust_scale
+        graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, with_bias=run.with_bias)
+    fit = _Fit(_refine(run, graph, candidates), graph, problem, np.ones(problem.num_measurements, bool), robust_scale_m=robust_scale)
+    if params.robust is not None:
+        fit = _reject_outliers(run, fit)
+        num_starts = params.consensus.num_subsets(run.model)
+    if not fit.best.converged:
+        run.findings.append(Finding(Code.REFINEMENT_CAP, f"refinement {fit.best.stop_reason}"))
+    noise = _noise_level(run, fit)
+    residuals = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+    outliers = _outlier_flags(run, fit, noise, residuals)
+    inliers = None if outliers is None else (fit.mask if fit.refit else ~np.array(outliers))
+    observability = _observability(run, fit, inliers)
+    alternatives = _alternatives(run, fit)
+    covariances = _uncertainty(run, fit, noise, observability)
+    status, reason = decide_status(run.findings)
+    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts)
+
+
+def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
+            num_starts: int) -> AgentResult:
+    problem, params, best = run.problem, run.params, fit.best
+    determined = status != Status.UNOBSERVABLE  # never report numbers the geometry does not fix
+    pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
+    covariance = covariances.pose if covariances is not None and determined else None
+    sigmas = world_sigmas(pose, covariance, problem.local_position_m) if covariance is not None else None
+    cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))
+    run.timings["total"] = time.perf_counter() - run.started
+    bias_var = None if covariances is None else covariances.bias_var_m2
+    return AgentResult(
+        agent=problem.agent, status=status, status_reason=reason,
+        world_R_local=best.world_R_local if determined else None,
+        world_t_local=np.asarray(best.world_t_local) if determined else None,
+        covariance=covariance, sigma_m=noise.sigma_m, sigma_estimated=noise.estimated, residuals_m=residuals,
+        residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=cost, num_measurements=problem.num_measurements,
+        world_sigmas=sigmas, waypoints_world_m=(problem.local_position_m @ best.world_R_local.T + best.world_t_local) if determined else None,
+        fisher=observability.fisher, initial=init.estimate, refinement=best, timings_s=dict(run.timings),
+        warnings=tuple(f.message for f in run.findings if f.effect == Effect.WARNING),
+        alternatives=tuple(alternatives) if determined else (), observability=observability,
+        num_starts=num_starts, num_minima=len(fit.minima), model=run.model.name, dof=params.dof,
+        model_covariance=covariances.model if covariances is not None and determined else None,
+        init_method=init.method, findings=tuple(run.findings), robust=params.robust, robust_k_sigma=params.robust_k_sigma,
+        outliers=outliers, estimate_bias=params.estimate_bias,
+        range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
+        range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
+    )
+
+
+def solve(star: StarProblem, params: SolveParams = SolveParams()) -> StarResult:
+    """Solve every agent of a star problem on its own (paper Remark, Sec. III)."""
+    if not isinstance(star, StarProblem):
+        raise InputError(f"solve takes a StarProblem (several agents), got {type(star).__name__}; for one agent call solve_agent")
+    return StarResult({name: solve_agent(problem, params) for name, problem in star.agents.items()}, star.source)

@@ -1,0 +1,32 @@
+"""The verdict: a :class:`fglocal.pipeline.result.Status` and its reason, decided from the findings' codes.
+
+Precedence: unobservable (the geometry or the information matrix leaves an unknown free) over
+suspect-data findings over ambiguous (more than one solution fits, or too few ranges for a unique
+one) over ok. The reason is the sentence of the deciding findings, so it says what to change.
+"""
+
+from __future__ import annotations
+
+from fglocal.core.findings import GEOMETRY_CODES, Code, Effect, Finding
+from fglocal.pipeline.result import Status
+
+
+def decide_status(findings: list[Finding] | tuple[Finding, ...]) -> tuple[Status, str]:
+    """(status, reason) from every stage's findings."""
+    by_effect = {effect: [f for f in findings if f.effect == effect] for effect in Effect}
+    unobservable = by_effect[Effect.UNOBSERVABLE]
+    if unobservable:
+        singular = [f for f in unobservable if f.code == Code.SINGULAR_INFORMATION]
+        if singular and len(unobservable) == len(singular):
+            return Status.UNOBSERVABLE, singular[0].message
+        geometry = [f.message for f in findings if f.code in GEOMETRY_CODES]
+        return Status.UNOBSERVABLE, "; ".join(geometry) or "the geometry does not determine the pose"
+    ambiguous = by_effect[Effect.AMBIGUOUS]
+    if ambiguous:
+        first = next((f for f in ambiguous if f.code == Code.TOO_FEW_FOR_UNIQUE), ambiguous[0])
+        reason = first.message
+        if first.code == Code.OTHER_MINIMA:
+            coplanar = [f.message for f in findings if f.code == Code.NEARLY_COPLANAR]
+            reason += f"; {coplanar[0]}" if coplanar else ""
+        return Status.AMBIGUOUS, reason
+    return Status.OK, ""

@@ -1,0 +1,1 @@
+"""Pre-flight planning: predicted covariance (CRLB), verdict and waypoint information."""

@@ -1,0 +1,180 @@
+"""Pre-flight planning: how well will a planned pair of trajectories localize?
+
+Input: the measurement CSV without the ``range`` column (``t, agent, ref_x, ref_y, ref_z,
+local_x, local_y, local_z[, sigma]``, read by :func:`fglocal.io.csv_files.read_trajectories_csv`).
+The ranges the flight would measure are computed from an assumed transform (``yaw_deg``,
+``pitch_deg``, ``roll_deg``, ``translation_m``; the identity by default), noise-free. At that
+geometry, with the pipeline's own stages:
+
+* the predicted covariance is the Cramer-Rao bound sigma^2 (J^T J)^-1 of the model's unknowns
+  (any model, with or without a range bias), computed by gtsam marginals on the noise-free graph
+  (:class:`fglocal.pipeline.refine.AgentGraph`; residuals are zero, so the marginal is exactly
+  (J^T W J)^-1), reported in the same 6x6 right-tangent shape as ``solve``;
+* the observability verdict is :func:`fglocal.pipeline.observability.assess`;
+* each waypoint's contribution: its leverage h_k = j_k^T C j_k (whitened; the leverages sum to
+  the number of unknowns, so h_k / dof is its share of the information) and the RMS predicted
+  waypoint sigma if it were dropped, by the rank-one downdate
+  C_-k = C + C j_k j_k^T C / (1 - h_k) (infinite when h_k = 1: the geometry needs that waypoint).
+
+A planner comparing candidates reads one number first: the RMS over waypoints of the predicted
+1-sigma world position error (``rms_waypoint_sigma_m``); several files are ranked by it, and an
+unobservable geometry ranks last.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+
+from fglocal.core.findings import Code, Finding
+from fglocal.core.problem import RangeProblem
+from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
+from fglocal.errors import InputError
+from fglocal.io.csv_files import Trajectories, read_trajectories_csv
+from fglocal.models import Model, Pose6, get_model
+from fglocal.models.base import range_geometry
+from fglocal.pipeline.observability import assess
+from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.refine import AgentGraph
+from fglocal.pipeline.result import AgentResult, Prediction, Status
+from fglocal.pipeline.status import decide_status
+from fglocal.pipeline.uncertainty import world_sigmas
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanParams:
+    """Attributes:
+        sigma_m: range noise standard deviation [m]; None to take the file's sigma column.
+        model: the pose model to plan for (a :class:`fglocal.models.Model` or its name).
+        yaw_deg, pitch_deg, roll_deg: assumed world_R_local = Rz(yaw) Ry(pitch) Rx(roll) [deg]
+            (the model must be able to take it: 4 DOF needs pitch and roll 0).
+        translation_m: assumed world_t_local [m].
+        estimate_bias: plan for a jointly estimated range bias (one more unknown).
+    """
+
+    sigma_m: float | None = None
+    model: Model = Pose6()  # or its name: normalised to the Model
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    translation_m: tuple = (0.0, 0.0, 0.0)
+    estimate_bias: bool = False
+
+    def __post_init__(self) -> None:
+        model = get_model(self.model)
+        object.__setattr__(self, "model", model)
+        projected, _ = model.project(self.world_R_local, np.asarray(self.translation_m, dtype=float))
+        if geodesic_angle_rad(projected, self.world_R_local) > 1e-9:
+            raise InputError(f"--model {model.name} ({model.title}: {model.unknowns}) cannot take the assumed rotation (pitch {self.pitch_deg:g}, roll {self.roll_deg:g} deg): "
+                             "drop --pitch-deg/--roll-deg or use --model 6dof")
+        if self.sigma_m is not None and not (np.isfinite(self.sigma_m) and self.sigma_m > 0):
+            raise InputError(f"sigma_m must be a positive number of metres, got {self.sigma_m!r}")
+
+    @property
+    def world_R_local(self) -> np.ndarray:
+        return rotation_from_yaw_pitch_roll_deg(self.yaw_deg, self.pitch_deg, self.roll_deg)
+
+
+def waypoint_information(problem: RangeProblem, model: Model, world_R_local: np.ndarray, world_t_local: np.ndarray, estimate_bias: bool):
+    """Per waypoint: (leverage (N,), RMS predicted waypoint sigma with it dropped [m] (N,), RMS with all [m])."""
+    norm = model.normalization(problem)
+    ref, local = problem.ref_position_m - norm.world_centre_m, problem.local_position_m - norm.local_centre_m
+    t_c = world_R_local @ norm.local_centre_m + np.asarray(world_t_local) - norm.world_centre_m
+    diff, dist = range_geometry(world_R_local, t_c, ref, local)
+    jac = model.jacobian(world_R_local, local, diff, dist)
+    basis = model.basis(world_R_local)
+    # Each world waypoint p = R l + T moves by dp = -R [l]x B_omega delta + B_t delta (centred l).
+    g = -np.einsum("ij,njk->nik", world_R_local, skew(local)) @ basis[:3] + basis[3:]
+    if estimate_bias:
+        jac = np.hstack([jac, np.ones((len(jac), 1))])
+        g = np.concatenate([g, np.zeros((len(g), 3, 1))], axis=2)
+    sigma = np.ones(len(jac)) if problem.sigma_m is None else problem.sigma_m
+    jac_w = jac / sigma[:, None]
+    cov = np.linalg.inv(jac_w.T @ jac_w)
+    m = np.einsum("nij,nik->jk", g, g)  # sum_j G_j^T G_j: sum of waypoint variances = tr(C M)
+    n = len(jac_w)
+    total = float(np.trace(cov @ m))
+    leverage = np.einsum("ni,ij,nj->n", jac_w, cov, jac_w)
+    cj = jac_w @ cov  # rows (C j_k)^T
+    increase = np.einsum("ni,ij,nj->n", cj, m, cj) / np.maximum(1.0 - leverage, 0.0)
+    increase[leverage >= 1.0 - 1e-9] = np.inf
+    return leverage, np.sqrt((total + increase) / n), float(np.sqrt(total / n))
+
+
+def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> AgentResult:
+    """Predicted uncertainty and observability of one planned trajectory pair."""
+    model = params.model
+    sigma = traj.sigma_m if params.sigma_m is None else np.full(len(traj.ref_position_m), params.sigma_m)
+    if sigma is None:
+        raise InputError(f"{source}: agent {traj.agent!r}: no range noise given; pass --sigma M or add a sigma column")
+    rot = params.world_R_local
+    trans = np.asarray(params.translation_m, dtype=float)
+    world = traj.local_position_m @ rot.T + trans
+    ranges = np.linalg.norm(world - traj.ref_position_m, axis=1)
+    if (ranges <= 1e-9 * max(1.0, float(ranges.max()))).any():
+        k = int(np.argmin(ranges))
+        raise InputError(f"{source}: agent {traj.agent!r}: under the assumed transform the agent sits on the reference at row {k + 1} (range 0); "
+                         "give the assumed transform with --yaw-deg and --translation")
+    problem = RangeProblem(traj.ref_position_m, traj.local_position_m, ranges, sigma_m=sigma, time_s=traj.time_s, agent=traj.agent)
+    solve_params = SolveParams(model=model, estimate_bias=params.estimate_bias)
+    n, dof = problem.num_measurements, solve_params.dof
+    observability = assess(problem, rot, trans, model, params.estimate_bias)
+    findings = list(observability.findings)
+    if n < solve_params.min_solvable:
+        findings.insert(0, Finding(Code.RANK_DEFICIENT, f"{n} waypoints cannot determine the {dof} unknowns; plan at least {solve_params.min_unique}"))
+    covariances = None
+    status, _ = decide_status(findings)
+    if status != Status.UNOBSERVABLE:
+        try:
+            covariances = AgentGraph(problem, model, sigma, with_bias=params.estimate_bias).covariances(rot, trans, 0.0)
+        except RuntimeError as exc:
+            detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
+            findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail})"))
+    status, reason = decide_status(findings)
+    pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
+    prediction = Prediction(rot, trans, (params.yaw_deg, params.pitch_deg, params.roll_deg))
+    if status == Status.UNOBSERVABLE or covariances is None:
+        return AgentResult(
+            agent=traj.agent, status=status, status_reason=reason, world_R_local=None, world_t_local=None, covariance=None,
+            sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
+            num_measurements=n, fisher=observability.fisher, observability=observability, model=model.name, dof=dof,
+            findings=tuple(findings), estimate_bias=params.estimate_bias, prediction=prediction)
+    leverage, drop_rms, rms = waypoint_information(problem, model, rot, trans, params.estimate_bias)
+    information = tuple({"index": int(k), "t": None if traj.time_s is None else float(traj.time_s[k]), "leverage": float(leverage[k]),
+                         "information_share": float(leverage[k] / dof), "rms_waypoint_sigma_if_dropped_m": float(drop_rms[k])} for k in range(n))
+    prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=rms, waypoint_information=information,
+                                     most_informative_waypoints=tuple(int(k) for k in np.argsort(-leverage)[:5]))
+    return AgentResult(
+        agent=traj.agent, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariances.pose,
+        sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
+        num_measurements=n, world_sigmas=world_sigmas(pose, covariances.pose, problem.local_position_m), waypoints_world_m=world,
+        fisher=observability.fisher, observability=observability, model=model.name, dof=dof, model_covariance=covariances.model,
+        findings=tuple(findings), estimate_bias=params.estimate_bias, range_bias_m=0.0 if params.estimate_bias else None,
+        range_bias_sigma_m=None if covariances.bias_var_m2 is None else float(np.sqrt(covariances.bias_var_m2)), prediction=prediction,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """One planning file: its trajectories and the predicted result per agent."""
+
+    source: str
+    trajectories: dict
+    results: dict
+
+
+def plan_files(paths, params: PlanParams) -> list[Plan]:
+    plans = []
+    for path in paths:
+        trajectories = read_trajectories_csv(path)
+        plans.append(Plan(str(path), trajectories, {name: plan_agent(t, params, str(path)) for name, t in trajectories.items()}))
+    return plans
+
+
+def plan_score(plan: Plan) -> float:
+    """Worst agent's RMS predicted waypoint sigma [m]; inf when any agent is unobservable."""
+    values = [None if r.prediction is None else r.prediction.rms_waypoint_sigma_m for r in plan.results.values()]
+    known = [v for v in values if v is not None]
+    return float("inf") if len(known) < len(values) else max(known)

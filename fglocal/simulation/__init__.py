@@ -1,0 +1,1 @@
+"""Seeded scenarios, the Cramer-Rao bound and NEES, and Monte Carlo sweeps."""

@@ -1,0 +1,156 @@
+"""The Cramer-Rao lower bound of (R, T) for a given geometry and noise, and NEES.
+
+Parametrisation: gtsam's right tangent of ``world_T_local``, ``world_T_local * Exp(xi)`` with
+``xi = [omega rad, v m]`` in the local frame (the same space as ``AgentResult.covariance``).
+For range k with p_k = R l_k + T and u_k = (p_k - x_k) / |p_k - x_k| the Jacobian row is
+
+    d r_k / d xi = [ (l_k x (R^T u_k))^T ,  (R^T u_k)^T ],
+
+the Fisher information of Gaussian ranges is I = J^T diag(1 / sigma_k^2) J, and the CRLB of any
+unbiased estimator of xi is I^-1 (= sigma^2 (J^T J)^-1 for a common sigma).
+
+Derived bounds, all to first order:
+    translation:   T_hat = T + R v, so Cov(T_hat) >= R C_vv R^T (world axes); RMS bound
+                   sqrt(trace C_vv) [m].
+    rotation:      the error angle is |omega|, so E|omega|^2 >= trace C_ww; RMS bound [rad].
+    direction of T (the paper's eq. relativ error angle, arccos(T_hat . T / |T_hat||T|)):
+                   delta method, angle = |P dT| / |T| with P = I - t t^T, t = T / |T|, so
+                   E angle^2 >= trace(P C_T P) / |T|^2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fglocal.core.problem import RangeProblem
+from fglocal.errors import InputError
+
+#: Fisher information whose smallest eigenvalue is below this fraction of its largest is
+#: treated as singular (the bound is then infinite).
+SINGULAR_RELATIVE_TOL = 1e-14
+#: Fixed standard-normal draws for the expected mean direction error under the bound.
+_MEAN_DIRECTION_SAMPLES = np.random.default_rng(20260101).standard_normal((4096, 2))
+
+
+def range_jacobian(world_R_local: np.ndarray, world_t_local: np.ndarray, ref_position_m: np.ndarray, local_position_m: np.ndarray) -> np.ndarray:
+    """(N, 6) Jacobian of the true ranges wrt the right-tangent xi = [omega, v] of world_T_local."""
+    rot = np.asarray(world_R_local, dtype=float)
+    local = np.asarray(local_position_m, dtype=float)
+    diff = local @ rot.T + np.asarray(world_t_local, dtype=float) - np.asarray(ref_position_m, dtype=float)
+    unit = diff / np.linalg.norm(diff, axis=1)[:, None]
+    unit_local = unit @ rot  # rows (R^T u_k)^T
+    return np.hstack([np.cross(local, unit_local), unit_local])
+
+
+def fisher_information_m(world_R_local, world_t_local, ref_position_m, local_position_m, sigma_m) -> np.ndarray:
+    """6x6 Fisher information of xi = [omega rad, v m] for ranges with noise ``sigma_m`` [m]
+    (scalar or one per range)."""
+    jac = range_jacobian(world_R_local, world_t_local, ref_position_m, local_position_m)
+    sigma = np.broadcast_to(np.asarray(sigma_m, dtype=float), (len(jac),))
+    if not np.all(sigma > 0):
+        raise InputError("sigma_m must be positive [m] for a Cramer-Rao bound; noiseless ranges have no bound")
+    weighted = jac / sigma[:, None]
+    return weighted.T @ weighted
+
+
+@dataclasses.dataclass(frozen=True)
+class CramerRaoBound:
+    """Lower bounds on the error of any unbiased estimate of ``world_T_local``.
+
+    Attributes:
+        covariance: 6x6 bound I^-1 on xi = [omega rad, v m] (right tangent, local axes); all
+            inf when the Fisher information is singular.
+        translation_covariance_world_m2: 3x3 bound R C_vv R^T on T in world axes [m^2].
+        translation_rms_m: sqrt(trace C_vv), bound on the RMS translation error [m].
+        rotation_rms_rad: sqrt(trace C_ww), bound on the RMS rotation angle [rad].
+        direction_rms_rad: bound on the RMS direction error of T [rad] (delta method).
+        direction_mean_rad: mean of that direction error if the estimate were Gaussian with the
+            bound as covariance [rad] (what the paper's mean curves compare against).
+        singular: True when the geometry leaves some direction of xi undetermined.
+    """
+
+    covariance: np.ndarray
+    translation_covariance_world_m2: np.ndarray
+    translation_rms_m: float
+    rotation_rms_rad: float
+    direction_rms_rad: float
+    direction_mean_rad: float
+    singular: bool
+
+    @property
+    def rotation_rms_deg(self) -> float:
+        return float(np.degrees(self.rotation_rms_rad))
+
+    @property
+    def direction_rms_deg(self) -> float:
+        return float(np.degrees(self.direction_rms_rad))
+
+
+def cramer_rao_bound(world_R_local, world_t_local, ref_position_m, local_position_m, sigma_m) -> CramerRaoBound:
+    """The CRLB of (R, T) at the true transform for this geometry and noise (see module doc)."""
+    rot = np.asarray(world_R_local, dtype=float)
+    t = np.asarray(world_t_local, dtype=float)
+    info = fisher_information_m(rot, t, ref_position_m, local_position_m, sigma_m)
+    # Scale rotation and translation to comparable units before judging singularity: lever arms
+    # of 1e3 m make the raw blocks differ by 1e6.
+    d = 1.0 / np.sqrt(np.maximum(np.diagonal(info), 1e-300))
+    scaled = info * d[:, None] * d[None, :]
+    eig = np.linalg.eigvalsh(scaled)
+    if eig[0] <= SINGULAR_RELATIVE_TOL * eig[-1]:
+        inf = np.full((6, 6), np.inf)
+        return CramerRaoBound(inf, np.full((3, 3), np.inf), np.inf, np.inf, np.inf, np.inf, True)
+    cov = d[:, None] * np.linalg.inv(scaled) * d[None, :]
+    cov = (cov + cov.T) / 2.0
+    cov_t = rot @ cov[3:, 3:] @ rot.T
+    norm_t = float(np.linalg.norm(t))
+    if norm_t > 0:
+        unit = t / norm_t
+        proj = np.eye(3) - np.outer(unit, unit)
+        cov_dir = proj @ cov_t @ proj / norm_t**2
+        direction_rms = float(np.sqrt(max(np.trace(cov_dir), 0.0)))
+        # The perpendicular error lives in a plane: two eigenvalues of cov_dir (the third is 0).
+        top = np.clip(np.linalg.eigvalsh(cov_dir)[1:], 0.0, None)
+        direction_mean = float(np.mean(np.sqrt(_MEAN_DIRECTION_SAMPLES**2 @ top)))
+    else:
+        direction_rms = direction_mean = np.inf
+    return CramerRaoBound(
+        covariance=cov, translation_covariance_world_m2=cov_t,
+        translation_rms_m=float(np.sqrt(np.trace(cov[3:, 3:]))), rotation_rms_rad=float(np.sqrt(np.trace(cov[:3, :3]))),
+        direction_rms_rad=direction_rms, direction_mean_rad=direction_mean, singular=False,
+    )
+
+
+def problem_crlb(problem: RangeProblem, world_R_local, world_t_local) -> CramerRaoBound:
+    """:func:`cramer_rao_bound` for a problem's geometry and its ``sigma_m``."""
+    if problem.sigma_m is None:
+        raise InputError(f"agent {problem.agent!r}: the Cramer-Rao bound needs the range noise; set sigma_m")
+    return cramer_rao_bound(world_R_local, world_t_local, problem.ref_position_m, problem.local_position_m, problem.sigma_m)
+
+
+def pose_error_xi(true_R, true_t, estimate_R, estimate_t) -> np.ndarray:
+    """xi = Logmap(truth^-1 * estimate): the estimate's error in the right tangent at the truth."""
+    import gtsam
+
+    truth = gtsam.Pose3(gtsam.Rot3(np.asarray(true_R, dtype=float)), np.asarray(true_t, dtype=float))
+    estimate = gtsam.Pose3(gtsam.Rot3(np.asarray(estimate_R, dtype=float)), np.asarray(estimate_t, dtype=float))
+    return np.asarray(gtsam.Pose3.Logmap(truth.between(estimate)))
+
+
+def nees(err_xi: np.ndarray, covariance: np.ndarray) -> float:
+    """Normalised estimation error squared err^T C^-1 err (chi-square with 6 dof when C is honest)."""
+    err = np.asarray(err_xi, dtype=float)
+    cov = np.asarray(covariance, dtype=float)
+    # Solve in scaled units (see cramer_rao_bound): rotation [rad] and translation [m] blocks differ by 1e6.
+    d = 1.0 / np.sqrt(np.maximum(np.diagonal(cov), 1e-300))
+    scaled_err = err * d
+    return float(scaled_err @ np.linalg.solve(cov * d[:, None] * d[None, :], scaled_err))
+
+
+def direction_error_rad(true_t, estimate_t) -> float:
+    """The paper's direction error arccos(T_hat . T / (|T_hat| |T|)) [rad] (eq. relativ error angle)."""
+    a = np.asarray(true_t, dtype=float)
+    b = np.asarray(estimate_t, dtype=float)
+    # atan2(|a x b|, a . b) equals the arccos but keeps its precision for small angles.
+    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b))

@@ -1,0 +1,521 @@
+"""Monte Carlo sweeps over SNR, measurement count, trajectory kind and method.
+
+A sweep is a grid of cells (kind x SNR x N x method) with ``trials`` random scenarios per
+(kind, SNR, N). One *trial* draws one scenario and runs every method on it (so the methods are
+compared on the same geometry and noise), plus, optionally, a brute-force search for the best
+cost. Trials are independent and seeded from ``[seed, kind, N, trial]`` alone
+(:func:`trial_seed`), so every trial gives the same numbers whether the sweep runs serially, on
+a local process pool or on a Dask cluster, and whatever else is in the grid. The SNR is not part
+of the seed: the same trial at 10, 20 and 30 dB has the same geometry and the same noise pattern,
+scaled (common random numbers).
+
+Results stream to a JSON-lines file as trials finish: a header line with the grid, then one line
+per trial, keyed by its ``id``. Rerunning the same sweep on the same file skips the trials already
+there (an interrupted sweep keeps what it did and resumes). :func:`summarize` groups the trials
+by cell in a fixed order, so the summary does not depend on the order trials finished in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
+from fglocal.core.so3 import random_rotation
+from fglocal.errors import InputError, ProblemError, SolverError
+from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS, simulate
+
+#: Methods a sweep can compare.
+METHODS = {
+    "sdp_lm": "the paper's pipeline: SDP relaxation, one rank-1 rounding, then gtsam Levenberg-Marquardt",
+    "fglocal": "fglocal's default: SDP, the multi-hypothesis search, gtsam LM polish (solve_agent)",
+    "sdp_gf": "SDP relaxation, then the paper's gradient flow on SO(3) x R^3",
+    "naive_lm": "gtsam Levenberg-Marquardt from a naive start (R = I, centroids aligned)",
+}
+#: A method "reaches the best cost" when its cost (0.5 chi-square) is within these tolerances
+#: of the lowest cost found for the trial by any method or the brute-force search.
+BEST_COST_RELATIVE_TOL = 1e-6
+BEST_COST_ABSOLUTE_TOL = 1e-3
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepGrid:
+    """The cells of a sweep and how each trial is drawn.
+
+    Attributes:
+        snr_db: SNR levels in the paper's definition [dB], finite.
+        n: measurement counts per trial (>= 7).
+        trials: random scenarios per (kind, SNR, N).
+        seed: the sweep's root seed.
+        kinds: trajectory kinds (:data:`fglocal.simulation.TRAJECTORY_KINDS`).
+        methods: methods to compare (:data:`METHODS`).
+        frame: local-frame kind, "so3" or "yaw".
+        brute_force_starts: random-start LM runs per trial to find the best cost (0: off).
+    """
+
+    snr_db: tuple[float, ...]
+    n: tuple[int, ...]
+    trials: int
+    seed: int = 1
+    kinds: tuple[str, ...] = ("random_walk",)
+    methods: tuple[str, ...] = ("sdp_lm",)
+    frame: str = "so3"
+    brute_force_starts: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "snr_db", tuple(float(s) for s in self.snr_db))
+        object.__setattr__(self, "n", tuple(int(v) for v in self.n))
+        object.__setattr__(self, "kinds", tuple(self.kinds))
+        object.__setattr__(self, "methods", tuple(self.methods))
+        if not self.snr_db or not all(math.isfinite(s) for s in self.snr_db):
+            raise InputError(f"--snr {','.join(map(str, self.snr_db)) or '(empty)'}: give finite SNR levels in dB, e.g. --snr 10,20,30")
+        if not self.n or min(self.n) < MIN_UNIQUE_MEASUREMENTS:
+            raise InputError(f"--n {','.join(map(str, self.n)) or '(empty)'}: every measurement count must be >= {MIN_UNIQUE_MEASUREMENTS}, e.g. --n 7,10,30")
+        if self.trials < 1:
+            raise InputError(f"--trials {self.trials}: give at least 1 trial per cell")
+        for kind in self.kinds:
+            if kind not in TRAJECTORY_KINDS:
+                raise InputError(f"--kind {kind!r} is unknown; use one of {', '.join(TRAJECTORY_KINDS)}")
+        for method in self.methods:
+            if method not in METHODS:
+                raise InputError(f"--method {method!r} is unknown; use one of {', '.join(METHODS)}")
+        if not self.kinds or not self.methods:
+            raise InputError("--kind and --method need at least one value each")
+        if self.frame not in FRAME_KINDS:
+            raise InputError(f"--frame {self.frame!r} is unknown; use one of {', '.join(FRAME_KINDS)}")
+        if self.brute_force_starts < 0:
+            raise InputError(f"--brute-force {self.brute_force_starts}: give 0 (off) or a positive number of random starts")
+
+    def config(self) -> dict:
+        """The grid as JSON (written as the results file's header; resuming requires a match)."""
+        return dataclasses.asdict(self) | {"snr_db": list(self.snr_db), "n": list(self.n), "kinds": list(self.kinds), "methods": list(self.methods)}
+
+    def trials_specs(self) -> list[TrialSpec]:
+        return [TrialSpec(kind, snr, n, trial, self.seed, self.methods, self.frame, self.brute_force_starts)
+                for kind in self.kinds for snr in self.snr_db for n in self.n for trial in range(self.trials)]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialSpec:
+    """One trial: a scenario of ``kind`` with ``n`` ranges at ``snr_db``, solved by each method."""
+
+    kind: str
+    snr_db: float
+    n: int
+    trial: int
+    seed: int
+    methods: tuple[str, ...]
+    frame: str = "so3"
+    brute_force_starts: int = 0
+
+    @property
+    def id(self) -> str:
+        return f"{self.kind}|snr={self.snr_db:g}|n={self.n}|trial={self.trial}"
+
+
+def trial_seed(seed: int, kind: str, n: int, trial: int) -> list[int]:
+    """Entropy of one trial's scenario: independent of the SNR and of the rest of the grid."""
+    return [int(seed), TRAJECTORY_KINDS.index(kind), int(n), int(trial)]
+
+
+def _cost(problem: RangeProblem, world_R_local, world_t_local) -> float:
+    from fglocal.pipeline.refine import residuals_m
+
+    residuals = residuals_m(problem, world_R_local, world_t_local)
+    sigma = problem.sigma_m if problem.sigma_known else 1.0
+    return 0.5 * float(np.sum((residuals / sigma) ** 2))
+
+
+def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Generator) -> float:
+    """The lowest cost 0.5 sum(((|R l + T - x| - d) / sigma)^2) found by LM from ``starts`` random
+    starts: R uniform on SO(3), the agent's centroid uniform in a ball of twice the mean range
+    around the reference's centroid."""
+    from fglocal.initialization.sdp import InitialEstimate
+    from fglocal.pipeline.refine import AgentGraph, refine_lm
+
+    graph = AgentGraph(problem, "6dof", problem.sigma_m)
+    ref_c = problem.ref_position_m.mean(axis=0)
+    local_c = problem.local_position_m.mean(axis=0)
+    radius = 2.0 * float(np.mean(problem.range_m))
+    best = math.inf
+    for _ in range(int(starts)):
+        rot = random_rotation(rng)
+        direction = rng.standard_normal(3)
+        centre = ref_c + radius * rng.uniform() ** (1 / 3) * direction / np.linalg.norm(direction)
+        refinement, _ = refine_lm(problem, InitialEstimate(rot, centre - rot @ local_c, "given"), agent_graph=graph)
+        best = min(best, _cost(problem, refinement.world_R_local, refinement.world_t_local))
+    return best
+
+
+def _method_record(result, truth, seconds: float) -> dict:
+    from fglocal.core.so3 import geodesic_angle_rad
+    from fglocal.simulation.crlb import direction_error_rad, nees, pose_error_xi
+
+    if result is not None and result.status.value == "unobservable":  # no pose is reported for these
+        return {"status": "unobservable", "seconds": seconds}
+    if result is None or result.world_R_local is None:
+        return {"status": "failed", "seconds": seconds}
+    record = {
+        "status": result.status.value,
+        "translation_error_m": float(np.linalg.norm(result.world_t_local - truth.world_t_local)),
+        "rotation_error_deg": float(np.degrees(geodesic_angle_rad(truth.world_R_local, result.world_R_local))),
+        "direction_error_deg": float(np.degrees(direction_error_rad(truth.world_t_local, result.world_t_local))),
+        "cost": result.cost,
+        "nees": None,
+        "seconds": seconds,
+    }
+    if result.covariance is not None:
+        err = pose_error_xi(truth.world_R_local, truth.world_t_local, result.world_R_local, result.world_t_local)
+        record["nees"] = nees(err, result.covariance)
+    return record
+
+
+def run_trial(spec: TrialSpec) -> dict:
+    """Draw the trial's scenario, run every method and the optional brute force; a JSON-ready dict."""
+    from fglocal.initialization.sdp import InitialEstimate, sdp_initialize
+    from fglocal.pipeline.solve import SolveParams, solve_agent
+    from fglocal.simulation.crlb import problem_crlb
+
+    entropy = trial_seed(spec.seed, spec.kind, spec.n, spec.trial)
+    scenario = simulate(spec.n, snr_db=spec.snr_db, seed=entropy, kind=spec.kind, frame=spec.frame)
+    problem, truth = scenario.problem(), scenario.truth_of()
+    bound = problem_crlb(problem, truth.world_R_local, truth.world_t_local)
+    record: dict = {
+        "id": spec.id, "kind": spec.kind, "snr_db": spec.snr_db, "n": spec.n, "trial": spec.trial,
+        "sigma_m": scenario.sigma_m[problem.agent],
+        "crlb": {
+            "singular": bound.singular,
+            "translation_var_m2": bound.translation_rms_m**2, "rotation_var_rad2": bound.rotation_rms_rad**2,
+            "direction_var_rad2": bound.direction_rms_rad**2, "direction_mean_rad": bound.direction_mean_rad,
+        },
+        "methods": {},
+    }
+    sdp_initial, sdp_seconds = None, 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # solver chatter; statuses are recorded per method
+        if any(m.startswith("sdp_") for m in spec.methods):
+            start = time.perf_counter()
+            try:
+                sdp_initial = sdp_initialize(problem)
+            except (SolverError, ProblemError):
+                sdp_initial = None
+            sdp_seconds = time.perf_counter() - start
+        for method in spec.methods:
+            start = time.perf_counter()
+            result = None
+            try:
+                if method == "fglocal":
+                    result = solve_agent(problem)
+                elif method == "naive_lm":
+                    rot = np.eye(3)
+                    naive = InitialEstimate(rot, problem.ref_position_m.mean(axis=0) - problem.local_position_m.mean(axis=0), "given")
+                    result = solve_agent(problem, SolveParams(refiner="lm"), initial=naive)
+                elif sdp_initial is not None:
+                    refiner = "lm" if method == "sdp_lm" else "gradient_flow"
+                    result = solve_agent(problem, SolveParams(refiner=refiner), initial=sdp_initial)
+            except (ProblemError, SolverError):
+                result = None
+            seconds = time.perf_counter() - start + (sdp_seconds if method.startswith("sdp_") else 0.0)  # fglocal runs its own SDP
+            record["methods"][method] = _method_record(result, truth, seconds)
+        costs = [m["cost"] for m in record["methods"].values() if m.get("cost") is not None]
+        brute = math.inf
+        if spec.brute_force_starts > 0:
+            rng = np.random.default_rng(entropy + [1])
+            brute = brute_force_best_cost(problem, spec.brute_force_starts, rng)
+        record["brute_force_cost"] = brute if math.isfinite(brute) else None
+        best = min(costs + [brute])
+        record["best_cost"] = best if math.isfinite(best) else None
+        for m in record["methods"].values():
+            if m.get("cost") is not None and record["best_cost"] is not None:
+                m["reached_best"] = bool(m["cost"] <= best * (1 + BEST_COST_RELATIVE_TOL) + BEST_COST_ABSOLUTE_TOL)
+    return _json_ready(record)
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# Results file
+
+
+def _header(grid: SweepGrid) -> dict:
+    return {"fglocal_sweep": FORMAT_VERSION, "config": grid.config()}
+
+
+def load_results(path: str | Path, grid: SweepGrid | None = None) -> dict[str, dict]:
+    """Trials already in a results file, by id. A truncated last line (an interrupted write) is
+    dropped and the file rewritten without it.
+
+    Raises:
+        InputError: the file was written for a different grid.
+    """
+    path = Path(path)
+    if not path.exists():
+        return {}
+    lines = path.read_text().splitlines()
+    records: dict[str, dict] = {}
+    kept: list[str] = []
+    header = None
+    for number, line in enumerate(lines):
+        try:
+            item = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # torn write of an interrupted run
+        if number == 0 and "fglocal_sweep" in item:
+            header = item
+            kept.append(line)
+            continue
+        if "id" in item:
+            records[item["id"]] = item
+            kept.append(line)
+    if grid is not None and header is not None and header["config"] != grid.config():
+        raise InputError(f"{path} holds a sweep with a different grid ({header['config']}); pass another --out or delete the file to start over")
+    if header is None and lines:
+        raise InputError(f"{path} is not a fglocal sweep results file; pass another --out")
+    if len(kept) != len(lines):
+        path.write_text("".join(line + "\n" for line in kept))
+    return records
+
+
+#: Grid fields that fix what a trial computes; two sweeps that agree on them compute identical
+#: trials for the ids they share.
+TRIAL_FIELDS = ("seed", "methods", "frame", "brute_force_starts")
+
+
+def import_trials(source: str | Path, grid: SweepGrid, results_path: str | Path) -> int:
+    """Copy into a new results file for ``grid`` the trials of another sweep's file that ``grid``
+    also has (same id, same :data:`TRIAL_FIELDS`): they would be computed identically.
+
+    Returns the number of trials copied (0 when ``results_path`` already exists).
+
+    Raises:
+        InputError: ``source`` is not a sweep file or its trials are computed differently.
+    """
+    target = Path(results_path)
+    if target.exists():
+        return 0
+    lines = Path(source).read_text().splitlines() if Path(source).exists() else []
+    header = json.loads(lines[0]) if lines else {}
+    if "fglocal_sweep" not in header:
+        raise InputError(f"{source} is not a fglocal sweep results file")
+    theirs, ours = header["config"], grid.config()
+    differ = [k for k in TRIAL_FIELDS if theirs.get(k) != ours.get(k)]
+    if differ:
+        raise InputError(f"{source} computes its trials with other {', '.join(differ)}; its trials cannot be reused for this grid")
+    wanted = {spec.id for spec in grid.trials_specs()}
+    records = load_results(source)
+    kept = [records[i] for i in sorted(wanted & set(records))]
+    target.write_text(json.dumps(_header(grid)) + "\n" + "".join(json.dumps(r) + "\n" for r in kept))
+    return len(kept)
+
+
+# ---------------------------------------------------------------------------------------------
+# Executors
+
+
+def _run_serial(specs: Sequence[TrialSpec]) -> Iterable[dict]:
+    for spec in specs:
+        yield run_trial(spec)
+
+
+def _run_pool(specs: Sequence[TrialSpec], workers: int) -> Iterable[dict]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # "spawn": forking a process that already runs solver threads (gtsam's TBB, Clarabel) can
+    # deadlock the children; fresh interpreters cost a second of imports each.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(run_trial, spec) for spec in specs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def _run_dask(specs: Sequence[TrialSpec], address: str, workers: int) -> Iterable[dict]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise InputError("--dask needs the 'distributed' package; pip install 'fglocal[dask]'") from None
+    cluster = None
+    if address == "local":
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(address, timeout="5s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"--dask {address}: cannot reach the scheduler ({exc}); start one or use --dask local") from None
+    try:
+        futures = client.map(run_trial, list(specs), pure=False)
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run_sweep(grid: SweepGrid, results_path: str | Path, workers: int | None = None, dask: str | None = None,
+              progress: bool = True, max_new_trials: int | None = None) -> dict[str, dict]:
+    """Run the trials of ``grid`` not yet in ``results_path``, streaming each to it as it finishes.
+
+    Args:
+        grid: the sweep.
+        results_path: JSON-lines results file (created, or resumed when it holds the same grid).
+        workers: processes (default: every core); 1 runs serially in this process.
+        dask: None for local processes, "local" for a fresh local Dask cluster, or the address of
+            a running Dask scheduler ("tcp://host:8786").
+        progress: show a tqdm progress bar on stderr.
+        max_new_trials: stop after this many new trials (None: all); the rest resume later.
+
+    Returns:
+        Every trial of the grid in the file, by id.
+    """
+    from tqdm import tqdm
+
+    path = Path(results_path)
+    done = load_results(path, grid)
+    specs = [spec for spec in grid.trials_specs() if spec.id not in done]
+    if max_new_trials is not None:
+        specs = specs[:max_new_trials]
+    workers = workers or os.cpu_count() or 1
+    if not path.exists() or path.stat().st_size == 0:
+        try:
+            path.write_text(json.dumps(_header(grid)) + "\n")
+        except OSError as exc:
+            raise InputError(f"{path}: cannot write the results file ({exc.strerror}); check the folder exists") from None
+    if not specs:
+        stream: Iterable[dict] = iter(())
+    elif dask is not None:
+        stream = _run_dask(specs, dask, workers)
+    elif workers == 1 or len(specs) <= 1:
+        stream = _run_serial(specs)
+    else:
+        stream = _run_pool(specs, workers)
+    total = len(grid.trials_specs())
+    with open(path, "a") as handle, tqdm(total=total, initial=len(done), disable=not progress or None, unit="trial", file=sys.stderr, desc="sweep") as bar:
+        for record in stream:
+            handle.write(json.dumps(record) + "\n")
+            handle.flush()
+            done[record["id"]] = record
+            bar.update(1)
+    return done
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary
+
+
+def _stat(values: list[float], fn: Callable) -> float | None:
+    return float(fn(values)) if values else None
+
+
+def summarize(grid: SweepGrid, records: dict[str, dict]) -> list[dict]:
+    """One summary per cell (kind, SNR, N, method), over the cell's trials found in ``records``.
+
+    Errors are over the trials with an estimate; RMSEs and bounds over those whose bound is
+    finite (not singular). RMSE = sqrt(mean error^2); CRLB = sqrt(mean per-trial bound
+    variance), so the two are directly comparable; ``efficiency_*`` = sqrt(mean over trials of
+    (error / that trial's bound)^2), 1 for an efficient estimator. NEES over trials with a
+    covariance.
+    """
+    cells = []
+    for kind in grid.kinds:
+        for snr in grid.snr_db:
+            for n in grid.n:
+                trials = [records[i] for i in (f"{kind}|snr={snr:g}|n={n}|trial={t}" for t in range(grid.trials)) if i in records]
+                for method in grid.methods:
+                    cells.append(_summarize_cell(kind, snr, n, method, trials, grid.brute_force_starts > 0))
+    return cells
+
+
+def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dict], brute_force: bool) -> dict:
+    rows = [(t, t["methods"][method]) for t in trials if method in t["methods"]]
+    ok = [(t, m) for t, m in rows if m["status"] not in ("failed", "unobservable")]
+    bounded = [(t, m) for t, m in ok if not t["crlb"]["singular"]]
+    tr = [m["translation_error_m"] for _, m in ok]
+    rot = [m["rotation_error_deg"] for _, m in ok]
+    direction = [m["direction_error_deg"] for _, m in ok]
+    nees_values = [m["nees"] for _, m in ok if m.get("nees") is not None]
+    rms = lambda values: math.sqrt(float(np.mean(np.square(values)))) if values else None  # noqa: E731
+    crlb_t = rms([math.sqrt(t["crlb"]["translation_var_m2"]) for t, _ in bounded])
+    crlb_r = rms([math.sqrt(t["crlb"]["rotation_var_rad2"]) for t, _ in bounded])
+    crlb_d = rms([math.sqrt(t["crlb"]["direction_var_rad2"]) for t, _ in bounded])
+    rmse_t = rms([m["translation_error_m"] for _, m in bounded])
+    rmse_r = rms([m["rotation_error_deg"] for _, m in bounded])
+    rmse_d = rms([m["direction_error_deg"] for _, m in bounded])
+    deg = lambda v: None if v is None else math.degrees(v)  # noqa: E731
+    ratio = lambda a, b: None if a is None or not b else a / b  # noqa: E731
+    # Each trial's error in units of its own bound: sqrt(mean(e_i^2 / b_i^2)) is 1 for an
+    # efficient estimator. Unlike RMSE / CRLB over the pooled trials, it is not dominated by the
+    # few weakest geometries of a random-geometry cell.
+    normalised = lambda key, var, unit: rms([m[key] * unit / math.sqrt(t["crlb"][var]) for t, m in bounded if t["crlb"][var]])  # noqa: E731
+    reached = [m["reached_best"] for _, m in ok if "reached_best" in m]
+    cell = {
+        "kind": kind, "snr_db": snr, "n": n, "method": method, "trials": len(rows),
+        "failed": sum(1 for _, m in rows if m["status"] == "failed"),
+        "unobservable": sum(1 for _, m in rows if m["status"] == "unobservable"),
+        "crlb_singular": sum(1 for t, _ in ok if t["crlb"]["singular"]),
+        "translation_error_m_mean": _stat(tr, np.mean), "translation_error_m_median": _stat(tr, np.median),
+        "rotation_error_deg_mean": _stat(rot, np.mean), "rotation_error_deg_median": _stat(rot, np.median),
+        "direction_error_deg_mean": _stat(direction, np.mean), "direction_error_deg_median": _stat(direction, np.median),
+        "rmse_translation_m": rmse_t, "crlb_translation_m": crlb_t, "rmse_over_crlb_translation": ratio(rmse_t, crlb_t),
+        "rmse_rotation_deg": rmse_r, "crlb_rotation_deg": deg(crlb_r), "rmse_over_crlb_rotation": ratio(rmse_r, deg(crlb_r)),
+        "efficiency_translation": normalised("translation_error_m", "translation_var_m2", 1.0),
+        "efficiency_rotation": normalised("rotation_error_deg", "rotation_var_rad2", math.radians(1.0)),
+        "rmse_direction_deg": rmse_d, "crlb_direction_deg": deg(crlb_d),
+        "crlb_direction_deg_mean": _stat([math.degrees(t["crlb"]["direction_mean_rad"]) for t, _ in bounded], np.mean),
+        "nees_mean": _stat(nees_values, np.mean), "nees_median": _stat(nees_values, np.median),
+        "best_cost_rate": (sum(reached) / len(reached) if reached else None) if brute_force else None,
+        "seconds_per_solve": _stat([m["seconds"] for _, m in rows], np.mean),
+    }
+    return _json_ready(cell)
+
+
+SUMMARY_COLUMNS = (
+    ("kind", "kind", "{}"), ("method", "method", "{}"), ("snr_db", "SNR dB", "{:g}"), ("n", "N", "{}"),
+    ("trials", "trials", "{}"), ("rmse_translation_m", "RMSE T m", "{:.3g}"), ("crlb_translation_m", "CRLB T m", "{:.3g}"),
+    ("rmse_rotation_deg", "RMSE R deg", "{:.3g}"), ("crlb_rotation_deg", "CRLB R deg", "{:.3g}"),
+    ("efficiency_translation", "eff T", "{:.2f}"), ("efficiency_rotation", "eff R", "{:.2f}"),
+    ("direction_error_deg_mean", "dir mean deg", "{:.3g}"), ("direction_error_deg_median", "dir median deg", "{:.3g}"),
+    ("nees_mean", "NEES mean", "{:.3g}"), ("best_cost_rate", "best cost", "{:.0%}"), ("seconds_per_solve", "s/solve", "{:.3f}"),
+)
+
+
+def format_table(cells: list[dict], markdown: bool = False) -> str:
+    """The summary as an aligned text table (or a Markdown table)."""
+    fmt = lambda spec, v: "-" if v is None else spec.format(v)  # noqa: E731
+    header = [title for _, title, _ in SUMMARY_COLUMNS]
+    body = [[fmt(spec, cell.get(key)) for key, _, spec in SUMMARY_COLUMNS] for cell in cells]
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+        return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in body])
+    widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in [header] + body)

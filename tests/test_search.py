@@ -1,0 +1,117 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+
+from fglocal import InitialEstimate, Pose6, SearchSettings, SolveParams, solve_agent
+from fglocal.core.normalization import Normalization
+from fglocal.core.so3 import project_to_so3, random_rotations
+from fglocal.initialization.starts import mirror_of, plane_reflection, translation_given_rotation
+from fglocal.pipeline.ambiguity import likelihood_ratio_close
+from fglocal.pipeline.lm import RefineSettings
+from fglocal.pipeline.refine import AgentGraph, refine_lm
+from fglocal.pipeline.search import search
+from tests.sampling import random_problem, random_rotation
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+@given(seeds)
+def test_translation_given_the_true_rotation_is_exact(seed):
+    problem, rot, trans = random_problem(np.random.default_rng(seed), 9)
+    norm = Normalization.for_problem(problem)
+    t_n = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, rot)
+    np.testing.assert_allclose(norm.translation_from_normalized(rot, t_n), trans, atol=1e-6 * np.linalg.norm(trans))
+    stacked = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, np.stack([rot, rot]))
+    np.testing.assert_allclose(stacked[1], t_n)
+
+
+def test_mirror_of_planar_trajectories_keeps_every_range(rng):
+    ref = np.c_[rng.uniform(-800, 800, (10, 2)), np.full(10, 100.0)]  # flat reference
+    local = np.c_[rng.uniform(-500, 500, (10, 2)), np.full(10, -20.0)]  # flat agent
+    rot, trans = random_rotation(rng), rng.normal(scale=500, size=3)
+    mirrored_rot, mirrored_t = mirror_of(rot, trans, plane_reflection(ref), plane_reflection(local))
+    assert np.allclose(mirrored_rot @ mirrored_rot.T, np.eye(3)) and np.linalg.det(mirrored_rot) == pytest.approx(1.0)
+    before = np.linalg.norm(local @ rot.T + trans - ref, axis=1)
+    after = np.linalg.norm(local @ mirrored_rot.T + mirrored_t - ref, axis=1)
+    np.testing.assert_allclose(after, before, rtol=1e-12)
+    assert np.linalg.norm(mirrored_t - trans) > 1.0  # a genuinely different transform
+
+
+def test_batched_helpers_match_the_single_ones(rng):
+    rotations = random_rotations(rng, 500)
+    assert np.allclose(np.einsum("kji,kjl->kil", rotations, rotations), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(rotations), 1.0)
+    assert abs(rotations[:, 2, 2].mean()) < 0.1  # uniform: E[r33] = 0
+    matrices = rng.normal(size=(20, 3, 3))
+    np.testing.assert_allclose(project_to_so3(matrices), np.stack([project_to_so3(m) for m in matrices]), atol=1e-12)
+    singular = np.zeros((2, 3, 3))
+    singular[:, 0, 0] = 1.0  # rank 1: det(U V^T) may come out 0 or -1; the result must still be a rotation
+    assert np.allclose(np.linalg.det(project_to_so3(singular)), 1.0)
+
+
+def test_likelihood_ratio_test():
+    assert likelihood_ratio_close(10.0, 10.0, 20, False, 0.95) == (True, 1.0)
+    close, p = likelihood_ratio_close(10.0, 10.0 + 0.5 * stats.chi2.ppf(0.95, 6) + 0.01, 20, False, 0.95)
+    assert not close and p == pytest.approx(0.05, abs=0.002)
+    close, p = likelihood_ratio_close(10.0, 10.0 + 0.5 * stats.chi2.ppf(0.95, 6) - 0.01, 20, False, 0.95)
+    assert close
+    # sigma estimated: F(6, N - 6) on the ratio of the cost increase to the residual variance
+    statistic = stats.f.ppf(0.95, 6, 14)
+    cost_best = 7.0  # SSR = 14, variance = 1
+    assert not likelihood_ratio_close(cost_best, cost_best + 3.0 * statistic + 0.01, 20, True, 0.95)[0]
+    assert likelihood_ratio_close(cost_best, cost_best + 3.0 * statistic - 0.01, 20, True, 0.95)[0]
+
+
+def _search(problem, params=SolveParams()):
+    norm = params.model.normalization(problem)
+    init = params.model.initial_starts(problem, norm, params)
+    return search(params.model, list(init.starts), norm, norm.apply(problem), params.search, params.estimate_bias)
+
+
+def test_search_is_deterministic(rng):
+    problem, *_ = random_problem(rng, 8, sigma_m=3.0)
+    a, b = _search(problem), _search(problem)
+    assert a.num_starts == b.num_starts > 50
+    assert [m.screen_cost for m in a.candidates] == [m.screen_cost for m in b.candidates]
+    assert isinstance(SolveParams().model, Pose6)
+
+
+def _brute_force_cost(problem, starts, rng):
+    graph = AgentGraph(problem, "6dof", problem.sigma_m)
+    norm = Normalization.for_problem(problem)
+    best = np.inf
+    for rot in random_rotations(rng, starts):
+        t_n = translation_given_rotation(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m, rot)
+        refinement, _ = refine_lm(problem, InitialEstimate(rot, norm.translation_from_normalized(rot, t_n), "given"), RefineSettings(), graph)
+        best = min(best, refinement.final_cost)
+    return best
+
+
+def test_success_rate_on_seeded_random_problems():
+    """The pipeline reaches the best of a 100-start brute force on (almost) every problem,
+    where the paper's single rounding does not."""
+    misses, paper_misses, trials = 0, 0, 0
+    for seed in range(16):
+        for n, sigma in ((7, 0.0), (8, 5.0), (10, 20.0)):
+            rng = np.random.default_rng(1000 + seed)
+            problem, *_ = random_problem(rng, n, sigma_m=sigma)
+            best = min(_brute_force_cost(problem, 100, rng), np.inf)
+            ours = solve_agent(problem).refinement.final_cost
+            paper = solve_agent(problem, SolveParams(search=SearchSettings(enabled=False))).refinement.final_cost
+            tolerance = 1e-6 * best + 1e-16
+            misses += ours > best + tolerance
+            paper_misses += paper > best + tolerance
+            trials += 1
+    assert misses <= 1, f"{misses} of {trials} problems missed the global minimum"
+    assert paper_misses >= misses  # the search never does worse than the single rounding it includes
+
+
+@settings(max_examples=10)
+@given(seeds)
+def test_the_search_never_loses_the_papers_minimum(seed):
+    problem, *_ = random_problem(np.random.default_rng(seed), 7, sigma_m=10.0)
+    ours = solve_agent(problem)
+    paper = solve_agent(problem, SolveParams(search=SearchSettings(enabled=False)))
+    assert ours.refinement.final_cost <= paper.refinement.final_cost * (1 + 1e-9) + 1e-12
