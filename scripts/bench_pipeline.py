@@ -61,6 +61,16 @@ parameters as ``refine_lm``, run to convergence):
     variants agree when the cost column is the same and max rel is ~1e-12 or below.
     (c) and (c') also carry N Point3 variables, so their LM time includes eliminating 3N extra
     unknowns: compare the linearize column for the pure factor cost.
+
+Table 3, "screening" (issue 10): the same starts (the 6-DOF model's ~70 multi-hypothesis starts)
+on the same problems, at the benchmark's sigma and at SNR 20 dB (sigma = mean range / 10), two
+ways to find the minima:
+    numpy     the pipeline's search: one vectorised numpy LM over every start at once, distinct
+              minima clustered, the best ``polish`` (4) refined by gtsam LM;
+    gtsam     gtsam LM on the batch factor from every start, one after another, then clustered.
+    Columns: median time per problem [ms] of each and their ratio; "best" = problems where the
+    method reaches the lowest cost either found (within 1e-9 relative); minima = median number of
+    distinct minima found.
 """
 
 from __future__ import annotations
@@ -318,6 +328,61 @@ def compare_factors(problems, repeats: int) -> dict:
     return out
 
 
+def compare_screening(problems, repeats: int) -> dict:
+    """Table 3: the numpy screen + gtsam polish against gtsam LM from every start (module docstring)."""
+    from fglocal.pipeline.refine import AgentGraph
+    from fglocal.pipeline.search import same_minimum, search
+
+    params = SolveParams(init="sdp")
+    model = params.model
+    rows = {"numpy_s": [], "gtsam_s": [], "numpy_best": 0, "gtsam_best": 0, "numpy_minima": [], "gtsam_minima": [], "starts": []}
+
+    def distinct(refinements, scale):
+        kept = []
+        for r in sorted(refinements, key=lambda r: r.final_cost):
+            if not any(same_minimum(k.world_R_local, k.world_t_local, r.world_R_local, r.world_t_local, scale, params.search) for k in kept):
+                kept.append(r)
+        return kept
+
+    for problem in problems:
+        norm = model.normalization(problem)
+        data = norm.apply(problem)
+        starts = list(model.initial_starts(problem, norm, params).starts)
+        graph = AgentGraph(problem, model, problem.sigma_m)
+        numpy_times, gtsam_times = [], []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            outcome = search(model, starts, norm, data, params.search, False)
+            polished = [graph.optimize(c.world_R_local, c.world_t_local, 0.0, params.refine) for c in outcome.candidates[: params.search.polish]]
+            numpy_times.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            every = [graph.optimize(s.rotation, norm.translation_from_normalized(s.rotation, s.translation_n), 0.0, params.refine) for s in starts]
+            gtsam_times.append(time.perf_counter() - start)
+        numpy_minima, gtsam_minima = distinct(polished, norm.scale_m), distinct(every, norm.scale_m)
+        best = min(numpy_minima[0].final_cost, gtsam_minima[0].final_cost)
+        rows["numpy_best"] += int(numpy_minima[0].final_cost <= best * (1 + 1e-9) + 1e-12)
+        rows["gtsam_best"] += int(gtsam_minima[0].final_cost <= best * (1 + 1e-9) + 1e-12)
+        rows["numpy_s"].append(_median(numpy_times))
+        rows["gtsam_s"].append(_median(gtsam_times))
+        rows["numpy_minima"].append(len(numpy_minima))
+        rows["gtsam_minima"].append(len(gtsam_minima))
+        rows["starts"].append(len(starts))
+    return {"numpy_s": _median(rows["numpy_s"]), "gtsam_s": _median(rows["gtsam_s"]), "ratio": _median(rows["gtsam_s"]) / _median(rows["numpy_s"]),
+            "numpy_best": rows["numpy_best"], "gtsam_best": rows["gtsam_best"], "problems": len(problems),
+            "numpy_minima": _median(rows["numpy_minima"]), "gtsam_minima": _median(rows["gtsam_minima"]), "starts": _median(rows["starts"])}
+
+
+def print_screening(screening: dict) -> None:
+    print("\nTable 3. Screening: the same starts, numpy batched LM + gtsam polish of the best 4 vs gtsam LM from every start")
+    header = f"  {'N':>4} {'noise':>9} {'starts':>6} {'numpy ms':>9} {'gtsam ms':>9} {'gtsam/numpy':>11} {'numpy best':>10} {'gtsam best':>10} {'minima np/gt':>12}"
+    print(header)
+    print("  " + "-" * (len(header) - 2))
+    for (n, noise), r in screening.items():
+        print(f"  {n:>4} {noise:>9} {r['starts']:6.0f} {_ms(r['numpy_s']):>9} {_ms(r['gtsam_s']):>9} {r['ratio']:11.2f} "
+              f"{r['numpy_best']:>4}/{r['problems']:<5} {r['gtsam_best']:>4}/{r['problems']:<5} {r['numpy_minima']:5.0f}/{r['gtsam_minima']:<6.0f}")
+    print("  best: problems where the method reaches the lower of the two best costs; minima: median distinct minima found.")
+
+
 # ----------------------------------------------------------------------------------------------
 # Printing
 # ----------------------------------------------------------------------------------------------
@@ -395,7 +460,7 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
           + f", {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
 
     rng = np.random.default_rng(seed)
-    stages, paper_stages, factors = {}, {}, {}
+    stages, paper_stages, factors, screening = {}, {}, {}, {}
     paper = SolveParams(init="sdp", search=SearchSettings(enabled=False))
     for n in sizes:
         generated = [make_problem(n, rng) for _ in range(num_problems)]
@@ -404,14 +469,20 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
         paper_stages[n] = time_stages(batch, truths, repeats, paper)
         stages[n] = time_stages(batch, truths, repeats, SolveParams(init="sdp"))
         factors[n] = compare_factors(batch, repeats)
+        screening[(n, f"{SIGMA_M:g} m")] = compare_screening(batch, 1)
+        noisy = [RangeProblem(p.ref_position_m, p.local_position_m, np.abs(p.range_m + rng.normal(size=n) * np.mean(p.range_m) / 10.0),
+                              sigma_m=float(np.mean(p.range_m)) / 10.0) for p in batch]
+        screening[(n, "20 dB")] = compare_screening(noisy, 1)
     print_stages(cold, paper_stages, "Table 1a. The paper's pipeline (one SDP rounding + LM)")
     print_stages(cold, stages, "Table 1b. fglocal's default (SDP + multi-hypothesis search + LM polish of the best 4)")
     print_factors(factors)
+    print_screening(screening)
     elapsed = time.perf_counter() - start
     print(f"\nbenchmark wall time {elapsed:.1f} s, load average {os.getloadavg()[0]:.2f} at end")
     return {"config": {"quick": quick, "sizes": sizes, "repeats": repeats, "problems": num_problems, "seed": seed,
                        "sigma_m": SIGMA_M, "versions": versions},
-            "cold_compile": cold, "stages": stages, "paper_stages": paper_stages, "factors": factors, "wall_s": elapsed}
+            "cold_compile": cold, "stages": stages, "paper_stages": paper_stages, "factors": factors,
+            "screening": {f"{n}@{noise}": r for (n, noise), r in screening.items()}, "wall_s": elapsed}
 
 
 def main(argv=None) -> None:

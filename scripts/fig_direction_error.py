@@ -6,7 +6,7 @@ for LM from a naive start (R = I, centroids aligned).
     python scripts/fig_direction_error.py --out docs/figures [--quick] [--workers K] [--dask ADDRESS]
         [--reuse out/sweep.jsonl]
 
-Runs a sweep (fglocal.sweep) whose trials stream to OUT/fig_direction_error.jsonl (rerun to
+Runs a sweep (fglocal.simulation.sweep) whose trials stream to OUT/fig_direction_error.jsonl (rerun to
 resume), writes OUT/fig_direction_error.png (mean direction error, the paper's statistic, against
 the mean the bound implies), OUT/fig_direction_error_rmse.png (RMS translation and rotation
 errors against their bounds) and OUT/fig_direction_error.json (the per-cell summary).
@@ -31,7 +31,7 @@ def run(out_dir, quick: bool = True, workers: int | None = None, dask: str | Non
     """Run (or resume) the sweep and draw the figures into ``out_dir``; returns the written paths.
 
     ``reuse``: another sweep's results file (e.g. the headline sweep's) whose trials this grid
-    shares; they are copied instead of recomputed (:func:`fglocal.sweep.import_trials`).
+    shares; they are copied instead of recomputed (:func:`fglocal.simulation.sweep.import_trials`).
     """
     from fglocal.io.plotting import plot_error_vs_measurements
     from fglocal.simulation.sweep import SweepGrid, import_trials, run_sweep, summarize

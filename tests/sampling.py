@@ -54,7 +54,7 @@ def random_problem(rng: np.random.Generator, n: int, sigma_m: float = 0.0, offse
 
 
 def random_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, **kwargs):
-    """A random network (see :func:`fglocal.network_simulation.simulate_network`): (problem, truth)."""
+    """A random network (see :func:`fglocal.network.simulation.simulate_network`): (problem, truth)."""
     from fglocal.network.simulation import simulate_network
 
     return simulate_network(rng, reference_ranges, links, **kwargs)

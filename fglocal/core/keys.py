@@ -1,4 +1,4 @@
-"""The one place where fglocal names gtsam keys (DESIGN.md: keys come from ``gtsam.symbol``)."""
+"""The one place where fglocal names gtsam keys (docs/design.md: keys come from ``gtsam.symbol``)."""
 
 from __future__ import annotations
 

@@ -230,7 +230,7 @@ class InitialEstimate:
         procrustes_s: seconds spent in rank-1 rounding and Procrustes projection.
         alternatives: further roundings the SDP solution offers, as (name, R, T) with T [m]: the
             homogeneous column X[:, 17] and the next eigenvectors, each Procrustes-projected.
-            Multi-hypothesis initialization (:mod:`fglocal.hypotheses`) starts from them too.
+            Multi-hypothesis initialization (:mod:`fglocal.initialization.starts`) starts from them too.
     """
 
     world_R_local: np.ndarray

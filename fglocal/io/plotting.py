@@ -109,7 +109,7 @@ def plot_error_vs_measurements(cells: list[dict], metric: str = "direction_error
                                ylabel: str = "direction error [deg]", title: str = ""):
     """Paper Fig. "direction error vs number of measurements", one panel per method.
 
-    ``cells`` are :func:`fglocal.sweep.summarize` cells; each SNR is one colour (10 dB blue,
+    ``cells`` are :func:`fglocal.simulation.sweep.summarize` cells; each SNR is one colour (10 dB blue,
     20 dB red, 30 dB yellow as in the paper, then the default cycle), ``bound`` (the Cramer-Rao
     value of the same statistic) is drawn dashed in the same colour.
     """

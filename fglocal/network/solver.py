@@ -59,7 +59,7 @@ class NetworkParams:
     Attributes:
         workers: processes for the SDP initializations (None: every available core; 1: serial).
         dask: ``dask.distributed`` scheduler address, or "local" for a LocalCluster of
-            ``workers`` processes; None for local processes (see :mod:`fglocal.parallel`).
+            ``workers`` processes; None for local processes (see :mod:`fglocal.core.parallel`).
             Given, every round runs on Dask whatever its size.
         parallel_min_agents: a round with fewer agents to initialise runs in this process:
             spawning a worker, importing and compiling the SDP there costs about 2 s, one SDP

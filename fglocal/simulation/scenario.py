@@ -185,7 +185,7 @@ class Scenario:
     """A simulated star problem and its ground truth.
 
     Attributes:
-        star: the measurements, as :func:`fglocal.scenario_io.read_measurements_csv` would return
+        star: the measurements, as :func:`fglocal.io.csv_files.read_measurements_csv` would return
             them (sigma per row unless noiseless).
         truth: each agent's :class:`AgentTruth`, keyed like ``star.agents``.
         kind: trajectory kind (see :data:`TRAJECTORY_KINDS`).
