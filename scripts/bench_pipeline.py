@@ -347,7 +347,7 @@ def compare_screening(problems, repeats: int) -> dict:
     for problem in problems:
         norm = model.normalization(problem)
         data = norm.apply(problem)
-        starts = list(model.initial_starts(problem, norm, params).starts)
+        starts = list(model.initial_starts(problem, norm, data, params).starts)
         graph = AgentGraph(problem, model, problem.sigma_m)
         numpy_times, gtsam_times = [], []
         for _ in range(repeats):

@@ -117,3 +117,17 @@ def test_covariance_is_sigma_squared_inverse_information(model, seed):
     assert np.linalg.norm(result.model_covariance - expected) < 1e-4 * np.linalg.norm(expected)
     pose_expected = model.pose_covariance(result.world_R_local, expected)
     assert np.linalg.norm(result.covariance - pose_expected) < 1e-4 * np.linalg.norm(pose_expected)
+
+
+@EVERY_MODEL
+def test_the_models_jacobian_is_the_full_jacobian_times_its_basis(model, rng):
+    from fglocal.models.base import Model, full_jacobian
+
+    rot, trans = model.project(random_rotation(rng), rng.normal(scale=300.0, size=3))
+    ref, local = rng.normal(scale=500.0, size=(9, 3)), rng.normal(scale=500.0, size=(9, 3))
+    diff, dist = range_geometry(rot, trans, ref, local)
+    np.testing.assert_allclose(model.jacobian(rot, local, diff, dist), full_jacobian(rot, local, diff, dist) @ model.basis(rot), atol=1e-9)
+    np.testing.assert_allclose(model.jacobian(rot, local, diff, dist), Model.jacobian(model, rot, local, diff, dist), atol=1e-9)
+    batch = np.stack([rot, rot])  # batched, as the screening calls it
+    bdiff, bdist = range_geometry(batch, np.stack([trans, trans]), ref, local)
+    np.testing.assert_allclose(model.jacobian(batch, local, bdiff, bdist)[1], model.jacobian(rot, local, diff, dist), atol=1e-9)

@@ -66,7 +66,7 @@ def test_likelihood_ratio_test():
 
 def _search(problem, params=SolveParams()):
     norm = params.model.normalization(problem)
-    init = params.model.initial_starts(problem, norm, params)
+    init = params.model.initial_starts(problem, norm, norm.apply(problem), params)
     return search(params.model, list(init.starts), norm, norm.apply(problem), params.search, params.estimate_bias)
 
 

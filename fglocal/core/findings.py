@@ -36,6 +36,7 @@ class Code(str, enum.Enum):
     LIFTED_RANK_DEFICIENT = "lifted_rank_deficient"
     # solutions
     OTHER_MINIMA = "other_minima"
+    AMBIGUOUS_VIA = "ambiguous_via"
     # data against the model
     FIT_REJECTED = "fit_rejected"
     INCONSISTENT_RANGES = "inconsistent_ranges"
@@ -61,6 +62,7 @@ _EFFECTS = {
     Code.NEARLY_COPLANAR: Effect.GEOMETRY,
     Code.LIFTED_RANK_DEFICIENT: Effect.GEOMETRY,
     Code.OTHER_MINIMA: Effect.AMBIGUOUS,
+    Code.AMBIGUOUS_VIA: Effect.AMBIGUOUS,
     Code.FIT_REJECTED: Effect.SUSPECT,
     Code.INCONSISTENT_RANGES: Effect.SUSPECT,
     Code.SDP_NOT_OPTIMAL: Effect.WARNING,

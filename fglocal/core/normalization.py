@@ -74,3 +74,11 @@ class NormalizedData:
     local: np.ndarray
     ranges: np.ndarray
     weights: np.ndarray
+
+    def at_most(self, rows: int) -> NormalizedData:
+        """Itself, or ``rows`` measurements evenly spaced over it (bounded work on huge problems)."""
+        n = len(self.ranges)
+        if n <= rows:
+            return self
+        keep = np.unique(np.linspace(0, n - 1, rows).round().astype(int))
+        return NormalizedData(self.ref[keep], self.local[keep], self.ranges[keep], self.weights[keep])

@@ -28,6 +28,13 @@ def project_to_so3(matrix: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def rotate_rows(rotation: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """R p for every row p of ``points`` (N, 3), i.e. ``points @ R.T``, with R.T made contiguous:
+    a transposed 3x3 operand sends numpy's matmul to a multithreaded OpenBLAS path that was
+    measured 15x slower at N = 1e5 on a loaded 2-core machine (120 ms against 7 ms)."""
+    return np.asarray(points) @ np.ascontiguousarray(np.asarray(rotation).T)
+
+
 def exp_map(omega: np.ndarray) -> np.ndarray:
     """Rotation matrices Exp(omega) of rotation vectors ``omega`` (3,) or (K, 3) [rad]."""
     omega = np.asarray(omega, dtype=float)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.range import MIN_DISTANCE_M, as_point, range_noise
 
@@ -26,7 +27,7 @@ def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_l
     ``a_local``/``b_local`` are (M, 3) INS points of agents a and b in their own frames [m].
     """
     rot_a, rot_b = a_T.rotation().matrix(), b_T.rotation().matrix()
-    diff = (a_local @ rot_a.T + a_T.translation()) - (b_local @ rot_b.T + b_T.translation())
+    diff = (rotate_rows(rot_a, a_local) + a_T.translation()) - (rotate_rows(rot_b, b_local) + b_T.translation())
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     error = dist - range_m
     if not want_jacobian:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 
 #: Below this distance [m] the direction u is undefined; the Jacobian is set to zero there.
@@ -54,7 +55,7 @@ def range_errors_and_jacobian(world_T_local: gtsam.Pose3, ref: np.ndarray, local
     ``ref`` and ``local`` are (N, 3) [m]; ``range_m`` is (N,) [m].
     """
     rot = world_T_local.rotation().matrix()
-    diff = local @ rot.T + world_T_local.translation() - ref
+    diff = rotate_rows(rot, local) + (world_T_local.translation() - ref)
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     error = dist - range_m
     if not want_jacobian:

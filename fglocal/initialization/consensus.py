@@ -41,6 +41,8 @@ class ConsensusSettings:
         keep: best-scoring distinct hypotheses handed to the robust refinement.
         inlier_sigma: tau of the MSAC score, in sigma.
         seed: the draw is seeded, so the result is deterministic.
+        score_rows: above this many ranges, hypotheses are scored on this many evenly spaced ones
+            (memory and time stay bounded on huge problems).
     """
 
     subsets: int | None = None
@@ -50,6 +52,7 @@ class ConsensusSettings:
     keep: int = 3
     inlier_sigma: float = 3.0
     seed: int = 0
+    score_rows: int = 8192
 
     def num_subsets(self, model) -> int:
         from fglocal.models import get_model
@@ -95,14 +98,15 @@ def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings =
     rng = np.random.default_rng(settings.seed)
     subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.num_subsets(model))])
     rotations, translations = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, with_bias)
-    # Residuals of every hypothesis on every range, in metres.
+    # Residuals of every hypothesis on every range (an evenly spaced subset on huge problems), in metres.
+    rows = np.unique(np.linspace(0, n - 1, min(n, settings.score_rows)).round().astype(int))
     world_t = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rotations, translations)])
-    points = np.einsum("kij,nj->kni", rotations, problem.local_position_m) + (world_t[:, None, :] - problem.ref_position_m[None])
-    residual = np.linalg.norm(points, axis=2) - problem.range_m[None]
+    points = np.einsum("kij,nj->kni", rotations, problem.local_position_m[rows]) + (world_t[:, None, :] - problem.ref_position_m[rows][None])
+    residual = np.linalg.norm(points, axis=2) - problem.range_m[rows][None]
     bias = np.median(residual, axis=1) if with_bias else np.zeros(len(residual))
     residual = residual - bias[:, None]
     if problem.sigma_m is not None:
-        z2 = (residual / problem.sigma_m[None]) ** 2
+        z2 = (residual / problem.sigma_m[rows][None]) ** 2
         score = np.sum(np.minimum(z2, settings.inlier_sigma**2), axis=1)
     else:
         score = np.median(residual**2, axis=1)

@@ -257,6 +257,31 @@ def _normalized_system(problem: RangeProblem, norm: Normalization):
     return lifted_system(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
 
 
+#: Rows of the lifted system built at once (bounds the memory on huge problems).
+LIFTED_CHUNK_ROWS = 65536
+
+
+def lifted_blocks(problem: RangeProblem, norm: Normalization, weighted: bool = True):
+    """Yield M = [A, -b] (rows weighted by sigma_min / sigma_k when sigma is given) chunk by chunk,
+    so that A Theta - b = M [Theta; 1] (paper eq. short z2) without holding all N rows at once."""
+    n = problem.num_measurements
+    for lo in range(0, n, LIFTED_CHUNK_ROWS):
+        rows = slice(lo, min(lo + LIFTED_CHUNK_ROWS, n))
+        a, b = lifted_system(norm.world(problem.ref_position_m[rows]), norm.local(problem.local_position_m[rows]), problem.range_m[rows] / norm.scale_m)
+        if weighted and problem.sigma_m is not None:  # weight each lifted equation by 1 / sigma (relative)
+            w = problem.sigma_m.min() / problem.sigma_m[rows]
+            a, b = a * w[:, None], b * w
+        yield np.hstack([a, -b[:, None]])
+
+
+def lifted_cost(problem: RangeProblem, norm: Normalization) -> np.ndarray:
+    """The paper's P = [A b]^T [A b] / N (17 x 17) in normalised units, accumulated chunk by chunk."""
+    cost = np.zeros((DIM, DIM))
+    for m in lifted_blocks(problem, norm):
+        cost += m.T @ m
+    return cost / problem.num_measurements
+
+
 def _round_theta(theta: np.ndarray, norm: Normalization) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     raw_r = theta[:9].reshape(3, 3)
     world_R_local = project_to_so3(raw_r)  # paper Sec. III-B
@@ -270,12 +295,7 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
         SolverError: Clarabel failed or reported the problem infeasible.
     """
     norm = norm or Normalization.for_problem(problem)
-    a, b = _normalized_system(problem, norm)
-    if problem.sigma_m is not None:  # weight each lifted equation by 1 / sigma (relative)
-        w = problem.sigma_m.min() / problem.sigma_m
-        a, b = a * w[:, None], b * w
-    m = np.hstack([a, -b[:, None]])  # A Theta - b = M [Theta; 1]
-    cost = m.T @ m / len(b)
+    cost = lifted_cost(problem, norm)
     misses = compiled_sdp.cache_info().misses
     sdp = compiled_sdp(settings)  # compiles on first use, then a cache hit
     compile_s = sdp.compile_s if compiled_sdp.cache_info().misses > misses else 0.0

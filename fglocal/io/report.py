@@ -120,6 +120,8 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         "robust": None if result.robust is None else {"estimator": result.robust, "k_sigma": result.robust_k_sigma},
         "outliers": None if result.outliers is None else list(result.outliers),
         "num_outliers": result.num_outliers,
+        "fit": None if result.fit is None else {"statistic": result.fit.statistic, "dof": result.fit.dof, "p_value": result.fit.p_value,
+                                                "rejected": result.fit.rejected, "suggested_sigma_m": result.fit.suggested_sigma_m},
         "fisher": None if result.fisher is None else {"rank": result.fisher.rank, "condition": result.fisher.condition,
                                                        "singular_values": result.fisher.singular_values},
         "initialization": _initialization(result),

@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from fglocal.core.normalization import Normalization
-from fglocal.core.so3 import cross, skew
+from fglocal.core.normalization import Normalization, NormalizedData
+from fglocal.core.so3 import cross, rotate_rows, skew
 
 if TYPE_CHECKING:
     import gtsam
@@ -47,20 +47,28 @@ def range_geometry(rotation: np.ndarray, translation: np.ndarray, ref: np.ndarra
     or (K, N, 3) when each batch element has its own data. Returns diff (.., N, 3), dist (.., N).
     """
     if np.ndim(rotation) == 2:
-        diff = local @ rotation.T + (translation - ref)
+        diff = rotate_rows(rotation, local) + (translation - ref)
     else:
-        diff = np.matmul(local if np.ndim(local) == 3 else local[None], rotation.transpose(0, 2, 1)) + (translation[:, None, :] - ref)
+        lever = local if np.ndim(local) == 3 else local[None]
+        diff = np.matmul(lever, np.ascontiguousarray(rotation.transpose(0, 2, 1))) + (translation[:, None, :] - ref)
     dist = np.sqrt(np.sum(diff * diff, axis=-1))
     return diff, dist
 
 
+def unit_directions(rotation: np.ndarray, diff: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(u, R^T u) per range: the unit direction from the reference to the agent in world and local
+    axes (0 where the two coincide)."""
+    unit = diff / np.maximum(dist, MIN_DISTANCE)[..., None]
+    if np.any(dist < MIN_DISTANCE):
+        unit = np.where((dist < MIN_DISTANCE)[..., None], 0.0, unit)
+    unit_local = unit @ rotation if np.ndim(rotation) == 2 else np.einsum("kni,kij->knj", unit, rotation, optimize=True)  # rows (R^T u)^T
+    return unit, unit_local
+
+
 def full_jacobian(rotation: np.ndarray, local: np.ndarray, diff: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """(.., N, 6) Jacobian of the ranges in (omega local, dt world): rows [(l x R^T u)^T, u^T]."""
-    unit = diff / np.maximum(dist, MIN_DISTANCE)[..., None]
-    unit = np.where((dist < MIN_DISTANCE)[..., None], 0.0, unit)
-    unit_local = unit @ rotation if np.ndim(rotation) == 2 else np.matmul(unit, rotation)  # rows (R^T u)^T
-    lever = local if np.ndim(unit) == 2 or np.ndim(local) == 3 else local[None]
-    return np.concatenate([cross(lever, unit_local), unit], axis=-1)
+    unit, unit_local = unit_directions(rotation, diff, dist)
+    return np.concatenate([cross(local, unit_local), unit], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +119,9 @@ class Model(abc.ABC):
         return np.matmul(rotation, exp_map(step[:, :3])), translation + step[:, 3:]
 
     def jacobian(self, rotation: np.ndarray, local: np.ndarray, diff: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """(.., N, dof) Jacobian of the ranges with respect to the model's parameters."""
+        """(.., N, dof) Jacobian of the ranges with respect to the model's parameters: the full
+        Jacobian times the basis (models override it with the product written out, which is the
+        same numbers without the batched matmul; ``tests/test_models.py`` checks both)."""
         return np.matmul(full_jacobian(rotation, local, diff, dist), self.basis(rotation))
 
     def normalization(self, problem: RangeProblem) -> Normalization:
@@ -151,8 +161,9 @@ class Model(abc.ABC):
     # --- starting values and geometry ---------------------------------------------------------------
 
     @abc.abstractmethod
-    def initial_starts(self, problem: RangeProblem, norm: Normalization, params) -> Initialization:
-        """The model's own starting values for the search (normalised coordinates), with diagnostics."""
+    def initial_starts(self, problem: RangeProblem, norm: Normalization, data: NormalizedData, params) -> Initialization:
+        """The model's own starting values for the search (normalised coordinates), with diagnostics;
+        ``data`` is the problem in ``norm``'s units (an evenly spaced subset of it on huge problems)."""
 
     def subset_solutions(self, ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, settings, with_bias: bool) -> tuple[np.ndarray, np.ndarray]:
         """The robust consensus's fast solve of K subsets (normalised data (K, n, 3), (K, n, 3), (K, n)):

@@ -30,7 +30,7 @@ from fglocal.core.findings import Code, Finding
 from fglocal.core.so3 import E_Z, rz, rz_batch, wrap_angle, yaw_of
 from fglocal.initialization.starts import Initialization, Start, mirror_starts
 from fglocal.initialization.yaw_search import lifted_yaw_minima, sdp_yaw, translation_given_yaw
-from fglocal.models.base import Model
+from fglocal.models.base import Model, unit_directions
 
 #: Lifted minima kept as starts (best first).
 LIFTED_MINIMA = 6
@@ -75,6 +75,12 @@ class GravityAligned(Model):
     def retract(self, rotation, translation, delta):
         return np.matmul(rotation, rz_batch(delta[:, 0])), translation + delta[:, 1:]
 
+    def jacobian(self, rotation, local, diff, dist):
+        """[(l x R^T u)_z, u^T]: the full Jacobian times the constant basis written out."""
+        unit, unit_local = unit_directions(rotation, diff, dist)
+        lz = local[..., 0] * unit_local[..., 1] - local[..., 1] * unit_local[..., 0]  # (l x R^T u)_z
+        return np.concatenate([lz[..., None], unit], axis=-1)
+
     def to_value(self, rotation, translation):
         return np.concatenate([[yaw_of(rotation)], np.asarray(translation, dtype=float)])
 
@@ -82,9 +88,8 @@ class GravityAligned(Model):
         v = values.atVector(key)
         return rz(wrap_angle(v[0])), np.asarray(v[1:4])
 
-    def initial_starts(self, problem, norm, params) -> Initialization:
+    def initial_starts(self, problem, norm, data, params) -> Initialization:
         start_time = time.perf_counter()
-        data = norm.apply(problem)
         weights = None if problem.sigma_m is None else data.weights
         bias = params.estimate_bias
         minima = lifted_yaw_minima(data.ref, data.local, data.ranges, weights, bias)[:LIFTED_MINIMA]

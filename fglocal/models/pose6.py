@@ -16,10 +16,10 @@ import numpy as np
 
 from fglocal.core.findings import Code, Finding
 from fglocal.core.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS
-from fglocal.core.so3 import exp_map
+from fglocal.core.so3 import cross, exp_map
 from fglocal.errors import ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start, pose6_starts, translation_given_rotation
-from fglocal.models.base import Model
+from fglocal.models.base import Model, unit_directions
 
 #: Two line directions closer than this angle [deg] are parallel.
 PARALLEL_DEG = 2.0
@@ -57,6 +57,11 @@ class Pose6(Model):
         """R Exp(omega), T + R v (gtsam's Pose3 retraction to first order, exactly as the screening always did)."""
         return np.matmul(rotation, exp_map(delta[:, :3])), translation + np.einsum("kij,kj->ki", rotation, delta[:, 3:])
 
+    def jacobian(self, rotation, local, diff, dist):
+        """[(l x R^T u)^T, (R^T u)^T]: the full Jacobian times diag(I, R) written out."""
+        _, unit_local = unit_directions(rotation, diff, dist)
+        return np.concatenate([cross(local, unit_local), unit_local], axis=-1)
+
     def to_value(self, rotation, translation):
         return gtsam.Pose3(gtsam.Rot3(rotation), np.asarray(translation, dtype=float))
 
@@ -68,12 +73,11 @@ class Pose6(Model):
     def uses_lifted_system(self) -> bool:
         return True
 
-    def initial_starts(self, problem, norm, params) -> Initialization:
+    def initial_starts(self, problem, norm, data, params) -> Initialization:
         """The SDP (or linear) estimate and, with the search on, every multi-hypothesis start."""
         from fglocal.initialization.sdp import InitialEstimate, linear_initialize, sdp_initialize
 
         findings: list[Finding] = []
-        data = norm.apply(problem)
         try:
             if params.init == "linear":
                 estimate = linear_initialize(problem, norm)

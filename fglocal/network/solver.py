@@ -33,18 +33,23 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
+from fglocal.core.findings import Code, Effect, Finding
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
 from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
-from fglocal.errors import ProblemError
+from fglocal.core.so3 import rotate_rows
+from fglocal.errors import InputError, ProblemError
 from fglocal.factors.integration import add_link_ranges, add_reference_ranges
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.network.problem import NetworkProblem
+from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
+from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
 from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.solve import SolveParams, check_solvable, solve_agent
-from fglocal.pipeline.uncertainty import FisherInformation, fisher_information, world_sigmas
+from fglocal.pipeline.status import decide_status
+from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
 
 #: Degrees of freedom of each agent's world_T_local in the joint graph.
 POSE_DOF = 6
@@ -93,6 +98,9 @@ class InitOutcome:
         unobservable: True when the data cannot determine the agent (else a solver failure).
         seconds: wall time.
         notes: sentences about anything not clean (SDP status, iteration caps).
+        alternatives: other minima its own ranges leave statistically as good (then it is ambiguous).
+        ambiguity: the findings that made its own solve ambiguous (codes ``other_minima``,
+            ``too_few_for_unique``), carried into the network result.
     """
 
     agent: str
@@ -104,6 +112,8 @@ class InitOutcome:
     unobservable: bool
     seconds: float
     notes: tuple[str, ...] = ()
+    alternatives: tuple[Alternative, ...] = ()
+    ambiguity: tuple[Finding, ...] = ()
 
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
@@ -123,11 +133,9 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
         return failed(result.status_reason, False, result.initial)
     if result.status == Status.UNOBSERVABLE:
         return failed(result.status_reason, True, result.initial, result.fisher)
-    notes = list(result.warnings)
-    if result.alternatives:
-        notes.append(f"on its own ranges {result.status_reason}")
+    ambiguity = tuple(f for f in result.findings if f.effect == Effect.AMBIGUOUS)
     return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
-                       time.perf_counter() - start, tuple(notes))
+                       time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity)
 
 
 def _initialize_chunk(task) -> list[InitOutcome]:
@@ -351,19 +359,124 @@ def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.nd
             if n != REFERENCE_INDEX:
                 sel = index[rows] == n
                 rot, trans = poses[n]
-                out[sel] = out[sel] @ rot.T + trans
+                out[sel] = rotate_rows(rot, out[sel]) + trans
         return out
 
     diff = ends(problem.a_index, problem.a_point_m) - ends(problem.b_index, problem.b_point_m)
     return np.linalg.norm(diff, axis=1) - problem.range_m[rows]
 
 
+@dataclasses.dataclass
+class _Joint:
+    """The joint graph and what its refinement and marginals gave."""
+
+    frames: dict
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    used: np.ndarray
+    refinement: Refinement | None = None
+    sigma_m: float | None = None
+    sigma_estimated: bool = False
+    covariances: dict = dataclasses.field(default_factory=dict)
+
+
+def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, params: NetworkParams, timings: dict, notes: list) -> _Joint:
+    """Build the joint graph, run LM over it (updating ``poses``), estimate sigma, and take the marginals."""
+    t0 = time.perf_counter()
+    world_centre = problem.a_point_m[problem.is_reference_row].mean(axis=0)
+    frames = {i: _AgentFrame(world_centre, problem.local_points_of(i).mean(axis=0), pose_key(i)) for i in localized}
+    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre)
+    timings["graph"] = time.perf_counter() - t0
+    joint = _Joint(frames, graph, values, used)
+    if not localized:
+        return joint
+    t0 = time.perf_counter()
+    lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
+    for i in localized:
+        world = frames[i].world_pose(lm.values.atPose3(frames[i].key))
+        poses[i] = (world.rotation().matrix(), np.asarray(world.translation()))
+    reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
+    if not lm.converged:
+        notes.append(reason)
+    timings["joint_lm"] = time.perf_counter() - t0
+    first = poses[localized[0]]
+    joint.refinement = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason,
+                                  timings["joint_lm"])
+    variance_scale: float | None = 1.0
+    if problem.sigma_m is None:
+        used_rows = np.flatnonzero(used)
+        redundancy = len(used_rows) - POSE_DOF * len(localized)
+        joint.sigma_estimated = True
+        if redundancy > 0:
+            joint.sigma_m = float(np.sqrt(np.sum(network_residuals_m(problem, poses, used_rows) ** 2) / redundancy))
+            variance_scale = joint.sigma_m**2
+        else:
+            variance_scale = None
+            notes.append("sigma unknown and no redundancy (ranges - 6 x agents <= 0): no covariances; pass --sigma")
+    t0 = time.perf_counter()
+    if params.marginals and variance_scale is not None:
+        try:
+            marginals = gtsam.Marginals(graph, lm.values)
+            for i in localized:
+                joint.covariances[i] = frames[i].covariance_to_world(marginals.marginalCovariance(frames[i].key) * variance_scale)
+        except RuntimeError as exc:  # gtsam: indeterminant linear system
+            notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
+    timings["marginals"] = time.perf_counter() - t0
+    return joint
+
+
+def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
+                      ambiguous_via: list[str], timings: dict) -> AgentResult:
+    """One localized agent at the joint estimate: the pipeline's observability stage on its own ranges
+    (neighbours held at the joint estimate), its initialization's ambiguity carried over (the joint
+    graph cannot resolve it: later agents were placed on the branch this one chose), and the status
+    decided from the findings."""
+    name = problem.agents[i]
+    rot, trans = poses[i]
+    observability = assess(effective_problem(problem, i, poses), rot, trans)
+    findings = list(observability.findings) + list(outcome.ambiguity)
+    if ambiguous_via:
+        findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
+                                "its pose holds for the solution reported there"))
+    status, reason = decide_status(findings)
+    if status == Status.UNOBSERVABLE:
+        return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
+                                  timings_s=timings, findings=tuple(findings))
+    residuals = network_residuals_m(problem, poses, rows_used)
+    sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
+    covariance = joint.covariances.get(i)
+    local_points = problem.local_points_of(i, rows_used)
+    pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
+    return AgentResult(
+        agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
+        sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else joint.sigma_m, sigma_estimated=joint.sigma_estimated,
+        residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
+        cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
+        world_sigmas=None if covariance is None else world_sigmas(pose, covariance, local_points),
+        waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
+        refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
+        timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
+        findings=tuple(findings))
+
+
+def _agent_timings(outcome: InitOutcome | None) -> dict:
+    timings = {} if outcome is None else {"sdp_init": outcome.seconds}
+    if outcome is not None and outcome.initial is not None and outcome.initial.sdp is not None:
+        timings.update(sdp_compile=outcome.initial.sdp.compile_s, sdp_solve=outcome.initial.sdp.solve_s)
+    return timings
+
+
 def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams()) -> NetworkResult:
-    """Localize every agent of ``problem`` that its ranges determine; report the others.
+    """Localize every agent of ``problem`` that its ranges determine; report the others, and those
+    whose own ranges leave more than one solution as ambiguous with their alternatives.
 
     Raises:
         ProblemError: position noise is modelled but the range sigma is unknown.
+        InputError: ``problem`` is not a NetworkProblem.
     """
+    if not isinstance(problem, NetworkProblem):
+        raise InputError(f"solve_network takes a NetworkProblem, got {type(problem).__name__}; "
+                         "read a links CSV with fglocal.read_links_csv or build one with NetworkProblem.from_star")
     start = time.perf_counter()
     if problem.models_position_noise and problem.sigma_m is None:
         raise ProblemError(f"{problem.source}: GPS/INS position noise is modelled but the range sigma is unknown; "
@@ -374,100 +487,39 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
     timings = {"sdp_init": time.perf_counter() - t0}
     localized = sorted(outcomes)
     poses = {i: (outcomes[i].world_R_local, outcomes[i].world_t_local) for i in localized}
-
-    t0 = time.perf_counter()
-    ref_rows = problem.is_reference_row
-    world_centre = problem.a_point_m[ref_rows].mean(axis=0)
-    frames = {i: _AgentFrame(world_centre, problem.local_points_of(i).mean(axis=0), pose_key(i)) for i in localized}
-    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre)
-    timings["graph"] = time.perf_counter() - t0
-
-    joint: Refinement | None = None
-    variance_scale: float | None = 1.0
-    sigma_global: float | None = None
-    estimated = False
-    covariances: dict[int, np.ndarray | None] = {}
-    if localized:
-        t0 = time.perf_counter()
-        lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
-        estimate = lm.values
-        for i in localized:
-            world = frames[i].world_pose(estimate.atPose3(frames[i].key))
-            poses[i] = (world.rotation().matrix(), np.asarray(world.translation()))
-        reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
-        if not lm.converged:
-            notes.append(reason)
-        timings["joint_lm"] = time.perf_counter() - t0
-        first = poses[localized[0]]
-        joint = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason, timings["joint_lm"])
-
-        used_rows = np.flatnonzero(used)
-        if problem.sigma_m is None:
-            dof = len(used_rows) - POSE_DOF * len(localized)
-            residuals = network_residuals_m(problem, poses, used_rows)
-            estimated = True
-            if dof > 0:
-                sigma_global = float(np.sqrt(np.sum(residuals**2) / dof))
-                variance_scale = sigma_global**2
-            else:
-                variance_scale = None
-                notes.append("sigma unknown and no redundancy (ranges - 6 x agents <= 0): no covariances; pass --sigma")
-        t0 = time.perf_counter()
-        if params.marginals and variance_scale is not None:
-            try:
-                marginals = gtsam.Marginals(graph, estimate)
-                for i in localized:
-                    covariances[i] = frames[i].covariance_to_world(marginals.marginalCovariance(frames[i].key) * variance_scale)
-            except RuntimeError as exc:  # gtsam: indeterminant linear system
-                notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
-        timings["marginals"] = time.perf_counter() - t0
+    joint = _refine_jointly(problem, localized, poses, params, timings, notes)
 
     agents: dict[str, AgentResult] = {}
     localization: dict[str, AgentLocalization] = {}
-    for i, name in enumerate(problem.agents):
+    for i, name in enumerate(problem.agents):  # in round order: a neighbour's verdict is known before its dependants'
         rows = problem.rows_of(i)
         n_ref = int(np.sum(problem.a_index[rows] == REFERENCE_INDEX))
-        rows_used = rows[used[rows]]
-        localized_here = i in outcomes
-        localization[name] = AgentLocalization(round_of.get(i), via.get(i, ()), n_ref, len(rows) - n_ref,
-                                               len(rows_used) if localized_here else 0, tuple(rows_used.tolist()) if localized_here else ())
+        rows_used = rows[joint.used[rows]] if i in outcomes else rows[:0]
+        localization[name] = AgentLocalization(round_of.get(i), via.get(i, ()), n_ref, len(rows) - n_ref, len(rows_used), tuple(rows_used.tolist()))
         outcome = attempted.get(i)
-        agent_timings = {} if outcome is None else {"sdp_init": outcome.seconds}
-        if outcome is not None and outcome.initial is not None and outcome.initial.sdp is not None:
-            agent_timings.update(sdp_compile=outcome.initial.sdp.compile_s, sdp_solve=outcome.initial.sdp.solve_s)
-        if i not in outcomes:
-            if outcome is None:
-                agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE)
-            else:
-                status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
-                agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=agent_timings)
+        if i in outcomes and outcome is not None:
             continue
-        rot, trans = poses[i]
-        pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
-        fisher = fisher_information(effective_problem(problem, i, poses), rot, trans)  # its ranges, the neighbours held fixed
-        if fisher.rank < POSE_DOF:
-            agents[name] = AgentResult.failed(name, f"at the joint estimate its ranges determine only {fisher.rank} of the 6 degrees of freedom",
-                                              len(rows), status=Status.UNOBSERVABLE, initial=outcome.initial, timings_s=agent_timings)
-            continue
-        residuals = network_residuals_m(problem, poses, rows_used)
-        sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
-        covariance = covariances.get(i)
-        local_points = problem.local_points_of(i, rows_used)
-        agents[name] = AgentResult(
-            agent=name, status=Status.OK, status_reason="", world_R_local=rot, world_t_local=trans, covariance=covariance,
-            sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else sigma_global, sigma_estimated=estimated,
-            residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
-            cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
-            world_sigmas=None if covariance is None else world_sigmas(pose, covariance, local_points),
-            waypoints_world_m=local_points @ rot.T + trans, fisher=fisher, initial=outcome.initial,
-            refinement=None if joint is None else dataclasses.replace(joint, world_R_local=rot, world_t_local=trans),
-            timings_s=agent_timings, warnings=outcome.notes)
-    dropped = int(np.sum(~used))
+        if outcome is None:
+            agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE)
+        else:
+            status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
+            agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome))
+    ambiguous: set[str] = set()
+    for i in sorted(outcomes, key=lambda k: round_of[k]):
+        name, outcome = problem.agents[i], outcomes[i]
+        rows = problem.rows_of(i)
+        rows_used = rows[joint.used[rows]]
+        via_ambiguous = [v for v in via.get(i, ()) if v in ambiguous]
+        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome))
+        if agents[name].status == Status.AMBIGUOUS:
+            ambiguous.add(name)
+    agents = {name: agents[name] for name in problem.agents}  # input order
+    dropped = int(np.sum(~joint.used))
     if dropped:
         notes.append(f"{dropped} ranges touch agents that are not localized and are left out of the joint graph")
-    keys = [gtsam.Symbol(key).chr() for key in values.keys()]
+    keys = [gtsam.Symbol(key).chr() for key in joint.values.keys()]
     graph_size = {"poses": len(localized), "reference_points": keys.count(ord(REFERENCE_POINT_SYMBOL)),
-                  "ins_points": keys.count(ord(LOCAL_POINT_SYMBOL)), "factors": graph.size()}
+                  "ins_points": keys.count(ord(LOCAL_POINT_SYMBOL)), "factors": joint.graph.size()}
     timings["total"] = time.perf_counter() - start
-    return NetworkResult(agents, localization, problem.reference, problem.source, sigma_global, estimated, joint, rounds, timings,
-                         tuple(notes), graph_size)
+    return NetworkResult(agents, localization, problem.reference, problem.source, joint.sigma_m, joint.sigma_estimated, joint.refinement,
+                         rounds, timings, tuple(notes), graph_size)

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from fglocal.core.problem import RangeProblem
-from fglocal.core.so3 import geodesic_angle_rad
+from fglocal.core.so3 import geodesic_angle_rad, rotate_rows
 from fglocal.initialization.starts import plane_reflection
 from fglocal.pipeline.refine import Refinement, residuals_m
 
@@ -72,8 +72,8 @@ def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements
 
 def describe_alternative(problem: RangeProblem, best: Refinement, other: Refinement, p_value: float, with_bias: bool) -> Alternative:
     """Describe ``other`` against ``best`` in plain language (residuals with each one's own bias)."""
-    best_world = problem.local_position_m @ best.world_R_local.T + best.world_t_local
-    other_world = problem.local_position_m @ other.world_R_local.T + other.world_t_local
+    best_world = rotate_rows(best.world_R_local, problem.local_position_m) + best.world_t_local
+    other_world = rotate_rows(other.world_R_local, problem.local_position_m) + other.world_t_local
     householder, offset = plane_reflection(problem.ref_position_m)
     mirrored = best_world @ householder.T + offset
     rms = lambda d: float(np.sqrt(np.mean(np.sum(d**2, axis=1))))  # noqa: E731

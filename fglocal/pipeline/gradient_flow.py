@@ -11,7 +11,7 @@ import numpy as np
 
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
-from fglocal.core.so3 import project_to_so3
+from fglocal.core.so3 import project_to_so3, rotate_rows
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.refine import Refinement
 
@@ -33,11 +33,11 @@ def refine_gradient_flow(problem: RangeProblem, initial, settings: RefineSetting
     weight = np.ones_like(ranges) if problem.sigma_m is None else (scale / problem.sigma_m) ** 2
 
     def cost(rot, t):
-        diff = local @ rot.T + t - ref
+        diff = rotate_rows(rot, local) + (t - ref)
         return float(np.sum(weight * (np.linalg.norm(diff, axis=1) - ranges) ** 2))
 
     def gradient(rot, t):
-        diff = local @ rot.T + t - ref
+        diff = rotate_rows(rot, local) + (t - ref)
         dist = np.linalg.norm(diff, axis=1)
         r = weight * (dist - ranges)
         u = diff / np.maximum(dist, 1e-15)[:, None]

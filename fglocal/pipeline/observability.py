@@ -20,7 +20,8 @@ import numpy as np
 from fglocal.core.findings import Code, Effect, Finding
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
-from fglocal.initialization.sdp import lifted_system
+from fglocal.core.so3 import rotate_rows
+from fglocal.initialization.sdp import lifted_blocks
 from fglocal.models import Model, get_model
 from fglocal.pipeline.uncertainty import FisherInformation, fisher_information
 
@@ -116,9 +117,20 @@ def _fmt(v) -> str:
     return "[" + ", ".join(f"{x:.2f}" for x in v) + "]"
 
 
-def _rank(m: np.ndarray) -> int:
-    sv = np.linalg.svd(m, compute_uv=False)
-    return int(np.sum(sv > 1e-9 * sv[0]))
+def _rank(sv: np.ndarray) -> int:
+    return int(np.sum(sv > 1e-9 * sv[0])) if sv[0] > 0 else 0
+
+
+def lifted_singular_values(problem: RangeProblem, norm: Normalization) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values of [A b] and of A (paper eq. short z2, unweighted, normalised units), from a
+    QR accumulated chunk by chunk (the R factor has the matrix's singular values), so a
+    million-row problem needs no N x 17 SVD."""
+    r = np.zeros((0, 17))
+    for m in lifted_blocks(problem, norm, weighted=False):
+        r = np.asarray(np.linalg.qr(np.vstack([r, m]), mode="r"))
+    sv_ab = np.linalg.svd(r, compute_uv=False)
+    sv_a = np.linalg.svd(np.asarray(np.linalg.qr(r[:, :16], mode="r")), compute_uv=False)
+    return sv_ab, sv_a
 
 
 def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, model: str | Model = "6dof",
@@ -128,13 +140,11 @@ def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.n
     rotation = np.asarray(world_R_local, dtype=float)
     fisher = fisher_information(problem, rotation, world_t_local, model, with_bias, mask)
     dof = model.dof + int(with_bias)
-    norm = Normalization.for_problem(problem)
-    a, b = lifted_system(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
-    p_rank = _rank(np.hstack([a, b[:, None]]))  # P = [A b]^T [A b] has the rank of [A b]
-    a_rank = _rank(a)
+    sv_ab, sv_a = lifted_singular_values(problem, Normalization.for_problem(problem))
+    p_rank, a_rank = _rank(sv_ab), _rank(sv_a)  # P = [A b]^T [A b] has the rank of [A b]
 
     shapes = trajectory_shapes(problem)
-    agent_world = problem.local_position_m @ rotation.T + np.asarray(world_t_local)
+    agent_world = rotate_rows(rotation, problem.local_position_m) + np.asarray(world_t_local)
     joint_s, _ = _principal(np.vstack([problem.ref_position_m, agent_world]))
     # Reflecting the agent's world points about the reference's plane keeps every range when the
     # reference is planar; it maps to a proper rotation when the agent's own points are planar too.

@@ -16,6 +16,7 @@ import numpy as np
 from fglocal.core.findings import Effect, Finding
 from fglocal.initialization.sdp import InitialEstimate
 from fglocal.pipeline.ambiguity import Alternative
+from fglocal.pipeline.consistency import FitTest
 from fglocal.pipeline.observability import Observability
 from fglocal.pipeline.refine import Refinement
 from fglocal.pipeline.uncertainty import FisherInformation, WorldSigmas
@@ -27,6 +28,7 @@ class Status(str, enum.Enum):
     OK = "ok"  #: unique and well determined
     AMBIGUOUS = "ambiguous"  #: another solution fits as well (e.g. only six measurements)
     UNOBSERVABLE = "unobservable"  #: some degrees of freedom are not determined by the geometry
+    INCONSISTENT = "inconsistent"  #: the data do not fit the model as stated (sigma too small, outliers, impossible ranges)
     FAILED = "failed"  #: no estimate could be computed (see ``status_reason``)
 
 
@@ -96,6 +98,8 @@ class AgentResult:
         estimate_bias: a range bias was estimated.
         range_bias_m, range_bias_sigma_m: the bias b [m] (d = |.| + b) and its 1-sigma, or None.
         prediction: what ``fglocal plan`` assumed and predicts (planning only), or None.
+        fit: the chi-square goodness-of-fit test of the residuals against the given sigma (None
+            when sigma is estimated, or without redundancy).
     """
 
     agent: str
@@ -133,6 +137,7 @@ class AgentResult:
     range_bias_m: float | None = None
     range_bias_sigma_m: float | None = None
     prediction: Prediction | None = None
+    fit: FitTest | None = None
 
     @classmethod
     def failed(cls, agent: str, reason: str, num_measurements: int, *, timings_s=None, model: str = "6dof", dof: int = 6,

@@ -3,7 +3,7 @@
 ``solve_agent`` runs one GPS-denied agent through short stages:
 
     initialize -> search -> refine -> reject outliers (robust only) -> noise level
-        -> observability -> alternatives -> uncertainty -> status
+        -> consistency -> observability -> alternatives -> uncertainty -> status
 
 Each stage reads what the earlier ones left in a :class:`_Run` and adds its findings; the status
 is decided from the findings' codes at the end. ``solve`` runs every agent of a star problem on its
@@ -19,13 +19,15 @@ import time
 import gtsam
 import numpy as np
 
-from fglocal.core.findings import Code, Effect, Finding
+from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.problem import RangeProblem, StarProblem
+from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start
 from fglocal.models import Model
 from fglocal.pipeline.ambiguity import Alternative, describe_alternative, likelihood_ratio_close
+from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.observability import Observability, assess
 from fglocal.pipeline.params import SolveParams
@@ -83,6 +85,7 @@ class _Run:
     model: Model
     norm: Normalization
     data: NormalizedData
+    screen_data: NormalizedData  # the data, or an evenly spaced subset of them on huge problems
     started: float
     timings: dict = dataclasses.field(default_factory=dict)
     findings: list = dataclasses.field(default_factory=list)
@@ -90,7 +93,8 @@ class _Run:
     @classmethod
     def begin(cls, problem: RangeProblem, params: SolveParams) -> _Run:
         norm = params.model.normalization(problem)
-        return cls(problem, params, params.model, norm, norm.apply(problem), time.perf_counter())
+        data = norm.apply(problem)
+        return cls(problem, params, params.model, norm, data, data.at_most(params.search.screen_rows), time.perf_counter())
 
     @property
     def with_bias(self) -> bool:
@@ -142,10 +146,10 @@ def _initialize(run: _Run, initial) -> tuple[Initialization, float | None]:
                               timings_s={} if estimate.sdp is None else {"sdp_compile": estimate.sdp.compile_s, "sdp_solve": estimate.sdp.solve_s,
                                                                          "procrustes": estimate.procrustes_s})
     elif run.params.robust is not None:
-        robust = robust_starts(run.problem, run.model, run.norm, run.data, run.params)
+        robust = robust_starts(run.problem, run.model, run.norm, run.screen_data, run.params)
         init, robust_scale = robust.initialization, robust.scale_m
     else:
-        init = run.model.initial_starts(run.problem, run.norm, run.params)
+        init = run.model.initial_starts(run.problem, run.norm, run.screen_data, run.params)
     run.timings.update(init.timings_s)
     run.timings["initialization"] = time.perf_counter() - t0
     run.findings.extend(init.findings)
@@ -167,7 +171,7 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
     search, the starts themselves)."""
     if not searching:
         return [run.candidate(s) for s in init.starts], len(init.starts)
-    outcome = search(run.model, list(init.starts), run.norm, run.data, run.params.search, run.with_bias)
+    outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.with_bias)
     run.timings["hypotheses"] = outcome.seconds
     return list(outcome.candidates[: run.params.search.polish]), outcome.num_starts
 
@@ -183,8 +187,11 @@ def _refine(run: _Run, graph: AgentGraph, candidates) -> list[Refinement]:
             refinement = graph.optimize(c.world_R_local, c.world_t_local, c.bias_m, run.params.refine)
         if not np.isfinite(refinement.final_cost):
             continue
-        twin = next((i for i, k in enumerate(kept) if same_minimum(k.world_R_local, k.world_t_local, refinement.world_R_local,
-                                                                    refinement.world_t_local, run.norm.scale_m, run.params.search)), None)
+        # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
+        # swing by |c_l| times the rotation's round-off, which is no difference of the minimum.
+        t_n = run.norm.translation_to_normalized(refinement.world_R_local, refinement.world_t_local)
+        twin = next((i for i, k in enumerate(kept) if same_minimum(k.world_R_local, run.norm.translation_to_normalized(k.world_R_local, k.world_t_local),
+                                                                    refinement.world_R_local, t_n, 1.0, run.params.search)), None)
         if twin is None:
             kept.append(refinement)
         elif refinement.final_cost < kept[twin].final_cost * (1.0 - MERGE_REL_TOL) - MERGE_ABS_TOL:
@@ -238,7 +245,7 @@ def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
 def _least_squares_candidates(run: _Run, problem: RangeProblem) -> list[Candidate]:
     """The model's least-squares starts on ``problem``, searched: what a plain solve would refine."""
     sub = _Run.begin(problem, dataclasses.replace(run.params, robust=None))
-    init = sub.model.initial_starts(problem, sub.norm, sub.params)
+    init = sub.model.initial_starts(problem, sub.norm, sub.screen_data, sub.params)
     return _search(sub, init, sub.params.search.enabled)[0]
 
 
@@ -255,6 +262,20 @@ def _noise_level(run: _Run, fit: _Fit) -> _Noise:
     return _Noise(sigma, True, None if sigma is None else sigma**2)
 
 
+def _consistency(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -> FitTest | None:
+    """Stage 6: are the fitted ranges possible at all (triangle inequality), and do their residuals
+    fit the given sigma (chi-square)? Bad data are named as such, not as geometry."""
+    robust = run.params.robust is not None
+    run.findings.extend(consistency_findings(fit.problem, robust))
+    sigma = run.problem.sigma_m
+    if sigma is None or (robust and not fit.refit) or noise.sigma_m is None:
+        return None
+    test = fit_test(residuals[fit.mask], sigma[fit.mask], run.params.dof)
+    if test is not None and test.rejected:
+        run.findings.append(fit_finding(test, noise.sigma_m, robust))
+    return test
+
+
 def _outlier_flags(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -> tuple[bool, ...] | None:
     if run.params.robust is None:
         return None
@@ -265,7 +286,7 @@ def _outlier_flags(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -
 
 
 def _observability(run: _Run, fit: _Fit, inliers: np.ndarray | None) -> Observability:
-    """Stage 6: what the geometry determines at the estimate."""
+    """Stage 7: what the geometry determines at the estimate."""
     best = fit.best
     observability = assess(run.problem, best.world_R_local, best.world_t_local, run.model, run.with_bias, inliers)
     run.findings.extend(observability.findings)
@@ -273,7 +294,7 @@ def _observability(run: _Run, fit: _Fit, inliers: np.ndarray | None) -> Observab
 
 
 def _alternatives(run: _Run, fit: _Fit) -> list[Alternative]:
-    """Stage 7: the other minima the likelihood-ratio test cannot reject."""
+    """Stage 8: the other minima the likelihood-ratio test cannot reject."""
     problem, params = run.problem, run.params
     unit_weights = not problem.sigma_known and (params.robust is None or fit.refit)  # costs in m^2: the F form
     alternatives = []
@@ -289,7 +310,7 @@ def _alternatives(run: _Run, fit: _Fit) -> list[Alternative]:
 
 
 def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observability) -> Covariances | None:
-    """Stage 8: gtsam marginals at the estimate (none when the geometry does not determine it)."""
+    """Stage 9: gtsam marginals at the estimate (none when the geometry does not determine it)."""
     t0 = time.perf_counter()
     covariances = None
     if not observability.observable:
@@ -353,17 +374,19 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     residuals = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
     outliers = _outlier_flags(run, fit, noise, residuals)
     inliers = None if outliers is None else (fit.mask if fit.refit else ~np.array(outliers))
+    test = _consistency(run, fit, noise, residuals)
     observability = _observability(run, fit, inliers)
     alternatives = _alternatives(run, fit)
     covariances = _uncertainty(run, fit, noise, observability)
     status, reason = decide_status(run.findings)
-    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts)
+    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test)
 
 
 def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
-            num_starts: int) -> AgentResult:
+            num_starts: int, test: FitTest | None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
-    determined = status != Status.UNOBSERVABLE  # never report numbers the geometry does not fix
+    # Never report numbers the geometry does not fix, nor a fit to ranges no transform can explain.
+    determined = status != Status.UNOBSERVABLE and not has(run.findings, Code.INCONSISTENT_RANGES)
     pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
     covariance = covariances.pose if covariances is not None and determined else None
     sigmas = world_sigmas(pose, covariance, problem.local_position_m) if covariance is not None else None
@@ -376,7 +399,7 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         world_t_local=np.asarray(best.world_t_local) if determined else None,
         covariance=covariance, sigma_m=noise.sigma_m, sigma_estimated=noise.estimated, residuals_m=residuals,
         residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=cost, num_measurements=problem.num_measurements,
-        world_sigmas=sigmas, waypoints_world_m=(problem.local_position_m @ best.world_R_local.T + best.world_t_local) if determined else None,
+        world_sigmas=sigmas, waypoints_world_m=(rotate_rows(best.world_R_local, problem.local_position_m) + best.world_t_local) if determined else None,
         fisher=observability.fisher, initial=init.estimate, refinement=best, timings_s=dict(run.timings),
         warnings=tuple(f.message for f in run.findings if f.effect == Effect.WARNING),
         alternatives=tuple(alternatives) if determined else (), observability=observability,
@@ -386,6 +409,7 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         outliers=outliers, estimate_bias=params.estimate_bias,
         range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
         range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
+        fit=test,
     )
 
 

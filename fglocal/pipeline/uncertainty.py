@@ -40,10 +40,14 @@ def point_covariances_world(world_T_local: gtsam.Pose3, local_points_m: np.ndarr
     """
     rot = world_T_local.rotation().matrix()
     points = np.asarray(local_points_m, dtype=float)
-    jac = np.zeros((len(points), 3, 6))
-    jac[:, :, :3] = -np.einsum("ij,njk->nik", rot, skew(points))
-    jac[:, :, 3:] = rot
-    return np.einsum("nij,jk,nlk->nil", jac, covariance, jac)
+    out = np.empty((len(points), 3, 3))
+    for lo in range(0, len(points), 65536):  # bounded memory on huge problems
+        chunk = points[lo:lo + 65536]
+        jac = np.zeros((len(chunk), 3, 6))
+        jac[:, :, :3] = -np.einsum("ij,njk->nik", rot, skew(chunk))
+        jac[:, :, 3:] = rot
+        out[lo:lo + len(chunk)] = np.einsum("nij,jk,nlk->nil", jac, covariance, jac)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,6 +25,7 @@ import dataclasses
 import numpy as np
 
 from fglocal.core.problem import RangeProblem
+from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 
 #: Fisher information whose smallest eigenvalue is below this fraction of its largest is
@@ -38,7 +39,7 @@ def range_jacobian(world_R_local: np.ndarray, world_t_local: np.ndarray, ref_pos
     """(N, 6) Jacobian of the true ranges wrt the right-tangent xi = [omega, v] of world_T_local."""
     rot = np.asarray(world_R_local, dtype=float)
     local = np.asarray(local_position_m, dtype=float)
-    diff = local @ rot.T + np.asarray(world_t_local, dtype=float) - np.asarray(ref_position_m, dtype=float)
+    diff = rotate_rows(rot, local) + (np.asarray(world_t_local, dtype=float) - np.asarray(ref_position_m, dtype=float))
     unit = diff / np.linalg.norm(diff, axis=1)[:, None]
     unit_local = unit @ rot  # rows (R^T u_k)^T
     return np.hstack([np.cross(local, unit_local), unit_local])

@@ -1,0 +1,117 @@
+"""Do the data fit the model as stated? Two tests that name bad data as such, not as geometry.
+
+* **Triangle inequality** (before any fit): two ranges of one agent satisfy
+  |d_i - d_j| <= |x_i - x_j| + |l_i - l_j|, because |p_i - p_j| = |l_i - l_j| for a rigid frame
+  and ||p_i - x_i| - |p_j - x_j|| <= |p_i - p_j| + |x_i - x_j|. A range that breaks it against most
+  others by more than the noise allows cannot be explained by any transform: it is an outlier or a
+  bookkeeping error, and the rows are named. Each range is tested against ``ANCHORS`` evenly spaced
+  others (O(N), so a million-row agent costs no more than its data).
+* **Goodness of fit** (after the fit, sigma given): 2 cost = sum((r / sigma)^2) is chi-square with
+  N - dof degrees of freedom when sigma is right and the model holds; rejected at ``FIT_LEVEL``,
+  the given sigma is too small or the data hold outliers, and the residuals' own sigma is suggested.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fglocal.core.findings import Code, Finding
+from fglocal.core.problem import RangeProblem
+
+#: Other ranges each range is checked against (evenly spaced over the measurements).
+ANCHORS = 32
+#: A triangle-inequality excess beyond this many sigma of the pair's noise is a violation.
+TRIANGLE_SIGMAS = 6.0
+#: Without a given sigma, an excess beyond this fraction of the mean range is a violation.
+TRIANGLE_RELATIVE = 0.05
+#: A range is inconsistent when it violates the inequality against more than this share of the anchors.
+TRIANGLE_SHARE = 0.5
+#: The goodness-of-fit test rejects at this level (issue: 99.9 %).
+FIT_LEVEL = 0.999
+#: Rows named in a message at most.
+NAMED_ROWS = 5
+
+
+@dataclasses.dataclass(frozen=True)
+class FitTest:
+    """The chi-square goodness-of-fit test of the residuals against the given sigma.
+
+    Attributes:
+        statistic: sum((residual / sigma)^2) over the ranges fitted.
+        dof: those ranges minus the unknowns.
+        p_value: P(chi-square(dof) >= statistic); small = the residuals are too large for sigma.
+        rejected: p_value < 1 - FIT_LEVEL.
+        suggested_sigma_m: sqrt(SSR / dof), the sigma the residuals themselves suggest [m].
+    """
+
+    statistic: float
+    dof: int
+    p_value: float
+    rejected: bool
+    suggested_sigma_m: float
+
+
+#: Rows processed at once (bounds the memory of a million-row agent).
+CHUNK_ROWS = 32768
+
+
+def triangle_violations(problem: RangeProblem, sigma_m: float | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per range: (violates against more than TRIANGLE_SHARE of the anchors, its largest excess [m])."""
+    n = problem.num_measurements
+    anchors = np.unique(np.linspace(0, n - 1, min(ANCHORS, n)).round().astype(int))
+    ref, local, d = problem.ref_position_m, problem.local_position_m, problem.range_m
+    sigma = None if sigma_m is None else np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))
+    others = max(len(anchors) - 1, 1)
+    bad, worst = np.zeros(n, bool), np.zeros(n)
+    for lo in range(0, n, CHUNK_ROWS):
+        rows = slice(lo, min(lo + CHUNK_ROWS, n))
+        slack = (np.linalg.norm(ref[rows, None, :] - ref[None, anchors, :], axis=2)
+                 + np.linalg.norm(local[rows, None, :] - local[None, anchors, :], axis=2))
+        excess = np.abs(d[rows, None] - d[None, anchors]) - slack
+        if sigma is not None:
+            allowed = TRIANGLE_SIGMAS * np.sqrt(sigma[rows, None] ** 2 + sigma[None, anchors] ** 2)
+        else:
+            allowed = np.full(excess.shape, TRIANGLE_RELATIVE * float(np.mean(d)))
+        broken = (excess > allowed) & (np.arange(lo, rows.stop)[:, None] != anchors[None, :])  # not a range against itself
+        bad[rows] = broken.sum(axis=1) > TRIANGLE_SHARE * others
+        worst[rows] = np.max(np.where(broken, excess, 0.0), axis=1)
+    return bad, worst
+
+
+def consistency_findings(problem: RangeProblem, robust: bool) -> list[Finding]:
+    """An INCONSISTENT_RANGES finding naming the worst rows, or nothing."""
+    if problem.num_measurements < 3:
+        return []
+    bad, excess = triangle_violations(problem, problem.sigma_m)
+    if not bad.any():
+        return []
+    rows = np.flatnonzero(bad)
+    worst = rows[np.argsort(-excess[rows])][:NAMED_ROWS]
+    named = ", ".join(str(int(k)) for k in sorted(worst)) + (f" and {len(rows) - len(worst)} more" if len(rows) > len(worst) else "")
+    fix = "repair or drop those rows" + ("" if robust else ", or solve with --robust")
+    return [Finding(Code.INCONSISTENT_RANGES,
+                    f"{len(rows)} range(s) (measurement rows from 0: {named}) break the triangle inequality against the reference and INS "
+                    f"displacements by up to {float(excess[worst].max()):.3g} m: |d_i - d_j| > |x_i - x_j| + |l_i - l_j| beyond the noise, so no "
+                    f"transform can explain them; {fix}")]
+
+
+def fit_test(residuals_m: np.ndarray, sigma_m: np.ndarray, dof: int) -> FitTest | None:
+    """The chi-square test of ``residuals_m`` against ``sigma_m`` with N - ``dof`` degrees of freedom (None without redundancy)."""
+    from scipy import stats
+
+    redundancy = len(residuals_m) - dof
+    if redundancy <= 0:
+        return None
+    statistic = float(np.sum((residuals_m / sigma_m) ** 2))
+    p_value = float(stats.chi2.sf(statistic, redundancy))
+    return FitTest(statistic, redundancy, p_value, p_value < 1.0 - FIT_LEVEL, float(np.sqrt(np.sum(residuals_m**2) / redundancy)))
+
+
+def fit_finding(test: FitTest, sigma_m: float, robust: bool) -> Finding:
+    hint = "" if robust else " (try --robust)"
+    return Finding(Code.FIT_REJECTED,
+                   f"the residuals do not fit the given sigma: chi-square {test.statistic:.4g} on {test.dof} dof (p = {test.p_value:.2g}, "
+                   f"rejected at {FIT_LEVEL:.1%}); the given sigma ({sigma_m:.3g} m) looks too small, or the data contain outliers{hint}; "
+                   f"the residuals suggest sigma = {test.suggested_sigma_m:.3g} m, so the covariance understates the uncertainty")
