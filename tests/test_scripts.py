@@ -21,3 +21,10 @@ def test_bench_global_quick(capsys):
     assert figures["overall"]["fglocal"] >= figures["overall"]["paper"]
     for row in figures["table"].values():
         assert all(0.0 <= v["rate"] <= 1.0 and v["median_s"] > 0 for v in row.values())
+
+
+def test_bench_sdp_quick(capsys):
+    figures = load_script("bench_sdp").run(quick=True, seeds=1, repeat=1)
+    assert "cvxpy/ipm" in capsys.readouterr().out
+    for row in figures["table"].values():  # the two solvers agree on the relaxation's value
+        assert row["max_objective_difference"] <= 1e-6 and row["ipm_ms"] > 0

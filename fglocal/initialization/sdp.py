@@ -26,7 +26,7 @@ import numpy as np
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import project_to_so3
-from fglocal.errors import ProblemError, SolverError
+from fglocal.errors import InputError, ProblemError, SolverError
 
 DIM = 17  # 16 lifted unknowns + the homogeneous coordinate
 ONE = 16  # index of the homogeneous coordinate
@@ -130,12 +130,24 @@ class SdpSettings:
     Attributes:
         constraints: which valid equalities to impose (see :class:`ConstraintSet`).
         rlt: add reformulation-linearisation bounds from -1 <= r_ij <= 1 (paper Sec. III-A).
-        max_iter: Clarabel's iteration cap.
+        max_iter: the solver's iteration cap.
+        solver: "ipm" (fglocal's structure-exploiting interior-point method,
+            :mod:`fglocal.initialization.sdp_ipm`; cvxpy + Clarabel takes over when it does not
+            report a solution) or "cvxpy" (cvxpy + Clarabel, compiled once: the reference).
     """
 
     constraints: ConstraintSet = ConstraintSet.EXTENDED
     rlt: bool = False
     max_iter: int = 200
+    solver: str = "ipm"
+
+    def __post_init__(self) -> None:
+        if self.solver not in SDP_SOLVERS:
+            raise InputError(f"SDP solver must be one of {', '.join(SDP_SOLVERS)}, got {self.solver!r}")
+
+
+#: The SDP solvers: fglocal's interior-point method, or cvxpy + Clarabel (the reference).
+SDP_SOLVERS = ("ipm", "cvxpy")
 
 
 class CompiledSdp:
@@ -188,9 +200,29 @@ class CompiledSdp:
 
 
 @lru_cache(maxsize=8)
-def compiled_sdp(settings: SdpSettings = SdpSettings()) -> CompiledSdp:
-    """The process-wide compiled relaxation for ``settings`` (compiled on first use)."""
-    return CompiledSdp(settings)
+def compiled_sdp(settings: SdpSettings = SdpSettings()):
+    """The process-wide relaxation for ``settings`` (built on first use): cvxpy + Clarabel compiled
+    once (``solver="cvxpy"``), or the interior-point method with its cached structure."""
+    if settings.solver == "cvxpy":
+        return CompiledSdp(settings)
+    from fglocal.initialization.sdp_ipm import IpmSdp
+
+    return IpmSdp(settings)
+
+
+def solve_relaxation_matrix(cost: np.ndarray, settings: SdpSettings) -> tuple[np.ndarray | None, str, float, float, str]:
+    """Solve the relaxation for ``cost`` with ``settings``: (X or None, status, solve seconds,
+    compile seconds of this call, the solver that answered). The interior-point method hands over
+    to cvxpy + Clarabel when it reports no solution (its status is then in the answer's name)."""
+    misses = compiled_sdp.cache_info().misses
+    sdp = compiled_sdp(settings)  # built on first use, then a cache hit
+    compile_s = sdp.compile_s if compiled_sdp.cache_info().misses > misses else 0.0
+    x, status, solve_s = sdp.solve(cost)
+    if x is None and settings.solver == "ipm":
+        reference = dataclasses.replace(settings, solver="cvxpy")
+        x, fallback_status, fallback_s = compiled_sdp(reference).solve(cost)
+        return x, fallback_status, solve_s + fallback_s, compile_s, f"cvxpy (ipm: {status})"
+    return x, status, solve_s, compile_s, settings.solver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,10 +235,12 @@ class SdpDiagnostics:
         eigenvalue_ratio: lambda_1 / lambda_2; large means X is close to rank 1 (tight).
         objective: <P, X> on normalised coordinates (mean squared lifted residual).
         rotation_singular_values: singular values of the 3x3 block before Procrustes (1 if tight).
-        compile_s: seconds this call spent building and canonicalising the relaxation, not
-            counting the import of cvxpy (only the first call per process and settings pays;
+        compile_s: seconds this call spent building the relaxation (cvxpy: canonicalising it, not
+            counting the import of cvxpy; only the first call per process and settings pays;
             later calls hit the cache and report 0).
         solve_s: seconds in this solve.
+        solver: the solver that answered ("ipm", "cvxpy", or "cvxpy (ipm: <status>)" when the
+            interior-point method handed over).
     """
 
     status: str
@@ -216,6 +250,7 @@ class SdpDiagnostics:
     rotation_singular_values: tuple[float, float, float]
     compile_s: float
     solve_s: float
+    solver: str = "cvxpy"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,12 +331,9 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
     """
     norm = norm or Normalization.for_problem(problem)
     cost = lifted_cost(problem, norm)
-    misses = compiled_sdp.cache_info().misses
-    sdp = compiled_sdp(settings)  # compiles on first use, then a cache hit
-    compile_s = sdp.compile_s if compiled_sdp.cache_info().misses > misses else 0.0
-    x, status, solve_s = sdp.solve(cost)
+    x, status, solve_s, compile_s, solver = solve_relaxation_matrix(cost, settings)
     if x is None:
-        raise SolverError(f"agent {problem.agent!r}: SDP relaxation failed (Clarabel status {status}); try --init linear (N >= 16) or check the input")
+        raise SolverError(f"agent {problem.agent!r}: SDP relaxation failed (status {status}); try --init linear (N >= 16) or check the input")
     if status != "optimal" and warn:  # the status is in the result's diagnostics either way
         warnings.warn(f"agent {problem.agent!r}: SDP status {status}; the initial value may be poor", stacklevel=2)
     start = time.perf_counter()
@@ -321,7 +353,7 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
     diagnostics = SdpDiagnostics(
         status=status, eigenvalues=tuple(float(v) for v in eigval[:3]), eigenvalue_ratio=ratio,
         objective=float(np.sum(cost * x)), rotation_singular_values=(float(singular[0]), float(singular[1]), float(singular[2])),
-        compile_s=compile_s, solve_s=solve_s,
+        compile_s=compile_s, solve_s=solve_s, solver=solver,
     )
     return InitialEstimate(world_R_local, world_t_local, "sdp", diagnostics, procrustes_s, tuple(alternatives))
 

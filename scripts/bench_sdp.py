@@ -1,0 +1,102 @@
+"""The SDP relaxation's two solvers, side by side: cvxpy + Clarabel (compiled once: the reference)
+and fglocal's interior-point method (fglocal.initialization.sdp_ipm, the default).
+
+Run:  python scripts/bench_sdp.py [--quick] [--seeds S] [--repeat R] [--rlt]
+
+Every problem (``random_pair`` geometries, N = 7, 10, 30, 100, noise-free and SNR 60/40/20/10 dB,
+sigma = mean range / 10^(SNR/20); P built as ``sdp_initialize`` builds it) is solved by both
+solvers in turn, ``--repeat`` times, interleaved. Printed per (N, SNR): the median time per solve of
+each and their ratio, the IPM's median iterations, the largest |objective difference| and the
+largest angle between the two rank-1 rotations. Measured while it was built (2-core machine, load
+7-8): cvxpy 40.1 ms, Clarabel's own API with the data updated in place 24.7 ms (Clarabel spends
+about 1.7 ms per iteration), the IPM 7.5 ms (median over 500 solves). Nothing here asserts;
+``run()`` returns the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import warnings
+
+import numpy as np
+
+
+def _rotation(x: np.ndarray) -> np.ndarray:
+    from fglocal.core.so3 import project_to_so3
+
+    w, v = np.linalg.eigh((x + x.T) / 2)
+    lead = v[:, -1] / v[16, -1]
+    return project_to_so3(lead[:9].reshape(3, 3))
+
+
+def run(quick: bool = False, seeds: int | None = None, repeat: int | None = None, rlt: bool = False) -> dict:
+    from fglocal import RangeProblem
+    from fglocal.core.normalization import Normalization
+    from fglocal.core.so3 import geodesic_angle_rad
+    from fglocal.initialization.sdp import SdpSettings, compiled_sdp, lifted_cost
+    from fglocal.network.simulation import random_pair
+
+    seeds = seeds or (2 if quick else 5)
+    repeat = repeat or (2 if quick else 5)
+    snrs = (None, 20.0) if quick else (None, 60.0, 40.0, 20.0, 10.0)
+    sizes = (7, 30) if quick else (7, 10, 30, 100)
+    ipm_settings = SdpSettings(rlt=rlt)
+    solvers = {"cvxpy": compiled_sdp(dataclasses.replace(ipm_settings, solver="cvxpy")), "ipm": compiled_sdp(ipm_settings)}
+    print(f"SDP relaxation (17x17{', RLT' if rlt else ''}): cvxpy + Clarabel vs fglocal's IPM, {seeds} problems per cell, {repeat} repeats, interleaved")
+    print(f"{'N':>4} {'SNR dB':>7} {'cvxpy ms':>9} {'ipm ms':>8} {'cvxpy/ipm':>9} {'ipm it':>6} {'max |dobj|':>10} {'max rot deg':>11}")
+    table = {}
+    all_times = {name: [] for name in solvers}
+    for n in sizes:
+        for snr in snrs:
+            times = {name: [] for name in solvers}
+            dobj, drot, iterations = [], [], []
+            for seed in range(seeds):
+                rng = np.random.default_rng(7000 + 100 * n + seed)
+                ref, local, rot, t = random_pair(rng, n)
+                d = np.linalg.norm(local @ rot.T + t - ref, axis=1)
+                if snr is not None:
+                    d = np.maximum(np.abs(d + rng.normal(scale=d.mean() / 10 ** (snr / 20), size=n)), 1e-3)
+                problem = RangeProblem(ref, local, d)
+                p = lifted_cost(problem, Normalization.for_problem(problem))
+                answers = {}
+                for _ in range(repeat):
+                    for name, solver in solvers.items():
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            start = time.perf_counter()
+                            x, status, _ = solver.solve(p)
+                            times[name].append(time.perf_counter() - start)
+                        answers[name] = (None if x is None else np.array(x), status)
+                iterations.append(solvers["ipm"].last.iterations)
+                (xc, _), (xi, _) = answers["cvxpy"], answers["ipm"]
+                if xc is not None and xi is not None:
+                    dobj.append(abs(float(np.sum(p * xc)) - float(np.sum(p * xi))))
+                    drot.append(np.degrees(geodesic_angle_rad(_rotation(xc), _rotation(xi))))
+            row = {"cvxpy_ms": 1e3 * float(np.median(times["cvxpy"])), "ipm_ms": 1e3 * float(np.median(times["ipm"])),
+                   "ipm_iterations": float(np.median(iterations)), "max_objective_difference": float(max(dobj)) if dobj else None,
+                   "max_rotation_difference_deg": float(max(drot)) if drot else None}
+            row["ratio"] = row["cvxpy_ms"] / row["ipm_ms"]
+            table[f"{n}@{'inf' if snr is None else f'{snr:g}'}"] = row
+            for name in solvers:
+                all_times[name] += times[name]
+            print(f"{n:4d} {'inf' if snr is None else f'{snr:g}':>7} {row['cvxpy_ms']:9.2f} {row['ipm_ms']:8.2f} {row['ratio']:9.2f} "
+                  f"{row['ipm_iterations']:6.0f} {row['max_objective_difference'] or 0:10.1e} {row['max_rotation_difference_deg'] or 0:11.3f}")
+    overall = {name: 1e3 * float(np.median(v)) for name, v in all_times.items()}
+    print(f"overall median: cvxpy {overall['cvxpy']:.2f} ms, ipm {overall['ipm']:.2f} ms, ratio {overall['cvxpy'] / overall['ipm']:.2f}")
+    return {"config": {"quick": quick, "seeds": seeds, "repeat": repeat, "rlt": rlt}, "table": table, "overall_ms": overall}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="2 problems per cell, N = 7 and 30, noise-free and 20 dB")
+    parser.add_argument("--seeds", type=int)
+    parser.add_argument("--repeat", type=int)
+    parser.add_argument("--rlt", action="store_true", help="with the RLT inequalities")
+    args = parser.parse_args()
+    run(quick=args.quick, seeds=args.seeds, repeat=args.repeat, rlt=args.rlt)
+
+
+if __name__ == "__main__":
+    main()
