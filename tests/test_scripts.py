@@ -28,3 +28,12 @@ def test_bench_sdp_quick(capsys):
     assert "cvxpy/ipm" in capsys.readouterr().out
     for row in figures["table"].values():  # the two solvers agree on the relaxation's value
         assert row["max_objective_difference"] <= 1e-6 and row["ipm_ms"] > 0
+
+
+def test_bench_memory_quick(capsys):
+    figures = load_script("bench_memory").run(sizes=(300, 3000))
+    assert "peak MB" in capsys.readouterr().out
+    small, large = figures["rows"][300], figures["rows"][3000]
+    assert small["status"] == large["status"] == "ok"
+    # memory grows with the rows by far less than the old 13 kB per row of the search
+    assert (large["peak_mb"] - small["peak_mb"]) * 1024 / 2700 < 13

@@ -8,6 +8,7 @@ traceback.
 
 from __future__ import annotations
 
+import signal
 import sys
 
 from fglocal.cli import plan, simulate, solve, sweep
@@ -28,16 +29,35 @@ def build_parser() -> Parser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that the same clean-up runs (workers stopped, trials kept)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         args = build_parser().parse_args(argv)
-        return args.run(args)
+        code = args.run(args)
     except FglocalError as exc:
         print(f"fglocal: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("fglocal: interrupted", file=sys.stderr)
-        return 130
+        code = 1
+    except KeyboardInterrupt as exc:
+        print("fglocal: terminated" if isinstance(exc, Terminated) else "fglocal: interrupted", file=sys.stderr)
+        code = 143 if isinstance(exc, Terminated) else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    return code
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

@@ -60,9 +60,9 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"fglocal: interrupted; the finished trials are kept in {args.out}: rerun the same command to resume", file=sys.stderr)
-        return 130
+        return 143 if type(exc).__name__ == "Terminated" else 130
     elapsed = time.perf_counter() - start
     cells = summarize(grid, records)
     print(format_table(cells, markdown=args.markdown), file=text_out)

@@ -11,14 +11,60 @@ home-made scheduler. ``map_chunks(func, chunks, workers=..., dask=...)`` returns
 - else serially here.
 
 ``func`` must be a module-level function and the chunks picklable.
+
+No orphans: every local worker asks the kernel to end it when its parent dies (Linux
+``PR_SET_PDEATHSIG``; even a SIGKILL of the parent then ends the workers), and an interrupted
+map (Ctrl-C, SIGTERM) terminates its workers instead of waiting for their current task.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+import signal
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 from fglocal.errors import InputError
+
+#: prctl option: the signal a process receives when its parent dies (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Ask the kernel to send this process SIGTERM when its parent dies (Linux; elsewhere nothing)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        except OSError:  # no libc.so.6 (a musl system): the interrupt handling below still applies
+            pass
+
+
+@contextmanager
+def process_pool(workers: int) -> Iterator:
+    """A ``ProcessPoolExecutor`` of ``workers`` spawned processes that die with this one: left
+    normally it is shut down as usual; left by an exception (an interrupt) it cancels what is
+    pending and terminates the workers at once."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # "spawn": forking a process that already runs solver threads (gtsam's TBB, Clarabel) can
+    # deadlock the children; fresh interpreters cost a second of imports each.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent)
+    try:
+        yield pool
+    except BaseException:
+        processes = list(getattr(pool, "_processes", {}).values())  # the executor keeps no public handle on them
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=5)
+        raise
+    else:
+        pool.shutdown(wait=True)
 
 
 def available_cores() -> int:
@@ -49,10 +95,7 @@ def map_chunks(func: Callable, chunks: Sequence, workers: int = 1, dask: str | N
         return _map_dask(func, chunks, workers, dask)
     if workers == 1 or len(chunks) <= 1:
         return [func(chunk) for chunk in chunks]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=multiprocessing.get_context("spawn")) as pool:
+    with process_pool(min(workers, len(chunks))) as pool:
         return list(pool.map(func, chunks))
 
 

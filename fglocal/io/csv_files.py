@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fglocal.core.problem import RangeProblem, StarProblem
+from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem
 from fglocal.errors import InputError
 
 REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
@@ -50,9 +50,9 @@ MAX_CELL_CHARS = 131072
 
 def read_text(path: str | Path) -> str:
     """The file's text (UTF-8, a BOM allowed), read once; one-line errors for anything else."""
+    if not isinstance(path, (str, Path)) or str(path).strip() == "":
+        raise InputError(f"the input path is {'empty' if isinstance(path, (str, Path)) else type(path).__name__}; give a CSV file")
     path = Path(path)
-    if str(path) == "":
-        raise InputError("the input path is empty; give a CSV file")
     try:
         with open(path, "rb") as handle:  # one read: works for pipes and /dev/stdin too
             data = handle.read()
@@ -80,6 +80,9 @@ def parse_number(cell: str, path, line: int, column: str) -> float:
         raise InputError(f"{path}: line {line}, column {column!r}: {text[:40]!r} is not a number") from None
     if not math.isfinite(value):
         raise InputError(f"{path}: line {line}, column {column!r}: {text} is not finite; repair or delete the row")
+    if column != "t" and abs(value) > MAX_ABS_COORDINATE_M:
+        raise InputError(f"{path}: line {line}, column {column!r}: {value:.3g} is beyond {MAX_ABS_COORDINATE_M:.0e} m; "
+                         "give positions and ranges in metres in a local or UTM frame")
     return value
 
 

@@ -46,7 +46,7 @@ class SearchSettings:
             angle; translation relative to the scene scale) are the same minimum.
         screen_rows: above this many ranges, starts are made and screened on this many evenly
             spaced ones (the polish uses all): memory and time of the search stay bounded (a
-            2-million-row agent screens like a 4,096-row one), and at that size a subset holds far
+            2-million-row agent screens like a 1,024-row one), and at that size a subset holds far
             more information than the few unknowns need.
     """
 
@@ -58,7 +58,7 @@ class SearchSettings:
     confidence: float = 0.95
     distinct_rotation_rad: float = 1e-3
     distinct_translation_rel: float = 1e-3
-    screen_rows: int = 4096
+    screen_rows: int = 1024
 
 
 @dataclasses.dataclass(frozen=True)

@@ -340,19 +340,14 @@ def _run_serial(specs: Sequence[TrialSpec]) -> Iterable[dict]:
 
 
 def _run_pool(specs: Sequence[TrialSpec], workers: int) -> Iterable[dict]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    # "spawn": forking a process that already runs solver threads (gtsam's TBB, Clarabel) can
-    # deadlock the children; fresh interpreters cost a second of imports each.
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    from fglocal.core.parallel import process_pool
+
+    with process_pool(workers) as pool:  # an interrupt terminates the workers (no orphans)
         futures = [pool.submit(run_trial, spec) for spec in specs]
-        try:
-            for future in as_completed(futures):
-                yield future.result()
-        finally:
-            for future in futures:
-                future.cancel()
+        for future in as_completed(futures):
+            yield future.result()
 
 
 def _run_dask(specs: Sequence[TrialSpec], address: str, workers: int) -> Iterable[dict]:
