@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from fglocal import InputError, NetworkParams, NetworkProblem, ProblemError, Status, solve_agent, solve_network
 from fglocal.core.so3 import geodesic_angle_rad
 from tests.sampling import random_network
-from tests.tolerances import COVARIANCE_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL
+from tests.tolerances import COVARIANCE_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL, OFFSET_ROTATION_RAD, OFFSET_ROTATION_SIGMA
 
 SERIAL = NetworkParams(workers=1)
 UTM_OFFSET_M = (5e6, 4e6, 0.0)
@@ -114,7 +114,11 @@ def test_answers_do_not_change_when_the_world_frame_moves_far():
     far, _ = random_network(np.random.default_rng(11), {"A": 10}, {("A", "B"): 9}, sigma_m=1.0, offset_m=UTM_OFFSET_M)
     a, b = solve_network(near, SERIAL), solve_network(far, SERIAL)
     for name in ("A", "B"):
-        assert geodesic_angle_rad(a.agents[name].world_R_local, b.agents[name].world_R_local) < 1e-8
+        # LM stops on the cost's relative change (1e-12), so the answers agree to what that cost
+        # tolerance fixes: a negligible fraction of the rotation's own 1-sigma (B's is 0.05-0.2 rad).
+        sigma_rad = np.sqrt(np.diag(a.agents[name].covariance)[:3]).min()
+        assert geodesic_angle_rad(a.agents[name].world_R_local, b.agents[name].world_R_local) < max(OFFSET_ROTATION_RAD, OFFSET_ROTATION_SIGMA * sigma_rad)
+        assert b.agents[name].cost == pytest.approx(a.agents[name].cost, rel=1e-9)
         np.testing.assert_allclose(a.agents[name].world_t_local + np.array(UTM_OFFSET_M), b.agents[name].world_t_local, atol=1e-5)
         np.testing.assert_allclose(a.agents[name].covariance, b.agents[name].covariance, rtol=1e-5, atol=1e-9 * np.abs(a.agents[name].covariance).max())
 

@@ -14,5 +14,8 @@ ORTHONORMAL_ABS = 1e-12
 COVARIANCE_REL = 1e-6
 #: Answers before and after moving the world frame by 5e6 m: rotation [rad].
 OFFSET_ROTATION_RAD = 1e-8
+#: ... or, for a weakly determined rotation, as a fraction of its own 1-sigma [-] (LM stops on the
+#: cost's relative change, which fixes a weak rotation less tightly than a strong one).
+OFFSET_ROTATION_SIGMA = 1e-6
 #: ... and translation relative to the scene size [-].
 OFFSET_TRANSLATION_REL = 1e-8
