@@ -35,7 +35,16 @@ def test_solve_writes_summary_json_and_plot(tmp_path, capsys):
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
     assert agent["residual_rms_m"] == pytest.approx(4.65, abs=0.01) and agent["sigma_estimated"] is True
     assert len(agent["waypoints"]) == 11 and agent["waypoints"][0]["t"] == 3.2
+    assert len(agent["waypoints"][0]["region_95"]) == 2 and len(agent["region_95"]["parts"]) == 2  # the mirror is in the region
+    assert "95 % region" in text and "not Gaussian: quote region_95" in text
     assert plot.stat().st_size > 10_000
+
+
+def test_no_region_gives_the_marginal_only(capsys):
+    assert main(["solve", str(FLIGHT), "--no-region", "--json", "-"]) == 0
+    agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
+    assert agent["region_95"] is None and agent["waypoints"][0]["region_95"] is None and agent["covariance"] is not None
+    assert "non_gaussian" not in [f["code"] for f in agent["findings"]]
 
 
 def test_json_to_stdout_keeps_stdout_pure(capsys):

@@ -1,5 +1,6 @@
 """Pre-flight planning: predicted CRLB, observability, waypoint information, plan CLI."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -121,3 +122,25 @@ def test_plan_takes_the_sigma_column(tmp_path, capsys):
     assert main(["plan", str(path), "--yaw-deg", "30", "--translation", "200,1000,50", "--json", "-"]) == 0
     agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
     assert agent["sigma_m"] == 5.0 and agent["rms_waypoint_sigma_m"] == pytest.approx(plan_agent(_good(), ASSUMED).prediction.rms_waypoint_sigma_m)
+
+
+def test_plan_predicts_the_region_from_noisy_draws_and_reproduces_with_the_seed():
+    traj = read_trajectories_csv(GOOD)["uav2"]
+    params = PlanParams(sigma_m=5.0, yaw_deg=30.0, translation_m=(200.0, 1000.0, 50.0), region_trials=6, seed=3)
+    first, again = plan_agent(traj, params), plan_agent(traj, params)
+    region = first.prediction.region_95
+    assert region["trials"] == 6 and region["with_region"] >= 5
+    width = np.asarray(region["waypoint_half_width_m"]["median"])
+    np.testing.assert_array_equal(width, again.prediction.region_95["waypoint_half_width_m"]["median"])
+    # at least the Gaussian 95 % half-width of the CRLB, at most a few times it on this good geometry
+    gaussian = np.median(np.sqrt(7.81) * first.world_sigmas.waypoint_sigma_m, axis=0)
+    assert np.all(width >= 0.7 * gaussian) and np.all(width <= 5 * gaussian)
+    off = plan_agent(traj, dataclasses.replace(params, region_trials=0))
+    assert off.prediction.region_95 is None
+
+
+@pytest.mark.parametrize("value", ["-1", "5000", "x"])
+def test_bad_region_trials_are_one_line(value, capsys):
+    assert main(["plan", str(GOOD), "--sigma", "5", "--region-trials", value]) == 1
+    err = capsys.readouterr().err
+    assert "--region-trials" in err and len(err.strip().splitlines()) == 1

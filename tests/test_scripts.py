@@ -37,3 +37,11 @@ def test_bench_memory_quick(capsys):
     assert small["status"] == large["status"] == "ok"
     # memory grows with the rows by far less than the old 13 kB per row of the search
     assert (large["peak_mb"] - small["peak_mb"]) * 1024 / 2700 < 13
+
+
+def test_bench_coverage_quick(capsys):
+    figures = load_script("bench_coverage").run(quick=True, problems=3, workers=1)
+    out = capsys.readouterr().out
+    assert "region" in out and "gaussian" in out and "cells at 15-60 dB" in out
+    for row in figures["rows"]:
+        assert row["solved"] >= 2 and 0.0 <= row["region"][0] <= 1.0 and row["region_ms_median"] > 0

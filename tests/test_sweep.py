@@ -11,7 +11,7 @@ import pytest
 from fglocal.cli.main import main
 from fglocal.errors import InputError
 from fglocal.simulation.scenario import simulate
-from fglocal.simulation.sweep import SweepGrid, TrialSpec, brute_force_best_cost, load_results, run_sweep, run_trial, summarize
+from fglocal.simulation.sweep import SweepGrid, TrialSpec, brute_force_best_cost, format_table, load_results, run_sweep, run_trial, summarize
 
 SMALL = dict(snr_db=(20.0, 40.0), n=(7, 12), trials=3, seed=7, methods=("sdp_lm", "naive_lm"), brute_force_starts=3)
 
@@ -81,6 +81,9 @@ def test_summary_cells_and_best_cost():
             assert key in cell
         assert cell["trials"] == 3
         assert 0.0 <= cell["best_cost_rate"] <= 1.0
+        assert cell["gaussian_coverage"] is None or 0.0 <= cell["gaussian_coverage"] <= 1.0
+        # only fglocal's default computes the likelihood-ratio region; the paper's methods give the marginal
+        assert (cell["region_coverage"] is not None) == (cell["method"] == "fglocal")
     for record in records.values():
         assert record["best_cost"] <= min(m["cost"] for m in record["methods"].values())
 
@@ -185,3 +188,19 @@ def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path)
     resumed = json.loads((tmp_path / "resumed.json").read_text())["cells"]
     whole = json.loads((tmp_path / "whole.json").read_text())["cells"]
     assert _numbers(resumed) == _numbers(whole)
+
+
+def test_cells_report_region_and_gaussian_coverage_side_by_side():
+    grid = SweepGrid(snr_db=(20.0,), n=(10,), trials=4, seed=3, methods=("fglocal", "sdp_lm"))
+    records = {spec.id: run_trial(spec) for spec in grid.trials_specs()}
+    fglocal, paper = summarize(grid, records)
+    assert fglocal["method"] == "fglocal" and 0.0 <= fglocal["region_coverage"] <= 1.0 and 0.0 <= fglocal["gaussian_coverage"] <= 1.0
+    assert paper["region_coverage"] is None and paper["gaussian_coverage"] is not None
+    assert "region 95%" in format_table([fglocal, paper])
+
+
+def test_a_results_file_of_an_older_format_is_refused(tmp_path):
+    path = tmp_path / "old.jsonl"
+    path.write_text(json.dumps({"fglocal_sweep": 1, "config": SweepGrid(**SMALL).config()}) + "\n")
+    with pytest.raises(InputError, match="format 1"):
+        load_results(path, SweepGrid(**SMALL))

@@ -19,7 +19,7 @@ def add_parser(commands) -> None:
     solve.add_argument("input", help="CSV with columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]")
     solve.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
     solve.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
-    solve.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with 1-sigma ellipsoids")
+    solve.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with their 95 %% regions (and the alternatives)")
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
@@ -28,6 +28,7 @@ def add_parser(commands) -> None:
     solve.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T unknown")
     solve.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
     solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
+    solve.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
     solve.set_defaults(run=run)
 
 
@@ -35,10 +36,12 @@ def solve_params(args: argparse.Namespace):
     """The pipeline's parameters from the arguments."""
     from fglocal.initialization.sdp import SdpSettings
     from fglocal.pipeline.params import SolveParams
+    from fglocal.pipeline.regions import RegionSettings
     from fglocal.pipeline.search import SearchSettings
 
     return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, init=args.init, refiner=args.refiner,
-                       sdp=SdpSettings(rlt=args.rlt), search=SearchSettings(enabled=not args.no_search))
+                       sdp=SdpSettings(rlt=args.rlt), search=SearchSettings(enabled=not args.no_search),
+                       region=None if args.no_region else RegionSettings())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +84,6 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from fglocal.io.plotting import plot_flight_3d
 
-        figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference and recovered positions (1-sigma)")
+        figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
         save_figure(figure, args.plot, text_out)
     return 0

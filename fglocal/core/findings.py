@@ -18,6 +18,7 @@ class Effect(str, enum.Enum):
     AMBIGUOUS = "ambiguous"  #: more than one solution fits
     SUSPECT = "suspect"  #: the data do not fit the model as stated (sigma too small, inconsistent ranges)
     GEOMETRY = "geometry"  #: a property of the geometry worth knowing (weak height, a mirror)
+    UNCERTAINTY = "uncertainty"  #: the covariance misdescribes the uncertainty: read the region (region_95)
     WARNING = "warning"  #: a stage did not run cleanly (solver status, iteration cap)
 
 
@@ -45,6 +46,8 @@ class Code(str, enum.Enum):
     SDP_FAILED = "sdp_failed"
     REFINEMENT_CAP = "refinement_cap"
     NO_SIGMA_DOF = "no_sigma_dof"
+    # the uncertainty
+    NON_GAUSSIAN = "non_gaussian"
 
     @property
     def effect(self) -> Effect:
@@ -69,6 +72,7 @@ _EFFECTS = {
     Code.SDP_FAILED: Effect.WARNING,
     Code.REFINEMENT_CAP: Effect.WARNING,
     Code.NO_SIGMA_DOF: Effect.WARNING,
+    Code.NON_GAUSSIAN: Effect.UNCERTAINTY,
 }
 
 #: Codes about the geometry: reported under ``observability.reasons``.

@@ -41,6 +41,19 @@ def exp_map(omega: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(omega.reshape(-1, 3)).as_matrix().reshape(omega.shape[:-1] + (3, 3))
 
 
+def left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """(K, 3) rotation vectors -> (K, 3, 3) left Jacobians: Exp(phi + dphi) = Exp(J_l(phi) dphi) Exp(phi)
+    to first order; J_l = I + (1 - cos t) / t^2 [phi]x + (t - sin t) / t^3 [phi]x^2."""
+    phi = np.asarray(phi, dtype=float)
+    theta = np.linalg.norm(phi, axis=-1)
+    small = theta < 1e-5
+    th = np.where(small, 1.0, theta)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(th)) / th**2)
+    c = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (th - np.sin(th)) / th**3)
+    k = skew(phi)
+    return np.eye(3) + b[..., None, None] * k + c[..., None, None] * (k @ k)
+
+
 def log_map(rotation: np.ndarray) -> np.ndarray:
     """Rotation vectors Log(R) [rad] of rotations (3, 3) or (K, 3, 3)."""
     rotation = np.asarray(rotation, dtype=float)

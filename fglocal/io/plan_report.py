@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from scipy import stats
 
 from fglocal.io.report import CONVENTIONS, agent_report, clean
 from fglocal.planning.plan import Plan, plan_score
@@ -29,6 +30,13 @@ def format_plan(plans: list[Plan]) -> str:
             lines.append(f"  predicted 1-sigma translation (world x, y, z) {_vec(r.world_sigmas.translation_sigma_m)} m, rotation {_vec(r.world_sigmas.rotation_sigma_deg)} deg"
                          + (f", yaw {r.yaw_sigma_deg:.3f} deg" if r.yaw_sigma_deg is not None else "")
                          + (f", range bias {r.range_bias_sigma_m:.2f} m" if r.range_bias_sigma_m is not None else ""))
+            region = r.prediction.region_95
+            if region is not None and region["with_region"]:
+                gaussian = np.median(np.sqrt(stats.chi2.ppf(0.95, 3)) * r.world_sigmas.waypoint_sigma_m, axis=0)
+                lines.append(f"  predicted 95 % region (pipeline on {region['trials']} noisy draws): waypoint half-width (world x, y, z) median "
+                             f"{_vec(region['waypoint_half_width_m']['median'])} m, 90th percentile {_vec(region['waypoint_half_width_m']['p90'])} m "
+                             f"(Gaussian 95 %: {_vec(gaussian)} m); not Gaussian in {region['non_gaussian_fraction']:.0%} of draws, "
+                             f"ambiguous in {region['ambiguous_fraction']:.0%}")
             info = r.prediction.waypoint_information
             top = ", ".join(f"#{k} (share {info[k]['information_share']:.0%}, RMS sigma {info[k]['rms_waypoint_sigma_if_dropped_m']:.2f} m if dropped)"
                             for k in r.prediction.most_informative_waypoints[:3])

@@ -7,6 +7,9 @@ import numpy as np
 from fglocal.core.problem import RangeProblem
 from fglocal.pipeline.result import AgentResult
 
+#: Waypoint regions drawn per agent at most (evenly spaced along the trajectory), so a long log stays legible.
+MAX_DRAWN_REGIONS = 24
+
 
 def ellipsoid_wire(centre: np.ndarray, covariance: np.ndarray, scale: float, resolution: int = 12):
     """Surface points of {x : (x - c)^T C^-1 (x - c) = scale^2}."""
@@ -20,7 +23,9 @@ def ellipsoid_wire(centre: np.ndarray, covariance: np.ndarray, scale: float, res
 
 def plot_flight_3d(problems: dict[str, RangeProblem], results: dict[str, AgentResult], sigma_scale: float = 1.0, title: str = ""):
     """Paper Fig. "3D plot of the UAV positions": reference positions (circles), each agent's
-    recovered world positions (triangles) and their ``sigma_scale``-sigma covariance ellipsoids."""
+    recovered world positions (triangles) with their 95 % regions (every part of each union; the
+    ``sigma_scale``-sigma covariance ellipsoids when no region was computed) and the waypoints of
+    each alternative (grey)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -41,10 +46,20 @@ def plot_flight_3d(problems: dict[str, RangeProblem], results: dict[str, AgentRe
         way = result.waypoints_world_m
         axes.scatter(way[:, 0], way[:, 1], way[:, 2], marker="^", s=36, color="tab:red", label=f"{name} recovered ({result.status.value})")
         axes.plot(way[:, 0], way[:, 1], way[:, 2], color="tab:red", lw=0.8, ls="--")
-        if result.world_sigmas is not None:
-            for centre, cov in zip(way, result.world_sigmas.waypoint_covariance_m2):
-                x, y, z = ellipsoid_wire(centre, cov, sigma_scale)
+        drawn = np.unique(np.linspace(0, len(way) - 1, min(MAX_DRAWN_REGIONS, len(way))).round().astype(int))
+        if result.region is not None:
+            for k in drawn:
+                for part in result.region.waypoint_regions[k]:
+                    x, y, z = ellipsoid_wire(part["center_m"], part["shape_m2"], 1.0)
+                    axes.plot_wireframe(x, y, z, color="tab:red", alpha=0.15, lw=0.5)
+        elif result.world_sigmas is not None:
+            for k in drawn:
+                x, y, z = ellipsoid_wire(way[k], result.world_sigmas.waypoint_covariance_m2[k], sigma_scale)
                 axes.plot_wireframe(x, y, z, color="tab:red", alpha=0.15, lw=0.5)
+        for i, alt in enumerate(result.alternatives):
+            alt_way = problem.local_position_m @ np.asarray(alt.world_R_local).T + alt.world_t_local
+            axes.plot(alt_way[:, 0], alt_way[:, 1], alt_way[:, 2], color="0.5", lw=0.8, ls=":",
+                      label=f"{name} alternative {i + 1} (p = {alt.p_value:.2f})")
     axes.set_xlabel("x [m]")
     axes.set_ylabel("y [m]")
     axes.set_zlabel("z [m]")

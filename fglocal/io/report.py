@@ -50,12 +50,40 @@ def clean(value):
     return value
 
 
+#: The pose region's samples in the report: at most this many, evenly spaced over all of them.
+REPORTED_POSE_SAMPLES = 256
+
+
 def _waypoints(result: AgentResult, time_s) -> list | None:
     if result.waypoints_world_m is None:
         return None
     sigmas = None if result.world_sigmas is None else result.world_sigmas.waypoint_sigma_m
-    return [{"t": None if time_s is None else time_s[k], "world_m": position, "sigma_m": None if sigmas is None else sigmas[k]}
+    regions = None if result.region is None else result.region.waypoint_regions
+    return [{"t": None if time_s is None else time_s[k], "world_m": position, "sigma_m": None if sigmas is None else sigmas[k],
+             "region_95": None if regions is None else [{"center_m": part["center_m"], "shape_m2": part["shape_m2"]} for part in regions[k]]}
             for k, position in enumerate(result.waypoints_world_m)]
+
+
+def _region(result: AgentResult) -> dict | None:
+    region = result.region
+    if region is None:
+        return None
+    shown = np.unique(np.linspace(0, len(region.samples_stat) - 1, min(REPORTED_POSE_SAMPLES, len(region.samples_stat))).round().astype(int))
+    return {
+        "method": region.method, "level": region.level, "gaussian_consistent": region.gaussian_consistent, "capped": region.capped,
+        "sigma_estimated": region.sigma_estimated,
+        "thresholds": {"pose": region.threshold_pose, "waypoint": region.threshold_waypoint},
+        "parts": [{"rotation": m["rot"], "translation": m["t"], "range_bias_m": m["bias_m"] if result.estimate_bias else None, "statistic": m["stat"]}
+                  for m in region.minima],
+        "translation_box_m": region.translation_box_m(),
+        "waypoint_extent_m": region.waypoint_extents_m(),
+        "volume_ratio_median": float(np.median(region.volume_ratios())),
+        "representation": "samples",
+        "num_samples": len(region.samples_stat),
+        "samples": {"rotation_vector_rad": region.samples_rotvec[shown], "translation_m": region.samples_t[shown],
+                    "statistic": region.samples_stat[shown], "part": region.samples_minimum[shown]},
+        "notes": list(region.notes),
+    }
 
 
 def _initialization(result: AgentResult) -> dict:
@@ -85,7 +113,7 @@ def _prediction(result: AgentResult) -> dict:
     return {"predicted": True,
             "assumed_transform": {"rotation": p.assumed_R_local, "translation": p.assumed_t_local, "yaw_pitch_roll_deg": list(p.assumed_yaw_pitch_roll_deg)},
             "rms_waypoint_sigma_m": p.rms_waypoint_sigma_m, "waypoint_information": list(p.waypoint_information),
-            "most_informative_waypoints": list(p.most_informative_waypoints)}
+            "most_informative_waypoints": list(p.most_informative_waypoints), "predicted_region_95": p.region_95}
 
 
 def agent_report(result: AgentResult, time_s=None) -> dict:
@@ -112,6 +140,7 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         "num_measurements": result.num_measurements,
         "cost": result.cost,
         "waypoints": _waypoints(result, time_s),
+        "region_95": _region(result),
         "model_covariance": None if result.model_covariance is None else {"parameters": list(model.parameter_names), "matrix": result.model_covariance},
         "yaw_sigma_deg": result.yaw_sigma_deg,
         "yaw_covariance": result.model_covariance if "yaw" in model.parameter_names else None,
@@ -176,6 +205,13 @@ def agent_summary(name: str, agent: AgentResult) -> list[str]:
     if agent.world_sigmas is not None:
         lines.append(f"  1-sigma translation (world x, y, z) {_vec(agent.world_sigmas.translation_sigma_m)} m, "
                      f"rotation {_vec(agent.world_sigmas.rotation_sigma_deg, '{:.2f}')} deg")
+    if agent.region is not None:
+        region = agent.region
+        parts = len(region.minima)
+        extent = np.median(region.waypoint_extents_m(), axis=0)
+        gaussian = np.median(np.sqrt(np.diagonal(region.gaussian_shapes, axis1=1, axis2=2)), axis=0)
+        lines.append(f"  95 % region ({region.method}" + (f", {parts} parts" if parts > 1 else "") + f"): waypoint half-width (world x, y, z) median "
+                     f"{_vec(extent)} m, Gaussian 95 % {_vec(gaussian)} m" + ("" if region.gaussian_consistent else "; not Gaussian: quote region_95"))
     method = agent.refinement.method if agent.refinement is not None else "-"
     sdp = getattr(agent.initial, "sdp", None)
     if sdp is not None:

@@ -83,6 +83,8 @@ class Model(abc.ABC):
         unknowns: the unknowns in words, for messages ("R and T").
         min_solvable: fewest ranges that can be solved at all (finitely many solutions).
         min_unique: fewest ranges that generically determine the pose uniquely.
+        waypoint_dims: the free dimensions of a waypoint's world position (3; 2 when heights are
+            known): the degrees of freedom of its profile likelihood-ratio region.
         lm_method: the refinement record's method name for gtsam LM on this model.
         consensus_subsets: random subsets the robust consensus draws by default.
         consensus_subset_cap: None: subsets of the minimal size; else N // 3 ranges clamped to
@@ -96,6 +98,7 @@ class Model(abc.ABC):
     unknowns: ClassVar[str]
     min_solvable: ClassVar[int]
     min_unique: ClassVar[int]
+    waypoint_dims: ClassVar[int] = 3
     lm_method: ClassVar[str] = "lm"
     consensus_subsets: ClassVar[int] = 300
     consensus_subset_cap: ClassVar[int | None] = None

@@ -128,7 +128,7 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
         check_solvable(problem)
     except ProblemError as exc:
         return failed(str(exc), True)
-    result = solve_agent(problem, SolveParams(sdp=sdp, refine=refine))
+    result = solve_agent(problem, SolveParams(sdp=sdp, refine=refine, region=None))  # the joint graph reports the uncertainty
     if result.status == Status.FAILED:
         return failed(result.status_reason, False, result.initial)
     if result.status == Status.UNOBSERVABLE:

@@ -9,6 +9,7 @@ from fglocal.initialization.consensus import ConsensusSettings
 from fglocal.initialization.sdp import SdpSettings
 from fglocal.models import Model, Pose6, get_model
 from fglocal.pipeline.lm import RefineSettings
+from fglocal.pipeline.regions import RegionSettings
 from fglocal.pipeline.robust import ESTIMATORS
 from fglocal.pipeline.search import SearchSettings
 
@@ -40,6 +41,8 @@ class SolveParams:
         search: multi-start search settings (``enabled=False`` gives the paper's single SDP
             rounding + refinement).
         refine: Levenberg-Marquardt settings.
+        region: settings of the likelihood-ratio 95 % regions (:mod:`fglocal.pipeline.regions`),
+            or None for the Gaussian covariance alone.
     """
 
     model: Model = Pose6()  # or its name: normalised to the Model
@@ -55,6 +58,7 @@ class SolveParams:
     sdp: SdpSettings = SdpSettings()
     search: SearchSettings = SearchSettings()
     refine: RefineSettings = RefineSettings()
+    region: RegionSettings | None = RegionSettings()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", get_model(self.model))

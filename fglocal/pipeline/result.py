@@ -19,6 +19,7 @@ from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest
 from fglocal.pipeline.observability import Observability
 from fglocal.pipeline.refine import Refinement
+from fglocal.pipeline.regions import Region
 from fglocal.pipeline.uncertainty import FisherInformation, WorldSigmas
 
 
@@ -43,6 +44,9 @@ class Prediction:
         waypoint_information: per waypoint {"index", "t", "leverage", "information_share",
             "rms_waypoint_sigma_if_dropped_m"}.
         most_informative_waypoints: indices of the five largest leverages.
+        region_95: the predicted 95 % region size from noisy draws solved by the pipeline
+            ({"trials", "solved", "with_region", "waypoint_half_width_m": {"median", "p90"},
+            "non_gaussian_fraction", "ambiguous_fraction"}), or None.
     """
 
     assumed_R_local: np.ndarray
@@ -51,6 +55,7 @@ class Prediction:
     rms_waypoint_sigma_m: float | None = None
     waypoint_information: tuple[dict, ...] = ()
     most_informative_waypoints: tuple[int, ...] = ()
+    region_95: dict | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +105,9 @@ class AgentResult:
         prediction: what ``fglocal plan`` assumed and predicts (planning only), or None.
         fit: the chi-square goodness-of-fit test of the residuals against the given sigma (None
             when sigma is estimated, or without redundancy).
+        region: the likelihood-ratio region (95 %) of the pose and of every waypoint
+            (:class:`fglocal.pipeline.regions.Region`), honest where the Gaussian is not; None when
+            not computed (no pose determined, or ``SolveParams.region=None``).
     """
 
     agent: str
@@ -138,6 +146,7 @@ class AgentResult:
     range_bias_sigma_m: float | None = None
     prediction: Prediction | None = None
     fit: FitTest | None = None
+    region: Region | None = None
 
     @classmethod
     def failed(cls, agent: str, reason: str, num_measurements: int, *, timings_s=None, model: str = "6dof", dof: int = 6,

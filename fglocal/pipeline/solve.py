@@ -3,7 +3,7 @@
 ``solve_agent`` runs one GPS-denied agent through short stages:
 
     initialize -> search -> refine -> reject outliers (robust only) -> noise level
-        -> consistency -> observability -> alternatives -> uncertainty -> status
+        -> consistency -> observability -> alternatives -> uncertainty -> region -> status
 
 Each stage reads what the earlier ones left in a :class:`_Run` and adds its findings; the status
 is decided from the findings' codes at the end. ``solve`` runs every agent of a star problem on its
@@ -32,6 +32,7 @@ from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.observability import Observability, assess
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import AgentGraph, Covariances, Refinement, residuals_m
+from fglocal.pipeline.regions import Region, compute_region
 from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
 from fglocal.pipeline.search import Candidate, same_minimum, search
@@ -43,6 +44,12 @@ STATIONARY_RELATIVE_TOL = 1e-6
 #: Two refinements into one minimum: the later replaces the earlier only when cheaper by more than
 #: this (relative, absolute), so that round-off (a frame moved to UTM coordinates) cannot flip the choice.
 MERGE_REL_TOL, MERGE_ABS_TOL = 1e-9, 1e-12
+#: Above this many fitted ranges the region is the linearised (Gaussian) one at the likelihood-ratio
+#: threshold: the exploration's cost grows with N, and with that many ranges the Gaussian is close.
+REGION_MAX_ROWS = 5000
+#: A region whose median waypoint volume exceeds the Gaussian ellipsoid's by more than this factor
+#: (or that spans more than one minimum, or walks that hit a cap) is reported as non-Gaussian.
+NON_GAUSSIAN_VOLUME_RATIO = 1.5
 
 
 # --- checks before any work --------------------------------------------------------------------------
@@ -89,6 +96,7 @@ class _Run:
     started: float
     timings: dict = dataclasses.field(default_factory=dict)
     findings: list = dataclasses.field(default_factory=list)
+    screened: tuple[Candidate, ...] = ()  # every distinct minimum of the search (the region's seeds)
 
     @classmethod
     def begin(cls, problem: RangeProblem, params: SolveParams) -> _Run:
@@ -173,6 +181,7 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
         return [run.candidate(s) for s in init.starts], len(init.starts)
     outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.with_bias)
     run.timings["hypotheses"] = outcome.seconds
+    run.screened = outcome.candidates
     return list(outcome.candidates[: run.params.search.polish]), outcome.num_starts
 
 
@@ -329,6 +338,34 @@ def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observabili
     return covariances
 
 
+def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None:
+    """Stage 10: the likelihood-ratio 95 % region of the pose and of every waypoint, explored from
+    every minimum the search and the refinement found (:mod:`fglocal.pipeline.regions`); a finding
+    when it is not the Gaussian ellipsoid."""
+    settings, params = run.params.region, run.params
+    if settings is None or not observability.observable or has(run.findings, Code.INCONSISTENT_RANGES):
+        return None
+    if params.robust is not None and not fit.refit:
+        return None  # a robust cost has no likelihood-ratio threshold; the refit on the inliers has
+    if fit.problem.sigma_m is None and fit.problem.num_measurements <= params.dof:
+        return None  # no residual degrees of freedom: no F threshold
+    t0 = time.perf_counter()
+    if fit.problem.num_measurements > REGION_MAX_ROWS:
+        settings = dataclasses.replace(settings, method="gaussian")
+    seeds = list(fit.minima) + (list(run.screened) if fit.problem is run.problem else [])
+    norm = run.norm if fit.problem is run.problem else None
+    region = compute_region(fit.problem, run.model, seeds, settings, norm, run.with_bias, run.problem.local_position_m)
+    run.timings["region"] = time.perf_counter() - t0
+    ratio = float(np.median(region.volume_ratios()))
+    if not region.gaussian_consistent or ratio > NON_GAUSSIAN_VOLUME_RATIO:
+        parts = len(region.minima)
+        why = ([f"it spans {parts} minima"] if parts > 1 else []) + ([f"its median waypoint volume is {ratio:.1f}x the Gaussian ellipsoid's"] if ratio > 1.05 else []) \
+            + (["some directions reach the exploration's caps"] if region.capped else [])
+        run.findings.append(Finding(Code.NON_GAUSSIAN, f"the likelihood is not Gaussian here ({'; '.join(why) or 'its walks leave the linearised ellipsoid'}): "
+                                    "the covariance understates the uncertainty; quote region_95"))
+    return region
+
+
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
@@ -378,12 +415,13 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     observability = _observability(run, fit, inliers)
     alternatives = _alternatives(run, fit)
     covariances = _uncertainty(run, fit, noise, observability)
+    region = _region(run, fit, observability)
     status, reason = decide_status(run.findings)
-    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test)
+    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region)
 
 
 def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
-            num_starts: int, test: FitTest | None) -> AgentResult:
+            num_starts: int, test: FitTest | None, region: Region | None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
     # Never report numbers the geometry does not fix, nor a fit to ranges no transform can explain.
     determined = status != Status.UNOBSERVABLE and not has(run.findings, Code.INCONSISTENT_RANGES)
@@ -409,7 +447,7 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         outliers=outliers, estimate_bias=params.estimate_bias,
         range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
         range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
-        fit=test,
+        fit=test, region=region if determined else None,
     )
 
 

@@ -16,6 +16,14 @@ geometry, with the pipeline's own stages:
   waypoint sigma if it were dropped, by the rank-one downdate
   C_-k = C + C j_k j_k^T C / (1 - h_k) (infinite when h_k = 1: the geometry needs that waypoint).
 
+The Gaussian bound understates the uncertainty where the likelihood is not Gaussian (long curved
+valleys, a mirror), so the plan also predicts the honest 95 % region by the same method the solve
+uses: ``region_trials`` seeded noisy draws of the ranges at the assumed transform, each solved by
+the whole pipeline (:func:`fglocal.pipeline.solve.solve_agent`), give the distribution of the
+region's size (median and 90th percentile over draws of the median waypoint half-width per world
+axis), the fraction of draws whose region is not Gaussian, and the fraction that come out
+ambiguous.
+
 A planner comparing candidates reads one number first: the RMS over waypoints of the predicted
 1-sigma world position error (``rms_waypoint_sigma_m``); several files are ranked by it, and an
 unobservable geometry ranks last.
@@ -42,6 +50,11 @@ from fglocal.pipeline.result import AgentResult, Prediction, Status
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import world_sigmas
 
+#: Largest number of noisy draws for the region prediction (each is one full solve).
+MAX_REGION_TRIALS = 1000
+#: Separates the region prediction's random stream from any other use of the seed.
+PREDICTION_STREAM = 11
+
 
 @dataclasses.dataclass(frozen=True)
 class PlanParams:
@@ -52,6 +65,8 @@ class PlanParams:
             (the model must be able to take it: 4 DOF needs pitch and roll 0).
         translation_m: assumed world_t_local [m].
         estimate_bias: plan for a jointly estimated range bias (one more unknown).
+        region_trials: noisy draws solved to predict the 95 % region (0: the Gaussian bound only).
+        seed: of those draws.
     """
 
     sigma_m: float | None = None
@@ -61,6 +76,8 @@ class PlanParams:
     roll_deg: float = 0.0
     translation_m: tuple = (0.0, 0.0, 0.0)
     estimate_bias: bool = False
+    region_trials: int = 20
+    seed: int = 0
 
     def __post_init__(self) -> None:
         model = get_model(self.model)
@@ -71,10 +88,40 @@ class PlanParams:
                              "drop --pitch-deg/--roll-deg or use --model 6dof")
         if self.sigma_m is not None and not (np.isfinite(self.sigma_m) and self.sigma_m > 0):
             raise InputError(f"sigma_m must be a positive number of metres, got {self.sigma_m!r}")
+        if not isinstance(self.region_trials, int) or isinstance(self.region_trials, bool) or not 0 <= self.region_trials <= MAX_REGION_TRIALS:
+            raise InputError(f"region_trials must be a whole number from 0 (off) to {MAX_REGION_TRIALS}, got {self.region_trials!r}")
 
     @property
     def world_R_local(self) -> np.ndarray:
         return rotation_from_yaw_pitch_roll_deg(self.yaw_deg, self.pitch_deg, self.roll_deg)
+
+
+def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
+    """The 95 % region's predicted size: ``params.region_trials`` noisy draws of the noise-free
+    ``problem``'s ranges (its sigma), each solved by the whole pipeline (see the module docstring)."""
+    from fglocal.errors import ProblemError, SolverError
+    from fglocal.pipeline.solve import solve_agent
+
+    rng = np.random.default_rng([params.seed, PREDICTION_STREAM])
+    solve_params = SolveParams(model=params.model, estimate_bias=params.estimate_bias)
+    sigma = np.asarray(problem.sigma_m, dtype=float)  # a plan always has one
+    widths, non_gaussian, ambiguous, solved = [], 0, 0, 0
+    for _ in range(params.region_trials):
+        noisy = np.abs(problem.range_m + sigma * rng.standard_normal(problem.num_measurements))
+        try:
+            result = solve_agent(dataclasses.replace(problem, range_m=noisy), solve_params)
+        except (ProblemError, SolverError):
+            continue
+        solved += 1
+        ambiguous += result.status == Status.AMBIGUOUS
+        if result.region is not None:
+            widths.append(np.median(result.region.waypoint_extents_m(), axis=0))
+            non_gaussian += not result.region.gaussian_consistent
+    spread = np.array(widths) if widths else np.full((1, 3), np.nan)
+    return {"trials": params.region_trials, "solved": solved, "with_region": len(widths),
+            "waypoint_half_width_m": {"median": np.median(spread, axis=0), "p90": np.percentile(spread, 90, axis=0)},
+            "non_gaussian_fraction": non_gaussian / len(widths) if widths else None,
+            "ambiguous_fraction": ambiguous / solved if solved else None}
 
 
 def waypoint_information(problem: RangeProblem, model: Model, world_R_local: np.ndarray, world_t_local: np.ndarray, estimate_bias: bool):
@@ -145,7 +192,8 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
     information = tuple({"index": int(k), "t": None if traj.time_s is None else float(traj.time_s[k]), "leverage": float(leverage[k]),
                          "information_share": float(leverage[k] / dof), "rms_waypoint_sigma_if_dropped_m": float(drop_rms[k])} for k in range(n))
     prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=rms, waypoint_information=information,
-                                     most_informative_waypoints=tuple(int(k) for k in np.argsort(-leverage)[:5]))
+                                     most_informative_waypoints=tuple(int(k) for k in np.argsort(-leverage)[:5]),
+                                     region_95=predict_region(problem, params) if params.region_trials else None)
     return AgentResult(
         agent=traj.agent, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariances.pose,
         sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,

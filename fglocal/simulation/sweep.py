@@ -45,7 +45,9 @@ METHODS = {
 #: of the lowest cost found for the trial by any method or the brute-force search.
 BEST_COST_RELATIVE_TOL = 1e-6
 BEST_COST_ABSOLUTE_TOL = 1e-3
-FORMAT_VERSION = 1
+#: The level of the waypoint regions and of the Gaussian ellipsoids whose coverage a sweep reports.
+COVERAGE_LEVEL = 0.95
+FORMAT_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,7 +159,26 @@ def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Gen
     return best
 
 
-def _method_record(result, truth, seconds: float) -> dict:
+def waypoint_coverage(result, truth_waypoints_m: np.ndarray, local_position_m: np.ndarray) -> tuple[float | None, float | None]:
+    """Fractions of the true waypoints inside the result's 95 % regions and inside the 95 %
+    ellipsoids of its Gaussian (gtsam marginal) waypoint covariances; None where not computed."""
+    import gtsam
+    from scipy import stats
+
+    from fglocal.pipeline.uncertainty import point_covariances_world
+
+    region = None if result.region is None else float(np.mean(result.region.contains_waypoints(truth_waypoints_m)))
+    gaussian = None
+    if result.covariance is not None:
+        pose = gtsam.Pose3(gtsam.Rot3(result.world_R_local), np.asarray(result.world_t_local, dtype=float))
+        covs = point_covariances_world(pose, local_position_m, result.covariance)
+        err = truth_waypoints_m - result.waypoints_world_m
+        m2 = np.einsum("ni,ni->n", err, np.linalg.solve(covs, err[..., None])[..., 0])
+        gaussian = float(np.mean(m2 <= stats.chi2.ppf(COVERAGE_LEVEL, 3)))
+    return region, gaussian
+
+
+def _method_record(result, truth, seconds: float, local_position_m: np.ndarray) -> dict:
     from fglocal.core.so3 import geodesic_angle_rad
     from fglocal.simulation.crlb import direction_error_rad, nees, pose_error_xi
 
@@ -177,6 +198,8 @@ def _method_record(result, truth, seconds: float) -> dict:
     if result.covariance is not None:
         err = pose_error_xi(truth.world_R_local, truth.world_t_local, result.world_R_local, result.world_t_local)
         record["nees"] = nees(err, result.covariance)
+    truth_waypoints = local_position_m @ np.asarray(truth.world_R_local).T + truth.world_t_local
+    record["region_coverage"], record["gaussian_coverage"] = waypoint_coverage(result, truth_waypoints, local_position_m)
     return record
 
 
@@ -216,17 +239,17 @@ def run_trial(spec: TrialSpec) -> dict:
             try:
                 if method == "fglocal":
                     result = solve_agent(problem)
-                elif method == "naive_lm":
+                elif method == "naive_lm":  # the comparison methods as published: the Gaussian marginal only
                     rot = np.eye(3)
                     naive = InitialEstimate(rot, problem.ref_position_m.mean(axis=0) - problem.local_position_m.mean(axis=0), "given")
-                    result = solve_agent(problem, SolveParams(refiner="lm"), initial=naive)
+                    result = solve_agent(problem, SolveParams(refiner="lm", region=None), initial=naive)
                 elif sdp_initial is not None:
                     refiner = "lm" if method == "sdp_lm" else "gradient_flow"
-                    result = solve_agent(problem, SolveParams(refiner=refiner), initial=sdp_initial)
+                    result = solve_agent(problem, SolveParams(refiner=refiner, region=None), initial=sdp_initial)
             except (ProblemError, SolverError):
                 result = None
             seconds = time.perf_counter() - start + (sdp_seconds if method.startswith("sdp_") else 0.0)  # fglocal runs its own SDP
-            record["methods"][method] = _method_record(result, truth, seconds)
+            record["methods"][method] = _method_record(result, truth, seconds, problem.local_position_m)
         costs = [m["cost"] for m in record["methods"].values() if m.get("cost") is not None]
         brute = math.inf
         if spec.brute_force_starts > 0:
@@ -289,6 +312,9 @@ def load_results(path: str | Path, grid: SweepGrid | None = None) -> dict[str, d
         if "id" in item:
             records[item["id"]] = item
             kept.append(line)
+    if header is not None and header.get("fglocal_sweep") != FORMAT_VERSION:
+        raise InputError(f"{path} was written in sweep format {header.get('fglocal_sweep')} (this fglocal writes {FORMAT_VERSION}: the trials record more); "
+                         "pass another --out or delete the file to start over")
     if grid is not None and header is not None and header["config"] != grid.config():
         raise InputError(f"{path} holds a sweep with a different grid ({header['config']}); pass another --out or delete the file to start over")
     if header is None and lines:
@@ -459,6 +485,8 @@ def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dic
     rot = [m["rotation_error_deg"] for _, m in ok]
     direction = [m["direction_error_deg"] for _, m in ok]
     nees_values = [m["nees"] for _, m in ok if m.get("nees") is not None]
+    region_cov = [m["region_coverage"] for _, m in ok if m.get("region_coverage") is not None]
+    gaussian_cov = [m["gaussian_coverage"] for _, m in ok if m.get("gaussian_coverage") is not None]
     rms = lambda values: math.sqrt(float(np.mean(np.square(values)))) if values else None  # noqa: E731
     crlb_t = rms([math.sqrt(t["crlb"]["translation_var_m2"]) for t, _ in bounded])
     crlb_r = rms([math.sqrt(t["crlb"]["rotation_var_rad2"]) for t, _ in bounded])
@@ -488,6 +516,7 @@ def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dic
         "rmse_direction_deg": rmse_d, "crlb_direction_deg": deg(crlb_d),
         "crlb_direction_deg_mean": _stat([math.degrees(t["crlb"]["direction_mean_rad"]) for t, _ in bounded], np.mean),
         "nees_mean": _stat(nees_values, np.mean), "nees_median": _stat(nees_values, np.median),
+        "region_coverage": _stat(region_cov, np.mean), "gaussian_coverage": _stat(gaussian_cov, np.mean),
         "best_cost_rate": (sum(reached) / len(reached) if reached else None) if brute_force else None,
         "seconds_per_solve": _stat([m["seconds"] for _, m in rows], np.mean),
     }
@@ -500,7 +529,8 @@ SUMMARY_COLUMNS = (
     ("rmse_rotation_deg", "RMSE R deg", "{:.3g}"), ("crlb_rotation_deg", "CRLB R deg", "{:.3g}"),
     ("efficiency_translation", "eff T", "{:.2f}"), ("efficiency_rotation", "eff R", "{:.2f}"),
     ("direction_error_deg_mean", "dir mean deg", "{:.3g}"), ("direction_error_deg_median", "dir median deg", "{:.3g}"),
-    ("nees_mean", "NEES mean", "{:.3g}"), ("best_cost_rate", "best cost", "{:.0%}"), ("seconds_per_solve", "s/solve", "{:.3f}"),
+    ("nees_mean", "NEES mean", "{:.3g}"), ("region_coverage", "region 95%", "{:.1%}"), ("gaussian_coverage", "Gauss 95%", "{:.1%}"),
+    ("best_cost_rate", "best cost", "{:.0%}"), ("seconds_per_solve", "s/solve", "{:.3f}"),
 )
 
 

@@ -1,0 +1,750 @@
+"""Honest 95 % regions where the Gaussian fails: the likelihood-ratio region of the pose and the
+profile likelihood-ratio region of every waypoint, explored by profile walks (issue 11).
+
+Any pose model (:mod:`fglocal.models`): a d-dimensional step through the model's constant 6 x d
+basis B = [B_omega; B_t] (``Model.basis`` at the identity): the pose (R, t) moves to
+
+    R' = R Exp(B_omega delta),   t' = t + B_t delta        (the library's convention)
+
+and waypoint k sits at p_k = R l_k + t. The same B serves the 6-DOF pose (B = I), the
+gravity-aligned yaw model (R = Rz(psi): omega only about local z, 4 unknowns) and the planar
+model (psi, tx, ty). Internally the exploration uses *pivoted* coordinates with the same basis:
+
+    R' = R Exp(B_omega delta),  t' = c + R' R^T (t - c) + B_t delta,
+    i.e.  p'_k = W (p_k - c) + c + B_t delta,  W = Exp(R B_omega delta)  (a world rotation)
+
+which rotate the agent's whole world trajectory about the pivot c (the reference's centroid)
+before translating it. Rotating about the reference keeps every range nearly fixed, so the long
+curved valley of a range-only likelihood (an arc about the reference) is nearly straight in
+these coordinates. (Both parameterisations describe the same set of poses; only the paths
+explored differ.)
+
+The region is the likelihood-ratio (LR) region
+    pose region      {pose : 2 (cost(pose) - cost_min) <= chi2_d(level)}
+    waypoint k       {x : min_{pose: p_k(pose) = x} 2 (cost - cost_min) <= chi2_q(level)}
+the second being the *profile* LR region of p_k (q = 3 for a 3-D waypoint), which is the
+projection onto p_k of the pose sublevel set at threshold chi2_q. With sigma estimated the F
+forms are used: SSR - SSR_min <= q F(q, N - d; level) SSR_min / (N - d).
+
+Exploration (method "profile_rays"): from every retained minimum (every supplied minimum whose
+own LR statistic is below the threshold), M directions a in the whitened tangent space
+(z = Lambda^1/2 V^T delta, H = V Lambda V^T the Gauss-Newton Hessian there) are followed by a
+predictor-corrector *profile* walk: at level s of the linear functional a^T z the corrector
+minimises the cost on the hyperplane a^T z = s (constrained Gauss-Newton, exact in delta), so a
+walk follows the valley floor, however it curves, until the profile cost crosses the threshold;
+the crossing is interpolated. In the quadratic case each walk is the straight ray to the
+boundary of the Gaussian ellipsoid. Every point met with statistic <= threshold is a sample of
+the region. Walks that reach a lower cost than the supplied best signal a missed minimum: it is
+refined (LM), added, and the exploration restarts with the new cost_min.
+
+Per waypoint and per retained minimum, one ellipsoid {x : (x - c)^T S^-1 (x - c) <= 1} is
+fitted: centre = the waypoint under that minimum, shape = the smaller (by volume) of
+  * the linearised shape J_k H^-1 J_k^T scaled to enclose every sample (never below the
+    threshold itself: the Gaussian ellipsoid at the LR threshold is the floor), and
+  * the samples' own second moment about the centre, scaled to enclose every sample;
+so the union encloses every explored sample. Output representation:
+  * pose region: ``samples_rotvec`` (M, 3) world-frame rotation vectors of R' (log of R'),
+    ``samples_t`` (M, 3), ``samples_stat`` (M,), ``samples_minimum`` (M,) index of the minimum
+    whose exploration found the sample; plus ``minima`` (R, t, stat);
+  * per waypoint: a list of {"center_m": (3,), "shape_m2": (3, 3)} (a union).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import numpy as np
+from scipy import stats
+
+from fglocal.core.normalization import Normalization
+from fglocal.core.problem import RangeProblem
+from fglocal.core.so3 import cross as _cross
+from fglocal.core.so3 import exp_map as exp_so3
+from fglocal.core.so3 import left_jacobian as left_jacobian_so3
+from fglocal.core.so3 import log_map as log_so3
+from fglocal.core.so3 import project_to_so3
+from fglocal.core.so3 import skew as _skew_batch
+from fglocal.models import Model
+from fglocal.pipeline.search import SearchSettings, same_minimum, screen
+
+
+class _Data:
+    """One problem as the exploration sees it: world metres, weights 1 / sigma^2 (or 1 when sigma
+    is estimated), the pivot (the reference's centroid) and the model's constant basis."""
+
+    def __init__(self, problem: RangeProblem, model: Model, norm: Normalization, with_bias: bool = False,
+                 reported_local: np.ndarray | None = None):
+        self.ref, self.local, self.ranges = problem.ref_position_m, problem.local_position_m, problem.range_m
+        self.sigma = problem.sigma_m
+        self.base_weights = np.ones(len(self.ranges)) if self.sigma is None else 1.0 / self.sigma**2
+        self.pivot = self.ref.mean(axis=0)
+        self.scale = float(np.mean(self.ranges))
+        self.model = model
+        # a range bias is one more direction of the exploration: a zero column of the pose basis
+        self.with_bias = with_bias
+        self.basis = np.hstack([model.basis(np.eye(3)), np.zeros((6, int(with_bias)))])
+        self.b_omega, self.b_t = self.basis[:3], self.basis[3:]
+        self.dof = model.dof + int(with_bias)
+        self.waypoint_dims = model.waypoint_dims
+        self.norm = norm
+        self.normalized = norm.apply(problem)
+        # the waypoints whose regions are reported (every row of the agent, also those not fitted)
+        self.reported_local = self.local if reported_local is None else np.asarray(reported_local, dtype=float)
+        self.pivot_reference = True
+
+    @property
+    def n(self) -> int:
+        return len(self.ranges)
+
+    def waypoints(self, rot, t):
+        return self.local @ np.ascontiguousarray(np.asarray(rot).T) + np.asarray(t)
+
+    def reported_waypoints(self, rot, t):
+        return self.reported_local @ np.ascontiguousarray(np.asarray(rot).T) + np.asarray(t)
+
+    def ssr(self, rot, t, bias: float = 0.0) -> float:
+        """sum w r^2 with the base weights (1/sigma^2, or 1)."""
+        r = np.linalg.norm(self.waypoints(rot, t) - self.ref, axis=1) + bias - self.ranges
+        return float(np.sum(self.base_weights * r * r))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Minimum:
+    rot: np.ndarray  # world_R_local
+    t: np.ndarray  # world_t_local [m]
+    bias: float = 0.0  # range bias [m] (0 without one)
+
+
+def refine_batch(data: _Data, minima: list[_Minimum], iterations: int = 20) -> tuple[list[_Minimum], np.ndarray]:
+    """The pipeline's batched LM (:func:`fglocal.pipeline.search.screen`) from each minimum, in
+    normalised coordinates; returns the refined minima and their SSR with the base weights."""
+    norm, nd = data.norm, data.normalized
+    rots = np.array([m.rot for m in minima], dtype=float)
+    t_n = np.array([norm.translation_to_normalized(m.rot, m.t) for m in minima])
+    rots, t_n = data.model.project(rots, t_n)
+    biases_n = np.array([m.bias for m in minima]) / norm.scale_m
+    rot, t_n, b_n, _ = screen(data.model, rots, t_n, biases_n, nd.ref, nd.local, nd.ranges, nd.weights, iterations, free_bias=data.with_bias)
+    rot = project_to_so3(rot)
+    refined = [_Minimum(r, norm.translation_from_normalized(r, tn), float(b) * norm.scale_m) for r, tn, b in zip(rot, t_n, b_n)]
+    return refined, np.array([data.ssr(m.rot, m.t, m.bias) for m in refined])
+
+
+def distinct(data: _Data, minima: list[_Minimum], f) -> list[int]:
+    """Indices of distinct minima, best first (the search's tolerances, in normalised coordinates)."""
+    settings = SearchSettings()
+    keep: list[int] = []
+    t_n = [data.norm.translation_to_normalized(m.rot, m.t) for m in minima]
+    for i in np.argsort(f):
+        if not any(same_minimum(minima[i].rot, t_n[i], minima[k].rot, t_n[k], 1.0, settings) for k in keep):
+            keep.append(int(i))
+    return keep
+
+
+@dataclasses.dataclass(frozen=True)
+class RegionSettings:
+    """Settings of the region search (defaults are the measured configuration of REPORT.md).
+
+    Attributes:
+        level: coverage (0.95).
+        method: "profile_rays" (the LR region explored by profile walks), "rays" (straight rays
+            in the pivoted tangent space, no corrector: for comparison), or "gaussian" (the
+            linearised ellipsoid at the best minimum at the LR threshold).
+        num_directions: random walks from the best minimum (plus the 2 d whitened axes).
+        num_directions_secondary: random walks from every other retained minimum (plus axes).
+        contained_directions: random walks (beyond the axes) from a retained minimum whose
+            waypoints all lie inside the best minimum's ellipsoids already; -1 skips it
+            (measured: skipping loses 3 points of coverage at 20 dB, N = 8).
+        max_levels, max_levels_secondary: cap on the steps of one walk.
+        corrector_steps: constrained Gauss-Newton steps per level.
+        lazy_corrector: correct only walks whose predictor is above this x threshold (inf:
+            always; measured: no faster, so off).
+        threshold_scale: multiplies the chi-square / F thresholds (a calibration knob; 1 = none).
+        max_whitened: a walk stops at this many sqrt(threshold) whitened units, or
+        max_translation_rel: when the translation after the pivot rotation moved this many mean
+            ranges, or when the rotation moved by pi (the region is then flagged ``capped``).
+        max_step_rad, max_step_rel: largest step of a walk (rotation [rad], translation [mean
+            ranges]) so that huge low-SNR regions are walked, not jumped over.
+        seed: of the direction set (deterministic).
+        floor_gaussian: never fit a waypoint ellipsoid smaller than the linearised one at the
+            threshold (exact when the model is linear).
+        restart_on_better: a walk that meets a cost below the best supplied minimum refines it
+            (LM), adds it and restarts (the new cost_min changes every statistic).
+        refine_minima, refine_iterations: refine every supplied pose (vectorised LM) and merge
+            duplicates first, so that unpolished (screened) minima can be passed in.
+    """
+
+    level: float = 0.95
+    method: str = "profile_rays"
+    num_directions: int = 24
+    num_directions_secondary: int = 12
+    contained_directions: int = 0
+    max_levels: int = 14
+    max_levels_secondary: int = 14
+    corrector_steps: int = 1
+    lazy_corrector: float = np.inf
+    threshold_scale: float = 1.0
+    max_whitened: float = 20.0
+    max_translation_rel: float = 3.0
+    max_step_rad: float = 0.35
+    max_step_rel: float = 0.35
+    seed: int = 12345
+    floor_gaussian: bool = True
+    restart_on_better: bool = True
+    refine_minima: bool = True
+    refine_iterations: int = 20
+    skip_contained: bool = True
+
+
+@dataclasses.dataclass
+class Region:
+    """The result. Statistics are on sum w r^2 - its minimum, w = 1/sigma^2 (or 1/sigma_hat^2).
+
+    Attributes:
+        threshold_pose: chi2_d (or d F(d, N-d)) at ``level``: the 6-D (d-D) pose region.
+        threshold_waypoint: chi2_q (or q F(q, N-d)): the per-waypoint profile region; the pose
+            samples are explored to this threshold (it is the one whose projection is the
+            waypoint's profile LR region).
+        minima: the retained minima (statistic below threshold_waypoint), best first; dicts
+            rot (3, 3), t (3,), stat.
+        samples_rotvec, samples_t, samples_stat, samples_minimum: the pose-region samples:
+            rotation vector of R' (world_R_local) [rad], t' [m], statistic, index into minima.
+            Every sample is inside the sublevel set at threshold_waypoint.
+        waypoint_regions: per waypoint a union [{"center_m": c (3,), "shape_m2": S (3, 3)}]
+            of {x : (x - c)^T S^-1 (x - c) <= 1}, one ellipsoid per explored minimum.
+        gaussian_shapes: (N, 3, 3) the Gaussian ellipsoid of each waypoint at the best minimum
+            (J_k H^-1 J_k^T times threshold_waypoint: with sigma known the 95 % ellipsoid of the
+            gtsam marginal).
+        gaussian_consistent: one minimum, no capped walk, and no waypoint's enclosing
+            ellipsoid needed more than 1.25 x the threshold in the linearised shape: the
+            Gaussian marginal (at the LR threshold) describes the region.
+        capped: some walk stopped at a cap (rotation pi, translation, whitened length, its number
+            of levels) while still inside: the region may be larger than what was explored
+            (typical at 10-15 dB).
+    """
+
+    method: str
+    level: float
+    threshold_pose: float  # on sum w r^2 - its minimum (weights with sigma or sigma_hat)
+    threshold_waypoint: float
+    sigma_estimated: bool
+    minima: list  # dicts: rot, t, stat
+    samples_rotvec: np.ndarray
+    samples_t: np.ndarray
+    samples_stat: np.ndarray
+    samples_minimum: np.ndarray
+    waypoint_regions: list  # per waypoint: list of {"center_m", "shape_m2"}
+    gaussian_shapes: np.ndarray  # (N, 3, 3) the linearised ellipsoid at the best minimum at threshold_waypoint
+    gaussian_consistent: bool
+    capped: bool
+    seconds: float
+    notes: list = dataclasses.field(default_factory=list)
+
+    def contains_waypoints(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) -> (N,) bool: is each point inside its waypoint's union?"""
+        out = np.zeros(len(points), bool)
+        for k, x in enumerate(points):
+            for e in self.waypoint_regions[k]:
+                d = x - e["center_m"]
+                if d @ np.linalg.solve(e["shape_m2"], d) <= 1.0:
+                    out[k] = True
+                    break
+        return out
+
+    def translation_box_m(self) -> np.ndarray:
+        """(3, 2) [min, max] of the translation over the samples along world x, y, z: the bounding
+        box of the translation's region (its profile region at ``threshold_waypoint``) [m]."""
+        return np.stack([self.samples_t.min(axis=0), self.samples_t.max(axis=0)], axis=1)
+
+    def waypoint_extents_m(self) -> np.ndarray:
+        """(N, 3) half-width of each waypoint's union along world x, y, z, about the best
+        minimum's waypoint (the first part's centre) [m]."""
+        out = np.zeros((len(self.waypoint_regions), 3))
+        for k, parts in enumerate(self.waypoint_regions):
+            centre = parts[0]["center_m"]
+            out[k] = np.max([np.abs(p["center_m"] - centre) + np.sqrt(np.diagonal(p["shape_m2"])) for p in parts], axis=0)
+        return out
+
+    def volume_ratios(self) -> np.ndarray:
+        """(N,) each waypoint's union volume over its Gaussian ellipsoid's (1 when the Gaussian is exact)."""
+        gaussian = 4.0 / 3.0 * np.pi * np.sqrt(np.maximum(np.linalg.det(self.gaussian_shapes), 1e-300))
+        return self.waypoint_volumes() / gaussian
+
+    def waypoint_volumes(self) -> np.ndarray:
+        """(N,) volume of each waypoint's union, bounded above by the sum of its ellipsoids
+        (exact when they do not overlap) [m^3]."""
+        return np.array([sum(4.0 / 3.0 * np.pi * np.sqrt(max(np.linalg.det(e["shape_m2"]), 0.0)) for e in reg) for reg in self.waypoint_regions])
+
+
+# --------------------------------------------------------------------------- thresholds
+
+
+@functools.lru_cache(maxsize=256)
+def _quantiles(n: int, dof: int, q: int, level: float, sigma_estimated: bool):
+    if not sigma_estimated:
+        return float(stats.chi2.ppf(level, dof)), float(stats.chi2.ppf(level, q))
+    nu = n - dof
+    if nu <= 0:
+        return np.inf, np.inf
+    return float(dof * stats.f.ppf(level, dof, nu)), float(q * stats.f.ppf(level, q, nu))
+
+
+def thresholds(n: int, dof: int, q: int, level: float, sigma_estimated: bool, ssr_min: float):
+    """(pose threshold, waypoint threshold, weight scale) on sum w r^2 - min.
+
+    sigma known: chi2_d, chi2_q. Estimated: the weights become 1/sigma_hat^2 with
+    sigma_hat^2 = SSR_min / (N - d) and the thresholds d F(d, N-d), q F(q, N-d).
+    """
+    a, b = _quantiles(n, dof, q, level, sigma_estimated)
+    if not sigma_estimated or n <= dof:
+        return a, b, 1.0
+    return a, b, 1.0 / max(ssr_min / (n - dof), 1e-300)
+
+
+class Chart:
+    """Pivoted tangent coordinates about one base pose (see the module docstring)."""
+
+    def __init__(self, problem: _Data, minimum: _Minimum):
+        self.problem, self.rot, self.t, self.bias = problem, np.asarray(minimum.rot, float), np.asarray(minimum.t, float), minimum.bias
+        self.a_omega = self.rot @ problem.b_omega  # world rotation vector per unit delta (3, d)
+        self.b_t = problem.b_t
+        # the pivot: the reference's centroid, or (pivot_reference=False) the base translation,
+        # which gives the library's own convention t' = t + B_t delta
+        self.pivot = problem.pivot if problem.pivot_reference else self.t.copy()
+        self.centred = problem.waypoints(self.rot, self.t) - self.pivot  # (N, 3)
+        self.reported_centred = problem.reported_waypoints(self.rot, self.t) - self.pivot  # (K, 3)
+
+    def world_rotations(self, delta):
+        phi = delta @ self.a_omega.T
+        return phi, exp_so3(phi)
+
+    def reported_points(self, delta):
+        """(M, d) -> (M, K, 3) the reported waypoints."""
+        _, w = self.world_rotations(delta)
+        return np.matmul(self.reported_centred[None], w.transpose(0, 2, 1)) + (self.pivot + delta @ self.b_t.T)[:, None, :]
+
+    def poses(self, delta):
+        """(M, d) -> (R' (M,3,3), t' (M,3)) in the library's convention."""
+        _, w = self.world_rotations(delta)
+        rot = w @ self.rot
+        c = self.pivot
+        t = c + np.einsum("mij,j->mi", w, self.t - c) + delta @ self.b_t.T
+        return rot, t
+
+    def evaluate(self, delta, weights, jacobian=False):
+        """f = sum w r^2 for each row of delta (M, d); with the Jacobian (M, N, d) and residuals."""
+        phi, w = self.world_rotations(delta)
+        q = np.matmul(self.centred[None], w.transpose(0, 2, 1))
+        diff = q + (self.pivot + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
+        dist = np.sqrt(np.sum(diff * diff, axis=2))
+        r = dist - self.problem.ranges[None] + _bias_terms(self.problem, self.bias, delta)
+        f = (r * r) @ weights
+        if not jacobian:
+            return f
+        u = diff / np.maximum(dist, 1e-12)[..., None]
+        a = left_jacobian_so3(phi) @ self.a_omega  # (M, 3, d)
+        jac = _with_bias_column(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t)
+        return f, r, jac
+
+
+def _bias_terms(problem: _Data, bias, delta: np.ndarray):
+    """(M, 1) the range bias of each step (its last coordinate), or 0 without one."""
+    if not problem.with_bias:
+        return 0.0
+    return (np.asarray(bias, float).reshape(-1) + delta[:, -1])[:, None]
+
+
+def _with_bias_column(problem: _Data, jac: np.ndarray) -> np.ndarray:
+    """d r / d bias = 1: the bias column of the basis is zero, so add it here."""
+    if problem.with_bias:
+        jac[..., -1] += 1.0
+    return jac
+
+
+def _hessian(chart: Chart, weights):
+    _, _, jac = chart.evaluate(np.zeros((1, chart.problem.dof)), weights, jacobian=True)
+    return jac[0].T @ (jac[0] * weights[:, None])
+
+
+def _directions(d: int, m: int, seed: int) -> np.ndarray:
+    """m unit vectors in R^d (antipodal pairs, fixed seed) plus the 2 d axes."""
+    rng = np.random.default_rng(seed)
+    half = rng.normal(size=((m + 1) // 2, d))
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    return np.vstack([np.eye(d), -np.eye(d), half, -half])
+
+
+# --------------------------------------------------------------------------- exploration
+
+
+class MultiChart:
+    """Several charts stacked so that walks from every base are evaluated in one batch."""
+
+    def __init__(self, charts: list):
+        self.charts = charts
+        self.problem = charts[0].problem
+        self.centred = np.stack([c.centred for c in charts])  # (C, N, 3)
+        self.a_omega = np.stack([c.a_omega for c in charts])  # (C, 3, d)
+        self.b_t = charts[0].b_t
+        self.pivots = np.stack([c.pivot for c in charts])  # (C, 3)
+        self.biases = np.array([c.bias for c in charts])  # (C,)
+
+    def evaluate(self, delta, rows, weights, jacobian=False):
+        a_om = self.a_omega[rows]
+        phi = np.matmul(a_om, delta[..., None])[..., 0]
+        w = exp_so3(phi)
+        q = np.matmul(self.centred[rows], w.transpose(0, 2, 1))
+        diff = q + (self.pivots[rows] + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
+        dist = np.sqrt(np.sum(diff * diff, axis=2))
+        r = dist - self.problem.ranges[None] + _bias_terms(self.problem, self.biases[rows], delta)
+        f = (r * r) @ weights
+        if not jacobian:
+            return f
+        u = diff / np.maximum(dist, 1e-12)[..., None]
+        a = left_jacobian_so3(phi) @ a_om
+        jac = _with_bias_column(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t)
+        return f, r, jac
+
+
+def _correct(mc: MultiChart, rows, weights, cur, fc, wv, h, steps: int, first=None):
+    """Constrained Gauss-Newton on the hyperplanes w^T delta = const (one per walk)."""
+    if first is None:
+        _, r_pred, j_pred = mc.evaluate(cur, rows, weights, jacobian=True)
+    else:
+        r_pred, j_pred = first
+    for _ in range(steps):
+        jw = j_pred * weights[None, :, None]
+        a = np.matmul(j_pred.transpose(0, 2, 1), jw) + 1e-6 * h
+        g = np.matmul(jw.transpose(0, 2, 1), r_pred[..., None])[..., 0]
+        a_inv_g = np.linalg.solve(a, g[..., None])[..., 0]
+        a_inv_w = np.linalg.solve(a, wv[..., None])[..., 0]
+        lam = np.sum(wv * a_inv_g, axis=1) / np.sum(wv * a_inv_w, axis=1)
+        cand = cur - a_inv_g + lam[:, None] * a_inv_w
+        f_c, r_c, j_c = mc.evaluate(cand, rows, weights, jacobian=True)
+        better = f_c < fc
+        cur = np.where(better[:, None], cand, cur)
+        fc = np.where(better, f_c, fc)
+        r_pred = np.where(better[:, None], r_c, r_pred)
+        j_pred = np.where(better[:, None, None], j_c, j_pred)
+    return cur, fc
+
+
+def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_list, f_global: float, levels_list=None):
+    """Profile walks from every chart's base (a minimum with sum w r^2 = f0s[c]), all in one batch.
+
+    thrs[c] is the statistic budget of chart c (threshold minus its minimum's own statistic).
+    Returns (per chart: deltas (S, d), stats (S,) about f0s[c], Hessian), capped, best
+    (chart index, delta, f) if a cost below f_global was met.
+    """
+    mc = MultiChart(charts)
+    d = mc.b_t.shape[1]
+    rows_l: list[np.ndarray] = []
+    tan_l: list[np.ndarray] = []
+    w_l: list[np.ndarray] = []
+    lev_l: list[np.ndarray] = []
+    hess: list[np.ndarray] = []
+    for c, chart in enumerate(charts):
+        h = _hessian(chart, weights)
+        hess.append(h)
+        evals, vecs = np.linalg.eigh(h)
+        evals = np.maximum(evals, 1e-12 * max(evals[-1], 1e-300))
+        dirs = dirs_list[c]
+        tan_l.append(dirs @ (vecs / np.sqrt(evals)).T)  # delta = V Lambda^-1/2 z; w^T tangent = 1
+        w_l.append(dirs @ (vecs * np.sqrt(evals)).T)  # w = L a
+        rows_l.append(np.full(len(dirs), c))
+        lev_l.append(np.full(len(dirs), settings.max_levels if levels_list is None else levels_list[c]))
+    rows = np.concatenate(rows_l)
+    tangent, wvec = np.vstack(tan_l), np.vstack(w_l)
+    hstack = np.stack(hess)
+    max_lev = np.concatenate(lev_l)
+    f0, thr = np.asarray(f0s, float)[rows], np.asarray(thrs, float)[rows]
+    root = np.sqrt(thr)
+    m = len(rows)
+    delta = np.zeros((m, d))
+    s = np.zeros(m)
+    fval = np.zeros(m)  # statistic (f - f0)
+    active = np.ones(m, bool)
+    step = 0.85 * root
+    prev_delta = np.zeros((m, d))
+    prev_s = np.zeros(m)
+    out_delta, out_stat, out_rows = [np.zeros((len(charts), d))], [np.zeros(len(charts))], [np.arange(len(charts))]
+    capped = False
+    best = None
+    max_t = settings.max_translation_rel * mc.problem.scale
+    corrector = settings.method == "profile_rays"
+    for level in range(int(max_lev.max())):
+        active &= max_lev > level
+        idx = np.flatnonzero(active)
+        if not len(idx):
+            break
+        rw = rows[idx]
+        tg = tangent[idx]
+        a_om = mc.a_omega[rw]
+        limit = np.minimum(settings.max_step_rad / np.maximum(np.linalg.norm(np.matmul(a_om, tg[..., None])[..., 0], axis=1), 1e-300),
+                           settings.max_step_rel * mc.problem.scale / np.maximum(np.linalg.norm(tg @ mc.b_t.T, axis=1), 1e-300))
+        step[idx] = np.minimum(step[idx], limit)
+        s_new = s[idx] + step[idx]
+        pred = delta[idx] + step[idx, None] * tg
+        f0i, thri = f0[idx], thr[idx]
+        if corrector and settings.lazy_corrector < np.inf:
+            fc = mc.evaluate(pred, rw, weights)
+            cur = pred.copy()
+            sub = np.flatnonzero(fc - f0i > settings.lazy_corrector * thri)
+            if len(sub):
+                cur[sub], fc[sub] = _correct(mc, rw[sub], weights, pred[sub], fc[sub], wvec[idx][sub], hstack[rw[sub]], settings.corrector_steps)
+        elif corrector:
+            f_pred, r_pred, j_pred = mc.evaluate(pred, rw, weights, jacobian=True)
+            cur, fc = _correct(mc, rw, weights, pred, f_pred, wvec[idx], hstack[rw], settings.corrector_steps, (r_pred, j_pred))
+        else:
+            fc = mc.evaluate(pred, rw, weights)
+            cur = pred
+        stat = fc - f0i
+        if settings.restart_on_better and np.any(fc < f_global - 1e-9 * max(f_global, 1.0)):
+            k = int(np.argmin(fc))
+            if best is None or fc[k] < best[2]:
+                best = (int(rw[k]), cur[k].copy(), float(fc[k]))
+        inside = stat <= thri
+        out_delta.append(cur[inside])
+        out_stat.append(stat[inside])
+        out_rows.append(rw[inside])
+        cross = ~inside
+        if np.any(cross):  # interpolate between the last inside point and this one
+            ci = idx[cross]
+            d_in, d_out = delta[ci], cur[cross]
+            f_in, f_out, t_c, r_c = fval[ci], stat[cross], thr[ci], rows[ci]
+            frac = np.clip((t_c - f_in) / np.maximum(f_out - f_in, 1e-300), 0.0, 1.0)
+            for _ in range(2):  # the interpolated point, then halfway back for those outside
+                mid = d_in + frac[:, None] * (d_out - d_in)
+                f_mid = mc.evaluate(mid, r_c, weights) - f0[ci]
+                ok = f_mid <= t_c
+                out_delta.append(mid[ok])
+                out_stat.append(f_mid[ok])
+                out_rows.append(r_c[ok])
+                if np.all(ok):
+                    break
+                d_in, d_out, frac, t_c, r_c, ci = d_in[~ok], d_out[~ok], 0.5 * frac[~ok], t_c[~ok], r_c[~ok], ci[~ok]
+        ii = idx[inside]
+        prev_delta[ii], prev_s[ii] = delta[ii], s[ii]
+        delta[ii], s[ii], fval[ii] = cur[inside], s_new[inside], stat[inside]
+        active[idx[~inside]] = False
+        # secant tangent (keeps w^T tangent = 1) and the next step from f ~ alpha s^2
+        moved = s[ii] - prev_s[ii]
+        sec = (delta[ii] - prev_delta[ii]) / np.maximum(moved, 1e-300)[:, None]
+        norm = np.sum(wvec[ii] * sec, axis=1)
+        ok_n = np.abs(norm) > 1e-9
+        tangent[ii] = np.where(ok_n[:, None], sec / np.where(ok_n, norm, 1.0)[:, None], tangent[ii])
+        alpha = np.maximum(fval[ii], 1e-3 * thr[ii]) / np.maximum(s[ii], 1e-300) ** 2
+        target = np.sqrt(thr[ii] / alpha) * 1.02
+        step[ii] = np.clip(target - s[ii], 0.15 * s[ii], 1.5 * s[ii])
+        # caps: whitened length, rotation angle, translation after the pivot rotation
+        phi = np.matmul(mc.a_omega[rows[ii]], delta[ii][..., None])[..., 0]
+        v = delta[ii] @ mc.b_t.T
+        far = (s[ii] > settings.max_whitened * root[ii]) | (np.linalg.norm(phi, axis=1) > np.pi) | (np.linalg.norm(v, axis=1) > max_t)
+        if np.any(far):
+            capped = True
+            active[ii[far]] = False
+    if np.any(active):  # walks still inside the region when their levels ran out
+        capped = True
+    dl, st, rr = np.vstack(out_delta), np.concatenate(out_stat), np.concatenate(out_rows)
+    per_chart = [(dl[rr == c], st[rr == c], hess[c]) for c in range(len(charts))]
+    return per_chart, capped, best
+
+
+def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool):
+    """One ellipsoid per waypoint enclosing points (S, N, 3) about centre (N, 3).
+
+    Candidates: shape0 (N, 3, 3) (the linearised unit-threshold shape) and the samples' second
+    moment; each scaled to enclose every point; the smaller volume wins.
+    """
+    dev = points - centre[None]  # (S, N, 3)
+    reg = 1e-12 * np.trace(shape0, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-18 * np.eye(3)
+    s0 = shape0 + reg
+    inv0 = np.linalg.inv(s0)
+    m0 = np.einsum("sni,nij,snj->sn", dev, inv0, dev).max(axis=0)
+    k0 = np.maximum(m0, thr) if floor else np.maximum(m0, 1e-12 * thr)
+    shape_a = s0 * k0[:, None, None]
+    moment = np.einsum("sni,snj->nij", dev, dev) / max(len(points), 1) + 1e-6 * s0
+    inv1 = np.linalg.inv(moment)
+    m1 = np.einsum("sni,nij,snj->sn", dev, inv1, dev).max(axis=0)
+    shape_b = moment * np.maximum(m1, 1e-300)[:, None, None]
+    det_a, det_b = np.linalg.det(shape_a), np.linalg.det(shape_b)
+    use_b = (det_b < det_a) & np.isfinite(det_b) & (len(points) >= 12)
+    return np.where(use_b[:, None, None], shape_b, shape_a), k0, use_b
+
+
+def waypoint_jacobians(chart: Chart) -> np.ndarray:
+    """(K, 3, d) d p_k / d delta of the reported waypoints at the chart's base."""
+    q = chart.reported_centred
+    return -np.einsum("nij,jd->nid", _skew_batch(q), chart.a_omega) + chart.b_t[None]
+
+
+def _distinct_refined(problem: _Data, minima: list[_Minimum], settings: RegionSettings) -> list[_Minimum]:
+    """Refine every supplied pose whose (unrefined) statistic is below 3x the threshold (vectorised
+    LM) and merge duplicates, so that the screened minima of the search can be passed in."""
+    ssr0 = np.array([problem.ssr(m.rot, m.t, m.bias) for m in minima])
+    _, thr_wp, wscale = thresholds(problem.n, problem.dof, problem.waypoint_dims, settings.level, problem.sigma is None, ssr0.min())
+    candidates = np.flatnonzero((ssr0 - ssr0.min()) * wscale <= 3.0 * thr_wp * settings.threshold_scale)
+    kept: list[int] = []  # near-duplicates dropped before refining (a polished minimum and its seed)
+    for i in candidates[np.argsort(ssr0[candidates])]:
+        if not any(np.linalg.norm(minima[i].rot - minima[k].rot) < 0.02 and np.linalg.norm(minima[i].t - minima[k].t) < 0.01 * problem.scale for k in kept):
+            kept.append(int(i))
+    refined, ssr = refine_batch(problem, [minima[i] for i in kept], settings.refine_iterations)
+    return [refined[i] for i in distinct(problem, refined, ssr)]
+
+
+class _Pass:
+    """One exploration of every retained minimum at one cost_min: the samples and the ellipsoids."""
+
+    def __init__(self, problem: _Data, minima: list[_Minimum], settings: RegionSettings):
+        self.problem, self.settings = problem, settings
+        ssr = np.array([problem.ssr(m.rot, m.t, m.bias) for m in minima])
+        order = np.argsort(ssr)
+        self.minima, ssr = [minima[i] for i in order], ssr[order]
+        d, q = problem.dof, problem.waypoint_dims
+        self.thr_pose, self.thr_wp, wscale = thresholds(problem.n, d, q, settings.level, problem.sigma is None, ssr[0])
+        self.thr_pose *= settings.threshold_scale
+        self.thr_wp *= settings.threshold_scale
+        self.weights = problem.base_weights * wscale
+        self.f = ssr * wscale
+        self.stat_min = self.f - self.f[0]
+        self.charts: list[Chart] = []
+        self.used: list[int] = []  # index into minima of each chart's minimum
+        self.deltas: list[np.ndarray] = []
+        self.stats: list[np.ndarray] = []
+        self.centres: list[np.ndarray] = []
+        self.shapes: list[np.ndarray] = []
+        self.capped = False
+        self.better: tuple[Chart, np.ndarray, float] | None = None  # (chart, delta, f) of a cost below the best minimum's
+        self.absorbed = 0
+        self.gaussian_ok = True
+        self.gaussian_shapes: np.ndarray | None = None  # the linearised ellipsoids at the best minimum, at the threshold
+
+    def add(self, i: int, chart: Chart, deltas: np.ndarray, stats_: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+        """Record minimum i's samples and fit its waypoint ellipsoids; returns each waypoint's
+        enclosing scale in units of the linearised shape."""
+        self.charts.append(chart)
+        self.used.append(i)
+        self.deltas.append(deltas)
+        self.stats.append(stats_ + self.stat_min[i])
+        jk = waypoint_jacobians(chart)  # (N, 3, d)
+        shape0 = np.matmul(np.matmul(jk, np.linalg.pinv(hessian)[None]), jk.transpose(0, 2, 1))
+        centre = self.problem.reported_waypoints(self.minima[i].rot, self.minima[i].t)
+        if self.gaussian_shapes is None:
+            self.gaussian_shapes = shape0 * self.thr_wp
+        if self.settings.method == "gaussian":
+            shapes, k0 = shape0 * self.thr_wp, np.full(len(centre), self.thr_wp)
+        else:
+            shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian)
+        self.centres.append(centre)
+        self.shapes.append(shapes)
+        return k0
+
+    def inside_so_far(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) -> (N,) bool: inside the union fitted so far?"""
+        inside = np.zeros(len(points), bool)
+        for centre, shape in zip(self.centres, self.shapes):
+            dv = points - centre
+            inside |= np.einsum("ni,ni->n", dv, np.linalg.solve(shape, dv[..., None])[..., 0]) <= 1.0
+        return inside
+
+    def note_better(self, chart: Chart, best) -> None:
+        if best is not None and (self.better is None or best[2] < self.better[2]):
+            self.better = (chart, best[1], best[2])
+
+    def run(self, dirs_primary: np.ndarray, dirs_secondary: np.ndarray) -> None:
+        problem, settings, d = self.problem, self.settings, self.problem.dof
+        retained = [i for i in range(len(self.minima)) if self.stat_min[i] <= self.thr_wp]
+        first = Chart(problem, self.minima[0])
+        if settings.method == "gaussian":
+            self.add(0, first, np.zeros((1, d)), np.zeros(1), _hessian(first, self.weights))
+            return
+        (res0,), self.capped, best = _explore([first], self.weights, [self.f[0]], [self.thr_wp], settings, [dirs_primary], self.f[0])
+        self.note_better(first, best)
+        k0 = self.add(0, first, *res0)
+        self.gaussian_ok = not np.any(k0 > 1.25 * self.thr_wp)
+        axes_only = _directions(d, settings.contained_directions, settings.seed)
+        charts, dirs, kept = [], [], []
+        for i in retained[1:]:  # every other retained minimum, in one batch
+            contained = settings.skip_contained and bool(self.inside_so_far(problem.reported_waypoints(self.minima[i].rot, self.minima[i].t)).all())
+            self.absorbed += int(contained)
+            if contained and settings.contained_directions < 0:
+                continue
+            kept.append(i)
+            charts.append(Chart(problem, self.minima[i]))
+            dirs.append(axes_only if contained else dirs_secondary)
+        if not charts:
+            return
+        results, capped, best = _explore(charts, self.weights, [self.f[i] for i in kept], [self.thr_wp - self.stat_min[i] for i in kept],
+                                         settings, dirs, self.f[0], [settings.max_levels_secondary] * len(charts))
+        self.capped |= capped
+        if best is not None:
+            self.note_better(charts[best[0]], best)
+        for i, chart, result in zip(kept, charts, results):
+            self.add(i, chart, *result)
+
+
+def _as_minimum(m) -> _Minimum:
+    if hasattr(m, "world_R_local"):
+        bias = getattr(m, "bias_m", 0.0)
+        return _Minimum(np.asarray(m.world_R_local, float), np.asarray(m.world_t_local, float), float(bias or 0.0))
+    return _Minimum(np.asarray(m[0], float), np.asarray(m[1], float), float(m[2]) if len(m) > 2 else 0.0)
+
+
+def compute_region(range_problem: RangeProblem, model: Model, minima, settings: RegionSettings = RegionSettings(),
+                   norm: Normalization | None = None, with_bias: bool = False, reported_local: np.ndarray | None = None) -> Region:
+    """The LR region of the pose and per-waypoint unions of ellipsoids.
+
+    Args:
+        range_problem: the ranges fitted (sigma None: estimated, the F forms).
+        model: the pose model.
+        minima: every distinct minimum the search found, refined or only screened: (R, t) pairs or
+            objects with ``world_R_local`` / ``world_t_local`` (/ ``bias_m``); costs are recomputed here.
+        settings: the exploration's settings.
+        norm: the pipeline's normalisation of the problem (computed when not given).
+        with_bias: a range bias is estimated (the minima's ``bias_m``): one more unknown,
+            profiled out of the waypoint regions like the pose's own.
+        reported_local: the local positions whose waypoint regions are reported (default: the
+            problem's; the pipeline passes every row of the agent when only the inliers are fitted).
+    """
+    start = time.perf_counter()
+    problem = _Data(range_problem, model, norm or model.normalization(range_problem), with_bias, reported_local)
+    given = [_as_minimum(m) for m in minima]
+    if not given:
+        raise ValueError("compute_region needs at least one minimum")
+    if settings.refine_minima:
+        given = _distinct_refined(problem, given, settings)
+    dirs_primary = _directions(problem.dof, settings.num_directions, settings.seed)
+    dirs_secondary = _directions(problem.dof, settings.num_directions_secondary, settings.seed)
+    notes: list[str] = []
+    for _attempt in range(3):  # a walk that meets a lower cost adds that minimum and restarts
+        explored = _Pass(problem, given, settings)
+        explored.run(dirs_primary, dirs_secondary)
+        if explored.better is None or not settings.restart_on_better:
+            break
+        chart, delta, _ = explored.better
+        rot_b, t_b = chart.poses(delta[None])
+        bias_b = chart.bias + (delta[-1] if with_bias else 0.0)
+        refined, ssr_r = refine_batch(problem, [_Minimum(rot_b[0], t_b[0], bias_b)], 50)
+        best = explored.minima[0]
+        notes.append(f"exploration met a lower cost than the supplied best: refined a new minimum "
+                     f"(SSR {ssr_r[0]:.6g} < {problem.ssr(best.rot, best.t, best.bias):.6g})")
+        given = explored.minima + refined
+    if explored.absorbed:
+        how = "explored along the axes only" if settings.contained_directions >= 0 else "not explored"
+        notes.append(f"{explored.absorbed} minimum(s) already inside the best minimum's region were {how}")
+    rot_s, t_s = zip(*(chart.poses(delta) for chart, delta in zip(explored.charts, explored.deltas)))
+    charts = range(len(explored.charts))
+    wp_regions = [[{"center_m": explored.centres[c][k], "shape_m2": explored.shapes[c][k]} for c in charts] for k in range(len(problem.reported_local))]
+    gaussian_ok = explored.gaussian_ok and len(explored.charts) == 1 and explored.absorbed == 0 and not explored.capped
+    assert explored.gaussian_shapes is not None  # the best minimum is always explored
+    return Region(
+        method=settings.method, level=settings.level, threshold_pose=explored.thr_pose, threshold_waypoint=explored.thr_wp,
+        sigma_estimated=problem.sigma is None,
+        minima=[{"rot": explored.minima[i].rot, "t": explored.minima[i].t, "bias_m": explored.minima[i].bias, "stat": float(explored.stat_min[i])}
+                for i in explored.used],
+        samples_rotvec=log_so3(np.vstack(rot_s)), samples_t=np.vstack(t_s), samples_stat=np.concatenate(explored.stats),
+        samples_minimum=np.concatenate([np.full(len(st), c) for c, st in zip(charts, explored.stats)]),
+        waypoint_regions=wp_regions, gaussian_shapes=explored.gaussian_shapes, gaussian_consistent=bool(gaussian_ok), capped=explored.capped,
+        seconds=time.perf_counter() - start, notes=notes,
+    )

@@ -1,0 +1,169 @@
+"""The likelihood-ratio 95 % regions (fglocal.pipeline.regions): coverage as a statistic on seeded
+sets, the union contract, the exploration's Jacobians, the report's fields and the off switch."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fglocal import RangeProblem, read_measurements_csv, solve_agent
+from fglocal.core.findings import Code
+from fglocal.io.report import agent_report, clean
+from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.regions import Chart, RegionSettings, _Data, _Minimum, compute_region
+from fglocal.simulation.sweep import waypoint_coverage
+from tests.scripts_loader import load_script
+from tests.tolerances import JACOBIAN_REL
+
+FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
+#: Coverage band for 60 seeded problems per set. The benchmark's 300-problem cells give 93-98 %
+#: (scripts/bench_coverage.py); the waypoints of one problem miss or hit together, so small sets
+#: spread widely: three 40-problem sets at 30 dB with sigma estimated gave 87, 89 and 99 %, the
+#: 200-problem set of the first 93 %. The band catches a region that is no better than the
+#: Gaussian (which covers 33-70 % here) or one padded to cover everything at every seed.
+COVERAGE_BAND = (0.86, 0.995)
+#: The Gaussian ellipsoid covers far less at these SNRs (33-70 % in the benchmark).
+GAUSSIAN_BELOW = 0.85
+PROBLEMS = 60
+
+bench = load_script("bench_coverage")
+
+
+def _coverage(model: str, snr: float, known: bool, n: int = 12, seed: int = 7):
+    region_hits = gaussian_hits = count = 0
+    for i in range(PROBLEMS):
+        rng = np.random.default_rng([seed, i])
+        problem, truth = bench.make_problem(rng, n, snr, model, known)
+        result = solve_agent(problem, SolveParams(model=model))
+        if result.region is None:
+            continue
+        region, gaussian = waypoint_coverage(result, truth, problem.local_position_m)
+        region_hits += region * n
+        gaussian_hits += (gaussian or 0.0) * n
+        count += n
+    assert count >= 0.9 * PROBLEMS * n, "too many problems without a region"
+    return region_hits / count, gaussian_hits / count
+
+
+@pytest.mark.parametrize("model, snr, known", [("6dof", 20.0, True), ("6dof", 30.0, False), ("4dof", 20.0, True)])
+def test_region_coverage_on_a_seeded_set(model, snr, known):
+    region, gaussian = _coverage(model, snr, known)
+    assert COVERAGE_BAND[0] <= region <= COVERAGE_BAND[1], f"{model} {snr} dB sigma {'known' if known else 'estimated'}: region covers {region:.1%}"
+    assert gaussian < GAUSSIAN_BELOW and gaussian < region
+
+
+def test_high_snr_region_is_the_gaussian_ellipsoid():
+    rng = np.random.default_rng(3)
+    problem, _ = bench.make_problem(rng, 30, 90.0, "6dof", True)
+    result = solve_agent(problem)
+    ratios = result.region.volume_ratios()
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.1)
+    assert not any(f.code == Code.NON_GAUSSIAN for f in result.findings)
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return solve_agent(read_measurements_csv(FLIGHT).agents["uav2"])
+
+
+def test_a_mirror_inside_the_region_is_a_second_part(flight):
+    region = flight.region
+    assert len(flight.alternatives) == 1 and len(region.minima) == 2
+    mirror = flight.alternatives[0]
+    np.testing.assert_allclose(region.minima[1]["t"], mirror.world_t_local, atol=1.0)
+    problem = read_measurements_csv(FLIGHT).agents["uav2"]
+    mirror_waypoints = problem.local_position_m @ np.asarray(mirror.world_R_local).T + mirror.world_t_local
+    assert all(len(parts) == 2 for parts in region.waypoint_regions)
+    assert region.contains_waypoints(mirror_waypoints).all() and region.contains_waypoints(flight.waypoints_world_m).all()
+    # the weak height: the region reaches far along z, less across
+    extent = np.median(region.waypoint_extents_m(), axis=0)
+    assert extent[2] > 3 * max(extent[0], extent[1])
+    assert any(f.code == Code.NON_GAUSSIAN for f in flight.findings)
+
+
+def test_every_sample_is_inside_the_threshold(flight):
+    region = flight.region
+    assert (region.samples_stat <= region.threshold_waypoint * (1 + 1e-9)).all()
+    assert region.samples_stat.min() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_exploration_jacobian_matches_central_differences(rng):
+    """The chart's residual Jacobian (pivoted coordinates, with a bias column) against numbers."""
+    from fglocal.models import get_model
+
+    ref = rng.uniform(-500, 500, (10, 3))
+    local = rng.uniform(-300, 300, (10, 3))
+    problem = RangeProblem(ref, local, rng.uniform(800, 1200, 10), sigma_m=2.0)
+    for name in ("6dof", "4dof"):
+        model = get_model(name)
+        data = _Data(problem, model, model.normalization(problem), with_bias=True)
+        chart = Chart(data, _Minimum(np.eye(3), np.array([900.0, -100.0, 50.0]), 3.0))
+        delta = rng.normal(scale=0.05, size=(1, data.dof)) * np.r_[np.ones(model.dof - 3), 100 * np.ones(3), 10][-data.dof:]
+        _, r0, jac = chart.evaluate(delta, np.ones(10), jacobian=True)
+        numeric = np.zeros_like(jac[0])
+        for i in range(data.dof):
+            step = np.zeros_like(delta)
+            step[0, i] = 1e-6 * max(1.0, abs(delta[0, i]))
+            _, rp, _ = chart.evaluate(delta + step, np.ones(10), jacobian=True)
+            _, rm, _ = chart.evaluate(delta - step, np.ones(10), jacobian=True)
+            numeric[:, i] = (rp[0] - rm[0]) / (2 * step[0, i])
+        np.testing.assert_allclose(jac[0], numeric, rtol=JACOBIAN_REL * 100, atol=1e-6)
+
+
+def test_region_with_a_range_bias_profiles_it_out():
+    rng = np.random.default_rng(11)
+    problem, truth = bench.make_problem(rng, 20, 40.0, "6dof", True)
+    biased = RangeProblem(problem.ref_position_m, problem.local_position_m, problem.range_m + 25.0, sigma_m=problem.sigma_m)
+    with_bias = solve_agent(biased, SolveParams(estimate_bias=True))
+    plain = solve_agent(problem)
+    assert with_bias.region is not None and with_bias.region.contains_waypoints(truth).mean() >= 0.9
+    assert with_bias.region.minima[0]["bias_m"] == pytest.approx(with_bias.range_bias_m, abs=1e-3)
+    # one more unknown to profile out: the waypoints' regions can only grow
+    assert np.median(with_bias.region.waypoint_volumes()) >= 0.9 * np.median(plain.region.waypoint_volumes())
+
+
+def test_report_fields_and_the_off_switch(flight):
+    report = clean(agent_report(flight))
+    json.dumps(report, allow_nan=False)
+    region = report["region_95"]
+    assert region["method"] == "profile_rays" and region["representation"] == "samples" and region["level"] == 0.95
+    assert region["gaussian_consistent"] is False and len(region["parts"]) == 2
+    assert len(region["samples"]["translation_m"]) == min(256, region["num_samples"])
+    assert np.shape(region["translation_box_m"]) == (3, 2)
+    part = report["waypoints"][0]["region_95"][0]
+    assert set(part) == {"center_m", "shape_m2"} and np.shape(part["shape_m2"]) == (3, 3)
+    off = solve_agent(read_measurements_csv(FLIGHT).agents["uav2"], SolveParams(region=None))
+    off_report = clean(agent_report(off))
+    assert off.region is None and off_report["region_95"] is None and off_report["waypoints"][0]["region_95"] is None
+    np.testing.assert_allclose(off.covariance, flight.covariance)  # the gtsam marginal is unchanged
+
+
+def test_many_ranges_fall_back_to_the_linearised_region(monkeypatch):
+    import fglocal.pipeline.solve as solve_module
+
+    monkeypatch.setattr(solve_module, "REGION_MAX_ROWS", 10)
+    rng = np.random.default_rng(5)
+    problem, _ = bench.make_problem(rng, 12, 40.0, "6dof", True)
+    result = solve_agent(problem)
+    assert result.region.method == "gaussian"
+    np.testing.assert_allclose(result.region.volume_ratios(), 1.0, rtol=1e-6)
+
+
+def test_compute_region_needs_a_minimum():
+    rng = np.random.default_rng(5)
+    problem, _ = bench.make_problem(rng, 12, 40.0, "6dof", True)
+    from fglocal.models import Pose6
+
+    with pytest.raises(ValueError, match="at least one minimum"):
+        compute_region(problem, Pose6(), [], RegionSettings())
+
+
+def test_robust_fit_reports_a_region_for_every_waypoint_also_the_outliers_rows():
+    rng = np.random.default_rng(21)
+    problem, truth = bench.make_problem(rng, 30, 40.0, "6dof", True)
+    ranges = problem.range_m.copy()
+    ranges[[2, 9, 17]] += [150.0, 80.0, 220.0]  # NLOS
+    result = solve_agent(RangeProblem(problem.ref_position_m, problem.local_position_m, ranges, sigma_m=problem.sigma_m), SolveParams(robust="tukey"))
+    assert sum(result.outliers) >= 3 and len(result.region.waypoint_regions) == 30
+    assert result.region.contains_waypoints(truth).mean() >= 0.9
