@@ -6,7 +6,7 @@ from scipy import stats
 
 from fglocal import InitialEstimate, Pose6, SearchSettings, SolveParams, solve_agent
 from fglocal.core.normalization import Normalization
-from fglocal.core.so3 import project_to_so3, random_rotations
+from fglocal.core.so3 import geodesic_angle_rad, project_to_so3, random_rotations
 from fglocal.initialization.starts import mirror_of, plane_reflection, translation_given_rotation
 from fglocal.pipeline.ambiguity import likelihood_ratio_close
 from fglocal.pipeline.lm import RefineSettings
@@ -115,3 +115,56 @@ def test_the_search_never_loses_the_papers_minimum(seed):
     ours = solve_agent(problem)
     paper = solve_agent(problem, SolveParams(search=SearchSettings(enabled=False)))
     assert ours.refinement.final_cost <= paper.refinement.final_cost * (1 + 1e-9) + 1e-12
+
+
+def _adaptive_cells():
+    """Seeded problems at N = 7 and N = 30 (sigma known)."""
+    out = []
+    for seed in range(12):
+        for n in (7, 30):
+            problem, *_ = random_problem(np.random.default_rng(4000 + seed), n, sigma_m=2.0)
+            out.append(problem)
+    return out
+
+
+def test_the_adaptive_search_reaches_what_the_full_search_reaches():
+    """Stopping at the primary starts never costs the global minimum nor an alternative on a seeded set."""
+    stopped = 0
+    for problem in _adaptive_cells():
+        adaptive = solve_agent(problem, SolveParams(region=None))
+        full = solve_agent(problem, SolveParams(region=None, search=SearchSettings(adaptive=False)))
+        assert adaptive.cost <= full.cost * (1 + 1e-6) + 1e-9
+        assert len(adaptive.alternatives) == len(full.alternatives) and adaptive.status == full.status
+        stopped += adaptive.num_starts < full.num_starts
+    assert stopped >= 6  # it does stop early on the tight, unambiguous ones
+
+
+def test_adaptive_search_screens_every_start_when_the_sdp_is_not_trusted():
+    problem, *_ = random_problem(np.random.default_rng(1), 7, sigma_m=2.0)  # N = 7: never trusted
+    model = Pose6()
+    norm = model.normalization(problem)
+    data = norm.apply(problem)
+    init = model.initial_starts(problem, norm, data, SolveParams())
+    assert not init.confident
+    outcome = search(model, list(init.starts), norm, data, SearchSettings(), False, init.confident)
+    assert outcome.num_starts == len(init.starts) and outcome.escalated
+    primary = [s for s in init.starts if s.primary]
+    trusting = search(model, list(init.starts), norm, data, SearchSettings(), False, True, unambiguous=lambda c: True)
+    assert trusting.num_starts in (len(primary), len(init.starts))
+
+
+def test_starts_of_one_basin_are_one_candidate(rng):
+    """The screen stops at the basin (1e-6): its starts are clustered at the basin thresholds, so a
+    flat valley's copies do not crowd the other basins out of the polish."""
+    problem, *_ = random_problem(rng, 10, sigma_m=5.0)
+    model = Pose6()
+    norm = model.normalization(problem)
+    data = norm.apply(problem)
+    init = model.initial_starts(problem, norm, data, SolveParams())
+    outcome = search(model, list(init.starts), norm, data, SearchSettings(adaptive=False), False)
+    for i, a in enumerate(outcome.candidates):
+        for b in outcome.candidates[i + 1:]:
+            t_a = norm.translation_to_normalized(a.world_R_local, a.world_t_local)
+            t_b = norm.translation_to_normalized(b.world_R_local, b.world_t_local)
+            assert geodesic_angle_rad(a.world_R_local, b.world_R_local) >= SearchSettings().basin_rotation_rad or \
+                np.linalg.norm(t_a - t_b) >= SearchSettings().basin_translation_rel

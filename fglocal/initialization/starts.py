@@ -31,12 +31,15 @@ from fglocal.core.so3 import random_rotations
 @dataclasses.dataclass(frozen=True)
 class Start:
     """A starting value in normalised coordinates: rotation, t' = (R c_l + T - c_w) / s and the
-    range bias b' = b / s (0 without a bias)."""
+    range bias b' = b / s (0 without a bias). ``primary``: derived from the data (the SDP's
+    roundings, their mirrors and sign flips); the random rotations are not, and the adaptive
+    search screens them only when the primary ones leave doubt."""
 
     name: str
     rotation: np.ndarray
     translation_n: np.ndarray
     bias_n: float = 0.0
+    primary: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +52,9 @@ class Initialization:
         estimate: the 6-DOF SDP or linear estimate with its diagnostics (``InitialEstimate``), or None.
         findings: what the initializer found (an SDP status that is not clean, a fallback).
         timings_s: seconds per initializer step ("sdp_compile", "sdp_solve", "procrustes", "yaw_search", ...).
+        confident: the initializer's own evidence that the primary starts hold the global minimum
+            (the 6-DOF SDP optimal and tight on enough ranges): the adaptive search may then skip
+            the others when the primary ones agree.
     """
 
     starts: tuple[Start, ...]
@@ -56,6 +62,7 @@ class Initialization:
     estimate: object | None = None
     findings: tuple[Finding, ...] = ()
     timings_s: dict = dataclasses.field(default_factory=dict)
+    confident: bool = False
 
 
 def translation_given_rotation(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, rotation: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -128,6 +135,6 @@ def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, d
     if random_starts:
         rotations = random_rotations(np.random.default_rng(seed), random_starts)
         translations = translation_given_rotation(ref, local, ranges, rotations)
-        starts += [Start(f"random_{k}", rotations[k], translations[k]) for k in range(random_starts)]
+        starts += [Start(f"random_{k}", rotations[k], translations[k], primary=False) for k in range(random_starts)]
     return starts
 

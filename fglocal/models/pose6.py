@@ -23,6 +23,11 @@ from fglocal.models.base import Model, unit_directions
 
 #: Two line directions closer than this angle [deg] are parallel.
 PARALLEL_DEG = 2.0
+#: The adaptive search trusts the SDP's own starts (and skips the random rotations when they
+#: agree) only when the relaxation is this close to rank 1 (lambda_1 / lambda_2) ...
+ADAPTIVE_TIGHT_RATIO = 1e3
+#: ... and there are at least this many ranges (at N = 7 a tight relaxation still misleads).
+ADAPTIVE_MIN_MEASUREMENTS = 8
 
 
 def _fmt(v) -> str:
@@ -106,7 +111,10 @@ class Pose6(Model):
             starts = pose6_starts(estimate, params.search.random_starts, params.search.seed, norm, data)
         else:
             starts = [Start(estimate.method, estimate.world_R_local, norm.translation_to_normalized(estimate.world_R_local, estimate.world_t_local))]
-        return Initialization(tuple(starts), estimate.method, estimate, tuple(findings), timings)
+        sdp = estimate.sdp
+        confident = (sdp is not None and sdp.status == "optimal" and sdp.eigenvalue_ratio >= ADAPTIVE_TIGHT_RATIO
+                     and problem.num_measurements >= ADAPTIVE_MIN_MEASUREMENTS)
+        return Initialization(tuple(starts), estimate.method, estimate, tuple(findings), timings, confident)
 
     def line_findings(self, problem, rotation, shapes, fisher_full_rank):
         if shapes.ref_exact == "line" and shapes.agent_exact == "line":

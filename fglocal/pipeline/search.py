@@ -3,13 +3,17 @@ numpy (any pose model, optionally with the range bias as one more unknown), the 
 into distinct minima, the best few polished by gtsam LM.
 
 Screening runs in normalised coordinates on the model's parameters (:class:`fglocal.models.base.Model`:
-the step is the model's retraction, the Jacobian its basis times the range Jacobian). A start
-leaves the batch once its cost stops decreasing (relative change below :data:`SCREEN_REL_TOL` on
+its basis B at the identity) with a *pivoted* step: the agent's world trajectory rotates about the
+reference's centroid (the normalised origin) by Exp(R B_omega d) and translates by B_t d, which
+keeps every range nearly fixed along the long arc-shaped valleys of range-only costs. A start
+leaves the batch once its cost stops decreasing (relative change below ``screen_rel_tol`` on
 an accepted step) or its damping explodes, so converged starts cost nothing further. (Pruning
 starts far above the best, merging starts that meet, and screening on a subset of the ranges were
 measured too: no faster, and the subset lost the global minimum in up to 10 % of noisy N = 100
-problems.) ``scripts/bench_pipeline.py`` measures the screen against running gtsam LM from every
-start on the batch factor.
+problems.) The adaptive search (issue 14) screens the primary starts first and the random ones
+only when the primary ones leave doubt; the screened basins worth it are polished by gtsam LM.
+``scripts/bench_pipeline.py`` measures each of these against the earlier settings, and the screen
+against running gtsam LM from every start on the batch factor.
 """
 
 from __future__ import annotations
@@ -20,14 +24,14 @@ import time
 import numpy as np
 
 from fglocal.core.normalization import Normalization, NormalizedData
-from fglocal.core.so3 import geodesic_angle_rad, project_to_so3
+from fglocal.core.so3 import cross, exp_map, geodesic_angle_rad, project_to_so3
 from fglocal.initialization.starts import Start
 from fglocal.models import Model
-from fglocal.models.base import range_geometry
+from fglocal.models.base import MIN_DISTANCE, range_geometry
 
-#: Screening stops a start when an accepted step lowers its cost by less than this fraction
-#: (gtsam's polish then converges the survivors fully).
-SCREEN_REL_TOL = 1e-10
+#: The screen's step: True rotates the agent's world trajectory about the reference's centroid
+#: (see :func:`_pivoted_jacobian`), False about the agent's own origin (the model's retraction).
+PIVOTED = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,12 +42,25 @@ class SearchSettings:
         enabled: False gives the paper's single SDP rounding + LM.
         random_starts: extra rotations from a fixed seed (T solved given R), 6 DOF.
         screen_iterations: vectorised LM iterations for screening.
+        screen_rel_tol: the screen stops a start when an accepted step lowers its cost by less than
+            this fraction (gtsam's polish then converges the survivors fully; 1e-10 until issue 14
+            made the screen stop at the basin: an LM start can crawl along a flat valley for 100
+            iterations at 1e-7 per step).
         polish: distinct screened minima refined by gtsam LM.
         seed: seed of the random starts (the search is deterministic).
         confidence: level of the likelihood-ratio test that calls a minimum "statistically
             indistinguishable" from the best.
         distinct_rotation_rad, distinct_translation_rel: two minima closer than both (rotation
             angle; translation relative to the scene scale) are the same minimum.
+        basin_rotation_rad, basin_translation_rel: the same for screened starts (not converged
+            fully: see :func:`distinct_candidates`).
+        polish_margin: polish only the screened basins whose cost is within this many times the
+            likelihood-ratio threshold (99.9 %) of the best, until ``polish`` distinct minima are
+            kept (at most 2 x ``polish`` gtsam runs); None: the best ``polish`` basins, all of them.
+        adaptive: screen the primary starts first (the SDP's roundings, mirrors and sign flips)
+            and stop there when the initializer is confident (a tight SDP on enough ranges) and at
+            least ``agreement`` of them reach the best minimum; else screen every start.
+        agreement: primary starts that must reach the best screened minimum to stop early.
         screen_rows: above this many ranges, starts are made and screened on this many evenly
             spaced ones (the polish uses all): memory and time of the search stay bounded (a
             2-million-row agent screens like a 1,024-row one), and at that size a subset holds far
@@ -53,12 +70,18 @@ class SearchSettings:
     enabled: bool = True
     random_starts: int = 48
     screen_iterations: int = 100
+    screen_rel_tol: float = 1e-6
     polish: int = 4
     seed: int = 0
     confidence: float = 0.95
     distinct_rotation_rad: float = 1e-3
     distinct_translation_rel: float = 1e-3
+    basin_rotation_rad: float = 2e-2
+    basin_translation_rel: float = 2e-2
+    polish_margin: float | None = 4.0
     screen_rows: int = 1024
+    adaptive: bool = True
+    agreement: int = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,13 +102,30 @@ def _costs(model: Model, rot, t, bias, ref, local, ranges, weights):
     return diff, dist, residual, np.sum(residual * residual * weights, axis=-1)
 
 
+def _pivoted_jacobian(a_omega, b_t, rot, t, local, diff, dist):
+    """(K, N, dof) range Jacobian in pivoted coordinates: the world trajectory p = R l + t rotates
+    about the origin (the reference's centroid in normalised coordinates) by Exp(R B_omega d) and
+    translates by B_t d, so dr_k = u_k^T ((R B_omega d) x p_k + B_t d): rows (p x u)^T R B_omega + u^T B_t."""
+    unit = diff / np.maximum(dist, MIN_DISTANCE)[..., None]
+    points = np.matmul(local if np.ndim(local) == 3 else local[None], rot.transpose(0, 2, 1)) + t[:, None, :]
+    return np.matmul(cross(points, unit), np.matmul(rot, a_omega)) + unit @ b_t
+
+
+def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
+    """R' = W R, t' = W t + B_t d with W = Exp(R B_omega d) (a rotation about the reference's centroid)."""
+    w = exp_map(np.einsum("kij,jd,kd->ki", rot, a_omega, delta))
+    return model.project(np.matmul(w, rot), np.einsum("kij,kj->ki", w, t) + delta @ b_t.T)
+
+
 def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases: np.ndarray | None, ref, local, ranges, weights,
-           iterations: int, free_bias: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+           iterations: int, free_bias: bool = False, pivoted: bool = PIVOTED, rel_tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised LM over a batch of starts; returns (rotations, translations, biases, costs).
 
     ``ref``/``local`` (N, 3) and ``ranges``/``weights`` (N,) are shared by every start, or
     (K, N, 3) / (K, N) when each start has its own data (the robust consensus). ``biases``: each
     start's range bias (None: 0), held fixed unless ``free_bias``. Cost = sum w r^2 in the inputs' units.
+    ``pivoted``: steps rotate the agent's world trajectory about the origin (the reference's centroid
+    in normalised coordinates) instead of about the agent's own origin (see :func:`_pivoted_jacobian`).
     """
     rot = np.array(rotations, dtype=float)
     t = np.array(translations, dtype=float)
@@ -97,6 +137,8 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
     diff, dist, residual, cost = _costs(model, rot, t, b, ref, local, ranges, weights)
     active = np.arange(len(rot))
     eye = np.eye(d)[None]
+    basis = model.basis(np.eye(3))
+    a_omega, b_t = basis[:3], basis[3:]
     for _ in range(iterations):
         if not len(active):
             break
@@ -107,7 +149,10 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
 
         r_a, t_a, b_a = rot[active], t[active], b[active]
         w = pick(weights) if per_start else weights
-        jac = model.jacobian(r_a, pick(local), diff[active], dist[active])  # (K, N, dof)
+        if pivoted:
+            jac = _pivoted_jacobian(a_omega, b_t, r_a, t_a, pick(local), diff[active], dist[active])
+        else:
+            jac = model.jacobian(r_a, pick(local), diff[active], dist[active])  # (K, N, dof)
         if with_bias:
             jac = np.concatenate([jac, np.ones(jac.shape[:2] + (1,))], axis=2)
         jac_w = jac * (w[..., None] if per_start else w[None, :, None])
@@ -116,11 +161,14 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
         diag = np.diagonal(hessian, axis1=1, axis2=2)
         system = hessian + (damping[active][:, None] * diag + 1e-12)[:, :, None] * eye
         step = -np.linalg.solve(system, gradient[..., None])[..., 0]
-        new_rot, new_t = model.retract(r_a, t_a, step[:, :model.dof])
+        if pivoted:
+            new_rot, new_t = _pivoted_retract(model, a_omega, b_t, r_a, t_a, step[:, :model.dof])
+        else:
+            new_rot, new_t = model.retract(r_a, t_a, step[:, :model.dof])
         new_b = b_a + step[:, model.dof] if with_bias else b_a
         new_diff, new_dist, new_residual, new_cost = _costs(model, new_rot, new_t, new_b, pick(ref), pick(local), pick(ranges), w)
         better = new_cost < cost[active]
-        done = (better & (cost[active] - new_cost <= SCREEN_REL_TOL * cost[active])) | (damping[active] >= 1e10)
+        done = (better & (cost[active] - new_cost <= rel_tol * cost[active])) | (damping[active] >= 1e10)
         idx = active[better]
         rot[idx], t[idx], b[idx] = new_rot[better], new_t[better], new_b[better]
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
@@ -137,12 +185,16 @@ def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: SearchSettings) -
 
 
 def distinct_candidates(starts: list[Start], rotations, translations_n, biases_n, costs, norm: Normalization, settings: SearchSettings) -> list[Candidate]:
-    """Cluster screened results into distinct minima, best first (world units)."""
+    """Cluster screened results into distinct basins, best first (world units). The screen stops a
+    start at a relative cost change of ``screen_rel_tol``, which can leave starts of one basin spread
+    along its flat valley, so basins are told apart at the looser ``basin_*`` thresholds (mirror and
+    sign-flipped minima lie tens of degrees apart); the polished minima are merged at ``distinct_*``."""
+    basin = dataclasses.replace(settings, distinct_rotation_rad=settings.basin_rotation_rad, distinct_translation_rel=settings.basin_translation_rel)
     order = np.argsort(costs)
     kept: list[list] = []  # [name, rotation, t_n, bias_n, cost, count]
     for k in order:
         for m in kept:
-            if same_minimum(m[1], m[2], rotations[k], translations_n[k], 1.0, settings):
+            if same_minimum(m[1], m[2], rotations[k], translations_n[k], 1.0, basin):
                 m[5] += 1
                 break
         else:
@@ -159,24 +211,50 @@ class SearchOutcome:
         candidates: distinct screened minima, best first.
         num_starts: starts screened.
         seconds: wall time of the screening and clustering.
+        escalated: the adaptive search screened every start (False: the primary ones sufficed,
+            or the search was not adaptive).
     """
 
     candidates: tuple[Candidate, ...]
     num_starts: int
     seconds: float
+    escalated: bool = False
 
 
-def search(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings, with_bias: bool) -> SearchOutcome:
-    """Screen every start together and return the distinct minima.
+def search(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings, with_bias: bool,
+           confident: bool = False, unambiguous=None) -> SearchOutcome:
+    """Screen the starts and return the distinct minima.
+
+    Adaptive (``settings.adaptive`` and ``confident``): the primary starts first; when at least
+    ``settings.agreement`` of them reach the best minimum and ``unambiguous(candidates)`` holds (no
+    other basin could fit as well: the caller's test), the others are skipped. Otherwise every start
+    is screened (the result is then the same as a non-adaptive search). ``scripts/bench_global.py``
+    measures the global-minimum rate.
 
     A range bias is held at each start's value while screening and freed in the polish: a weakly
     determined bias makes a flat valley along which screened starts stop at many nearly equal
     points, and those would crowd the other basins (the real flight's mirror) out of the polish.
     """
     start_time = time.perf_counter()
+    primary = [s for s in starts if s.primary]
+    first = primary if settings.adaptive and confident and primary and len(primary) < len(starts) else starts
+    candidates, screened = _screen_starts(model, first, norm, data, settings, with_bias)
+    escalated = False
+    if first is not starts and (candidates[0].count < settings.agreement or (unambiguous is not None and not unambiguous(candidates))):
+        rest = [s for s in starts if not s.primary]
+        more, more_screened = _screen_starts(model, rest, norm, data, settings, with_bias)
+        rot, t, b, cost = (np.concatenate([x, y]) for x, y in zip(screened, more_screened))
+        candidates = distinct_candidates(first + rest, rot, t, b, cost, norm, settings)
+        escalated = True
+    return SearchOutcome(tuple(candidates), len(first) + (len(starts) - len(first)) * escalated, time.perf_counter() - start_time,
+                         escalated or first is starts)
+
+
+def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings, with_bias: bool):
+    """(distinct candidates, (rotations, translations, biases, costs) of every start) of one screen."""
     rotations = np.stack([s.rotation for s in starts])
     translations = np.stack([s.translation_n for s in starts])
     biases = np.array([s.bias_n for s in starts]) if with_bias else None
-    rot, t, b, cost = screen(model, rotations, translations, biases, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations)
-    candidates = distinct_candidates(starts, rot, t, b, cost, norm, settings)
-    return SearchOutcome(tuple(candidates), len(starts), time.perf_counter() - start_time)
+    screened = screen(model, rotations, translations, biases, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
+                      rel_tol=settings.screen_rel_tol)
+    return distinct_candidates(starts, *screened, norm, settings), screened

@@ -50,6 +50,11 @@ REGION_MAX_ROWS = 5000
 #: A region whose median waypoint volume exceeds the Gaussian ellipsoid's by more than this factor
 #: (or that spans more than one minimum, or walks that hit a cap) is reported as non-Gaussian.
 NON_GAUSSIAN_VOLUME_RATIO = 1.5
+#: The likelihood-ratio level of ``SearchSettings.polish_margin`` (which screened basins may still fit).
+POLISH_LEVEL = 0.999
+#: gtsam runs of the polish at most, per ``SearchSettings.polish`` distinct minima wanted (runs
+#: that meet an already polished minimum do not count towards those).
+POLISH_RUNS_PER_MINIMUM = 2
 
 
 # --- checks before any work --------------------------------------------------------------------------
@@ -96,7 +101,8 @@ class _Run:
     started: float
     timings: dict = dataclasses.field(default_factory=dict)
     findings: list = dataclasses.field(default_factory=list)
-    screened: tuple[Candidate, ...] = ()  # every distinct minimum of the search (the region's seeds)
+    screened: tuple[Candidate, ...] = ()  # every distinct basin of the search
+    unpolished: tuple[Candidate, ...] = ()  # basins worth polishing that the polish's cap left (more seeds for the region)
 
     @classmethod
     def begin(cls, problem: RangeProblem, params: SolveParams) -> _Run:
@@ -179,17 +185,45 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
     search, the starts themselves)."""
     if not searching:
         return [run.candidate(s) for s in init.starts], len(init.starts)
-    outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.with_bias)
+    outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.with_bias, init.confident,
+                     unambiguous=lambda candidates: len(_worth_polishing(run, candidates)) == 1)
     run.timings["hypotheses"] = outcome.seconds
     run.screened = outcome.candidates
-    return list(outcome.candidates[: run.params.search.polish]), outcome.num_starts
+    return _worth_polishing(run, list(outcome.candidates)), outcome.num_starts
 
 
-def _refine(run: _Run, graph: AgentGraph, candidates) -> list[Refinement]:
-    """Stage 3: refine every candidate on ``graph``; minima that meet are merged (the cheaper kept)."""
+def _worth_polishing(run: _Run, candidates: list[Candidate]) -> list[Candidate]:
+    """The best screened minimum and those whose screened cost is within ``polish_margin`` times the
+    likelihood-ratio threshold of it (chi-square with sigma known, the F form without): the others
+    can be neither the global minimum nor an alternative."""
+    from scipy import stats
+
+    data, dof, margin = run.screen_data, run.params.dof, run.params.search.polish_margin
+    if margin is None:
+        return candidates[: run.params.search.polish]
+    best = candidates[0].screen_cost
+    n = len(data.ranges)
+    if run.problem.sigma_m is not None:  # screened costs carry relative weights (sigma_min / sigma_k)^2 in normalised units
+        to_chi2 = (run.norm.scale_m / float(np.min(run.problem.sigma_m))) ** 2
+        limit = margin * stats.chi2.ppf(POLISH_LEVEL, dof)
+        keep = [c for c in candidates if (c.screen_cost - best) * to_chi2 <= limit]
+    elif n > dof:
+        limit = margin * dof * stats.f.ppf(POLISH_LEVEL, dof, n - dof)
+        keep = [c for c in candidates if (c.screen_cost - best) / max(best / (n - dof), 1e-300) <= limit]
+    else:
+        keep = candidates
+    return keep[: POLISH_RUNS_PER_MINIMUM * run.params.search.polish]
+
+
+def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None) -> list[Refinement]:
+    """Stage 3: refine the candidates on ``graph`` in order; minima that meet are merged (the
+    cheaper kept). With ``wanted``, stop once that many distinct minima are kept."""
     t0 = time.perf_counter()
     kept: list[Refinement] = []
-    for c in candidates:
+    for i, c in enumerate(candidates):
+        if wanted is not None and len(kept) >= wanted:
+            run.unpolished = tuple(candidates[i:])
+            break
         if run.params.refiner == "gradient_flow":
             refinement = refine_gradient_flow(graph.problem, c, run.params.refine)
         else:
@@ -352,7 +386,7 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
     t0 = time.perf_counter()
     if fit.problem.num_measurements > REGION_MAX_ROWS:
         settings = dataclasses.replace(settings, method="gaussian")
-    seeds = list(fit.minima) + (list(run.screened) if fit.problem is run.problem else [])
+    seeds = list(fit.minima) + (list(run.unpolished) if fit.problem is run.problem else [])
     norm = run.norm if fit.problem is run.problem else None
     region = compute_region(fit.problem, run.model, seeds, settings, norm, run.with_bias, run.problem.local_position_m)
     run.timings["region"] = time.perf_counter() - t0
@@ -401,7 +435,8 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     else:
         sigma = problem.sigma_m if problem.sigma_known else robust_scale
         graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, with_bias=run.with_bias)
-    fit = _Fit(_refine(run, graph, candidates), graph, problem, np.ones(problem.num_measurements, bool), robust_scale_m=robust_scale)
+    wanted = params.search.polish if searching else None
+    fit = _Fit(_refine(run, graph, candidates, wanted), graph, problem, np.ones(problem.num_measurements, bool), robust_scale_m=robust_scale)
     if params.robust is not None:
         fit = _reject_outliers(run, fit)
         num_starts = params.consensus.num_subsets(run.model)
