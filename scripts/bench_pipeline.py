@@ -2,6 +2,18 @@
 
 Run:  python scripts/bench_pipeline.py [--quick] [--repeats R] [--problems P] [--seed S]
 
+Table 0, "speed" (issue 14): seeded random problems as scripts/bench_global.py (smooth random
+paths 100-2000 m across, agents 500-1500 m apart, uniform random frames, sigma known) per
+(N, SNR) cell, each solved three ways in this one process:
+    paper    the paper's pipeline: cvxpy + Clarabel SDP (compiled once), Procrustes, one gtsam LM
+             (``sdp_initialize`` + ``refine_lm``; no marginals, no search);
+    before   ``solve_agent`` with the settings of before issue 14 (:data:`BEFORE`: cvxpy SDP,
+             every start screened to 1e-10 in the model's own coordinates, the best four polished;
+             no region, which did not exist);
+    after    the default ``solve_agent``, its 95 % regions included.
+    Printed: median wall time per cell [ms] and the ratios after/paper and before/paper, then
+    the medians over every problem per stage (before and after).
+
 Nothing here asserts on time; it prints figures (and ``run()`` returns them as a dict).
 All times are wall-clock medians (``time.perf_counter``) on whatever else the machine is doing,
 so read ratios rather than absolute numbers, and re-run before trusting a small difference.
@@ -96,6 +108,13 @@ from fglocal.pipeline.refine import AgentGraph
 from fglocal.pipeline.search import SearchSettings
 
 FULL_SIZES = (7, 10, 30, 100)
+SPEED_SIZES, SPEED_SNRS = (7, 10, 30, 100), (10.0, 20.0, 30.0, 40.0, 60.0)
+QUICK_SPEED_SIZES, QUICK_SPEED_SNRS = (7, 12), (20.0, 60.0)
+#: The default pipeline as it was before issue 14 (the stages it had, with their settings).
+BEFORE = SolveParams(sdp=SdpSettings(solver="cvxpy"), region=None,
+                     search=SearchSettings(adaptive=False, pivoted=False, nielsen_damping=False, screen_rel_tol=1e-10, basin_rotation_rad=1e-3,
+                                           basin_translation_rel=1e-3, polish_margin=None))
+SPEED_STAGES = ("sdp_solve", "initialization", "hypotheses", "refine", "marginals", "region", "total")
 QUICK_SIZES = (7, 10)
 SIGMA_M = 1.0
 #: A UTM-like world origin, so that the centring in the solver is exercised.
@@ -244,6 +263,66 @@ def time_stages(problems, truths, repeats: int, params: SolveParams) -> dict:
 # ----------------------------------------------------------------------------------------------
 # Factor variants
 # ----------------------------------------------------------------------------------------------
+
+def _paper_pipeline(problem: RangeProblem, settings: SdpSettings) -> None:
+    from fglocal.pipeline.refine import refine_lm
+
+    refine_lm(problem, sdp_initialize(problem, settings))
+
+
+def time_speed(sizes, snrs, problems: int, seed: int) -> dict:
+    """Table 0: paper / before / after on the same problems, per (N, SNR) cell."""
+    import warnings
+
+    cvxpy = SdpSettings(solver="cvxpy")
+    cells, per_stage = {}, {"before": {k: [] for k in SPEED_STAGES}, "after": {k: [] for k in SPEED_STAGES}}
+    warm = speed_problem(np.random.default_rng(seed), 10, 30.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _paper_pipeline(warm, cvxpy)
+        solve_agent(warm, BEFORE)
+        solve_agent(warm)
+        for n in sizes:
+            for snr in snrs:
+                rng = np.random.default_rng([seed, n, int(snr)])
+                times = {"paper": [], "before": [], "after": []}
+                for _ in range(problems):
+                    problem = speed_problem(rng, n, snr)
+                    t0 = time.perf_counter()
+                    _paper_pipeline(problem, cvxpy)
+                    times["paper"].append(time.perf_counter() - t0)
+                    for name, params in (("before", BEFORE), ("after", SolveParams())):
+                        t0 = time.perf_counter()
+                        result = solve_agent(problem, params)
+                        times[name].append(time.perf_counter() - t0)
+                        for k in SPEED_STAGES:
+                            per_stage[name][k].append(result.timings_s.get(k, 0.0))
+                cells[(n, snr)] = {k: _median(v) for k, v in times.items()}
+    return {"cells": cells, "stages": {name: {k: _median(v) for k, v in d.items()} for name, d in per_stage.items()}}
+
+
+def speed_problem(rng: np.random.Generator, n: int, snr_db: float) -> RangeProblem:
+    """A bench_global problem: random paths, random frame, sigma from the SNR (given to the solver)."""
+    from fglocal.network.simulation import random_pair
+
+    ref, local, rot, trans = random_pair(rng, n)
+    true_range = np.linalg.norm(local @ rot.T + trans - ref, axis=1)
+    sigma = float(np.mean(true_range)) / 10 ** (snr_db / 20.0)
+    return RangeProblem(ref, local, np.abs(true_range + sigma * rng.normal(size=n)), sigma_m=sigma)
+
+
+def print_speed(speed: dict) -> None:
+    print("\nTable 0. Speed: median wall time per problem [ms], the same problems solved three ways in this process")
+    print(f"{'N':>4} {'SNR':>4} | {'paper':>7} {'before':>7} {'after':>7} | {'before/paper':>12} {'after/paper':>11}")
+    ratios = []
+    for (n, snr), c in speed["cells"].items():
+        ratios.append(c["after"] / c["paper"])
+        print(f"{n:4d} {snr:4.0f} | {1e3 * c['paper']:7.1f} {1e3 * c['before']:7.1f} {1e3 * c['after']:7.1f} | "
+              f"{c['before'] / c['paper']:12.2f} {c['after'] / c['paper']:11.2f}")
+    print(f"after/paper over the cells: median {np.median(ratios):.2f}, worst {max(ratios):.2f} (target <= 0.5)")
+    print("per stage, median over every problem [ms]: " + ", ".join(
+        f"{k} {1e3 * speed['stages']['before'][k]:.2f} -> {1e3 * speed['stages']['after'][k]:.2f}" for k in SPEED_STAGES))
+
 
 def build_variant(variant: str, problem: RangeProblem, agent_graph: AgentGraph, centred_initial: gtsam.Pose3):
     """(graph, initial values, pose key) of one variant, in the centred coordinates of ``agent_graph``."""
@@ -459,6 +538,8 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
     print(f"  python {platform.python_version()}, " + ", ".join(f"{k} {v}" for k, v in versions.items())
           + f", {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} at start")
 
+    speed = time_speed(QUICK_SPEED_SIZES if quick else SPEED_SIZES, QUICK_SPEED_SNRS if quick else SPEED_SNRS, 2 if quick else 10, seed)
+    print_speed(speed)
     rng = np.random.default_rng(seed)
     stages, paper_stages, factors, screening = {}, {}, {}, {}
     paper = SolveParams(init="sdp", search=SearchSettings(enabled=False))
@@ -481,6 +562,7 @@ def run(quick: bool = False, repeats: int | None = None, problems: int | None = 
     print(f"\nbenchmark wall time {elapsed:.1f} s, load average {os.getloadavg()[0]:.2f} at end")
     return {"config": {"quick": quick, "sizes": sizes, "repeats": repeats, "problems": num_problems, "seed": seed,
                        "sigma_m": SIGMA_M, "versions": versions},
+            "speed": {"cells": {f"{n}@{snr:g}": c for (n, snr), c in speed["cells"].items()}, "stages": speed["stages"]},
             "cold_compile": cold, "stages": stages, "paper_stages": paper_stages, "factors": factors,
             "screening": {f"{n}@{noise}": r for (n, noise), r in screening.items()}, "wall_s": elapsed}
 

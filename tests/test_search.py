@@ -168,3 +168,26 @@ def test_starts_of_one_basin_are_one_candidate(rng):
             t_b = norm.translation_to_normalized(b.world_R_local, b.world_t_local)
             assert geodesic_angle_rad(a.world_R_local, b.world_R_local) >= SearchSettings().basin_rotation_rad or \
                 np.linalg.norm(t_a - t_b) >= SearchSettings().basin_translation_rel
+
+
+@pytest.mark.parametrize("model_name, free_bias", [("6dof", False), ("6dof", True), ("4dof", False)])
+def test_the_compiled_screen_reaches_the_numpy_screens_minima(model_name, free_bias):
+    """Same step, damping and stop in numba and in numpy: the same best minimum on seeded problems."""
+    from fglocal.models import get_model
+    from fglocal.pipeline.search import screen
+
+    model = get_model(model_name)
+    for seed in range(6):
+        problem, *_ = random_problem(np.random.default_rng(500 + seed), 12, sigma_m=3.0)
+        norm = model.normalization(problem)
+        data = norm.apply(problem)
+        init = model.initial_starts(problem, norm, data, SolveParams(model=model))
+        rot = np.stack([s.rotation for s in init.starts])
+        t = np.stack([s.translation_n for s in init.starts])
+        biases = np.zeros(len(rot)) if free_bias else None
+        args = (model, rot, t, biases, data.ref, data.local, data.ranges, data.weights, 100, free_bias)
+        numpy_rot, _, _, numpy_cost = screen(*args, rel_tol=1e-10, compiled=False)
+        numba_rot, _, _, numba_cost = screen(*args, rel_tol=1e-10, compiled=True)
+        assert numba_cost.min() == pytest.approx(numpy_cost.min(), rel=1e-6)
+        assert geodesic_angle_rad(numba_rot[np.argmin(numba_cost)], numpy_rot[np.argmin(numpy_cost)]) < 1e-4
+        np.testing.assert_allclose(np.einsum("kij,kil->kjl", numba_rot, numba_rot), np.broadcast_to(np.eye(3), numba_rot.shape), atol=1e-12)

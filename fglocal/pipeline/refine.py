@@ -100,6 +100,10 @@ class Covariances:
     bias_var_m2: float | None
 
 
+#: The Gauss-Newton finish is kept when it raises the cost by at most this (relative to max(1, cost)).
+FINISH_ROUND_OFF = 1e-12
+
+
 class AgentGraph:
     """One agent's factor graph in centred coordinates.
 
@@ -158,12 +162,29 @@ class AgentGraph:
         values = self.values(world_R_local, world_t_local, bias_m)
         initial_cost = self.graph.error(values)
         optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, values, lm_params(settings))
-        result = optimizer.optimize()
+        result = self._gauss_newton_finish(optimizer.optimize())
         iterations = optimizer.iterations()
         rotation, translation, bias = self.unpack(result)
         converged, reason = converged_reason(iterations, settings)
         return Refinement(rotation, translation, self.method, iterations, initial_cost, self.graph.error(result), converged, reason,
                           time.perf_counter() - start, bias)
+
+    def _gauss_newton_finish(self, values: gtsam.Values) -> gtsam.Values:
+        """One Gauss-Newton step after LM, kept unless it raises the cost beyond round-off. LM stops on
+        the cost's relative change, which leaves a weakly determined direction up to ~1e-8 rad from
+        the minimum, wherever the start was; one undamped step from there lands on it to round-off,
+        so the answer no longer depends on the start (a frame moved to UTM coordinates, a screen
+        that stopped elsewhere in the basin)."""
+        params = gtsam.GaussNewtonParams()
+        params.setMaxIterations(1)
+        params.setRelativeErrorTol(0.0)
+        params.setAbsoluteErrorTol(0.0)
+        try:
+            finished = gtsam.GaussNewtonOptimizer(self.graph, values, params).optimize()
+        except RuntimeError:  # indeterminant system: keep LM's answer
+            return values
+        before = self.graph.error(values)
+        return finished if self.graph.error(finished) <= before + FINISH_ROUND_OFF * max(1.0, before) else values
 
     def covariances(self, world_R_local, world_t_local, bias_m: float = 0.0, variance_scale: float = 1.0) -> Covariances:
         """gtsam marginals at the estimate, times ``variance_scale`` (sigma_hat^2 for a unit-weight graph).

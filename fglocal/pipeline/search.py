@@ -29,10 +29,6 @@ from fglocal.initialization.starts import Start
 from fglocal.models import Model
 from fglocal.models.base import MIN_DISTANCE, range_geometry
 
-#: The screen's step: True rotates the agent's world trajectory about the reference's centroid
-#: (see :func:`_pivoted_jacobian`), False about the agent's own origin (the model's retraction).
-PIVOTED = True
-
 
 @dataclasses.dataclass(frozen=True)
 class SearchSettings:
@@ -42,6 +38,11 @@ class SearchSettings:
         enabled: False gives the paper's single SDP rounding + LM.
         random_starts: extra rotations from a fixed seed (T solved given R), 6 DOF.
         screen_iterations: vectorised LM iterations for screening.
+        pivoted: the screen's step rotates the agent's world trajectory about the reference's
+            centroid (see :func:`_pivoted_jacobian`); False: about the agent's own origin (the
+            model's retraction, as before issue 14).
+        nielsen_damping: the screen's damping follows the gain ratio (see :func:`screen`).
+        compiled: the screen's loop in numba (:mod:`fglocal.pipeline.screen_kernel`); False: numpy.
         screen_rel_tol: the screen stops a start when an accepted step lowers its cost by less than
             this fraction (gtsam's polish then converges the survivors fully; 1e-10 until issue 14
             made the screen stop at the basin: an LM start can crawl along a flat valley for 100
@@ -70,6 +71,9 @@ class SearchSettings:
     enabled: bool = True
     random_starts: int = 48
     screen_iterations: int = 100
+    pivoted: bool = True
+    nielsen_damping: bool = True
+    compiled: bool = True
     screen_rel_tol: float = 1e-6
     polish: int = 4
     seed: int = 0
@@ -118,7 +122,8 @@ def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
 
 
 def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases: np.ndarray | None, ref, local, ranges, weights,
-           iterations: int, free_bias: bool = False, pivoted: bool = PIVOTED, rel_tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+           iterations: int, free_bias: bool = False, pivoted: bool = True, rel_tol: float = 1e-10, nielsen: bool = True,
+           compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised LM over a batch of starts; returns (rotations, translations, biases, costs).
 
     ``ref``/``local`` (N, 3) and ``ranges``/``weights`` (N,) are shared by every start, or
@@ -126,14 +131,27 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
     start's range bias (None: 0), held fixed unless ``free_bias``. Cost = sum w r^2 in the inputs' units.
     ``pivoted``: steps rotate the agent's world trajectory about the origin (the reference's centroid
     in normalised coordinates) instead of about the agent's own origin (see :func:`_pivoted_jacobian`).
+    ``nielsen``: damping from the gain ratio (Nielsen 1999); False: x10 on a rejected step, /10 on an
+    accepted one (before issue 14; 23 % more iterations on 80 seeded problems). ``compiled``: each
+    start's loop in numba (:mod:`fglocal.pipeline.screen_kernel`; the pivoted Nielsen screen only).
     """
     rot = np.array(rotations, dtype=float)
     t = np.array(translations, dtype=float)
     with_bias = free_bias
     b = np.zeros(len(rot)) if biases is None else np.array(biases, dtype=float)
     per_start = np.ndim(ranges) == 2
+    if compiled and pivoted and nielsen and len(rot):
+        from fglocal.pipeline.screen_kernel import screen_kernel
+
+        basis = model.basis(np.eye(3))
+        shared = (lambda a: np.ascontiguousarray(a, dtype=float)) if per_start else (lambda a: np.ascontiguousarray(np.asarray(a, dtype=float)[None]))
+        rot, t, b, cost = screen_kernel(rot, t, b, shared(ref), shared(local), shared(ranges), shared(weights),
+                                        np.ascontiguousarray(basis[:3]), np.ascontiguousarray(basis[3:]), bool(free_bias), int(iterations), float(rel_tol))
+        rot, t = model.project(project_to_so3(rot), t)
+        return rot, t, b, cost
     d = model.dof + int(with_bias)
     damping = np.full(len(rot), 1e-3)
+    nu = np.full(len(rot), 2.0)
     diff, dist, residual, cost = _costs(model, rot, t, b, ref, local, ranges, weights)
     active = np.arange(len(rot))
     eye = np.eye(d)[None]
@@ -169,10 +187,17 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
         new_diff, new_dist, new_residual, new_cost = _costs(model, new_rot, new_t, new_b, pick(ref), pick(local), pick(ranges), w)
         better = new_cost < cost[active]
         done = (better & (cost[active] - new_cost <= rel_tol * cost[active])) | (damping[active] >= 1e10)
+        if nielsen:  # Nielsen's damping update from the gain ratio (fewer wasted iterations than x10 / 10)
+            predicted = -(2.0 * np.einsum("ki,ki->k", gradient, step) + np.einsum("ki,kij,kj->k", step, hessian, step))
+            rho = (cost[active] - new_cost) / np.maximum(predicted, 1e-300)
+            factor = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(rho, 0, 1) - 1.0) ** 3)
+            damping[active] = np.clip(np.where(better, damping[active] * factor, damping[active] * nu[active]), 1e-12, 1e12)
+            nu[active] = np.where(better, 2.0, nu[active] * 2.0)
         idx = active[better]
         rot[idx], t[idx], b[idx] = new_rot[better], new_t[better], new_b[better]
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
-        damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
+        if not nielsen:
+            damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
         active = active[~done]
     rot, t = model.project(project_to_so3(rot), t)
     return rot, t, b, cost
@@ -189,18 +214,22 @@ def distinct_candidates(starts: list[Start], rotations, translations_n, biases_n
     start at a relative cost change of ``screen_rel_tol``, which can leave starts of one basin spread
     along its flat valley, so basins are told apart at the looser ``basin_*`` thresholds (mirror and
     sign-flipped minima lie tens of degrees apart); the polished minima are merged at ``distinct_*``."""
-    basin = dataclasses.replace(settings, distinct_rotation_rad=settings.basin_rotation_rad, distinct_translation_rel=settings.basin_translation_rel)
+    chord = 2.0 * np.sqrt(2.0) * np.sin(0.5 * settings.basin_rotation_rad)  # |R1 - R2|_F at that angle (geodesic_angle_rad)
+    rotations, translations_n = np.asarray(rotations), np.asarray(translations_n)
     order = np.argsort(costs)
-    kept: list[list] = []  # [name, rotation, t_n, bias_n, cost, count]
+    kept: list[int] = []
+    counts: list[int] = []
     for k in order:
-        for m in kept:
-            if same_minimum(m[1], m[2], rotations[k], translations_n[k], 1.0, basin):
-                m[5] += 1
-                break
-        else:
-            kept.append([starts[k].name, rotations[k], translations_n[k], float(biases_n[k]), float(costs[k]), 1])
-    return [Candidate(name, rot, norm.translation_from_normalized(rot, t_n), b_n * norm.scale_m, cost, count)
-            for name, rot, t_n, b_n, cost, count in kept]
+        if kept:  # the first kept basin that start k lies in, if any (the kept ones are few: compared at once)
+            close = ((np.linalg.norm(rotations[kept] - rotations[k], axis=(1, 2)) < chord)
+                     & (np.linalg.norm(translations_n[kept] - translations_n[k], axis=1) < settings.basin_translation_rel))
+            if close.any():
+                counts[int(np.argmax(close))] += 1
+                continue
+        kept.append(int(k))
+        counts.append(1)
+    return [Candidate(starts[k].name, rotations[k], norm.translation_from_normalized(rotations[k], translations_n[k]), float(biases_n[k]) * norm.scale_m,
+                      float(costs[k]), count) for k, count in zip(kept, counts)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,5 +285,5 @@ def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data:
     translations = np.stack([s.translation_n for s in starts])
     biases = np.array([s.bias_n for s in starts]) if with_bias else None
     screened = screen(model, rotations, translations, biases, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
-                      rel_tol=settings.screen_rel_tol)
+                      pivoted=settings.pivoted, rel_tol=settings.screen_rel_tol, nielsen=settings.nielsen_damping, compiled=settings.compiled)
     return distinct_candidates(starts, *screened, norm, settings), screened
