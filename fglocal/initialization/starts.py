@@ -117,21 +117,19 @@ def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, d
     """Every 6-DOF start (see the module docstring) from an SDP or linear ``estimate``."""
     ref, local, ranges = data.ref, data.local, data.ranges
     seeds = [("sdp", estimate.world_R_local, estimate.world_t_local)] + list(estimate.alternatives)
-    starts: list[Start] = []
     world_plane, local_plane = plane_reflection(ref), plane_reflection(local)
-
-    def add(name, rotation, translation_n):
-        starts.append(Start(name, rotation, translation_n))
-        starts.append(Start(name + "+T|R", rotation, translation_given_rotation(ref, local, ranges, rotation)))
-
+    named: list[tuple[str, np.ndarray, np.ndarray]] = []  # (name, rotation, t') of the starts kept as given
     for name, rotation, translation in seeds:
-        t_n = norm.translation_to_normalized(rotation, translation)
-        add(name, rotation, t_n)
-        add(name + "+mirror", *mirror_of(rotation, t_n, world_plane, local_plane))
+        named.append((name, rotation, norm.translation_to_normalized(rotation, translation)))
+        named.append((name + "+mirror", *mirror_of(rotation, named[-1][2], world_plane, local_plane)))
     base = estimate.world_R_local
-    for k, flip in enumerate(_SIGN_FLIPS):
-        for name, rotation in ((f"sign_right_{k}", base @ flip), (f"sign_left_{k}", flip @ base)):
-            starts.append(Start(name + "+T|R", rotation, translation_given_rotation(ref, local, ranges, rotation)))
+    flips = [(f"sign_{side}_{k}", base @ flip if side == "right" else flip @ base) for k, flip in enumerate(_SIGN_FLIPS) for side in ("right", "left")]
+    # T given R for every named start and every sign flip, in one batched solve
+    resolved = translation_given_rotation(ref, local, ranges, np.stack([r for _, r, _ in named] + [r for _, r in flips]))
+    starts: list[Start] = []
+    for (name, rotation, t_n), t_given in zip(named, resolved):
+        starts += [Start(name, rotation, t_n), Start(name + "+T|R", rotation, t_given)]
+    starts += [Start(name + "+T|R", rotation, t_given) for (name, rotation), t_given in zip(flips, resolved[len(named):])]
     if random_starts:
         rotations = random_rotations(np.random.default_rng(seed), random_starts)
         translations = translation_given_rotation(ref, local, ranges, rotations)

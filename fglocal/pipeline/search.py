@@ -216,16 +216,20 @@ def distinct_candidates(starts: list[Start], rotations, translations_n, biases_n
     sign-flipped minima lie tens of degrees apart); the polished minima are merged at ``distinct_*``."""
     chord = 2.0 * np.sqrt(2.0) * np.sin(0.5 * settings.basin_rotation_rad)  # |R1 - R2|_F at that angle (geodesic_angle_rad)
     rotations, translations_n = np.asarray(rotations), np.asarray(translations_n)
+    flat = rotations.reshape(len(rotations), 9)
+    t2 = np.sum(translations_n**2, axis=1)
+    # every pair at once: |Ri - Rj|_F^2 = |Ri|^2 + |Rj|^2 - 2 <Ri, Rj>, the same for the translations
+    r2 = np.sum(flat**2, axis=1)
+    close = ((r2[:, None] + r2[None] - 2.0 * flat @ flat.T < chord**2)
+             & (t2[:, None] + t2[None] - 2.0 * translations_n @ translations_n.T < settings.basin_translation_rel**2))
     order = np.argsort(costs)
     kept: list[int] = []
     counts: list[int] = []
     for k in order:
-        if kept:  # the first kept basin that start k lies in, if any (the kept ones are few: compared at once)
-            close = ((np.linalg.norm(rotations[kept] - rotations[k], axis=(1, 2)) < chord)
-                     & (np.linalg.norm(translations_n[kept] - translations_n[k], axis=1) < settings.basin_translation_rel))
-            if close.any():
-                counts[int(np.argmax(close))] += 1
-                continue
+        hit = np.flatnonzero(close[k, kept]) if kept else np.zeros(0, dtype=int)
+        if len(hit):  # the first kept basin start k lies in
+            counts[int(hit[0])] += 1
+            continue
         kept.append(int(k))
         counts.append(1)
     return [Candidate(starts[k].name, rotations[k], norm.translation_from_normalized(rotations[k], translations_n[k]), float(biases_n[k]) * norm.scale_m,

@@ -14,6 +14,7 @@ sweeps and the CLI call these functions or their stages; nothing re-implements a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import gtsam
@@ -192,12 +193,18 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
     return _worth_polishing(run, list(outcome.candidates)), outcome.num_starts
 
 
+@functools.lru_cache(maxsize=512)
+def _polish_quantile(dof: int, residual_dof: int) -> float:
+    """chi2_dof(POLISH_LEVEL) (residual_dof 0), else F(dof, residual_dof)(POLISH_LEVEL)."""
+    from scipy import stats
+
+    return float(stats.chi2.ppf(POLISH_LEVEL, dof) if residual_dof == 0 else stats.f.ppf(POLISH_LEVEL, dof, residual_dof))
+
+
 def _worth_polishing(run: _Run, candidates: list[Candidate]) -> list[Candidate]:
     """The best screened minimum and those whose screened cost is within ``polish_margin`` times the
     likelihood-ratio threshold of it (chi-square with sigma known, the F form without): the others
     can be neither the global minimum nor an alternative."""
-    from scipy import stats
-
     data, dof, margin = run.screen_data, run.params.dof, run.params.search.polish_margin
     if margin is None:
         return candidates[: run.params.search.polish]
@@ -205,10 +212,10 @@ def _worth_polishing(run: _Run, candidates: list[Candidate]) -> list[Candidate]:
     n = len(data.ranges)
     if run.problem.sigma_m is not None:  # screened costs carry relative weights (sigma_min / sigma_k)^2 in normalised units
         to_chi2 = (run.norm.scale_m / float(np.min(run.problem.sigma_m))) ** 2
-        limit = margin * stats.chi2.ppf(POLISH_LEVEL, dof)
+        limit = margin * _polish_quantile(dof, 0)
         keep = [c for c in candidates if (c.screen_cost - best) * to_chi2 <= limit]
     elif n > dof:
-        limit = margin * dof * stats.f.ppf(POLISH_LEVEL, dof, n - dof)
+        limit = margin * dof * _polish_quantile(dof, n - dof)
         keep = [c for c in candidates if (c.screen_cost - best) / max(best / (n - dof), 1e-300) <= limit]
     else:
         keep = candidates
