@@ -67,6 +67,9 @@ def flight_rows(limit=11):
     (["plan", ROOT / "scenarios" / "plan_good.csv", "--sigma", "5", "--plot", "p.txt"], "figure format"),
     (["solve", FLIGHT, "--model", "4dof", "--refiner", "gradient_flow"], "gradient-flow"),
     (["solve", FLIGHT, "--bogus"], "unrecognized"),
+    (["solve", FLIGHT, "--model", "planar2"], "invalid choice"),
+    (["solve", FLIGHT, "--estimate-scale", "--refiner", "gradient_flow"], "gradient-flow"),
+    (["solve", FLIGHT, "--estimate-scale", "--network"], "--estimate-scale"),
 ])
 def test_bad_arguments_are_one_line(argv, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -208,7 +211,7 @@ def test_fuzzed_links_files_never_raise(header, body, tmp_path_factory, capsys):
         assert_one_line(code, err, (1,))
 
 
-tokens = st.sampled_from(["--sigma", "--json", "--plot", "--model", "--robust", "--estimate-bias", "--no-search", "--init", "--refiner",
+tokens = st.sampled_from(["--sigma", "--json", "--plot", "--model", "--robust", "--estimate-bias", "--estimate-scale", "planar", "--no-search", "--init", "--refiner",
                           "--rlt", "--reference", "--gps-sigma", "--n", "--snr", "-o", "--seed", "--agents", "--kind", "--frame",
                           "--yaw-deg", "--translation", "1", "-3", "0", "1e309", "nan", "x", "4dof", "6dof", "tukey", "lm", "out.png",
                           "out.json", "", "-", ",", "1,2,3", "30,40"])

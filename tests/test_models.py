@@ -1,7 +1,8 @@
 """The same property tests over every pose model, through the one pipeline (jaxlie-style: one
 parametrisation runs each test for every model in fglocal.models.MODELS).
 
-For each model: the factor's Jacobian against numerical derivatives on the model's own variable,
+For each model: the factor's Jacobian (with the range bias and scale keys) against numerical
+derivatives on the model's own variable,
 noise-free recovery, invariance to a UTM-sized offset of the world frame, and the reported
 covariance equal to sigma^2 (J^T J)^-1 with J the numerical Jacobian of the ranges in the model's
 parameters.
@@ -47,23 +48,26 @@ def scene_m(problem) -> float:
 @given(seeds)
 def test_factor_jacobian_matches_numerical_derivative(model, seed):
     rng = np.random.default_rng(seed)
-    key, bias_key = gtsam.symbol("q", 1), gtsam.symbol("c", 1)
+    key, bias_key, scale_key = gtsam.symbol("q", 1), gtsam.symbol("c", 1), gtsam.symbol("s", 1)
     ref, local = rng.normal(scale=500.0, size=(6, 3)), rng.normal(scale=500.0, size=(6, 3))
-    factor = model_range_factor(model, key, ref, local, rng.uniform(500, 1500, 6), 1.0, bias_key)
+    factor = model_range_factor(model, key, ref, local, rng.uniform(500, 1500, 6), 1.0, bias_key, scale_key)
     rot, trans = model.project(random_rotation(rng), rng.normal(scale=800.0, size=3))
-    value, bias = model.to_value(rot, trans), np.array([rng.normal(scale=10.0)])
+    value, bias, scale = model.to_value(rot, trans), np.array([rng.normal(scale=10.0)]), np.array([rng.normal(scale=0.05)])
 
-    def error_at(v, b=bias):
+    def error_at(v, b=bias, k=scale):
         values = gtsam.Values()
         values.insert(key, v)
         values.insert(bias_key, b)
+        values.insert(scale_key, k)
         return factor.unwhitenedError(values)
 
     values = gtsam.Values()
     values.insert(key, value)
     values.insert(bias_key, bias)
+    values.insert(scale_key, scale)
     analytic = factor.linearize(values).jacobian()[0]
-    numeric = np.hstack([numericalDerivative11(error_at, value, delta=1e-6), numericalDerivative11(lambda b: error_at(value, b), bias, delta=1e-6)])
+    numeric = np.hstack([numericalDerivative11(error_at, value, delta=1e-6), numericalDerivative11(lambda b: error_at(value, b), bias, delta=1e-6),
+                         numericalDerivative11(lambda k: error_at(value, bias, k), scale, delta=1e-6)])
     np.testing.assert_allclose(analytic, numeric, atol=JACOBIAN_REL * np.abs(numeric).max() * 10, rtol=JACOBIAN_REL)
 
 
@@ -84,12 +88,13 @@ def test_noise_free_recovery(model, seed, n):
 @settings(max_examples=4)
 @given(seeds)
 def test_answers_do_not_change_when_the_world_frame_moves_far(model, seed):
+    offset = model.project(np.eye(3), UTM_OFFSET_M)[1]  # an offset the model's frames can take (horizontal for the planar model)
     near, _, _ = model_problem(model, np.random.default_rng(seed), 15, sigma_m=2.0)
-    far, _, _ = model_problem(model, np.random.default_rng(seed), 15, sigma_m=2.0, offset_m=UTM_OFFSET_M)
+    far, _, _ = model_problem(model, np.random.default_rng(seed), 15, sigma_m=2.0, offset_m=offset)
     a, b = solve_agent(near, SolveParams(model=model)), solve_agent(far, SolveParams(model=model))
     assert a.status == b.status
     assert geodesic_angle_rad(a.world_R_local, b.world_R_local) < OFFSET_ROTATION_RAD
-    assert np.linalg.norm(a.world_t_local + UTM_OFFSET_M - b.world_t_local) < OFFSET_TRANSLATION_REL * scene_m(near)
+    assert np.linalg.norm(a.world_t_local + offset - b.world_t_local) < OFFSET_TRANSLATION_REL * scene_m(near)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-5, atol=1e-9 * np.abs(a.covariance).max())
 
 

@@ -25,9 +25,11 @@ def add_parser(commands) -> None:
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
     solve.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
     network.add_arguments(solve)
-    solve.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T unknown")
+    solve.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T "
+                       "unknown; planar: heights known (z as given in both frames), only yaw, t_x and t_y unknown")
     solve.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
     solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
+    solve.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent (range = (1 + k) distance [+ bias])")
     solve.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
     solve.set_defaults(run=run)
 
@@ -39,9 +41,9 @@ def solve_params(args: argparse.Namespace):
     from fglocal.pipeline.regions import RegionSettings
     from fglocal.pipeline.search import SearchSettings
 
-    return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, init=args.init, refiner=args.refiner,
-                       sdp=SdpSettings(rlt=args.rlt), search=SearchSettings(enabled=not args.no_search),
-                       region=None if args.no_region else RegionSettings())
+    return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
+                       init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
+                       search=SearchSettings(enabled=not args.no_search), region=None if args.no_region else RegionSettings())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     text = read_text(args.input)  # read once: the input may be a pipe
     csv_format = detect_csv_format(args.input, text)
     if network.wanted(args, csv_format):  # links CSV or a network option: one joint graph
-        if args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.no_search:
-            raise InputError(f"{args.input}: --model 4dof, --robust, --estimate-bias and --no-search apply to agent-by-agent solves, "
+        if args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.estimate_scale or args.no_search:
+            raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale and --no-search apply to agent-by-agent solves, "
                              "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
         return network.run(args, csv_format, text)
     params = solve_params(args)

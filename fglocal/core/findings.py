@@ -34,6 +34,7 @@ class Code(str, enum.Enum):
     RANK_DEFICIENT = "rank_deficient"
     SINGULAR_INFORMATION = "singular_information"
     NEARLY_COPLANAR = "nearly_coplanar"
+    PLANAR_DATA = "planar_data"
     LIFTED_RANK_DEFICIENT = "lifted_rank_deficient"
     # solutions
     OTHER_MINIMA = "other_minima"
@@ -41,6 +42,7 @@ class Code(str, enum.Enum):
     # data against the model
     FIT_REJECTED = "fit_rejected"
     INCONSISTENT_RANGES = "inconsistent_ranges"
+    NONPHYSICAL_SCALE = "nonphysical_scale"
     # how the stages ran
     SDP_NOT_OPTIMAL = "sdp_not_optimal"
     SDP_FAILED = "sdp_failed"
@@ -63,11 +65,13 @@ _EFFECTS = {
     Code.RANK_DEFICIENT: Effect.UNOBSERVABLE,
     Code.SINGULAR_INFORMATION: Effect.UNOBSERVABLE,
     Code.NEARLY_COPLANAR: Effect.GEOMETRY,
+    Code.PLANAR_DATA: Effect.GEOMETRY,
     Code.LIFTED_RANK_DEFICIENT: Effect.GEOMETRY,
     Code.OTHER_MINIMA: Effect.AMBIGUOUS,
     Code.AMBIGUOUS_VIA: Effect.AMBIGUOUS,
     Code.FIT_REJECTED: Effect.SUSPECT,
     Code.INCONSISTENT_RANGES: Effect.SUSPECT,
+    Code.NONPHYSICAL_SCALE: Effect.SUSPECT,
     Code.SDP_NOT_OPTIMAL: Effect.WARNING,
     Code.SDP_FAILED: Effect.WARNING,
     Code.REFINEMENT_CAP: Effect.WARNING,
@@ -78,7 +82,7 @@ _EFFECTS = {
 #: Codes about the geometry: reported under ``observability.reasons``.
 GEOMETRY_CODES = frozenset({
     Code.TOO_FEW_FOR_UNIQUE, Code.PARALLEL_LINES, Code.BOTH_LINES, Code.AGENT_LINE, Code.REFERENCE_LINE,
-    Code.RANK_DEFICIENT, Code.NEARLY_COPLANAR, Code.LIFTED_RANK_DEFICIENT,
+    Code.RANK_DEFICIENT, Code.NEARLY_COPLANAR, Code.PLANAR_DATA, Code.LIFTED_RANK_DEFICIENT,
 })
 
 

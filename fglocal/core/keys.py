@@ -35,3 +35,13 @@ BIAS_SYMBOL = "b"
 def bias_key(agent_index: int) -> int:
     """Key of agent ``agent_index``'s range bias: ``gtsam.symbol('b', i)``."""
     return gtsam.symbol(BIAS_SYMBOL, agent_index)
+
+
+#: Symbol character of the agents' range scale errors (1-vectors [-], ``--estimate-scale``).
+SCALE_SYMBOL = "k"
+
+
+def scale_key(agent_index: int) -> int:
+    """Key of agent ``agent_index``'s range scale error k (d = (1 + k) |p - x| + b): ``gtsam.symbol('k', i)``."""
+    return gtsam.symbol(SCALE_SYMBOL, agent_index)
+

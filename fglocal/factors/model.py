@@ -1,11 +1,14 @@
-"""Range factors for any pose model (:mod:`fglocal.models`), with an optional range-bias variable.
+"""Range factors for any pose model (:mod:`fglocal.models`), with optional range-calibration variables.
 
 Like :mod:`fglocal.factors.range`, every constructor takes the caller's keys and returns
 ``gtsam.CustomFactor`` s for the caller's graph. The pose key holds the model's gtsam variable
-(``Pose3`` for 6 DOF, the Vector [psi, T] for 4 DOF); the optional bias key a 1-vector b [m], the
-constant offset of every range of one agent (d = |R l + T - x| + b + noise, de/db = 1; for a Pose3
-this is the model of gtsam's ``RangeFactorWithTransformBias3D``, vectorised). The Jacobian is
-the model's (:meth:`fglocal.models.base.Model.jacobian`), so one formula serves every model.
+(``Pose3`` for 6 DOF, the Vector [psi, T] for 4 DOF, [psi, t_x, t_y] for the planar model); the
+optional bias key a 1-vector b [m], the constant offset of every range of one agent, and the
+optional scale key a 1-vector k [-], its scale error (d = (1 + k) |R l + T - x| + b + noise,
+de/db = 1, de/dk = |R l + T - x|; with the bias alone and a Pose3 this is the model of gtsam's
+``RangeFactorWithTransformBias3D``, vectorised). The pose Jacobian is the model's
+(:meth:`fglocal.models.base.Model.jacobian`) times 1 + k, so one formula serves every model, and
+:class:`fglocal.core.calibration.RangeCalibration` supplies the calibration columns for both.
 
 Robust m-estimators: gtsam's ``noiseModel.Robust`` applies its loss to the *norm of the whole
 whitened error* of a factor (verified: a 3-dimensional Huber factor's error equals
@@ -18,6 +21,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.errors import InputError
 from fglocal.factors.range import range_noise
 from fglocal.models import Model, get_model
@@ -34,27 +38,27 @@ def _arrays(ref_position_m, local_position_m, range_m):
     return ref, local, ranges
 
 
-def _factor(model: Model, noise, keys, ref, local, ranges) -> gtsam.CustomFactor:
-    ones = np.ones((len(ranges), 1))
-    with_bias = len(keys) > 1
+def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key: int | None, ref, local, ranges) -> gtsam.CustomFactor:
+    calibration = RangeCalibration(bias=bias_key is not None, scale=scale_key is not None)
+    keys = [pose_key] + [k for k in (bias_key, scale_key) if k is not None]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
-        rotation, translation = model.from_values(values, keys[0])
+        rotation, translation = model.from_values(values, pose_key)
         diff, dist = range_geometry(rotation, translation, ref, local)
-        err = dist - ranges
-        if with_bias:
-            err = err + values.atVector(keys[1])[0]
+        bias = values.atVector(bias_key)[0] if bias_key is not None else 0.0
+        scale = values.atVector(scale_key)[0] if scale_key is not None else 0.0
         if jacobians is not None:
-            jacobians[0] = model.jacobian(rotation, local, diff, dist)
-            if with_bias:
-                jacobians[1] = ones
-        return err
+            full = calibration.jacobian(model.jacobian(rotation, local, diff, dist), dist, scale)
+            jacobians[0] = full[:, :model.dof]
+            for j in range(calibration.count):
+                jacobians[1 + j] = full[:, model.dof + j:model.dof + j + 1]
+        return calibration.predicted(dist, bias, scale) - ranges
 
-    return gtsam.CustomFactor(noise, list(keys), error)
+    return gtsam.CustomFactor(noise, keys, error)
 
 
 def model_range_factor(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, sigma_m=None,
-                       bias_key: int | None = None) -> gtsam.CustomFactor:
+                       bias_key: int | None = None, scale_key: int | None = None) -> gtsam.CustomFactor:
     """All of one agent's ranges as one factor on the model's variable.
 
     Args:
@@ -62,15 +66,15 @@ def model_range_factor(model: str | Model, pose_key: int, ref_position_m, local_
         ref_position_m, local_position_m: (N, 3) [m]; range_m: (N,) [m].
         sigma_m: scalar or (N,) range standard deviation [m]; None for unit weights.
         bias_key: key of a 1-vector range bias b [m] (d = |.| + b), or None for no bias.
+        scale_key: key of a 1-vector range scale error k [-] (d = (1 + k) |.| + b), or None for no scale.
     """
     model = get_model(model)
     ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
-    keys = [pose_key] if bias_key is None else [pose_key, bias_key]
-    return _factor(model, range_noise(len(ranges), sigma_m), keys, ref, local, ranges)
+    return _factor(model, range_noise(len(ranges), sigma_m), pose_key, bias_key, scale_key, ref, local, ranges)
 
 
 def model_range_factors(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, noise_models,
-                        bias_key: int | None = None) -> list[gtsam.CustomFactor]:
+                        bias_key: int | None = None, scale_key: int | None = None) -> list[gtsam.CustomFactor]:
     """One factor per range (what a robust noise model needs, see the module docstring).
 
     ``noise_models``: one 1-dimensional gtsam noise model per range, or a single one for all.
@@ -79,5 +83,5 @@ def model_range_factors(model: str | Model, pose_key: int, ref_position_m, local
     ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
     if not isinstance(noise_models, (list, tuple)):
         noise_models = [noise_models] * len(ranges)
-    keys = [pose_key] if bias_key is None else [pose_key, bias_key]
-    return [_factor(model, noise_models[k], keys, ref[k:k + 1], local[k:k + 1], ranges[k:k + 1]) for k in range(len(ranges))]
+    return [_factor(model, noise_models[k], pose_key, bias_key, scale_key, ref[k:k + 1], local[k:k + 1], ranges[k:k + 1])
+            for k in range(len(ranges))]

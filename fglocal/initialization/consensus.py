@@ -59,19 +59,22 @@ class ConsensusSettings:
 
         return self.subsets if self.subsets is not None else get_model(model).consensus_subsets
 
-    def size(self, model, num_measurements: int, with_bias: bool) -> int:
+    def size(self, model, num_measurements: int, with_bias) -> int:
         """Ranges per subset: the setting, else the model's rule; never fewer than the model's
-        unique minimum (+1 with a bias), never more than N."""
+        unique minimum (+1 per range calibration unknown: ``with_bias`` a bool or a
+        :class:`fglocal.core.calibration.RangeCalibration`), never more than N."""
+        from fglocal.core.calibration import RangeCalibration
         from fglocal.models import get_model
 
         model = get_model(model)
-        minimal = model.min_unique + int(with_bias)
+        extra = RangeCalibration.of(with_bias).count
+        minimal = model.min_unique + extra
         if self.subset_size is not None:
             wanted = max(self.subset_size, minimal)
         elif model.consensus_subset_cap is None:
             wanted = minimal
         else:
-            wanted = min(max(num_measurements // 3, model.min_unique), model.consensus_subset_cap) + int(with_bias)
+            wanted = min(max(num_measurements // 3, model.min_unique), model.consensus_subset_cap) + extra
         return min(wanted, num_measurements)
 
 
@@ -86,24 +89,30 @@ class Hypothesis:
     scale_m: float
 
 
-def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings = ConsensusSettings(), with_bias: bool = False) -> list[Hypothesis]:
-    """The best ``settings.keep`` distinct consensus solutions, best score first (see the module docstring)."""
+def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings = ConsensusSettings(), with_bias=False) -> list[Hypothesis]:
+    """The best ``settings.keep`` distinct consensus solutions, best score first (see the module docstring).
+
+    ``with_bias``: a bool (the range bias) or a :class:`fglocal.core.calibration.RangeCalibration`;
+    a range scale error is left to the robust refinement (each hypothesis has k = 0, and the
+    median it removes absorbs a small scale as an offset)."""
+    from fglocal.core.calibration import RangeCalibration
     from fglocal.models import get_model
 
     model = get_model(model)
+    calibration = RangeCalibration.of(with_bias)
     norm = model.normalization(problem)
     data = norm.apply(problem)
     n = problem.num_measurements
-    size = settings.size(model, n, with_bias)
+    size = settings.size(model, n, calibration)
     rng = np.random.default_rng(settings.seed)
     subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.num_subsets(model))])
-    rotations, translations = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, with_bias)
+    rotations, translations = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, calibration.bias)
     # Residuals of every hypothesis on every range (an evenly spaced subset on huge problems), in metres.
     rows = np.unique(np.linspace(0, n - 1, min(n, settings.score_rows)).round().astype(int))
     world_t = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rotations, translations)])
     points = np.einsum("kij,nj->kni", rotations, problem.local_position_m[rows]) + (world_t[:, None, :] - problem.ref_position_m[rows][None])
     residual = np.linalg.norm(points, axis=2) - problem.range_m[rows][None]
-    bias = np.median(residual, axis=1) if with_bias else np.zeros(len(residual))
+    bias = np.median(residual, axis=1) if calibration else np.zeros(len(residual))
     residual = residual - bias[:, None]
     if problem.sigma_m is not None:
         z2 = (residual / problem.sigma_m[rows][None]) ** 2

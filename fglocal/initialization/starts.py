@@ -30,15 +30,17 @@ from fglocal.core.so3 import random_rotations
 
 @dataclasses.dataclass(frozen=True)
 class Start:
-    """A starting value in normalised coordinates: rotation, t' = (R c_l + T - c_w) / s and the
-    range bias b' = b / s (0 without a bias). ``primary``: derived from the data (the SDP's
-    roundings, their mirrors and sign flips); the random rotations are not, and the adaptive
-    search screens them only when the primary ones leave doubt."""
+    """A starting value in normalised coordinates: rotation, t' = (R c_l + T - c_w) / s, the
+    range bias b' = b / s (0 without a bias) and the range scale error k (dimensionless, 0 without
+    one). ``primary``: derived from the data (the SDP's roundings, their mirrors and sign flips);
+    the random rotations are not, and the adaptive search screens them only when the primary ones
+    leave doubt."""
 
     name: str
     rotation: np.ndarray
     translation_n: np.ndarray
     bias_n: float = 0.0
+    scale: float = 0.0
     primary: bool = True
 
 
@@ -106,7 +108,7 @@ def mirror_starts(starts, data: NormalizedData, project=None) -> list[Start]:
         rotation, translation = mirror_of(start.rotation, start.translation_n, world_plane, local_plane)
         if project is not None:
             rotation, translation = project(rotation, translation)
-        out.append(Start(start.name + "+mirror", rotation, translation, start.bias_n))
+        out.append(Start(start.name + "+mirror", rotation, translation, start.bias_n, start.scale))
     return out
 
 

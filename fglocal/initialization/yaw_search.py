@@ -19,7 +19,11 @@ freed is a smooth periodic function f(psi) of one variable. A 0.5 deg grid of f 
 4x4 solve per grid point) followed by a bounded Brent refinement of every grid minimum gives the
 global minimum of that lifted cost for certain (no relaxation gap to worry about, nothing to
 round), plus every other local minimum as a further start. With a range bias b the same solve
-gains one column: |q + T|^2 = (d - b)^2 is linear in (T, |T|^2 - b^2, b).
+gains one column: |q + T|^2 = (d - b)^2 is linear in (T, |T|^2 - b^2, b). With a range scale
+error k as well, |q + T|^2 = u (d - b)^2 with u = 1 / (1 + k)^2 is linear in
+(T, |T|^2 - u b^2, u, v = u b): 2 q.T + S - u d^2 + 2 v d = -|q|^2 (without the bias, v = 0).
+The same search serves the planar model (:mod:`fglocal.models.planar`): T_z = 0 is known, so only
+(T_x, T_y) are unknown and the height difference stays in |q|^2.
 
 The model itself (parameterisation, counts, starts) is :mod:`fglocal.models.gravity_aligned`.
 """
@@ -27,10 +31,99 @@ The model itself (parameterisation, counts, starts) is :mod:`fglocal.models.grav
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.so3 import rz_batch, wrap_angle
+
+
+class YawMinimum(NamedTuple):
+    """A local minimum of the lifted cost over the yaw: yaw [rad], T (3,), bias, scale k, lifted cost
+    (T and the bias in the units of the inputs)."""
+
+    psi: float
+    translation: np.ndarray
+    bias: float
+    scale: float
+    cost: float
+
+
+def lifted_given_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi: np.ndarray, weights: np.ndarray | None = None,
+                     calibration: RangeCalibration = RangeCalibration(), dims: int = 3):
+    """The lifted T-given-yaw solve with any range calibration, for a batch of yaws.
+
+    Rows (q = Rz l - x; ``dims`` = 3 frees T, 2 frees only (T_x, T_y) with T_z = 0):
+        none:          2 q.T + S          = d^2 - |q|^2
+        bias:          2 q.T + S + 2 d b  = d^2 - |q|^2
+        scale:         2 q.T + S - u d^2  = -|q|^2
+        scale + bias:  2 q.T + S - u d^2 + 2 v d = -|q|^2,    u = 1 / (1 + k)^2, v = u b
+    ``ref``, ``local``, ``ranges`` are (N, 3), (N, 3), (N,) or batched (K, N, ...) alike; ``psi``
+    (K,). Returns (T (K, 3), bias (K,), scale (K,), lifted cost (K,) = sum w r^2); a scale whose
+    u is not positive, or whose 1 + k is not physical, comes back as 0 (the start carries no scale).
+    """
+    psi = np.atleast_1d(np.asarray(psi, dtype=float))
+    rot = rz_batch(psi)
+    if np.ndim(ref) == 2:
+        q = np.einsum("kij,nj->kni", rot, local) - ref[None]
+        d = np.broadcast_to(ranges, (len(psi), len(ranges)))
+    else:
+        q = np.einsum("kij,knj->kni", rot, local) - ref
+        d = ranges
+    w = np.ones(d.shape) if weights is None else np.broadcast_to(weights, d.shape)
+    cols = [2.0 * q[..., :dims], np.ones(q.shape[:2] + (1,))]
+    rhs = -np.sum(q**2, axis=2)
+    if calibration.scale:
+        cols.append(-(d**2)[..., None])
+    else:
+        rhs = rhs + d**2
+    if calibration.bias:
+        cols.append(2.0 * d[..., None])
+    a = np.concatenate(cols, axis=2)
+    normal = np.einsum("kni,kn,knj->kij", a, w, a) + 1e-12 * np.eye(a.shape[2])
+    solution = np.linalg.solve(normal, np.einsum("kni,kn,kn->ki", a, w, rhs)[..., None])[..., 0]
+    residual = np.einsum("kni,ki->kn", a, solution) - rhs
+    cost = np.einsum("kn,kn->k", w, residual**2)
+    translation = np.zeros((len(psi), 3))
+    translation[:, :dims] = solution[:, :dims]
+    column = dims + 1
+    scale, bias = np.zeros(len(psi)), np.zeros(len(psi))
+    if calibration.scale:
+        u = solution[:, column]
+        positive = u > 1e-12
+        scale = np.where(positive, 1.0 / np.sqrt(np.where(positive, u, 1.0)) - 1.0, 0.0)
+        if calibration.bias:
+            bias = np.where(positive, solution[:, column + 1] / np.where(positive, u, 1.0), 0.0)
+        physical = np.array([calibration.is_physical(k) for k in scale])
+        scale, bias = np.where(physical, scale, 0.0), np.where(physical, bias, 0.0)
+    elif calibration.bias:
+        bias = solution[:, column]
+    return translation, bias, scale, cost
+
+
+def yaw_minima(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, weights: np.ndarray | None = None,
+               calibration: RangeCalibration = RangeCalibration(), dims: int = 3, grid: int = 720) -> list[YawMinimum]:
+    """Every local minimum of the lifted cost f(psi) of :func:`lifted_given_yaw`, best first.
+
+    Grid of ``grid`` yaws over the circle, then a bounded Brent refinement of each grid minimum
+    (the grid spacing brackets it). Works in whatever units the inputs are (normalised here).
+    """
+    from scipy.optimize import minimize_scalar
+
+    psi = np.linspace(-np.pi, np.pi, grid, endpoint=False)
+    cost = lifted_given_yaw(ref, local, ranges, psi, weights, calibration, dims)[3]
+    is_min = (cost <= np.roll(cost, 1)) & (cost <= np.roll(cost, -1))
+    step = 2.0 * np.pi / grid
+    minima = []
+    for k in np.flatnonzero(is_min):
+        f = lambda p: float(lifted_given_yaw(ref, local, ranges, np.array([p]), weights, calibration, dims)[3][0])  # noqa: E731
+        best = minimize_scalar(f, bounds=(psi[k] - step, psi[k] + step), method="bounded", options={"xatol": 1e-12})
+        p = wrap_angle(best.x if best.fun <= cost[k] else psi[k])
+        t, b, scale, c = lifted_given_yaw(ref, local, ranges, np.array([p]), weights, calibration, dims)
+        minima.append(YawMinimum(p, t[0], float(b[0]), float(scale[0]), float(c[0])))
+    minima.sort(key=lambda m: m.cost)
+    return minima
 
 
 def translation_given_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi: np.ndarray, weights: np.ndarray | None = None, with_bias: bool = False):

@@ -27,7 +27,8 @@ CONVENTIONS = {
     "world_axes": "translation_sigma_m, rotation_sigma_deg and waypoint sigmas are 1-sigma along world x, y, z",
     "yaw_pitch_roll_deg": "rotation = Rz(yaw) Ry(pitch) Rx(roll)",
     "model_covariance": "covariance of the model's own parameters at world_T_local, in the order of 'parameters' "
-                        "(4dof: [yaw rad, t_x, t_y, t_z m in world axes])",
+                        "(4dof: [yaw rad, t_x, t_y, t_z m in world axes]; planar: [yaw rad, t_x, t_y m])",
+    "range_model": "range = (1 + range_scale) * |p_world - p_ref| + range_bias_m + noise",
 }
 
 
@@ -73,7 +74,8 @@ def _region(result: AgentResult) -> dict | None:
         "method": region.method, "level": region.level, "gaussian_consistent": region.gaussian_consistent, "capped": region.capped,
         "sigma_estimated": region.sigma_estimated,
         "thresholds": {"pose": region.threshold_pose, "waypoint": region.threshold_waypoint},
-        "parts": [{"rotation": m["rot"], "translation": m["t"], "range_bias_m": m["bias_m"] if result.estimate_bias else None, "statistic": m["stat"]}
+        "parts": [{"rotation": m["rot"], "translation": m["t"], "range_bias_m": m["bias_m"] if result.estimate_bias else None,
+                   "range_scale": m.get("scale") if result.estimate_scale else None, "statistic": m["stat"]}
                   for m in region.minima],
         "translation_box_m": region.translation_box_m(),
         "waypoint_extent_m": region.waypoint_extents_m(),
@@ -104,6 +106,14 @@ def _observability(result: AgentResult) -> dict | None:
             "p_rank": obs.p_rank, "a_rank": obs.a_rank, "num_measurements": obs.num_measurements,
             "min_unique_measurements": obs.min_unique, "reference_shape": obs.ref_shape, "agent_shape": obs.agent_shape,
             "spreads_m": obs.spreads_m, "nearly_coplanar": obs.nearly_coplanar, "reasons": list(obs.reasons)}
+
+
+def _partial(result: AgentResult) -> dict | None:
+    p = result.partial
+    if p is None:
+        return None
+    return {"determined": list(p.parameters), "undetermined": list(p.undetermined), "values": dict(zip(p.parameters, p.values)),
+            "sigmas": dict(zip(p.parameters, p.sigmas.tolist())), "covariance": {"parameters": list(p.parameters), "matrix": p.covariance}}
 
 
 def _prediction(result: AgentResult) -> dict:
@@ -146,6 +156,9 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         "yaw_covariance": result.model_covariance if "yaw" in model.parameter_names else None,
         "range_bias_m": result.range_bias_m,
         "range_bias_sigma_m": result.range_bias_sigma_m,
+        "range_scale": result.range_scale,
+        "range_scale_sigma": result.range_scale_sigma,
+        "partial": _partial(result),
         "robust": None if result.robust is None else {"estimator": result.robust, "k_sigma": result.robust_k_sigma},
         "outliers": None if result.outliers is None else list(result.outliers),
         "num_outliers": result.num_outliers,
@@ -160,7 +173,8 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         "alternatives": [
             {"rotation": alt.world_R_local, "translation": alt.world_t_local, "residual_rms_m": alt.residual_rms_m,
              "cost": alt.cost, "p_value": alt.p_value, "mean_altitude_m": alt.mean_altitude_m,
-             "yaw_pitch_roll_deg": list(yaw_pitch_roll_deg(alt.world_R_local)), "range_bias_m": alt.range_bias_m, "note": alt.note}
+             "yaw_pitch_roll_deg": list(yaw_pitch_roll_deg(alt.world_R_local)), "range_bias_m": alt.range_bias_m,
+             "range_scale": alt.range_scale, "note": alt.note}
             for alt in result.alternatives],
         "observability": _observability(result),
         "findings": [f.as_dict() for f in result.findings],
@@ -194,6 +208,9 @@ def _vec(values, fmt="{:.1f}") -> str:
 def agent_summary(name: str, agent: AgentResult) -> list[str]:
     """A few readable lines for one agent."""
     lines = [f"agent {name}: {agent.status.value}" + (f" ({agent.status_reason})" if agent.status_reason else "")]
+    if agent.partial is not None:
+        lines.append("  determined: " + ", ".join(_partial_value(n, v, s) for n, v, s in zip(agent.partial.parameters, agent.partial.values, agent.partial.sigmas))
+                     + "; not determined: " + ", ".join(agent.partial.undetermined))
     if agent.world_R_local is None:
         return lines
     yaw, pitch, roll = yaw_pitch_roll_deg(agent.world_R_local)
@@ -228,6 +245,9 @@ def agent_summary(name: str, agent: AgentResult) -> list[str]:
     if agent.range_bias_m is not None:
         sigma_b = f" +- {agent.range_bias_sigma_m:.2f}" if agent.range_bias_sigma_m is not None else ""
         lines.append(f"  range bias {agent.range_bias_m:.2f}{sigma_b} m")
+    if agent.range_scale is not None:
+        sigma_k = f" +- {agent.range_scale_sigma:.4f}" if agent.range_scale_sigma is not None else ""
+        lines.append(f"  range scale error {agent.range_scale:.4f}{sigma_k} (range = (1 + k) distance)")
     for k, alt in enumerate(agent.alternatives, start=1):
         yaw_a, pitch_a, roll_a = yaw_pitch_roll_deg(alt.world_R_local)
         lines.append(f"  alternative {k} (p = {alt.p_value:.2f}): {alt.note}")
@@ -239,6 +259,15 @@ def agent_summary(name: str, agent: AgentResult) -> list[str]:
     for warning in agent.warnings:
         lines.append(f"  warning: {warning}")
     return lines
+
+
+def _partial_value(name: str, value, sigma: float) -> str:
+    if name == "yaw":
+        return (f"yaw {np.degrees(value):.2f}" if value is not None else "yaw") + f" +- {np.degrees(sigma):.2f} deg"
+    if name == "scale":
+        return (f"scale error {value:.4f}" if value is not None else "scale error") + f" +- {sigma:.4f}"
+    unit = " rad" if name.startswith("omega") else " m"
+    return (f"{name} {value:.3f}" if value is not None else name) + f" +- {sigma:.3f}{unit}"
 
 
 def format_summary(result: StarResult) -> str:

@@ -1,7 +1,7 @@
 """Pose models: what an agent's frame may do, and how the pipeline parameterises it.
 
-``get_model("6dof")`` / ``get_model("4dof")`` return the model objects the pipeline takes; a new
-model is one subclass of :class:`Model` registered in :data:`MODELS`.
+``get_model("6dof")`` / ``get_model("4dof")`` / ``get_model("planar")`` return the model objects
+the pipeline takes; a new model is one subclass of :class:`Model` registered in :data:`MODELS`.
 """
 
 from __future__ import annotations
@@ -9,12 +9,13 @@ from __future__ import annotations
 from fglocal.errors import InputError
 from fglocal.models.base import Model
 from fglocal.models.gravity_aligned import GravityAligned
+from fglocal.models.planar import Planar
 from fglocal.models.pose6 import Pose6
 
 #: The model a solve uses unless told otherwise (the paper's problem).
 DEFAULT_MODEL = "6dof"
 #: Every model by name, with its default settings.
-MODELS: dict[str, Model] = {model.name: model for model in (Pose6(), GravityAligned())}
+MODELS: dict[str, Model] = {model.name: model for model in (Pose6(), GravityAligned(), Planar())}
 MODEL_NAMES = tuple(MODELS)
 
 
@@ -31,4 +32,4 @@ def get_model(model: str | Model) -> Model:
     raise InputError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
 
 
-__all__ = ["DEFAULT_MODEL", "MODELS", "MODEL_NAMES", "GravityAligned", "Model", "Pose6", "get_model"]
+__all__ = ["DEFAULT_MODEL", "MODELS", "MODEL_NAMES", "GravityAligned", "Model", "Planar", "Pose6", "get_model"]

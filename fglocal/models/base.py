@@ -89,6 +89,8 @@ class Model(abc.ABC):
         consensus_subsets: random subsets the robust consensus draws by default.
         consensus_subset_cap: None: subsets of the minimal size; else N // 3 ranges clamped to
             [min_unique, cap] (:class:`fglocal.initialization.consensus.ConsensusSettings`).
+        heights_known: the model takes the heights as given (world z = local z): no mirror about
+            a plane exists and planar data need no warning.
     """
 
     name: ClassVar[str]
@@ -102,6 +104,7 @@ class Model(abc.ABC):
     lm_method: ClassVar[str] = "lm"
     consensus_subsets: ClassVar[int] = 300
     consensus_subset_cap: ClassVar[int | None] = None
+    heights_known: ClassVar[bool] = False
 
     # --- the parameterisation ---------------------------------------------------------------------
 
@@ -126,6 +129,11 @@ class Model(abc.ABC):
         Jacobian times the basis (models override it with the product written out, which is the
         same numbers without the batched matmul; ``tests/test_models.py`` checks both)."""
         return np.matmul(full_jacobian(rotation, local, diff, dist), self.basis(rotation))
+
+    def parameter_values(self, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray | None:
+        """The estimate's coordinates in the model's parameters, where they are absolute ([yaw, T]
+        for the yaw models); None when the parameters are only tangent steps (6 DOF)."""
+        return None
 
     def normalization(self, problem: RangeProblem) -> Normalization:
         """The centring and scaling the pipeline uses for this model's problem."""

@@ -29,7 +29,7 @@ import numpy as np
 from fglocal.core.findings import Code, Finding
 from fglocal.core.so3 import E_Z, rz, rz_batch, wrap_angle, yaw_of
 from fglocal.initialization.starts import Initialization, Start, mirror_starts
-from fglocal.initialization.yaw_search import lifted_yaw_minima, sdp_yaw, translation_given_yaw
+from fglocal.initialization.yaw_search import lifted_given_yaw, lifted_yaw_minima, sdp_yaw, translation_given_yaw, yaw_minima
 from fglocal.models.base import Model, unit_directions
 
 #: Lifted minima kept as starts (best first).
@@ -84,6 +84,9 @@ class GravityAligned(Model):
     def to_value(self, rotation, translation):
         return np.concatenate([[yaw_of(rotation)], np.asarray(translation, dtype=float)])
 
+    def parameter_values(self, rotation, translation) -> np.ndarray:
+        return self.to_value(rotation, translation)
+
     def from_values(self, values, key):
         v = values.atVector(key)
         return rz(wrap_angle(v[0])), np.asarray(v[1:4])
@@ -91,18 +94,24 @@ class GravityAligned(Model):
     def initial_starts(self, problem, norm, data, params) -> Initialization:
         start_time = time.perf_counter()
         weights = None if problem.sigma_m is None else data.weights
-        bias = params.estimate_bias
-        minima = lifted_yaw_minima(data.ref, data.local, data.ranges, weights, bias)[:LIFTED_MINIMA]
-        lifted = [Start(f"lifted_{k}", rz(psi), t_n, b) for k, (psi, t_n, b, _) in enumerate(minima)]
+        calibration = params.calibration
+        if calibration.scale:  # the scale column -u d^2 (rows weighted by 1 / d^2 as for the planar model)
+            weights = (np.ones(len(data.ranges)) if weights is None else weights) / np.maximum(data.ranges, 1e-12) ** 2
+            found = yaw_minima(data.ref, data.local, data.ranges, weights, calibration)[:LIFTED_MINIMA]
+            minima = [(m.psi, m.translation, m.bias, m.scale) for m in found]
+        else:
+            minima = [(psi, t_n, b, 0.0) for psi, t_n, b, _ in lifted_yaw_minima(data.ref, data.local, data.ranges, weights, calibration.bias)]
+            minima = minima[:LIFTED_MINIMA]
+        lifted = [Start(f"lifted_{k}", rz(psi), t_n, b, scale) for k, (psi, t_n, b, scale) in enumerate(minima)]
         starts = list(lifted)
-        if not bias:  # the small SDP keeps S = |T|^2: a further, often better start
+        if not calibration:  # the small SDP keeps S = |T|^2: a further, often better start
             psi_sdp, _ = sdp_yaw(data.ref, data.local, data.ranges, weights)
             if psi_sdp is not None:
                 t_sdp, _, _ = translation_given_yaw(data.ref, data.local, data.ranges, np.array([psi_sdp]), weights)
                 starts.append(Start("sdp", rz(psi_sdp), t_sdp[0]))
         ring = np.linspace(-np.pi, np.pi, self.yaw_ring, endpoint=False)
-        t_ring, b_ring, _ = translation_given_yaw(data.ref, data.local, data.ranges, ring, weights, bias)
-        starts += [Start(f"yaw_ring_{k}", rz(p), t, b) for k, (p, t, b) in enumerate(zip(ring, t_ring, b_ring))]
+        t_ring, b_ring, k_ring, _ = lifted_given_yaw(data.ref, data.local, data.ranges, ring, weights, calibration)
+        starts += [Start(f"yaw_ring_{k}", rz(p), t, b, scale) for k, (p, t, b, scale) in enumerate(zip(ring, t_ring, b_ring, k_ring))]
         starts += mirror_starts(lifted, data, self.project)
         starts = [s for s in starts if np.linalg.norm(s.translation_n) <= MAX_START_DISTANCE]
         return Initialization(tuple(starts), "yaw_search", None, (), {"yaw_search": time.perf_counter() - start_time})

@@ -17,13 +17,14 @@ import dataclasses
 
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code, Effect, Finding
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.initialization.sdp import lifted_blocks
 from fglocal.models import Model, get_model
-from fglocal.pipeline.uncertainty import FisherInformation, fisher_information
+from fglocal.pipeline.uncertainty import FisherInformation, fisher_information, undetermined_unknowns
 
 #: A trajectory whose second (third) principal spread is below this fraction of its first is
 #: treated as a straight line (a plane) exactly: the pose is then not determined.
@@ -93,6 +94,10 @@ class Observability:
             reflecting the agent about the reference's plane then keeps the ranges, a mirror.
         observable: every unknown of the model is determined.
         findings: what the geometry shows, each with a code and a sentence.
+        determined, undetermined: with a singular information, the unknowns the geometry does and
+            does not determine (:func:`fglocal.pipeline.uncertainty.undetermined_unknowns`); when
+            the split is clean the determined ones are reported under ``partial``; () otherwise.
+        exactly_planar: both trajectories lie exactly in a plane (or on a line).
     """
 
     fisher: FisherInformation
@@ -106,6 +111,9 @@ class Observability:
     nearly_coplanar: bool
     observable: bool
     findings: tuple[Finding, ...]
+    determined: tuple[str, ...] = ()
+    undetermined: tuple[str, ...] = ()
+    exactly_planar: bool = False
 
     @property
     def reasons(self) -> tuple[str, ...]:
@@ -133,13 +141,20 @@ def lifted_singular_values(problem: RangeProblem, norm: Normalization) -> tuple[
     return sv_ab, sv_a
 
 
+def _names(names) -> str:
+    names = list(names)
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
 def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, model: str | Model = "6dof",
-           with_bias: bool = False, mask=None) -> Observability:
-    """Observability of ``problem`` under ``model`` at the estimate (``mask``: the ranges used)."""
+           with_bias: RangeCalibration | bool = False, mask=None, *, scale: float = 0.0) -> Observability:
+    """Observability of ``problem`` under ``model`` at the estimate (``with_bias``: the range
+    calibration estimated, or a bool for the bias alone; ``scale`` its scale error; ``mask``: the ranges used)."""
     model = get_model(model)
+    calibration = RangeCalibration.of(with_bias)
     rotation = np.asarray(world_R_local, dtype=float)
-    fisher = fisher_information(problem, rotation, world_t_local, model, with_bias, mask)
-    dof = model.dof + int(with_bias)
+    fisher = fisher_information(problem, rotation, world_t_local, model, calibration, mask, scale=scale)
+    dof = model.dof + calibration.count
     sv_ab, sv_a = lifted_singular_values(problem, Normalization.for_problem(problem))
     p_rank, a_rank = _rank(sv_ab), _rank(sv_a)  # P = [A b]^T [A b] has the rank of [A b]
 
@@ -149,22 +164,42 @@ def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.n
     # Reflecting the agent's world points about the reference's plane keeps every range when the
     # reference is planar; it maps to a proper rotation when the agent's own points are planar too.
     nearly_coplanar = shapes.ref_shape in ("plane", "line") and shapes.agent_shape in ("plane", "line")
+    exactly_planar = shapes.ref_exact in ("plane", "line") and shapes.agent_exact in ("plane", "line")
 
     findings: list[Finding] = []
     n = problem.num_measurements
-    unique = model.min_unique + int(with_bias)
+    unique = model.min_unique + calibration.count
     if n < unique:
         findings.append(Finding(Code.TOO_FEW_FOR_UNIQUE, f"only {n} measurements: finitely many transforms fit them exactly "
                                 f"({'up to 40, ' if model.uses_lifted_system else ''}paper Sec. II-B); a {unique}th range disambiguates"))
     findings += model.line_findings(problem, rotation, shapes, fisher.rank == dof)
     blocked = any(f.effect == Effect.UNOBSERVABLE for f in findings)
+    determined: tuple[str, ...] = ()
+    undetermined: tuple[str, ...] = ()
+    if fisher.rank < dof:
+        norm = model.normalization(problem)
+        determined, undetermined = undetermined_unknowns(fisher, model, calibration, rotation, norm)
+        if not determined:
+            undetermined = ()  # no clean split: every unknown takes part in the free direction
     if fisher.rank < dof and not blocked:
-        names = "[" + ", ".join(model.parameter_names + (("bias",) if with_bias else ())) + "]"
-        findings.append(Finding(Code.RANK_DEFICIENT, f"the geometry determines only {fisher.rank} of the {dof} unknowns (weakest direction "
-                                f"{names} = {_fmt(fisher.weakest_direction)}); change the flight pattern"
-                                + ("; a range bias needs ranges of varied length" if with_bias else "")))
+        calibration_free = not determined or any(name in undetermined for name in calibration.names)
+        hint = f"; {calibration.describe()} needs ranges of varied length" if calibration and calibration_free else ""
+        if determined:
+            findings.append(Finding(Code.RANK_DEFICIENT, f"the geometry determines only {fisher.rank} of the {dof} unknowns: "
+                                    f"{_names(undetermined)} {'is' if len(undetermined) == 1 else 'are'} not determined "
+                                    f"({_names(determined)} are, reported under partial); change the flight pattern{hint}"))
+        else:
+            names = "[" + ", ".join(fisher.names) + "]"
+            findings.append(Finding(Code.RANK_DEFICIENT, f"the geometry determines only {fisher.rank} of the {dof} unknowns (weakest direction "
+                                    f"{names} = {_fmt(fisher.weakest_direction)}); change the flight pattern{hint}"))
     observable = not any(f.effect == Effect.UNOBSERVABLE for f in findings)
-    if nearly_coplanar and observable:
+    if exactly_planar and not model.heights_known and "line" not in (shapes.ref_exact, shapes.agent_exact):  # lines: their own findings
+        findings.append(Finding(Code.PLANAR_DATA,
+            f"both trajectories lie exactly in a plane (out-of-plane spread {shapes.ref_spreads_m[2]:.2g} m for the reference and "
+            f"{shapes.agent_spreads_m[2]:.2g} m for the agent): the ranges cannot tell the agent from its mirror image about that plane"
+            + (", and the height offset has no gradient when both planes are the same" if model.name == "4dof" else "")
+            + "; if the heights are known in both frames (a ground robot ranging to beacons, z as given), solve with --model planar"))
+    elif nearly_coplanar and observable and not model.heights_known:
         findings.append(Finding(Code.NEARLY_COPLANAR,
             f"the trajectories are nearly coplanar (out-of-plane spread {shapes.ref_spreads_m[2]:.1f} m for the reference and "
             f"{shapes.agent_spreads_m[2]:.1f} m for the agent, against {shapes.ref_spreads_m[0]:.0f} m and {shapes.agent_spreads_m[0]:.0f} m "
@@ -175,4 +210,4 @@ def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.n
                                 "the SDP start is unreliable and the multi-start search carries the solution"))
     spreads = {"reference": shapes.ref_spreads_m.tolist(), "agent": shapes.agent_spreads_m.tolist(), "joint": joint_s.tolist()}
     return Observability(fisher, p_rank, a_rank, n, unique, shapes.ref_shape, shapes.agent_shape, spreads, bool(nearly_coplanar),
-                         bool(observable), tuple(findings))
+                         bool(observable), tuple(findings), determined, undetermined, bool(exactly_planar))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.errors import InputError
 from fglocal.initialization.consensus import ConsensusSettings
 from fglocal.initialization.sdp import SdpSettings
@@ -22,10 +23,12 @@ class SolveParams:
     """How to solve each agent.
 
     Attributes:
-        model: the pose model, a :class:`fglocal.models.Model` or its name ("6dof", "4dof").
+        model: the pose model, a :class:`fglocal.models.Model` or its name ("6dof", "4dof", "planar").
         robust: None (least squares) or the m-estimator "huber", "cauchy", "tukey".
         robust_k: the m-estimator's scale in units of sigma (None: the 95 %-efficiency constant).
         estimate_bias: estimate one constant range offset b [m] per agent jointly.
+        estimate_scale: estimate one range scale error k [-] per agent jointly
+            (d = (1 + k) |p - x| + b; with ``estimate_bias`` both).
         outlier_sigma: a range whose residual exceeds this many sigma is an outlier (robust).
         one_sided: NLOS only lengthens a range, so only ranges *longer* than the fit by more than
             ``outlier_sigma`` are outliers (a short range is noise or a wrong fit, and is kept).
@@ -49,6 +52,7 @@ class SolveParams:
     robust: str | None = None
     robust_k: float | None = None
     estimate_bias: bool = False
+    estimate_scale: bool = False
     outlier_sigma: float = 3.0
     one_sided: bool = True
     refit_inliers: bool = True
@@ -72,22 +76,27 @@ class SolveParams:
             raise InputError(f"robust_k must be a positive number of sigmas, got {self.robust_k!r}")
         if not self.outlier_sigma > 0:
             raise InputError(f"outlier_sigma must be a positive number of sigmas, got {self.outlier_sigma!r}")
-        if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.estimate_bias):
+        if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.calibration):
             raise InputError("the gradient-flow refiner is the paper's 6-DOF least-squares comparison; "
-                             "drop --refiner gradient_flow, or drop --model/--robust/--estimate-bias")
+                             "drop --refiner gradient_flow, or drop --model/--robust/--estimate-bias/--estimate-scale")
+
+    @property
+    def calibration(self) -> RangeCalibration:
+        """The range calibration unknowns estimated with the pose (bias, scale)."""
+        return RangeCalibration(bias=self.estimate_bias, scale=self.estimate_scale)
 
     @property
     def dof(self) -> int:
-        """Unknowns per agent: the model's, plus one for the bias."""
-        return self.model.dof + int(self.estimate_bias)
+        """Unknowns per agent: the model's, plus one for each calibration unknown (bias, scale)."""
+        return self.model.dof + self.calibration.count
 
     @property
     def min_solvable(self) -> int:
-        return self.model.min_solvable + int(self.estimate_bias)
+        return self.model.min_solvable + self.calibration.count
 
     @property
     def min_unique(self) -> int:
-        return self.model.min_unique + int(self.estimate_bias)
+        return self.model.min_unique + self.calibration.count
 
     @property
     def robust_k_sigma(self) -> float | None:

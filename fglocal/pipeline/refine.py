@@ -1,6 +1,6 @@
 """Maximum-likelihood refinement (paper Sec. III-C, eq. optimization problem): gtsam
-Levenberg-Marquardt on one agent's graph, for any pose model, with an optional range bias and an
-optional robust loss.
+Levenberg-Marquardt on one agent's graph, for any pose model, with optional range-calibration
+variables (bias, scale) and an optional robust loss.
 
 The graph lives in centred coordinates (each frame's centre from
 :meth:`fglocal.models.base.Model.normalization` is subtracted; metres are kept, so covariances stay
@@ -16,7 +16,8 @@ import time
 import gtsam
 import numpy as np
 
-from fglocal.core.keys import bias_key, pose_key
+from fglocal.core.calibration import RangeCalibration
+from fglocal.core.keys import bias_key, pose_key, scale_key
 from fglocal.core.problem import RangeProblem
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6, get_model
@@ -32,12 +33,13 @@ class Refinement:
         world_R_local, world_t_local: the refined transform.
         method: "lm" (6 DOF), "lm_<model>" (other models) or "gradient_flow".
         iterations: iterations taken.
-        initial_cost, final_cost: 0.5 * sum(((|R l + T - x| + b - d) / sigma)^2) before and after
+        initial_cost, final_cost: 0.5 * sum((((1 + k) |R l + T - x| + b - d) / sigma)^2) before and after
             (the robust loss's cost for a robust graph).
         converged: the stopping tolerance was reached before the iteration cap.
         stop_reason: one sentence.
         seconds: wall time.
         bias_m: the range bias b [m] (0 without one).
+        scale: the range scale error k [-] (0 without one).
     """
 
     world_R_local: np.ndarray
@@ -50,6 +52,7 @@ class Refinement:
     stop_reason: str
     seconds: float
     bias_m: float = 0.0
+    scale: float = 0.0
 
     @property
     def world_T_local(self) -> gtsam.Pose3:
@@ -93,11 +96,13 @@ class Covariances:
         model: covariance of the model's parameters at world_T_local (6x6 as ``pose`` for 6 DOF;
             4x4 over [psi rad, T m (world axes)] for 4 DOF).
         bias_var_m2: variance of the range bias [m^2], or None without one.
+        scale_var: variance of the range scale error k [-], or None without one.
     """
 
     pose: np.ndarray
     model: np.ndarray
     bias_var_m2: float | None
+    scale_var: float | None = None
 
 
 #: The Gauss-Newton finish is kept when it raises the cost by at most this (relative to max(1, cost)).
@@ -107,67 +112,76 @@ FINISH_ROUND_OFF = 1e-12
 class AgentGraph:
     """One agent's factor graph in centred coordinates.
 
-    Variables: ``key`` holds the model's variable for the centred pose; ``bias_key`` (with a bias
-    only) a 1-vector b [m]. Factors: one batch range factor, or with ``robust`` one factor per range with
-    gtsam's m-estimator of that name at scale ``robust_k`` sigma.
+    Variables: ``key`` holds the model's variable for the centred pose; with a range calibration
+    (``calibration``, or ``with_bias`` for the bias alone) ``bias_key`` a 1-vector b [m] and
+    ``scale_key`` a 1-vector k [-]. Factors: one batch range factor, or with ``robust`` one factor
+    per range with gtsam's m-estimator of that name at scale ``robust_k`` sigma.
     """
 
     def __init__(self, problem: RangeProblem, model: str | Model = "6dof", sigma_m=None, *, robust: str | None = None,
                  robust_k: float | None = None, with_bias: bool = False, frame: CentredFrame | None = None,
-                 key: int | None = None):
+                 key: int | None = None, calibration: RangeCalibration | None = None):
         from fglocal.pipeline.robust import robust_noise_model
 
-        self.problem, self.model, self.with_bias = problem, get_model(model), with_bias
+        self.problem, self.model = problem, get_model(model)
+        self.calibration = calibration if calibration is not None else RangeCalibration(bias=with_bias)
+        self.with_bias = self.calibration.bias
         self.key = pose_key(0) if key is None else key
-        self.bias_key = bias_key(0)  # used only with a bias
+        self.bias_key, self.scale_key = bias_key(0), scale_key(0)  # used only when estimated
         if frame is None:
             norm = self.model.normalization(problem)
             frame = CentredFrame(norm.world_centre_m, norm.local_centre_m)
         self.frame = frame
         ref = problem.ref_position_m - frame.world_centre_m
         local = problem.local_position_m - frame.local_centre_m
+        keys = dict(bias_key=self.bias_key if self.calibration.bias else None, scale_key=self.scale_key if self.calibration.scale else None)
         self.graph = gtsam.NonlinearFactorGraph()
         if robust is None:
-            self.graph.add(model_range_factor(self.model, self.key, ref, local, problem.range_m, sigma_m, self.bias_key if with_bias else None))
+            self.graph.add(model_range_factor(self.model, self.key, ref, local, problem.range_m, sigma_m, **keys))
         else:
             sigma = np.broadcast_to(np.asarray(1.0 if sigma_m is None else sigma_m, dtype=float), (problem.num_measurements,))
             noises = [robust_noise_model(robust, s, robust_k) for s in sigma]
-            for factor in model_range_factors(self.model, self.key, ref, local, problem.range_m, noises, self.bias_key if with_bias else None):
+            for factor in model_range_factors(self.model, self.key, ref, local, problem.range_m, noises, **keys):
                 self.graph.add(factor)
 
     @property
     def method(self) -> str:
         return self.model.lm_method
 
-    def values(self, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0) -> gtsam.Values:
+    @property
+    def calibration_keys(self) -> list[int]:
+        return [key for key, free in ((self.bias_key, self.calibration.bias), (self.scale_key, self.calibration.scale)) if free]
+
+    def values(self, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0, scale: float = 0.0) -> gtsam.Values:
         values = gtsam.Values()
         values.insert(self.key, self.model.to_value(world_R_local, self.frame.centred_translation(world_R_local, world_t_local)))
-        if self.with_bias:
-            values.insert(self.bias_key, np.array([float(bias_m)]))
+        for key, value in zip(self.calibration_keys, self.calibration.vector(bias_m, scale)):
+            values.insert(key, np.array([float(value)]))
         return values
 
-    def unpack(self, values: gtsam.Values) -> tuple[np.ndarray, np.ndarray, float]:
-        """(world_R_local, world_t_local [m], bias [m]) of ``values``."""
+    def unpack(self, values: gtsam.Values) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(world_R_local, world_t_local [m], bias [m], scale [-]) of ``values``."""
         rotation, centred_t = self.model.from_values(values, self.key)
-        bias = float(values.atVector(self.bias_key)[0]) if self.with_bias else 0.0
-        return rotation, self.frame.world_translation(rotation, centred_t), bias
+        bias, scale = self.calibration.split([values.atVector(key)[0] for key in self.calibration_keys])
+        return rotation, self.frame.world_translation(rotation, centred_t), bias, scale
 
-    def error(self, world_R_local, world_t_local, bias_m: float = 0.0) -> float:
-        return self.graph.error(self.values(world_R_local, world_t_local, bias_m))
+    def error(self, world_R_local, world_t_local, bias_m: float = 0.0, scale: float = 0.0) -> float:
+        return self.graph.error(self.values(world_R_local, world_t_local, bias_m, scale))
 
-    def optimize(self, world_R_local, world_t_local, bias_m: float = 0.0, settings: RefineSettings = RefineSettings()) -> Refinement:
+    def optimize(self, world_R_local, world_t_local, bias_m: float = 0.0, settings: RefineSettings = RefineSettings(), *,
+                 scale: float = 0.0) -> Refinement:
         """gtsam LM from the given start."""
         start = time.perf_counter()
         world_R_local, world_t_local = self.model.project(np.asarray(world_R_local, dtype=float), np.asarray(world_t_local, dtype=float))
-        values = self.values(world_R_local, world_t_local, bias_m)
+        values = self.values(world_R_local, world_t_local, bias_m, scale)
         initial_cost = self.graph.error(values)
         optimizer = gtsam.LevenbergMarquardtOptimizer(self.graph, values, lm_params(settings))
         result = self._gauss_newton_finish(optimizer.optimize())
         iterations = optimizer.iterations()
-        rotation, translation, bias = self.unpack(result)
+        rotation, translation, bias, scale = self.unpack(result)
         converged, reason = converged_reason(iterations, settings)
         return Refinement(rotation, translation, self.method, iterations, initial_cost, self.graph.error(result), converged, reason,
-                          time.perf_counter() - start, bias)
+                          time.perf_counter() - start, bias, scale)
 
     def _gauss_newton_finish(self, values: gtsam.Values) -> gtsam.Values:
         """One Gauss-Newton step after LM, kept unless it raises the cost beyond round-off. LM stops on
@@ -186,18 +200,20 @@ class AgentGraph:
         before = self.graph.error(values)
         return finished if self.graph.error(finished) <= before + FINISH_ROUND_OFF * max(1.0, before) else values
 
-    def covariances(self, world_R_local, world_t_local, bias_m: float = 0.0, variance_scale: float = 1.0) -> Covariances:
+    def covariances(self, world_R_local, world_t_local, bias_m: float = 0.0, variance_scale: float = 1.0, *, scale: float = 0.0) -> Covariances:
         """gtsam marginals at the estimate, times ``variance_scale`` (sigma_hat^2 for a unit-weight graph).
 
         Raises RuntimeError from gtsam when the information matrix is singular.
         """
-        marginals = gtsam.Marginals(self.graph, self.values(world_R_local, world_t_local, bias_m))
-        keys = [self.key] + ([self.bias_key] if self.with_bias else [])
+        marginals = gtsam.Marginals(self.graph, self.values(world_R_local, world_t_local, bias_m, scale))
+        keys = [self.key] + self.calibration_keys
         joint = marginals.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix() * variance_scale
         d = self.model.dof
         transform = self.model.world_parameter_map(world_R_local, self.frame.local_centre_m)
         model_cov = transform @ joint[:d, :d] @ transform.T
-        return Covariances(self.model.pose_covariance(world_R_local, model_cov), model_cov, float(joint[d, d]) if self.with_bias else None)
+        variances = dict(zip(self.calibration.names, np.diagonal(joint)[d:]))
+        return Covariances(self.model.pose_covariance(world_R_local, model_cov), model_cov,
+                           float(variances["bias"]) if "bias" in variances else None, float(variances["scale"]) if "scale" in variances else None)
 
 
 def refine_lm(problem: RangeProblem, initial, settings: RefineSettings = RefineSettings(), agent_graph: AgentGraph | None = None) -> tuple[Refinement, AgentGraph]:
@@ -212,7 +228,7 @@ def refine_lm(problem: RangeProblem, initial, settings: RefineSettings = RefineS
     return agent_graph.optimize(rotation, translation, 0.0, settings), agent_graph
 
 
-def residuals_m(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0) -> np.ndarray:
-    """|R l_k + T - x_k| + b - d_k [m] for every measurement."""
+def residuals_m(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0, scale: float = 0.0) -> np.ndarray:
+    """(1 + k) |R l_k + T - x_k| + b - d_k [m] for every measurement."""
     _, dist = range_geometry(np.asarray(world_R_local, dtype=float), np.asarray(world_t_local, dtype=float), problem.ref_position_m, problem.local_position_m)
-    return dist + bias_m - problem.range_m
+    return RangeCalibration.predicted(dist, bias_m, scale) - problem.range_m

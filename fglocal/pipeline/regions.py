@@ -53,11 +53,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 
 import numpy as np
 from scipy import stats
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import cross as _cross
@@ -74,7 +76,7 @@ class _Data:
     """One problem as the exploration sees it: world metres, weights 1 / sigma^2 (or 1 when sigma
     is estimated), the pivot (the reference's centroid) and the model's constant basis."""
 
-    def __init__(self, problem: RangeProblem, model: Model, norm: Normalization, with_bias: bool = False,
+    def __init__(self, problem: RangeProblem, model: Model, norm: Normalization, with_bias: RangeCalibration | bool = False,
                  reported_local: np.ndarray | None = None):
         self.ref, self.local, self.ranges = problem.ref_position_m, problem.local_position_m, problem.range_m
         self.sigma = problem.sigma_m
@@ -82,11 +84,13 @@ class _Data:
         self.pivot = self.ref.mean(axis=0)
         self.scale = float(np.mean(self.ranges))
         self.model = model
-        # a range bias is one more direction of the exploration: a zero column of the pose basis
-        self.with_bias = with_bias
-        self.basis = np.hstack([model.basis(np.eye(3)), np.zeros((6, int(with_bias)))])
+        # each range calibration unknown (bias, scale) is one more direction of the exploration: a
+        # zero column of the pose basis (RangeCalibration: d = (1 + k) |p - x| + b)
+        self.calibration = RangeCalibration.of(with_bias)
+        self.with_bias = self.calibration.bias
+        self.basis = np.hstack([model.basis(np.eye(3)), np.zeros((6, self.calibration.count))])
         self.b_omega, self.b_t = self.basis[:3], self.basis[3:]
-        self.dof = model.dof + int(with_bias)
+        self.dof = model.dof + self.calibration.count
         self.waypoint_dims = model.waypoint_dims
         self.norm = norm
         self.normalized = norm.apply(problem)
@@ -104,9 +108,9 @@ class _Data:
     def reported_waypoints(self, rot, t):
         return self.reported_local @ np.ascontiguousarray(np.asarray(rot).T) + np.asarray(t)
 
-    def ssr(self, rot, t, bias: float = 0.0) -> float:
+    def ssr(self, rot, t, bias: float = 0.0, scale: float = 0.0) -> float:
         """sum w r^2 with the base weights (1/sigma^2, or 1)."""
-        r = np.linalg.norm(self.waypoints(rot, t) - self.ref, axis=1) + bias - self.ranges
+        r = RangeCalibration.predicted(np.linalg.norm(self.waypoints(rot, t) - self.ref, axis=1), bias, scale) - self.ranges
         return float(np.sum(self.base_weights * r * r))
 
 
@@ -115,6 +119,7 @@ class _Minimum:
     rot: np.ndarray  # world_R_local
     t: np.ndarray  # world_t_local [m]
     bias: float = 0.0  # range bias [m] (0 without one)
+    scale: float = 0.0  # range scale error [-] (0 without one)
 
 
 def refine_batch(data: _Data, minima: list[_Minimum], iterations: int = 20) -> tuple[list[_Minimum], np.ndarray]:
@@ -124,11 +129,11 @@ def refine_batch(data: _Data, minima: list[_Minimum], iterations: int = 20) -> t
     rots = np.array([m.rot for m in minima], dtype=float)
     t_n = np.array([norm.translation_to_normalized(m.rot, m.t) for m in minima])
     rots, t_n = data.model.project(rots, t_n)
-    biases_n = np.array([m.bias for m in minima]) / norm.scale_m
-    rot, t_n, b_n, _ = screen(data.model, rots, t_n, biases_n, nd.ref, nd.local, nd.ranges, nd.weights, iterations, free_bias=data.with_bias)
+    values = np.array([[m.bias / norm.scale_m, m.scale] for m in minima])
+    rot, t_n, c_n, _ = screen(data.model, rots, t_n, values, nd.ref, nd.local, nd.ranges, nd.weights, iterations, free=data.calibration)
     rot = project_to_so3(rot)
-    refined = [_Minimum(r, norm.translation_from_normalized(r, tn), float(b) * norm.scale_m) for r, tn, b in zip(rot, t_n, b_n)]
-    return refined, np.array([data.ssr(m.rot, m.t, m.bias) for m in refined])
+    refined = [_Minimum(r, norm.translation_from_normalized(r, tn), float(c[0]) * norm.scale_m, float(c[1])) for r, tn, c in zip(rot, t_n, c_n)]
+    return refined, np.array([data.ssr(m.rot, m.t, m.bias, m.scale) for m in refined])
 
 
 def distinct(data: _Data, minima: list[_Minimum], f) -> list[int]:
@@ -240,14 +245,17 @@ class Region:
     capped: bool
     seconds: float
     notes: list = dataclasses.field(default_factory=list)
+    waypoint_dims: int = 3  # 2 for the planar model: the height is given, the shapes are flat ellipses in 3-D
 
     def contains_waypoints(self, points: np.ndarray) -> np.ndarray:
-        """(N, 3) -> (N,) bool: is each point inside its waypoint's union?"""
+        """(N, 3) -> (N,) bool: is each point inside its waypoint's union? (With 2 waypoint
+        dimensions, inside the flat ellipse's footprint: the given height is not tested.)"""
         out = np.zeros(len(points), bool)
         for k, x in enumerate(points):
             for e in self.waypoint_regions[k]:
                 d = x - e["center_m"]
-                if d @ np.linalg.solve(e["shape_m2"], d) <= 1.0:
+                inverse = np.linalg.inv(e["shape_m2"]) if self.waypoint_dims == 3 else np.linalg.pinv(e["shape_m2"], rcond=1e-6, hermitian=True)
+                if d @ inverse @ d <= 1.0:
                     out[k] = True
                     break
         return out
@@ -268,13 +276,27 @@ class Region:
 
     def volume_ratios(self) -> np.ndarray:
         """(N,) each waypoint's union volume over its Gaussian ellipsoid's (1 when the Gaussian is exact)."""
-        gaussian = 4.0 / 3.0 * np.pi * np.sqrt(np.maximum(np.linalg.det(self.gaussian_shapes), 1e-300))
+        gaussian = _ball(self.waypoint_dims) * np.sqrt(np.maximum(_volume_det(self.gaussian_shapes, self.waypoint_dims), 1e-300))
         return self.waypoint_volumes() / gaussian
 
     def waypoint_volumes(self) -> np.ndarray:
         """(N,) volume of each waypoint's union, bounded above by the sum of its ellipsoids
-        (exact when they do not overlap) [m^3]."""
-        return np.array([sum(4.0 / 3.0 * np.pi * np.sqrt(max(np.linalg.det(e["shape_m2"]), 0.0)) for e in reg) for reg in self.waypoint_regions])
+        (exact when they do not overlap) [m^3; m^2 (area) with 2 waypoint dimensions]."""
+        q = self.waypoint_dims
+        return np.array([sum(_ball(q) * np.sqrt(max(float(_volume_det(e["shape_m2"], q)), 0.0)) for e in reg) for reg in self.waypoint_regions])
+
+
+def _ball(q: int) -> float:
+    """Volume of the unit q-ball (4 pi / 3, pi, 2)."""
+    return math.pi ** (q / 2) / math.gamma(q / 2 + 1)
+
+
+def _volume_det(shapes: np.ndarray, q: int) -> np.ndarray:
+    """The product of the q largest eigenvalues of each (.., 3, 3) shape: its determinant for
+    q = 3, and for q = 2 that of the flat ellipse (the height given, its third axis zero)."""
+    if q == 3:
+        return np.linalg.det(shapes)
+    return np.prod(np.linalg.eigvalsh(shapes)[..., -q:], axis=-1)
 
 
 # --------------------------------------------------------------------------- thresholds
@@ -307,6 +329,7 @@ class Chart:
 
     def __init__(self, problem: _Data, minimum: _Minimum):
         self.problem, self.rot, self.t, self.bias = problem, np.asarray(minimum.rot, float), np.asarray(minimum.t, float), minimum.bias
+        self.scale = minimum.scale
         self.a_omega = self.rot @ problem.b_omega  # world rotation vector per unit delta (3, d)
         self.b_t = problem.b_t
         # the pivot: the reference's centroid, or (pivot_reference=False) the base translation,
@@ -338,27 +361,43 @@ class Chart:
         q = np.matmul(self.centred[None], w.transpose(0, 2, 1))
         diff = q + (self.pivot + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
         dist = np.sqrt(np.sum(diff * diff, axis=2))
-        r = dist - self.problem.ranges[None] + _bias_terms(self.problem, self.bias, delta)
+        bias, scale = _calibration_at(self.problem, self.bias, self.scale, delta)
+        r = (1.0 + scale) * dist + bias - self.problem.ranges[None]
         f = (r * r) @ weights
         if not jacobian:
             return f
         u = diff / np.maximum(dist, 1e-12)[..., None]
         a = left_jacobian_so3(phi) @ self.a_omega  # (M, 3, d)
-        jac = _with_bias_column(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t)
+        jac = _calibration_columns(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t, dist, scale)
         return f, r, jac
 
 
-def _bias_terms(problem: _Data, bias, delta: np.ndarray):
-    """(M, 1) the range bias of each step (its last coordinate), or 0 without one."""
-    if not problem.with_bias:
-        return 0.0
-    return (np.asarray(bias, float).reshape(-1) + delta[:, -1])[:, None]
+def _calibration_at(problem: _Data, bias, scale, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 1) the range bias and scale of each step: the base values plus the step's calibration
+    coordinates (after the model's, in the order bias, scale), or the base values held."""
+    m = len(delta)
+    b = np.broadcast_to(np.asarray(bias, float).reshape(-1), (m,)).copy()
+    k = np.broadcast_to(np.asarray(scale, float).reshape(-1), (m,)).copy()
+    column = problem.model.dof
+    if problem.calibration.bias:
+        b, column = b + delta[:, column], column + 1
+    if problem.calibration.scale:
+        k = k + delta[:, column]
+    return b[:, None], k[:, None]
 
 
-def _with_bias_column(problem: _Data, jac: np.ndarray) -> np.ndarray:
-    """d r / d bias = 1: the bias column of the basis is zero, so add it here."""
-    if problem.with_bias:
-        jac[..., -1] += 1.0
+def _calibration_columns(problem: _Data, jac: np.ndarray, dist: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """The pose's columns times 1 + k; d r / d bias = 1 and d r / d k = |p - x| (their basis
+    columns are zero, so they are added here)."""
+    if not problem.calibration:
+        return jac
+    jac = jac * (1.0 + scale)[..., None]
+    column = problem.model.dof
+    if problem.calibration.bias:
+        jac[..., column] += 1.0
+        column += 1
+    if problem.calibration.scale:
+        jac[..., column] += dist
     return jac
 
 
@@ -389,6 +428,7 @@ class MultiChart:
         self.b_t = charts[0].b_t
         self.pivots = np.stack([c.pivot for c in charts])  # (C, 3)
         self.biases = np.array([c.bias for c in charts])  # (C,)
+        self.scales = np.array([c.scale for c in charts])  # (C,)
 
     def evaluate(self, delta, rows, weights, jacobian=False):
         a_om = self.a_omega[rows]
@@ -397,14 +437,24 @@ class MultiChart:
         q = np.matmul(self.centred[rows], w.transpose(0, 2, 1))
         diff = q + (self.pivots[rows] + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
         dist = np.sqrt(np.sum(diff * diff, axis=2))
-        r = dist - self.problem.ranges[None] + _bias_terms(self.problem, self.biases[rows], delta)
+        bias, scale = _calibration_at(self.problem, self.biases[rows], self.scales[rows], delta)
+        r = (1.0 + scale) * dist + bias - self.problem.ranges[None]
         f = (r * r) @ weights
         if not jacobian:
             return f
         u = diff / np.maximum(dist, 1e-12)[..., None]
         a = left_jacobian_so3(phi) @ a_om
-        jac = _with_bias_column(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t)
+        jac = _calibration_columns(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t, dist, scale)
         return f, r, jac
+
+
+def _solve_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^-1 b for a batch (K, d, d), (K, d); the pseudo-inverse when a system is singular (data
+    that lie exactly in a plane leave the 6-DOF model a flat direction there)."""
+    try:
+        return np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.einsum("kij,kj->ki", np.linalg.pinv(a), b)
 
 
 def _correct(mc: MultiChart, rows, weights, cur, fc, wv, h, steps: int, first=None):
@@ -417,8 +467,7 @@ def _correct(mc: MultiChart, rows, weights, cur, fc, wv, h, steps: int, first=No
         jw = j_pred * weights[None, :, None]
         a = np.matmul(j_pred.transpose(0, 2, 1), jw) + 1e-6 * h
         g = np.matmul(jw.transpose(0, 2, 1), r_pred[..., None])[..., 0]
-        a_inv_g = np.linalg.solve(a, g[..., None])[..., 0]
-        a_inv_w = np.linalg.solve(a, wv[..., None])[..., 0]
+        a_inv_g, a_inv_w = _solve_batch(a, g), _solve_batch(a, wv)
         lam = np.sum(wv * a_inv_g, axis=1) / np.sum(wv * a_inv_w, axis=1)
         cand = cur - a_inv_g + lam[:, None] * a_inv_w
         f_c, r_c, j_c = mc.evaluate(cand, rows, weights, jacobian=True)
@@ -551,7 +600,7 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     return per_chart, capped, best
 
 
-def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool):
+def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool, q: int = 3):
     """One ellipsoid per waypoint enclosing points (S, N, 3) about centre (N, 3).
 
     Candidates: shape0 (N, 3, 3) (the linearised unit-threshold shape) and the samples' second
@@ -568,7 +617,7 @@ def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, 
     inv1 = np.linalg.inv(moment)
     m1 = np.einsum("sni,nij,snj->sn", dev, inv1, dev).max(axis=0)
     shape_b = moment * np.maximum(m1, 1e-300)[:, None, None]
-    det_a, det_b = np.linalg.det(shape_a), np.linalg.det(shape_b)
+    det_a, det_b = _volume_det(shape_a, q), _volume_det(shape_b, q)
     use_b = (det_b < det_a) & np.isfinite(det_b) & (len(points) >= 12)
     return np.where(use_b[:, None, None], shape_b, shape_a), k0, use_b
 
@@ -582,7 +631,7 @@ def waypoint_jacobians(chart: Chart) -> np.ndarray:
 def _distinct_refined(problem: _Data, minima: list[_Minimum], settings: RegionSettings) -> list[_Minimum]:
     """Refine every supplied pose whose (unrefined) statistic is below 3x the threshold (vectorised
     LM) and merge duplicates, so that the screened minima of the search can be passed in."""
-    ssr0 = np.array([problem.ssr(m.rot, m.t, m.bias) for m in minima])
+    ssr0 = np.array([problem.ssr(m.rot, m.t, m.bias, m.scale) for m in minima])
     _, thr_wp, wscale = thresholds(problem.n, problem.dof, problem.waypoint_dims, settings.level, problem.sigma is None, ssr0.min())
     candidates = np.flatnonzero((ssr0 - ssr0.min()) * wscale <= 3.0 * thr_wp * settings.threshold_scale)
     kept: list[int] = []  # near-duplicates dropped before refining (a polished minimum and its seed)
@@ -598,7 +647,7 @@ class _Pass:
 
     def __init__(self, problem: _Data, minima: list[_Minimum], settings: RegionSettings):
         self.problem, self.settings = problem, settings
-        ssr = np.array([problem.ssr(m.rot, m.t, m.bias) for m in minima])
+        ssr = np.array([problem.ssr(m.rot, m.t, m.bias, m.scale) for m in minima])
         order = np.argsort(ssr)
         self.minima, ssr = [minima[i] for i in order], ssr[order]
         d, q = problem.dof, problem.waypoint_dims
@@ -635,7 +684,8 @@ class _Pass:
         if self.settings.method == "gaussian":
             shapes, k0 = shape0 * self.thr_wp, np.full(len(centre), self.thr_wp)
         else:
-            shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian)
+            shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian,
+                                            self.problem.waypoint_dims)
         self.centres.append(centre)
         self.shapes.append(shapes)
         return k0
@@ -686,24 +736,26 @@ class _Pass:
 
 def _as_minimum(m) -> _Minimum:
     if hasattr(m, "world_R_local"):
-        bias = getattr(m, "bias_m", 0.0)
-        return _Minimum(np.asarray(m.world_R_local, float), np.asarray(m.world_t_local, float), float(bias or 0.0))
+        bias, scale = getattr(m, "bias_m", 0.0), getattr(m, "scale", 0.0)
+        return _Minimum(np.asarray(m.world_R_local, float), np.asarray(m.world_t_local, float), float(bias or 0.0), float(scale or 0.0))
     return _Minimum(np.asarray(m[0], float), np.asarray(m[1], float), float(m[2]) if len(m) > 2 else 0.0)
 
 
 def compute_region(range_problem: RangeProblem, model: Model, minima, settings: RegionSettings = RegionSettings(),
-                   norm: Normalization | None = None, with_bias: bool = False, reported_local: np.ndarray | None = None) -> Region:
+                   norm: Normalization | None = None, with_bias: RangeCalibration | bool = False,
+                   reported_local: np.ndarray | None = None) -> Region:
     """The LR region of the pose and per-waypoint unions of ellipsoids.
 
     Args:
         range_problem: the ranges fitted (sigma None: estimated, the F forms).
         model: the pose model.
         minima: every distinct minimum the search found, refined or only screened: (R, t) pairs or
-            objects with ``world_R_local`` / ``world_t_local`` (/ ``bias_m``); costs are recomputed here.
+            objects with ``world_R_local`` / ``world_t_local`` (/ ``bias_m``, ``scale``); costs are recomputed here.
         settings: the exploration's settings.
         norm: the pipeline's normalisation of the problem (computed when not given).
-        with_bias: a range bias is estimated (the minima's ``bias_m``): one more unknown,
-            profiled out of the waypoint regions like the pose's own.
+        with_bias: the range calibration estimated (a :class:`fglocal.core.calibration.RangeCalibration`,
+            or a bool for the bias alone; the minima's ``bias_m`` and ``scale``): one more unknown
+            each, profiled out of the waypoint regions like the pose's own.
         reported_local: the local positions whose waypoint regions are reported (default: the
             problem's; the pipeline passes every row of the agent when only the inliers are fitted).
     """
@@ -724,11 +776,11 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
             break
         chart, delta, _ = explored.better
         rot_b, t_b = chart.poses(delta[None])
-        bias_b = chart.bias + (delta[-1] if with_bias else 0.0)
-        refined, ssr_r = refine_batch(problem, [_Minimum(rot_b[0], t_b[0], bias_b)], 50)
+        bias_b, scale_b = (float(v[0, 0]) for v in _calibration_at(problem, chart.bias, chart.scale, delta[None]))
+        refined, ssr_r = refine_batch(problem, [_Minimum(rot_b[0], t_b[0], bias_b, scale_b)], 50)
         best = explored.minima[0]
         notes.append(f"exploration met a lower cost than the supplied best: refined a new minimum "
-                     f"(SSR {ssr_r[0]:.6g} < {problem.ssr(best.rot, best.t, best.bias):.6g})")
+                     f"(SSR {ssr_r[0]:.6g} < {problem.ssr(best.rot, best.t, best.bias, best.scale):.6g})")
         given = explored.minima + refined
     if explored.absorbed:
         how = "explored along the axes only" if settings.contained_directions >= 0 else "not explored"
@@ -741,10 +793,11 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
     return Region(
         method=settings.method, level=settings.level, threshold_pose=explored.thr_pose, threshold_waypoint=explored.thr_wp,
         sigma_estimated=problem.sigma is None,
-        minima=[{"rot": explored.minima[i].rot, "t": explored.minima[i].t, "bias_m": explored.minima[i].bias, "stat": float(explored.stat_min[i])}
+        minima=[{"rot": explored.minima[i].rot, "t": explored.minima[i].t, "bias_m": explored.minima[i].bias, "scale": explored.minima[i].scale,
+                 "stat": float(explored.stat_min[i])}
                 for i in explored.used],
         samples_rotvec=log_so3(np.vstack(rot_s)), samples_t=np.vstack(t_s), samples_stat=np.concatenate(explored.stats),
         samples_minimum=np.concatenate([np.full(len(st), c) for c, st in zip(charts, explored.stats)]),
         waypoint_regions=wp_regions, gaussian_shapes=explored.gaussian_shapes, gaussian_consistent=bool(gaussian_ok), capped=explored.capped,
-        seconds=time.perf_counter() - start, notes=notes,
+        seconds=time.perf_counter() - start, notes=notes, waypoint_dims=problem.waypoint_dims,
     )

@@ -20,7 +20,7 @@ from fglocal.pipeline.consistency import FitTest
 from fglocal.pipeline.observability import Observability
 from fglocal.pipeline.refine import Refinement
 from fglocal.pipeline.regions import Region
-from fglocal.pipeline.uncertainty import FisherInformation, WorldSigmas
+from fglocal.pipeline.uncertainty import FisherInformation, PartialEstimate, WorldSigmas
 
 
 class Status(str, enum.Enum):
@@ -91,8 +91,8 @@ class AgentResult:
         observability: what the geometry determines (Fisher rank, P rank, shapes, findings).
         num_starts: starts the search began from (1 without it).
         num_minima: distinct refined minima found.
-        model: the pose model's name ("6dof", "4dof").
-        dof: unknowns: the model's, plus one with a range bias.
+        model: the pose model's name ("6dof", "4dof", "planar").
+        dof: unknowns: the model's, plus one per range calibration unknown (bias, scale).
         model_covariance: covariance of the model's own parameters at world_T_local (for 4 DOF the
             4x4 over [psi rad, T m (world axes)]), or None.
         init_method: how the starts were made ("sdp", "linear", "yaw_search", "consensus", "given", ...).
@@ -101,7 +101,11 @@ class AgentResult:
         robust_k_sigma: its scale in units of sigma, or None.
         outliers: per measurement, True when judged an outlier (robust only, else None).
         estimate_bias: a range bias was estimated.
-        range_bias_m, range_bias_sigma_m: the bias b [m] (d = |.| + b) and its 1-sigma, or None.
+        range_bias_m, range_bias_sigma_m: the bias b [m] (d = (1 + k) |.| + b) and its 1-sigma, or None.
+        estimate_scale: a range scale error was estimated.
+        range_scale, range_scale_sigma: the scale error k [-] (d = (1 + k) |.| + b) and its 1-sigma, or None.
+        partial: when the geometry determines only some unknowns (status unobservable), those
+            unknowns with their uncertainty and the names of the others; else None.
         prediction: what ``fglocal plan`` assumed and predicts (planning only), or None.
         fit: the chi-square goodness-of-fit test of the residuals against the given sigma (None
             when sigma is estimated, or without redundancy).
@@ -147,6 +151,10 @@ class AgentResult:
     prediction: Prediction | None = None
     fit: FitTest | None = None
     region: Region | None = None
+    estimate_scale: bool = False
+    range_scale: float | None = None
+    range_scale_sigma: float | None = None
+    partial: PartialEstimate | None = None
 
     @classmethod
     def failed(cls, agent: str, reason: str, num_measurements: int, *, timings_s=None, model: str = "6dof", dof: int = 6,

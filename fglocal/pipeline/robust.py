@@ -59,7 +59,7 @@ def robust_starts(problem, model, norm, data, params) -> RobustStarts:
     """Consensus solutions as starts (with their mirrors when both trajectories are nearly planar)."""
     from fglocal.pipeline.observability import is_nearly_flat
 
-    hypotheses = consensus(problem, model, params.consensus, params.estimate_bias)
+    hypotheses = consensus(problem, model, params.consensus, params.calibration)
     starts = hypothesis_starts(hypotheses, norm)
     if is_nearly_flat(problem):
         starts += mirror_starts(starts, data, model.project)

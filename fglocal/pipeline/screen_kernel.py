@@ -7,10 +7,11 @@ iteration on arrays of a few hundred numbers, 50-100 iterations); here a start c
 arithmetic costs. ``scripts/bench_pipeline.py`` (Table 0) times both on the same problems, and
 ``tests/test_search.py`` checks that they reach the same minima.
 
-Step (pivoted, see :func:`fglocal.pipeline.search._pivoted_jacobian`): with A = R B_omega,
-    r_k = |p_k - x_k| + b - d_k,   p_k = R l_k + t,
-    dr_k/d delta = (p_k x u_k)^T A + u_k^T B_t  (and 1 for a free bias),
-    R' = Exp(A delta_pose) R,  t' = Exp(A delta_pose) t + B_t delta_pose,  b' = b + delta_bias.
+Step (pivoted, see :func:`fglocal.pipeline.search._pivoted_jacobian`): with A = R B_omega and
+the range calibration (b, k) (:class:`fglocal.core.calibration.RangeCalibration`),
+    r_k = (1 + k) |p_k - x_k| + b - d_k,   p_k = R l_k + t,
+    dr_k/d delta = (1 + k) ((p_k x u_k)^T A + u_k^T B_t)  (then 1 for a free bias, |p_k - x_k| for a free scale),
+    R' = Exp(A delta_pose) R,  t' = Exp(A delta_pose) t + B_t delta_pose,  b' = b + delta_b,  k' = k + delta_k.
 Damping: Nielsen's update from the gain ratio; stop on an accepted step that lowers the cost by less
 than ``rel_tol`` of it, or when the damping reaches 1e10.
 """
@@ -62,20 +63,20 @@ def _retract(rot, t, a, b_t, step, dof, w, omega, new_rot, new_t) -> None:
 
 
 @njit(cache=True)
-def _cost(rot, t, bias, ref, local, ranges, weights) -> float:
+def _cost(rot, t, bias, scale, ref, local, ranges, weights) -> float:
     total = 0.0
     for i in range(ranges.shape[0]):
         px = rot[0, 0] * local[i, 0] + rot[0, 1] * local[i, 1] + rot[0, 2] * local[i, 2] + t[0] - ref[i, 0]
         py = rot[1, 0] * local[i, 0] + rot[1, 1] * local[i, 1] + rot[1, 2] * local[i, 2] + t[1] - ref[i, 1]
         pz = rot[2, 0] * local[i, 0] + rot[2, 1] * local[i, 1] + rot[2, 2] * local[i, 2] + t[2] - ref[i, 2]
-        r = np.sqrt(px * px + py * py + pz * pz) + bias - ranges[i]
+        r = (1.0 + scale) * np.sqrt(px * px + py * py + pz * pz) + bias - ranges[i]
         total += weights[i] * r * r
     return total
 
 
 @njit(cache=True)
-def _normal_equations(rot, t, bias, ref, local, ranges, weights, a, b_t, d, hessian, gradient) -> None:
-    """H = J^T W J and g = J^T W r at (rot, t, bias), J in the pivoted step."""
+def _normal_equations(rot, t, bias, scale, ref, local, ranges, weights, a, b_t, free_bias, free_scale, d, hessian, gradient) -> None:
+    """H = J^T W J and g = J^T W r at (rot, t, bias, scale), J in the pivoted step."""
     dof = a.shape[1]
     hessian[:, :] = 0.0
     gradient[:] = 0.0
@@ -86,16 +87,20 @@ def _normal_equations(rot, t, bias, ref, local, ranges, weights, a, b_t, d, hess
         qz = rot[2, 0] * local[i, 0] + rot[2, 1] * local[i, 1] + rot[2, 2] * local[i, 2] + t[2]
         dx, dy, dz = qx - ref[i, 0], qy - ref[i, 1], qz - ref[i, 2]
         dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-        scale = 1.0 / max(dist, _MIN_DISTANCE)
-        ux, uy, uz = dx * scale, dy * scale, dz * scale
+        inv_dist = 1.0 / max(dist, _MIN_DISTANCE)
+        ux, uy, uz = dx * inv_dist, dy * inv_dist, dz * inv_dist
         if dist < _MIN_DISTANCE:
             ux = uy = uz = 0.0
         cx, cy, cz = qy * uz - qz * uy, qz * ux - qx * uz, qx * uy - qy * ux  # p x u
         for j in range(dof):
-            row[j] = cx * a[0, j] + cy * a[1, j] + cz * a[2, j] + ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j]
-        if d > dof:
-            row[dof] = 1.0
-        r = dist + bias - ranges[i]
+            row[j] = (1.0 + scale) * (cx * a[0, j] + cy * a[1, j] + cz * a[2, j] + ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j])
+        column = dof
+        if free_bias:
+            row[column] = 1.0
+            column += 1
+        if free_scale:
+            row[column] = dist
+        r = (1.0 + scale) * dist + bias - ranges[i]
         w = weights[i]
         for j in range(d):
             wj = w * row[j]
@@ -142,14 +147,15 @@ def _damped_step(hessian, gradient, damping, d, step) -> bool:
 
 
 @njit(cache=True)
-def screen_kernel(rotations, translations, biases, ref, local, ranges, weights, b_omega, b_t, free_bias, iterations, rel_tol):
+def screen_kernel(rotations, translations, calibration, ref, local, ranges, weights, b_omega, b_t, free_bias, free_scale, iterations, rel_tol):
     """Every start's LM to its basin (see the module docstring); returns (rotations, translations,
-    biases, costs). ``ref``/``local`` (S, N, 3), ``ranges``/``weights`` (S, N) with S = 1 (shared
-    by every start) or S = K (each start its own data)."""
+    calibration (K, 2) = (bias, scale) of each, costs). ``ref``/``local`` (S, N, 3),
+    ``ranges``/``weights`` (S, N) with S = 1 (shared by every start) or S = K (each start its own
+    data); the bias and the scale are held at each start's value unless ``free_bias`` / ``free_scale``."""
     num = rotations.shape[0]
     dof = b_omega.shape[1]
-    d = dof + (1 if free_bias else 0)
-    rot_out, t_out, b_out, cost_out = rotations.copy(), translations.copy(), biases.copy(), np.empty(num)
+    d = dof + (1 if free_bias else 0) + (1 if free_scale else 0)
+    rot_out, t_out, c_out, cost_out = rotations.copy(), translations.copy(), calibration.copy(), np.empty(num)
     hessian, gradient, step = np.empty((d, d)), np.empty(d), np.empty(d)
     a, w, omega = np.empty((3, dof)), np.empty((3, 3)), np.empty(3)
     rot, t, new_rot, new_t = np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3)
@@ -157,20 +163,22 @@ def screen_kernel(rotations, translations, biases, ref, local, ranges, weights, 
         s = 0 if ref.shape[0] == 1 else k
         rot[:, :] = rotations[k]
         t[:] = translations[k]
-        bias = biases[k]
-        cost = _cost(rot, t, bias, ref[s], local[s], ranges[s], weights[s])
+        bias, scale = calibration[k, 0], calibration[k, 1]
+        cost = _cost(rot, t, bias, scale, ref[s], local[s], ranges[s], weights[s])
         damping, nu = _DAMPING_INITIAL, 2.0
         for _ in range(iterations):
             for i in range(3):
                 for j in range(dof):
                     a[i, j] = rot[i, 0] * b_omega[0, j] + rot[i, 1] * b_omega[1, j] + rot[i, 2] * b_omega[2, j]
-            _normal_equations(rot, t, bias, ref[s], local[s], ranges[s], weights[s], a, b_t, d, hessian, gradient)
-            new_bias = bias
+            _normal_equations(rot, t, bias, scale, ref[s], local[s], ranges[s], weights[s], a, b_t, free_bias, free_scale, d, hessian, gradient)
+            new_bias, new_scale = bias, scale
             if _damped_step(hessian, gradient, damping, d, step):
                 _retract(rot, t, a, b_t, step, dof, w, omega, new_rot, new_t)
                 if free_bias:
                     new_bias = bias + step[dof]
-                new_cost = _cost(new_rot, new_t, new_bias, ref[s], local[s], ranges[s], weights[s])
+                if free_scale:
+                    new_scale = scale + step[d - 1]
+                new_cost = _cost(new_rot, new_t, new_bias, new_scale, ref[s], local[s], ranges[s], weights[s])
             else:
                 new_cost = np.inf
             if new_cost < cost:
@@ -185,7 +193,7 @@ def screen_kernel(rotations, translations, biases, ref, local, ranges, weights, 
                 nu = 2.0
                 rot[:, :] = new_rot
                 t[:] = new_t
-                bias, cost = new_bias, new_cost
+                bias, scale, cost = new_bias, new_scale, new_cost
                 if done:
                     break
             else:
@@ -193,5 +201,6 @@ def screen_kernel(rotations, translations, biases, ref, local, ranges, weights, 
                     break
                 damping = min(damping * nu, _DAMPING_MAX)
                 nu *= 2.0
-        rot_out[k], t_out[k], b_out[k], cost_out[k] = rot, t, bias, cost
-    return rot_out, t_out, b_out, cost_out
+        rot_out[k], t_out[k], cost_out[k] = rot, t, cost
+        c_out[k, 0], c_out[k, 1] = bias, scale
+    return rot_out, t_out, c_out, cost_out

@@ -1,5 +1,5 @@
 """The multi-start search: every start screened at once by a vectorised Levenberg-Marquardt in
-numpy (any pose model, optionally with the range bias as one more unknown), the results clustered
+numpy (any pose model, with the range calibration held at each start's value), the results clustered
 into distinct minima, the best few polished by gtsam LM.
 
 Screening runs in normalised coordinates on the model's parameters (:class:`fglocal.models.base.Model`:
@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.so3 import cross, exp_map, geodesic_angle_rad, project_to_so3
 from fglocal.initialization.starts import Start
@@ -90,7 +91,8 @@ class SearchSettings:
 
 @dataclasses.dataclass(frozen=True)
 class Candidate:
-    """A screened minimum in world units: the best start that reached it and how many did."""
+    """A screened minimum in world units: the best start that reached it and how many did
+    (``bias_m`` [m] and ``scale`` [-]: the range calibration it was screened with, 0 when not estimated)."""
 
     name: str
     world_R_local: np.ndarray
@@ -98,11 +100,12 @@ class Candidate:
     bias_m: float
     screen_cost: float
     count: int
+    scale: float = 0.0
 
 
-def _costs(model: Model, rot, t, bias, ref, local, ranges, weights):
+def _costs(model: Model, rot, t, calib, ref, local, ranges, weights):
     diff, dist = range_geometry(rot, t, ref, local)
-    residual = dist + bias[:, None] - ranges
+    residual = RangeCalibration.predicted(dist, calib[:, 0], calib[:, 1]) - ranges
     return diff, dist, residual, np.sum(residual * residual * weights, axis=-1)
 
 
@@ -121,14 +124,16 @@ def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
     return model.project(np.matmul(w, rot), np.einsum("kij,kj->ki", w, t) + delta @ b_t.T)
 
 
-def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases: np.ndarray | None, ref, local, ranges, weights,
-           iterations: int, free_bias: bool = False, pivoted: bool = True, rel_tol: float = 1e-10, nielsen: bool = True,
+def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibration_values: np.ndarray | None, ref, local, ranges, weights,
+           iterations: int, free: RangeCalibration | bool = RangeCalibration(), pivoted: bool = True, rel_tol: float = 1e-10, nielsen: bool = True,
            compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised LM over a batch of starts; returns (rotations, translations, biases, costs).
+    """Vectorised LM over a batch of starts; returns (rotations, translations, calibration values, costs).
 
     ``ref``/``local`` (N, 3) and ``ranges``/``weights`` (N,) are shared by every start, or
-    (K, N, 3) / (K, N) when each start has its own data (the robust consensus). ``biases``: each
-    start's range bias (None: 0), held fixed unless ``free_bias``. Cost = sum w r^2 in the inputs' units.
+    (K, N, 3) / (K, N) when each start has its own data (the robust consensus).
+    ``calibration_values``: each start's (bias, scale) in normalised units, (K, 2) (None: 0; (K,):
+    the biases alone), held fixed except the unknowns ``free`` names (a bool: the bias). Cost =
+    sum w r^2 in the inputs' units.
     ``pivoted``: steps rotate the agent's world trajectory about the origin (the reference's centroid
     in normalised coordinates) instead of about the agent's own origin (see :func:`_pivoted_jacobian`).
     ``nielsen``: damping from the gain ratio (Nielsen 1999); False: x10 on a rejected step, /10 on an
@@ -137,22 +142,27 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
     """
     rot = np.array(rotations, dtype=float)
     t = np.array(translations, dtype=float)
-    with_bias = free_bias
-    b = np.zeros(len(rot)) if biases is None else np.array(biases, dtype=float)
+    free = RangeCalibration.of(free)
+    calib = np.zeros((len(rot), 2))
+    if calibration_values is not None:
+        values = np.array(calibration_values, dtype=float)
+        calib[:, :values.shape[1] if values.ndim == 2 else 1] = values.reshape(len(rot), -1)
+    free_columns = [j for j, on in enumerate((free.bias, free.scale)) if on]
     per_start = np.ndim(ranges) == 2
     if compiled and pivoted and nielsen and len(rot):
         from fglocal.pipeline.screen_kernel import screen_kernel
 
         basis = model.basis(np.eye(3))
         shared = (lambda a: np.ascontiguousarray(a, dtype=float)) if per_start else (lambda a: np.ascontiguousarray(np.asarray(a, dtype=float)[None]))
-        rot, t, b, cost = screen_kernel(rot, t, b, shared(ref), shared(local), shared(ranges), shared(weights),
-                                        np.ascontiguousarray(basis[:3]), np.ascontiguousarray(basis[3:]), bool(free_bias), int(iterations), float(rel_tol))
+        rot, t, calib, cost = screen_kernel(rot, t, np.ascontiguousarray(calib), shared(ref), shared(local), shared(ranges), shared(weights),
+                                            np.ascontiguousarray(basis[:3]), np.ascontiguousarray(basis[3:]), bool(free.bias), bool(free.scale),
+                                            int(iterations), float(rel_tol))
         rot, t = model.project(project_to_so3(rot), t)
-        return rot, t, b, cost
-    d = model.dof + int(with_bias)
+        return rot, t, calib, cost
+    d = model.dof + free.count
     damping = np.full(len(rot), 1e-3)
     nu = np.full(len(rot), 2.0)
-    diff, dist, residual, cost = _costs(model, rot, t, b, ref, local, ranges, weights)
+    diff, dist, residual, cost = _costs(model, rot, t, calib, ref, local, ranges, weights)
     active = np.arange(len(rot))
     eye = np.eye(d)[None]
     basis = model.basis(np.eye(3))
@@ -165,14 +175,13 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
         def pick(a, rows=rows):
             return a[rows] if per_start else a
 
-        r_a, t_a, b_a = rot[active], t[active], b[active]
+        r_a, t_a, c_a = rot[active], t[active], calib[active]
         w = pick(weights) if per_start else weights
         if pivoted:
             jac = _pivoted_jacobian(a_omega, b_t, r_a, t_a, pick(local), diff[active], dist[active])
         else:
             jac = model.jacobian(r_a, pick(local), diff[active], dist[active])  # (K, N, dof)
-        if with_bias:
-            jac = np.concatenate([jac, np.ones(jac.shape[:2] + (1,))], axis=2)
+        jac = free.jacobian(jac, dist[active], c_a[:, 1])  # (K, N, d): the pose's columns times 1 + k, then the calibration's
         jac_w = jac * (w[..., None] if per_start else w[None, :, None])
         hessian = np.matmul(jac_w.transpose(0, 2, 1), jac)
         gradient = np.einsum("kni,kn->ki", jac_w, residual[active])
@@ -183,8 +192,10 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
             new_rot, new_t = _pivoted_retract(model, a_omega, b_t, r_a, t_a, step[:, :model.dof])
         else:
             new_rot, new_t = model.retract(r_a, t_a, step[:, :model.dof])
-        new_b = b_a + step[:, model.dof] if with_bias else b_a
-        new_diff, new_dist, new_residual, new_cost = _costs(model, new_rot, new_t, new_b, pick(ref), pick(local), pick(ranges), w)
+        new_c = c_a.copy()
+        for j, column in enumerate(free_columns):
+            new_c[:, column] += step[:, model.dof + j]
+        new_diff, new_dist, new_residual, new_cost = _costs(model, new_rot, new_t, new_c, pick(ref), pick(local), pick(ranges), w)
         better = new_cost < cost[active]
         done = (better & (cost[active] - new_cost <= rel_tol * cost[active])) | (damping[active] >= 1e10)
         if nielsen:  # Nielsen's damping update from the gain ratio (fewer wasted iterations than x10 / 10)
@@ -194,13 +205,13 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, biases
             damping[active] = np.clip(np.where(better, damping[active] * factor, damping[active] * nu[active]), 1e-12, 1e12)
             nu[active] = np.where(better, 2.0, nu[active] * 2.0)
         idx = active[better]
-        rot[idx], t[idx], b[idx] = new_rot[better], new_t[better], new_b[better]
+        rot[idx], t[idx], calib[idx] = new_rot[better], new_t[better], new_c[better]
         diff[idx], dist[idx], residual[idx], cost[idx] = new_diff[better], new_dist[better], new_residual[better], new_cost[better]
         if not nielsen:
             damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
         active = active[~done]
     rot, t = model.project(project_to_so3(rot), t)
-    return rot, t, b, cost
+    return rot, t, calib, cost
 
 
 def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: SearchSettings) -> bool:
@@ -209,8 +220,9 @@ def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: SearchSettings) -
             and float(np.linalg.norm(np.asarray(a_t) - b_t)) < settings.distinct_translation_rel * scale_m)
 
 
-def distinct_candidates(starts: list[Start], rotations, translations_n, biases_n, costs, norm: Normalization, settings: SearchSettings) -> list[Candidate]:
-    """Cluster screened results into distinct basins, best first (world units). The screen stops a
+def distinct_candidates(starts: list[Start], rotations, translations_n, calibration_n, costs, norm: Normalization, settings: SearchSettings) -> list[Candidate]:
+    """Cluster screened results into distinct basins, best first (world units; ``calibration_n``
+    (K, 2) the (bias, scale) of each in normalised units). The screen stops a
     start at a relative cost change of ``screen_rel_tol``, which can leave starts of one basin spread
     along its flat valley, so basins are told apart at the looser ``basin_*`` thresholds (mirror and
     sign-flipped minima lie tens of degrees apart); the polished minima are merged at ``distinct_*``."""
@@ -232,8 +244,9 @@ def distinct_candidates(starts: list[Start], rotations, translations_n, biases_n
             continue
         kept.append(int(k))
         counts.append(1)
-    return [Candidate(starts[k].name, rotations[k], norm.translation_from_normalized(rotations[k], translations_n[k]), float(biases_n[k]) * norm.scale_m,
-                      float(costs[k]), count) for k, count in zip(kept, counts)]
+    calibration_n = np.asarray(calibration_n, dtype=float).reshape(len(rotations), 2)
+    return [Candidate(starts[k].name, rotations[k], norm.translation_from_normalized(rotations[k], translations_n[k]),
+                      float(calibration_n[k, 0]) * norm.scale_m, float(costs[k]), count, float(calibration_n[k, 1])) for k, count in zip(kept, counts)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,8 +267,8 @@ class SearchOutcome:
     escalated: bool = False
 
 
-def search(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings, with_bias: bool,
-           confident: bool = False, unambiguous=None) -> SearchOutcome:
+def search(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings,
+           calibration: RangeCalibration | bool = False, confident: bool = False, unambiguous=None) -> SearchOutcome:
     """Screen the starts and return the distinct minima.
 
     Adaptive (``settings.adaptive`` and ``confident``): the primary starts first; when at least
@@ -264,18 +277,20 @@ def search(model: Model, starts: list[Start], norm: Normalization, data: Normali
     is screened (the result is then the same as a non-adaptive search). ``scripts/bench_global.py``
     measures the global-minimum rate.
 
-    A range bias is held at each start's value while screening and freed in the polish: a weakly
-    determined bias makes a flat valley along which screened starts stop at many nearly equal
-    points, and those would crowd the other basins (the real flight's mirror) out of the polish.
+    The range calibration (bias, scale; ``calibration``, or a bool for the bias alone) is held at
+    each start's value while screening and freed in the polish: a weakly determined bias makes a
+    flat valley along which screened starts stop at many nearly equal points, and those would crowd
+    the other basins (the real flight's mirror) out of the polish.
     """
     start_time = time.perf_counter()
+    calibration = RangeCalibration.of(calibration)
     primary = [s for s in starts if s.primary]
     first = primary if settings.adaptive and confident and primary and len(primary) < len(starts) else starts
-    candidates, screened = _screen_starts(model, first, norm, data, settings, with_bias)
+    candidates, screened = _screen_starts(model, first, norm, data, settings, calibration)
     escalated = False
     if first is not starts and (candidates[0].count < settings.agreement or (unambiguous is not None and not unambiguous(candidates))):
         rest = [s for s in starts if not s.primary]
-        more, more_screened = _screen_starts(model, rest, norm, data, settings, with_bias)
+        more, more_screened = _screen_starts(model, rest, norm, data, settings, calibration)
         rot, t, b, cost = (np.concatenate([x, y]) for x, y in zip(screened, more_screened))
         candidates = distinct_candidates(first + rest, rot, t, b, cost, norm, settings)
         escalated = True
@@ -283,11 +298,12 @@ def search(model: Model, starts: list[Start], norm: Normalization, data: Normali
                          escalated or first is starts)
 
 
-def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings, with_bias: bool):
-    """(distinct candidates, (rotations, translations, biases, costs) of every start) of one screen."""
+def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data: NormalizedData, settings: SearchSettings,
+                   calibration: RangeCalibration):
+    """(distinct candidates, (rotations, translations, calibration values, costs) of every start) of one screen."""
     rotations = np.stack([s.rotation for s in starts])
     translations = np.stack([s.translation_n for s in starts])
-    biases = np.array([s.bias_n for s in starts]) if with_bias else None
-    screened = screen(model, rotations, translations, biases, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
+    values = np.array([[s.bias_n if calibration.bias else 0.0, s.scale if calibration.scale else 0.0] for s in starts])
+    screened = screen(model, rotations, translations, values, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
                       pivoted=settings.pivoted, rel_tol=settings.screen_rel_tol, nielsen=settings.nielsen_damping, compiled=settings.compiled)
     return distinct_candidates(starts, *screened, norm, settings), screened

@@ -20,6 +20,7 @@ import time
 import gtsam
 import numpy as np
 
+from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR, RangeCalibration
 from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.problem import RangeProblem, StarProblem
@@ -38,7 +39,7 @@ from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
 from fglocal.pipeline.search import Candidate, same_minimum, search
 from fglocal.pipeline.status import decide_status
-from fglocal.pipeline.uncertainty import world_sigmas
+from fglocal.pipeline.uncertainty import PartialEstimate, partial_estimate, world_sigmas
 
 #: A trajectory whose RMS spread is below this fraction of the mean range counts as stationary.
 STATIONARY_RELATIVE_TOL = 1e-6
@@ -67,7 +68,7 @@ def check_solvable(problem: RangeProblem, params: SolveParams = SolveParams()) -
     reference or agent that does not move."""
     n, model = problem.num_measurements, params.model
     if n < params.min_solvable:
-        bias = " and the range bias" if params.estimate_bias else ""
+        bias = f" and {params.calibration.describe()}" if params.calibration else ""
         raise ProblemError(f"agent {problem.agent!r}: {n} measurements cannot determine the {params.dof} unknowns of {model.unknowns}{bias} "
                            f"(model {model.name}); give at least {params.min_unique} ({params.min_solvable} can be solved but stay ambiguous)")
     check_trajectories_move(problem, "pose")
@@ -112,13 +113,13 @@ class _Run:
         return cls(problem, params, params.model, norm, data, data.at_most(params.search.screen_rows), time.perf_counter())
 
     @property
-    def with_bias(self) -> bool:
-        return self.params.estimate_bias
+    def calibration(self) -> RangeCalibration:
+        return self.params.calibration
 
     def candidate(self, start: Start) -> Candidate:
         """A start in world units."""
         return Candidate(start.name, start.rotation, self.norm.translation_from_normalized(start.rotation, start.translation_n),
-                         start.bias_n * self.norm.scale_m, float("nan"), 1)
+                         start.bias_n * self.norm.scale_m, float("nan"), 1, start.scale)
 
 
 @dataclasses.dataclass
@@ -186,7 +187,7 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
     search, the starts themselves)."""
     if not searching:
         return [run.candidate(s) for s in init.starts], len(init.starts)
-    outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.with_bias, init.confident,
+    outcome = search(run.model, list(init.starts), run.norm, run.screen_data, run.params.search, run.calibration, init.confident,
                      unambiguous=lambda candidates: len(_worth_polishing(run, candidates)) == 1)
     run.timings["hypotheses"] = outcome.seconds
     run.screened = outcome.candidates
@@ -227,6 +228,7 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
     cheaper kept). With ``wanted``, stop once that many distinct minima are kept."""
     t0 = time.perf_counter()
     kept: list[Refinement] = []
+    nonphysical: list[Refinement] = []
     for i, c in enumerate(candidates):
         if wanted is not None and len(kept) >= wanted:
             run.unpolished = tuple(candidates[i:])
@@ -234,8 +236,11 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
         if run.params.refiner == "gradient_flow":
             refinement = refine_gradient_flow(graph.problem, c, run.params.refine)
         else:
-            refinement = graph.optimize(c.world_R_local, c.world_t_local, c.bias_m, run.params.refine)
+            refinement = graph.optimize(c.world_R_local, c.world_t_local, c.bias_m, run.params.refine, scale=c.scale)
         if not np.isfinite(refinement.final_cost):
+            continue
+        if not run.calibration.is_physical(refinement.scale):  # a range scale no sensor has (PHYSICAL_SCALE_FACTOR)
+            nonphysical.append(refinement)
             continue
         # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
         # swing by |c_l| times the rotation's round-off, which is no difference of the minimum.
@@ -247,6 +252,12 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
         elif refinement.final_cost < kept[twin].final_cost * (1.0 - MERGE_REL_TOL) - MERGE_ABS_TOL:
             kept[twin] = refinement  # the cheaper of two runs into one minimum, unless they tie to round-off
     run.timings["refine"] = run.timings.get("refine", 0.0) + time.perf_counter() - t0
+    if not kept and nonphysical:  # only non-physical fits: report the best, and say the data do not fix the scale
+        kept = [min(nonphysical, key=lambda r: r.final_cost)]
+        if not has(run.findings, Code.NONPHYSICAL_SCALE):
+            run.findings.append(Finding(Code.NONPHYSICAL_SCALE, f"every fit needs a range scale 1 + k = {1.0 + kept[0].scale:.3g}, outside "
+                                        f"{PHYSICAL_SCALE_FACTOR[0]:g}-{PHYSICAL_SCALE_FACTOR[1]:g}, which no ranging sensor has: the ranges do "
+                                        "not determine the scale; drop --estimate-scale, or give ranges of more varied length"))
     kept.sort(key=lambda r: r.final_cost)
     if not kept:
         raise SolverError(f"agent {run.problem.agent!r}: every refinement diverged; check the input")
@@ -254,11 +265,15 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
 
 
 def _as_candidates(minima: list[Refinement]) -> list[Candidate]:
-    return [Candidate("refit", m.world_R_local, m.world_t_local, m.bias_m, m.final_cost, 1) for m in minima]
+    return [Candidate("refit", m.world_R_local, m.world_t_local, m.bias_m, m.final_cost, 1, m.scale) for m in minima]
+
+
+def _residuals(problem: RangeProblem, fit: Refinement) -> np.ndarray:
+    return residuals_m(problem, fit.world_R_local, fit.world_t_local, fit.bias_m, fit.scale)
 
 
 def _least_squares_graph(run: _Run, problem: RangeProblem) -> AgentGraph:
-    return AgentGraph(problem, run.model, problem.sigma_m, with_bias=run.with_bias)
+    return AgentGraph(problem, run.model, problem.sigma_m, calibration=run.calibration)
 
 
 def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
@@ -267,15 +282,15 @@ def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
     problem, params = run.problem, run.params
     scale = fit.robust_scale_m if fit.robust_scale_m is not None else 1.0
     if problem.sigma_m is None:  # re-estimate sigma from the inliers of the first robust fit and refine again at that scale
-        r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+        r = _residuals(problem, fit.best)
         scale = inlier_sigma(r, np.abs(r) <= params.outlier_sigma * scale, params.dof)
-        graph = AgentGraph(problem, run.model, scale, robust=params.robust, robust_k=params.robust_k, with_bias=run.with_bias)
+        graph = AgentGraph(problem, run.model, scale, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration)
         fit = _Fit(_refine(run, graph, _as_candidates(fit.minima)), graph, problem, fit.mask, robust_scale_m=scale)
     if not params.refit_inliers:
         return fit
     limit = np.asarray(problem.sigma_m if problem.sigma_m is not None else scale)
     for _ in range(REJECTION_ROUNDS):
-        r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+        r = _residuals(problem, fit.best)
         mask = ~is_outlier(r, params.outlier_sigma * limit, params.one_sided)
         if mask.sum() <= params.dof or (fit.refit and np.array_equal(mask, fit.mask)):
             break
@@ -287,7 +302,7 @@ def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
         candidates = _as_candidates(fit.minima) + _least_squares_candidates(run, subset)
         fit = _Fit(_refine(run, graph, candidates), graph, subset, mask, refit=True, robust_scale_m=fit.robust_scale_m)
         if not problem.sigma_known:
-            r = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+            r = _residuals(problem, fit.best)
             limit = np.asarray(inlier_sigma(r, mask, params.dof))
     return fit
 
@@ -306,7 +321,7 @@ def _noise_level(run: _Run, fit: _Fit) -> _Noise:
         return _Noise(float(np.mean(problem.sigma_m)), False, 1.0)
     if run.params.robust is not None and not fit.refit:
         return _Noise(fit.robust_scale_m, True, 1.0)  # the robust graph already carries the scale
-    residuals = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+    residuals = _residuals(problem, fit.best)
     redundancy = fit.problem.num_measurements - run.params.dof
     sigma = float(np.sqrt(np.sum(residuals[fit.mask] ** 2) / redundancy)) if redundancy > 0 else None
     return _Noise(sigma, True, None if sigma is None else sigma**2)
@@ -338,7 +353,7 @@ def _outlier_flags(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -
 def _observability(run: _Run, fit: _Fit, inliers: np.ndarray | None) -> Observability:
     """Stage 7: what the geometry determines at the estimate."""
     best = fit.best
-    observability = assess(run.problem, best.world_R_local, best.world_t_local, run.model, run.with_bias, inliers)
+    observability = assess(run.problem, best.world_R_local, best.world_t_local, run.model, run.calibration, inliers, scale=best.scale)
     run.findings.extend(observability.findings)
     return observability
 
@@ -352,11 +367,22 @@ def _alternatives(run: _Run, fit: _Fit) -> list[Alternative]:
         close, p_value = likelihood_ratio_close(fit.best.final_cost, other.final_cost, fit.problem.num_measurements, unit_weights,
                                                 params.search.confidence, params.dof)
         if close:
-            alternatives.append(describe_alternative(problem, fit.best, other, p_value, run.with_bias))
+            alternatives.append(describe_alternative(problem, fit.best, other, p_value, run.calibration))
     if alternatives:
         run.findings.append(Finding(Code.OTHER_MINIMA, f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
                                     + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives"))
     return alternatives
+
+
+def _partial(run: _Run, fit: _Fit, noise: _Noise, observability: Observability) -> PartialEstimate | None:
+    """Stage 9 when the geometry leaves some unknowns free: the others, with their uncertainty."""
+    problem = run.problem
+    sigma = float(problem.sigma_m.min()) if problem.sigma_m is not None else noise.sigma_m
+    if not observability.determined or sigma is None:
+        return None
+    best = fit.best
+    return partial_estimate(observability.fisher, run.model, run.calibration, best.world_R_local, best.world_t_local, (best.bias_m, best.scale),
+                            run.model.normalization(problem), sigma, observability.determined, observability.undetermined)
 
 
 def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observability) -> Covariances | None:
@@ -370,7 +396,7 @@ def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observabili
     else:
         best = fit.best
         try:
-            covariances = fit.graph.covariances(best.world_R_local, best.world_t_local, best.bias_m, noise.variance_scale)
+            covariances = fit.graph.covariances(best.world_R_local, best.world_t_local, best.bias_m, noise.variance_scale, scale=best.scale)
         except RuntimeError as exc:  # gtsam: indeterminant linear system
             detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
             run.findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail}); "
@@ -395,7 +421,7 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
         settings = dataclasses.replace(settings, method="gaussian")
     seeds = list(fit.minima) + (list(run.unpolished) if fit.problem is run.problem else [])
     norm = run.norm if fit.problem is run.problem else None
-    region = compute_region(fit.problem, run.model, seeds, settings, norm, run.with_bias, run.problem.local_position_m)
+    region = compute_region(fit.problem, run.model, seeds, settings, norm, run.calibration, run.problem.local_position_m)
     run.timings["region"] = time.perf_counter() - t0
     ratio = float(np.median(region.volume_ratios()))
     if not region.gaussian_consistent or ratio > NON_GAUSSIAN_VOLUME_RATIO:
@@ -415,7 +441,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
 
     Args:
         problem: the agent's measurements.
-        params: the model, the options (robust, bias), initializer, search, refiner and their settings.
+        params: the model, the options (robust, bias, scale), initializer, search, refiner and their settings.
         initial: a caller's own initial value (a ``gtsam.Pose3`` world_T_local, or an
             ``InitialEstimate``): refined without the search.
 
@@ -441,7 +467,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         graph = _least_squares_graph(run, problem)
     else:
         sigma = problem.sigma_m if problem.sigma_known else robust_scale
-        graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, with_bias=run.with_bias)
+        graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration)
     wanted = params.search.polish if searching else None
     fit = _Fit(_refine(run, graph, candidates, wanted), graph, problem, np.ones(problem.num_measurements, bool), robust_scale_m=robust_scale)
     if params.robust is not None:
@@ -450,7 +476,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     if not fit.best.converged:
         run.findings.append(Finding(Code.REFINEMENT_CAP, f"refinement {fit.best.stop_reason}"))
     noise = _noise_level(run, fit)
-    residuals = residuals_m(problem, fit.best.world_R_local, fit.best.world_t_local, fit.best.bias_m)
+    residuals = _residuals(problem, fit.best)
     outliers = _outlier_flags(run, fit, noise, residuals)
     inliers = None if outliers is None else (fit.mask if fit.refit else ~np.array(outliers))
     test = _consistency(run, fit, noise, residuals)
@@ -458,12 +484,14 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     alternatives = _alternatives(run, fit)
     covariances = _uncertainty(run, fit, noise, observability)
     region = _region(run, fit, observability)
+    partial = None if observability.observable else _partial(run, fit, noise, observability)
     status, reason = decide_status(run.findings)
-    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region)
+    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region,
+                   partial)
 
 
 def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
-            num_starts: int, test: FitTest | None, region: Region | None) -> AgentResult:
+            num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None = None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
     # Never report numbers the geometry does not fix, nor a fit to ranges no transform can explain.
     determined = status != Status.UNOBSERVABLE and not has(run.findings, Code.INCONSISTENT_RANGES)
@@ -473,6 +501,7 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
     cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))
     run.timings["total"] = time.perf_counter() - run.started
     bias_var = None if covariances is None else covariances.bias_var_m2
+    scale_var = None if covariances is None else covariances.scale_var
     return AgentResult(
         agent=problem.agent, status=status, status_reason=reason,
         world_R_local=best.world_R_local if determined else None,
@@ -490,6 +519,10 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
         range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
         fit=test, region=region if determined else None,
+        estimate_scale=params.estimate_scale,
+        range_scale=best.scale if (params.estimate_scale and determined) else None,
+        range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
+        partial=partial if not has(run.findings, Code.INCONSISTENT_RANGES) else None,
     )
 
 

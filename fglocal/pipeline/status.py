@@ -32,7 +32,9 @@ def decide_status(findings: list[Finding] | tuple[Finding, ...]) -> tuple[Status
         first = next((f for f in ambiguous if f.code == Code.TOO_FEW_FOR_UNIQUE), ambiguous[0])
         reason = first.message
         if first.code == Code.OTHER_MINIMA:
-            coplanar = [f.message for f in findings if f.code == Code.NEARLY_COPLANAR]
+            coplanar = [f.message for f in findings if f.code in (Code.NEARLY_COPLANAR, Code.PLANAR_DATA)]
             reason += f"; {coplanar[0]}" if coplanar else ""
+        elif any(f.code == Code.PLANAR_DATA for f in findings):
+            reason += "; " + next(f.message for f in findings if f.code == Code.PLANAR_DATA)
         return Status.AMBIGUOUS, reason
     return Status.OK, ""

@@ -165,6 +165,7 @@ def waypoint_coverage(result, truth_waypoints_m: np.ndarray, local_position_m: n
     import gtsam
     from scipy import stats
 
+    from fglocal.models import get_model
     from fglocal.pipeline.uncertainty import point_covariances_world
 
     region = None if result.region is None else float(np.mean(result.region.contains_waypoints(truth_waypoints_m)))
@@ -173,8 +174,12 @@ def waypoint_coverage(result, truth_waypoints_m: np.ndarray, local_position_m: n
         pose = gtsam.Pose3(gtsam.Rot3(result.world_R_local), np.asarray(result.world_t_local, dtype=float))
         covs = point_covariances_world(pose, local_position_m, result.covariance)
         err = truth_waypoints_m - result.waypoints_world_m
-        m2 = np.einsum("ni,ni->n", err, np.linalg.solve(covs, err[..., None])[..., 0])
-        gaussian = float(np.mean(m2 <= stats.chi2.ppf(COVERAGE_LEVEL, 3)))
+        q = get_model(result.model).waypoint_dims  # 2 for the planar model: its covariances are flat in z
+        if q == 3:
+            m2 = np.einsum("ni,ni->n", err, np.linalg.solve(covs, err[..., None])[..., 0])
+        else:
+            m2 = np.einsum("ni,nij,nj->n", err, np.linalg.pinv(covs, rcond=1e-9, hermitian=True), err)
+        gaussian = float(np.mean(m2 <= stats.chi2.ppf(COVERAGE_LEVEL, q)))
     return region, gaussian
 
 
