@@ -7,15 +7,17 @@ The user API is re-exported here; the subpackages show the stages (docs/design.m
 ``core`` (data, normalisation, rotations, findings, keys, range calibration), ``factors`` (gtsam
 factors and drop-in helpers), ``models`` (6-DOF, gravity-aligned 4-DOF, planar), ``initialization``
 (SDP, yaw search, starts, consensus), ``pipeline`` (search, refine, robust, uncertainty,
-observability, ambiguity, status: :func:`solve_agent`), ``network``, ``simulation`` (scenarios, CRLB, sweeps), ``planning``, ``io`` (CSV files, reports,
+observability, ambiguity, status: :func:`solve_agent`), ``drift`` (the INS drift chain),
+``network``, ``simulation`` (scenarios, CRLB, sweeps), ``planning``, ``io`` (CSV files, reports,
 plots) and ``cli``.
 """
 
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code, Finding
-from fglocal.core.keys import bias_key, pose_key, scale_key
+from fglocal.core.keys import bias_key, pose_key, scale_key, waypoint_key
 from fglocal.core.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
 from fglocal.core.so3 import project_to_so3
+from fglocal.drift import DriftSpec
 from fglocal.errors import FglocalError, InputError, ProblemError, SolverError
 from fglocal.factors.integration import add_link_ranges, add_reference_ranges, initial_pose
 from fglocal.factors.links import batch_pose_pose_range_factor, pose_pose_range_factor, range_factor_with_point_variables
@@ -47,13 +49,13 @@ __all__ = [
     # the pipeline
     "solve_agent", "solve", "SolveParams", "SearchSettings", "RefineSettings", "SdpSettings", "ConstraintSet",
     "AgentResult", "StarResult", "Status", "Alternative", "InitialEstimate",
-    "Model", "Pose6", "GravityAligned", "Planar", "get_model", "RangeCalibration", "PartialEstimate",
+    "Model", "Pose6", "GravityAligned", "Planar", "get_model", "RangeCalibration", "DriftSpec", "PartialEstimate",
     "sdp_initialize", "linear_initialize", "refine_lm", "refine_gradient_flow", "project_to_so3",
     "world_sigmas", "point_covariances_world",
     # gtsam factors and drop-in helpers
     "range_factor", "batch_range_factor", "model_range_factor", "model_range_factors", "pose_pose_range_factor",
     "batch_pose_pose_range_factor", "range_factor_with_point_variables", "add_reference_ranges", "add_link_ranges",
-    "initial_pose", "pose_key", "bias_key", "scale_key",
+    "initial_pose", "pose_key", "bias_key", "scale_key", "waypoint_key",
     # files
     "read_measurements_csv", "write_measurements_csv", "read_links_csv", "write_links_csv", "detect_csv_format",
     # networks

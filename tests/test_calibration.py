@@ -99,7 +99,7 @@ def test_cli_estimate_scale_json(tmp_path, capsys, rng):
     assert "range scale error" in capsys.readouterr().out
     agent = json.loads(out.read_text())["agents"]["agent"]
     assert abs(agent["range_scale"] - TRUE_SCALE) < 4 * agent["range_scale_sigma"] and agent["dof"] == 5
-    assert agent["model_covariance"]["parameters"] == ["yaw", "t_x", "t_y"] and agent["partial"] is None
+    assert agent["model_covariance"]["parameters"] == ["yaw", "t_x", "t_y"] and agent["partial"] is None and agent["drift"] is None
 
 
 def test_the_region_profiles_the_scale_out(rng):

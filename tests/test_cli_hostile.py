@@ -67,9 +67,15 @@ def flight_rows(limit=11):
     (["plan", ROOT / "scenarios" / "plan_good.csv", "--sigma", "5", "--plot", "p.txt"], "figure format"),
     (["solve", FLIGHT, "--model", "4dof", "--refiner", "gradient_flow"], "gradient-flow"),
     (["solve", FLIGHT, "--bogus"], "unrecognized"),
+    (["solve", FLIGHT, "--ins-drift", "bogus=1"], "unknown key 'bogus'"),
+    (["solve", FLIGHT, "--ins-drift", "time=x"], "is not a number"),
+    (["solve", FLIGHT, "--ins-drift", "floor=-1"], "must be > 0"),
+    (["solve", FLIGHT, "--ins-drift", "time=1,time=2"], "twice"),
+    (["solve", "--ins-drift", FLIGHT], "before --ins-drift"),
     (["solve", FLIGHT, "--model", "planar2"], "invalid choice"),
     (["solve", FLIGHT, "--estimate-scale", "--refiner", "gradient_flow"], "gradient-flow"),
     (["solve", FLIGHT, "--estimate-scale", "--network"], "--estimate-scale"),
+    (["solve", FLIGHT, "--ins-drift", "--gps-sigma", "1"], "--ins-drift"),
 ])
 def test_bad_arguments_are_one_line(argv, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -77,6 +83,13 @@ def test_bad_arguments_are_one_line(argv, needle, capsys, tmp_path, monkeypatch)
     code, err = run_main(argv, capsys)
     assert_one_line(code, err)
     assert needle in err
+
+
+def test_ins_drift_without_times_is_one_line(capsys, tmp_path):
+    path = write(tmp_path, "timeless.csv", "agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range\n" + "\n".join(_agent_first(flight_rows())) + "\n")
+    code, err = run_main(["solve", path, "--model", "planar", "--ins-drift"], capsys)
+    assert_one_line(code, err, (1,))
+    assert "add a 't' column" in err
 
 
 def _agent_first(rows):
@@ -211,7 +224,8 @@ def test_fuzzed_links_files_never_raise(header, body, tmp_path_factory, capsys):
         assert_one_line(code, err, (1,))
 
 
-tokens = st.sampled_from(["--sigma", "--json", "--plot", "--model", "--robust", "--estimate-bias", "--estimate-scale", "planar", "--no-search", "--init", "--refiner",
+tokens = st.sampled_from(["--sigma", "--json", "--plot", "--model", "--robust", "--estimate-bias", "--estimate-scale", "--ins-drift", "planar",
+                          "time=0.1", "window=1", "--no-search", "--init", "--refiner",
                           "--rlt", "--reference", "--gps-sigma", "--n", "--snr", "-o", "--seed", "--agents", "--kind", "--frame",
                           "--yaw-deg", "--translation", "1", "-3", "0", "1e309", "nan", "x", "4dof", "6dof", "tukey", "lm", "out.png",
                           "out.json", "", "-", ",", "1,2,3", "30,40"])

@@ -7,11 +7,22 @@ import sys
 import warnings
 
 from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, positive_float, save_figure, text_stream
+from fglocal.drift.spec import DriftSpec
 from fglocal.errors import InputError, ProblemError
+
+
+def drift_spec(text: str):
+    """``--ins-drift SPEC``: a :class:`fglocal.drift.DriftSpec`, or one line naming the bad key and the fix."""
+    try:
+        return DriftSpec.parse(text)
+    except InputError as exc:
+        hint = "" if "=" in text else " (give the input CSV before --ins-drift)"
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--ins-drift").strip(" :") + hint) from None
 
 
 def add_parser(commands) -> None:
     from fglocal.cli import network
+    from fglocal.drift.spec import SPEC_KEYS
     from fglocal.models import MODEL_NAMES
     from fglocal.pipeline.robust import ESTIMATORS
 
@@ -30,6 +41,9 @@ def add_parser(commands) -> None:
     solve.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
     solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
     solve.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent (range = (1 + k) distance [+ bias])")
+    solve.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
+                       help="the INS drifts: a chain of waypoint variables tied by the INS displacements, seeded by the rigid solve of the first "
+                            "solvable window (needs the t column); SPEC = key=value,... with keys " + ", ".join(SPEC_KEYS) + " (docs/field.md)")
     solve.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
     solve.set_defaults(run=run)
 
@@ -42,7 +56,7 @@ def solve_params(args: argparse.Namespace):
     from fglocal.pipeline.search import SearchSettings
 
     return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
-                       init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
+                       ins_drift=args.ins_drift, init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
                        search=SearchSettings(enabled=not args.no_search), region=None if args.no_region else RegionSettings())
 
 
@@ -59,8 +73,9 @@ def run(args: argparse.Namespace) -> int:
     text = read_text(args.input)  # read once: the input may be a pipe
     csv_format = detect_csv_format(args.input, text)
     if network.wanted(args, csv_format):  # links CSV or a network option: one joint graph
-        if args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.estimate_scale or args.no_search:
-            raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale and --no-search apply to agent-by-agent solves, "
+        if (args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.estimate_scale or args.ins_drift is not None
+                or args.no_search):
+            raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale, --ins-drift and --no-search apply to agent-by-agent solves, "
                              "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
         return network.run(args, csv_format, text)
     params = solve_params(args)

@@ -32,6 +32,7 @@ class Code(str, enum.Enum):
     AGENT_LINE = "agent_line"
     REFERENCE_LINE = "reference_line"
     RANK_DEFICIENT = "rank_deficient"
+    NO_SEED_WINDOW = "no_seed_window"
     SINGULAR_INFORMATION = "singular_information"
     NEARLY_COPLANAR = "nearly_coplanar"
     PLANAR_DATA = "planar_data"
@@ -63,6 +64,7 @@ _EFFECTS = {
     Code.AGENT_LINE: Effect.UNOBSERVABLE,
     Code.REFERENCE_LINE: Effect.UNOBSERVABLE,
     Code.RANK_DEFICIENT: Effect.UNOBSERVABLE,
+    Code.NO_SEED_WINDOW: Effect.UNOBSERVABLE,
     Code.SINGULAR_INFORMATION: Effect.UNOBSERVABLE,
     Code.NEARLY_COPLANAR: Effect.GEOMETRY,
     Code.PLANAR_DATA: Effect.GEOMETRY,

@@ -45,3 +45,11 @@ def scale_key(agent_index: int) -> int:
     """Key of agent ``agent_index``'s range scale error k (d = (1 + k) |p - x| + b): ``gtsam.symbol('k', i)``."""
     return gtsam.symbol(SCALE_SYMBOL, agent_index)
 
+
+#: Symbol character of the waypoint variables of an INS drift chain (``--ins-drift``).
+WAYPOINT_SYMBOL = "w"
+
+
+def waypoint_key(index: int) -> int:
+    """Key of the ``index``-th waypoint of an agent's drift chain: ``gtsam.symbol('w', i)``."""
+    return gtsam.symbol(WAYPOINT_SYMBOL, index)

@@ -27,6 +27,8 @@ MIN_SOLVABLE_MEASUREMENTS = 6
 MAX_ABS_COORDINATE_M = 1e9
 #: A given range sigma below this fraction of the mean range is not a physical noise level.
 MIN_RELATIVE_SIGMA = 1e-9
+#: An INS quaternion whose norm differs from 1 by more than this is refused (within it, it is normalised).
+QUATERNION_NORM_TOL = 1e-3
 
 
 def as_real_array(value, name: str, where: str) -> np.ndarray:
@@ -45,14 +47,14 @@ def as_real_array(value, name: str, where: str) -> np.ndarray:
     return np.array(raw, dtype=float)
 
 
-def _frozen_array(value, name: str, shape_tail: tuple[int, ...], agent: str) -> np.ndarray:
+def _frozen_array(value, name: str, shape_tail: tuple[int, ...], agent: str, limit: bool = True) -> np.ndarray:
     try:
         array = as_real_array(value, name, f"agent {agent!r}: ")
     except (TypeError, ValueError) as exc:
         if isinstance(exc, InputError):
             raise
         raise InputError(f"agent {agent!r}: {name} must be numeric; pass an array of floats") from None
-    expected = "(N, 3)" if shape_tail else "(N,)"
+    expected = f"(N, {shape_tail[0]})" if shape_tail else "(N,)"
     if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
         raise InputError(f"agent {agent!r}: {name} has shape {array.shape}, expected {expected}")
     bad = ~np.isfinite(array)
@@ -63,7 +65,7 @@ def _frozen_array(value, name: str, shape_tail: tuple[int, ...], agent: str) -> 
             "remove or repair that measurement"
         )
     huge = np.abs(array) > MAX_ABS_COORDINATE_M
-    if huge.any():
+    if limit and huge.any():
         row = int(np.argwhere(huge)[0][0])
         raise InputError(f"agent {agent!r}: {name} at measurement {row} is {array[np.nonzero(huge)][0]:.3g} m, beyond "
                          f"{MAX_ABS_COORDINATE_M:.0e} m; give positions and ranges in metres in a local or UTM frame")
@@ -83,6 +85,10 @@ class RangeProblem:
             estimated from the residuals with N - 6 degrees of freedom).
         time_s: (N,) measurement times [s], or None.
         agent: the GPS-denied agent's name.
+        local_yaw_deg: (N,) the INS body's heading in its local frame [deg] at each range, or None
+            (optional; only the drift chain uses it, for the body axes of its between-factors).
+        local_quaternion_wxyz: (N, 4) the INS body's attitude local_R_body as a unit quaternion
+            (w, x, y, z) at each range, or None (the same, for 6 DOF); normalised on construction.
     """
 
     ref_position_m: np.ndarray
@@ -91,6 +97,8 @@ class RangeProblem:
     sigma_m: np.ndarray | None = None
     time_s: np.ndarray | None = None
     agent: str = "agent"
+    local_yaw_deg: np.ndarray | None = None
+    local_quaternion_wxyz: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         agent = str(self.agent)
@@ -132,6 +140,13 @@ class RangeProblem:
             if len(time) != n:
                 raise InputError(f"agent {agent!r}: time_s has {len(time)} entries for {n} measurements")
             object.__setattr__(self, "time_s", time)
+        if self.local_yaw_deg is not None:
+            yaw = _frozen_array(self.local_yaw_deg, "local_yaw_deg", (), agent)
+            if len(yaw) != n:
+                raise InputError(f"agent {agent!r}: local_yaw_deg has {len(yaw)} entries for {n} measurements; give one heading per measurement")
+            object.__setattr__(self, "local_yaw_deg", yaw)
+        if self.local_quaternion_wxyz is not None:
+            object.__setattr__(self, "local_quaternion_wxyz", _unit_quaternions(self.local_quaternion_wxyz, n, agent))
 
     @property
     def num_measurements(self) -> int:
@@ -150,8 +165,23 @@ class RangeProblem:
         pick = lambda a: None if a is None else a[index]  # noqa: E731
         return RangeProblem(
             self.ref_position_m[index], self.local_position_m[index], self.range_m[index],
-            pick(self.sigma_m), pick(self.time_s), self.agent,
+            pick(self.sigma_m), pick(self.time_s), self.agent, pick(self.local_yaw_deg), pick(self.local_quaternion_wxyz),
         )
+
+
+def _unit_quaternions(value, n: int, agent: str) -> np.ndarray:
+    q = np.array(_frozen_array(value, "local_quaternion_wxyz", (4,), agent, limit=False))
+    if len(q) != n:
+        raise InputError(f"agent {agent!r}: local_quaternion_wxyz has {len(q)} rows for {n} measurements; give one attitude per measurement")
+    norm = np.linalg.norm(q, axis=1)
+    bad = np.abs(norm - 1.0) > QUATERNION_NORM_TOL
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise InputError(f"agent {agent!r}: local_quaternion_wxyz at measurement {k} has norm {norm[k]:.4g}, not 1; "
+                         "give the INS attitude as a unit quaternion (w, x, y, z)")
+    q = q / norm[:, None]
+    q.setflags(write=False)
+    return q
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,8 +2,10 @@
 
 * the **measurement CSV**, one range between the reference and a GPS-denied agent per row (a star)::
 
-      t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]
+      t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma][, local_yaw_deg | local_qw, local_qx, local_qy, local_qz]
 
+  (the optional INS orientation, the body's heading [deg] or attitude quaternion in the local
+  frame, feeds the drift chain's between-factors, ``--ins-drift``);
 * the **trajectories CSV** of ``fglocal plan``: the same without ``range`` (ranges are predicted);
 * the **links CSV**, one range between any two agents per row (a network)::
 
@@ -29,9 +31,11 @@ from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem
 from fglocal.errors import InputError
 
 REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
-OPTIONAL_COLUMNS = ("t", "agent", "sigma")
+QUATERNION_COLUMNS = ("local_qw", "local_qx", "local_qy", "local_qz")
+ORIENTATION_COLUMNS = ("local_yaw_deg",) + QUATERNION_COLUMNS
+OPTIONAL_COLUMNS = ("t", "agent", "sigma") + ORIENTATION_COLUMNS
 DEFAULT_AGENT = "agent"
-_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]"
+_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma][, local_yaw_deg | local_qw, local_qx, local_qy, local_qz]"
 
 PLAN_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z")
 _PLAN_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma]"
@@ -226,7 +230,8 @@ def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProb
     if not isinstance(path, (str, Path)):
         raise InputError(f"read_measurements_csv takes a file path (str or pathlib.Path), got {type(path).__name__}")
     table = read_table(path, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, _HEADER_HINT, "measurements", text=text)
-    extras = [name for name in ("sigma", "t") if name in table.column]
+    _check_orientation_columns(table)
+    extras = [name for name in ("sigma", "t") + ORIENTATION_COLUMNS if name in table.column]
     columns = _Columns(REQUIRED_COLUMNS + tuple(extras))
     for number, cells in table.rows:
         agent = _agent_name(table, number, cells)
@@ -234,6 +239,8 @@ def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProb
         _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
         if "sigma" in values:
             _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+        if "local_qw" in values:
+            _unit_quaternion(table, number, values)
         columns.add(agent, values)
     problems = {}
     for agent in columns.store:
@@ -241,9 +248,31 @@ def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProb
         problems[agent] = RangeProblem(
             ref_position_m=np.column_stack([c["ref_x"], c["ref_y"], c["ref_z"]]),
             local_position_m=np.column_stack([c["local_x"], c["local_y"], c["local_z"]]),
-            range_m=c["range"], sigma_m=c.get("sigma"), time_s=c.get("t"), agent=agent,
+            range_m=c["range"], sigma_m=c.get("sigma"), time_s=c.get("t"), agent=agent, local_yaw_deg=c.get("local_yaw_deg"),
+            local_quaternion_wxyz=np.column_stack([c[name] for name in QUATERNION_COLUMNS]) if "local_qw" in c else None,
         )
     return StarProblem(problems, source=str(path))
+
+
+def _check_orientation_columns(table: Table) -> None:
+    """The INS orientation is a heading or a whole quaternion, never both, never part of one."""
+    present = [name for name in QUATERNION_COLUMNS if name in table.column]
+    if present and len(present) < 4:
+        missing = next(name for name in QUATERNION_COLUMNS if name not in table.column)
+        raise InputError(f"{table.path}: missing column {missing!r}: the INS attitude needs all four of {', '.join(QUATERNION_COLUMNS)}; "
+                         "add it or drop the others")
+    if present and "local_yaw_deg" in table.column:
+        raise InputError(f"{table.path}: both 'local_yaw_deg' and the quaternion columns are given; keep local_yaw_deg for --model planar or "
+                         "4dof, or the quaternion for 6dof")
+
+
+def _unit_quaternion(table: Table, number: int, values: dict) -> None:
+    from fglocal.core.problem import QUATERNION_NORM_TOL
+
+    norm = math.sqrt(sum(values[name] ** 2 for name in QUATERNION_COLUMNS))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+        raise InputError(f"{table.path}: line {number}, columns 'local_qw'..'local_qz': the quaternion has norm {norm:.4g}, not 1; "
+                         "give the INS attitude as a unit quaternion (w, x, y, z)")
 
 
 def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
@@ -252,13 +281,19 @@ def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
         writer = csv.writer(handle)
         has_sigma = all(p.sigma_known for p in star.agents.values())
         has_time = all(p.time_s is not None for p in star.agents.values())
-        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else []))
+        has_yaw = all(p.local_yaw_deg is not None for p in star.agents.values())
+        has_quaternion = all(p.local_quaternion_wxyz is not None for p in star.agents.values())
+        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else [])
+                        + (["local_yaw_deg"] if has_yaw else []) + (list(QUATERNION_COLUMNS) if has_quaternion else []))
         for problem in star.agents.values():
             time_s, sigma_m = problem.time_s, problem.sigma_m
             for k in range(problem.num_measurements):
                 row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
                 row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
                 row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
+                row += [repr(float(problem.local_yaw_deg[k]))] if has_yaw and problem.local_yaw_deg is not None else []
+                if has_quaternion and problem.local_quaternion_wxyz is not None:
+                    row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
                 writer.writerow(row)
 
 

@@ -29,6 +29,8 @@ CONVENTIONS = {
     "model_covariance": "covariance of the model's own parameters at world_T_local, in the order of 'parameters' "
                         "(4dof: [yaw rad, t_x, t_y, t_z m in world axes]; planar: [yaw rad, t_x, t_y m])",
     "range_model": "range = (1 + range_scale) * |p_world - p_ref| + range_bias_m + noise",
+    "drift": "with --ins-drift: rotation, translation and covariance are the INS frame at the first waypoint; "
+             "waypoints are each range's own world position on the drift chain, with its own sigma",
 }
 
 
@@ -116,6 +118,11 @@ def _partial(result: AgentResult) -> dict | None:
             "sigmas": dict(zip(p.parameters, p.sigmas.tolist())), "covariance": {"parameters": list(p.parameters), "matrix": p.covariance}}
 
 
+def _drift(result: AgentResult) -> dict | None:
+    d = result.drift
+    return None if d is None else d.as_dict()
+
+
 def _prediction(result: AgentResult) -> dict:
     p = result.prediction
     if p is None:
@@ -159,6 +166,7 @@ def agent_report(result: AgentResult, time_s=None) -> dict:
         "range_scale": result.range_scale,
         "range_scale_sigma": result.range_scale_sigma,
         "partial": _partial(result),
+        "drift": _drift(result),
         "robust": None if result.robust is None else {"estimator": result.robust, "k_sigma": result.robust_k_sigma},
         "outliers": None if result.outliers is None else list(result.outliers),
         "num_outliers": result.num_outliers,
@@ -214,8 +222,8 @@ def agent_summary(name: str, agent: AgentResult) -> list[str]:
     if agent.world_R_local is None:
         return lines
     yaw, pitch, roll = yaw_pitch_roll_deg(agent.world_R_local)
-    sigma = (f"sigma {agent.sigma_m:.2f} m (" + (f"estimated from residuals, N - {agent.dof} dof" if agent.sigma_estimated else "given") + ")"
-             if agent.sigma_m is not None else "sigma unknown")
+    how = ("1.4826 MAD of the drift chain's residuals" if agent.drift is not None else f"estimated from residuals, N - {agent.dof} dof")
+    sigma = (f"sigma {agent.sigma_m:.2f} m (" + (how if agent.sigma_estimated else "given") + ")" if agent.sigma_m is not None else "sigma unknown")
     lines.append(f"  N = {agent.num_measurements}, residual RMS {agent.residual_rms_m:.2f} m, {sigma}")
     lines.append(f"  rotation yaw/pitch/roll {yaw:.2f} / {pitch:.2f} / {roll:.2f} deg")
     lines.append(f"  translation {_vec(agent.world_t_local)} m")
@@ -248,6 +256,8 @@ def agent_summary(name: str, agent: AgentResult) -> list[str]:
     if agent.range_scale is not None:
         sigma_k = f" +- {agent.range_scale_sigma:.4f}" if agent.range_scale_sigma is not None else ""
         lines.append(f"  range scale error {agent.range_scale:.4f}{sigma_k} (range = (1 + k) distance)")
+    if agent.drift is not None:
+        lines.extend(f"  {line}" for line in agent.drift.summary_lines())
     for k, alt in enumerate(agent.alternatives, start=1):
         yaw_a, pitch_a, roll_a = yaw_pitch_roll_deg(alt.world_R_local)
         lines.append(f"  alternative {k} (p = {alt.p_value:.2f}): {alt.note}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from fglocal.core.calibration import RangeCalibration
+from fglocal.drift.spec import DriftSpec
 from fglocal.errors import InputError
 from fglocal.initialization.consensus import ConsensusSettings
 from fglocal.initialization.sdp import SdpSettings
@@ -29,6 +30,9 @@ class SolveParams:
         estimate_bias: estimate one constant range offset b [m] per agent jointly.
         estimate_scale: estimate one range scale error k [-] per agent jointly
             (d = (1 + k) |p - x| + b; with ``estimate_bias`` both).
+        ins_drift: None (one rigid transform per agent), or a :class:`fglocal.drift.DriftSpec`:
+            the agent's trajectory becomes a chain of waypoint variables tied by its INS
+            displacements (:mod:`fglocal.drift`); needs the ranges' times.
         outlier_sigma: a range whose residual exceeds this many sigma is an outlier (robust).
         one_sided: NLOS only lengthens a range, so only ranges *longer* than the fit by more than
             ``outlier_sigma`` are outliers (a short range is noise or a wrong fit, and is kept).
@@ -53,6 +57,7 @@ class SolveParams:
     robust_k: float | None = None
     estimate_bias: bool = False
     estimate_scale: bool = False
+    ins_drift: DriftSpec | None = None
     outlier_sigma: float = 3.0
     one_sided: bool = True
     refit_inliers: bool = True
@@ -76,9 +81,12 @@ class SolveParams:
             raise InputError(f"robust_k must be a positive number of sigmas, got {self.robust_k!r}")
         if not self.outlier_sigma > 0:
             raise InputError(f"outlier_sigma must be a positive number of sigmas, got {self.outlier_sigma!r}")
-        if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.calibration):
+        if self.ins_drift is not None and not isinstance(self.ins_drift, DriftSpec):
+            raise InputError(f"ins_drift must be None or a fglocal.DriftSpec (parse a spec with fglocal.DriftSpec.parse), got {type(self.ins_drift).__name__}")
+        if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.calibration
+                                                or self.ins_drift is not None):
             raise InputError("the gradient-flow refiner is the paper's 6-DOF least-squares comparison; "
-                             "drop --refiner gradient_flow, or drop --model/--robust/--estimate-bias/--estimate-scale")
+                             "drop --refiner gradient_flow, or drop --model/--robust/--estimate-bias/--estimate-scale/--ins-drift")
 
     @property
     def calibration(self) -> RangeCalibration:

@@ -14,6 +14,7 @@ import gtsam
 import numpy as np
 
 from fglocal.core.findings import Effect, Finding
+from fglocal.drift.summary import DriftSummary
 from fglocal.initialization.sdp import InitialEstimate
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest
@@ -78,7 +79,8 @@ class AgentResult:
         cost: 0.5 * sum((residual / sigma)^2) with the sigma given (unit sigma if unknown).
         num_measurements: N.
         world_sigmas: 1-sigma per world axis for T, the rotation and each waypoint; or None.
-        waypoints_world_m: (N, 3) the agent's recovered world positions R l_k + T [m].
+        waypoints_world_m: (N, 3) the agent's recovered world positions R l_k + T [m] (with
+            ``--ins-drift`` each one's own position on the drift chain).
         fisher: Fisher information of the model's unknowns at the estimate.
         initial: the 6-DOF SDP or linear estimate (its diagnostics inside), or None.
         refinement: the best fit's refinement record (iterations, costs, stop reason); it holds the
@@ -106,6 +108,9 @@ class AgentResult:
         range_scale, range_scale_sigma: the scale error k [-] (d = (1 + k) |.| + b) and its 1-sigma, or None.
         partial: when the geometry determines only some unknowns (status unobservable), those
             unknowns with their uncertainty and the names of the others; else None.
+        drift: with ``--ins-drift``, the chain's summary (:class:`fglocal.drift.summary.DriftSummary`);
+            ``world_R_local``/``world_t_local``/``covariance`` are then the frame at the first
+            waypoint, and ``waypoints_world_m``/``world_sigmas`` each range's own position on the chain.
         prediction: what ``fglocal plan`` assumed and predicts (planning only), or None.
         fit: the chi-square goodness-of-fit test of the residuals against the given sigma (None
             when sigma is estimated, or without redundancy).
@@ -155,6 +160,7 @@ class AgentResult:
     range_scale: float | None = None
     range_scale_sigma: float | None = None
     partial: PartialEstimate | None = None
+    drift: DriftSummary | None = None
 
     @classmethod
     def failed(cls, agent: str, reason: str, num_measurements: int, *, timings_s=None, model: str = "6dof", dof: int = 6,

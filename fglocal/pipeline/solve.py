@@ -72,6 +72,10 @@ def check_solvable(problem: RangeProblem, params: SolveParams = SolveParams()) -
         raise ProblemError(f"agent {problem.agent!r}: {n} measurements cannot determine the {params.dof} unknowns of {model.unknowns}{bias} "
                            f"(model {model.name}); give at least {params.min_unique} ({params.min_solvable} can be solved but stay ambiguous)")
     check_trajectories_move(problem, "pose")
+    if params.ins_drift is not None:
+        from fglocal.drift.chain import check_drift_input
+
+        check_drift_input(problem, params)
 
 
 def check_trajectories_move(problem: RangeProblem, unknown: str = "pose") -> None:
@@ -441,7 +445,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
 
     Args:
         problem: the agent's measurements.
-        params: the model, the options (robust, bias, scale), initializer, search, refiner and their settings.
+        params: the model, the options (robust, bias, scale, INS drift), initializer, search, refiner and their settings.
         initial: a caller's own initial value (a ``gtsam.Pose3`` world_T_local, or an
             ``InitialEstimate``): refined without the search.
 
@@ -455,6 +459,10 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     if not isinstance(params, SolveParams):
         raise InputError(f"params must be a fglocal.SolveParams, got {type(params).__name__}")
     check_solvable(problem, params)
+    if params.ins_drift is not None:  # the trajectory as a chain of waypoints, seeded by this pipeline on one window
+        from fglocal.drift.chain import solve_drift
+
+        return solve_drift(problem, params)
     run = _Run.begin(problem, params)
     try:
         init, robust_scale = _initialize(run, initial)
