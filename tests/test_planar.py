@@ -55,6 +55,17 @@ def test_nearly_planar_data_are_not_called_planar():
     assert not any(f.code == Code.PLANAR_DATA for f in result.findings) and "--model planar" not in result.status_reason
 
 
+def test_a_plaza_window_under_the_planar_model_with_scale_and_bias():
+    run = read_measurements_csv(ROOT / "scenarios" / "plaza1.csv").agents["plaza1"]
+    window = run.subset(run.time_s < run.time_s[0] + 120.0)
+    truth = np.loadtxt(ROOT / "scenarios" / "plaza1_truth.csv", delimiter=",", skiprows=2)[: window.num_measurements]
+    result = solve_agent(window, SolveParams(model="planar", estimate_bias=True, estimate_scale=True))
+    assert result.status == Status.OK
+    error = np.sqrt(np.mean(np.sum((result.waypoints_world_m[:, :2] - truth[:, 1:3]) ** 2, axis=1)))
+    assert error < 0.6  # measured 0.54 m; the best rigid fit to the truth itself is 0.50 m
+    assert 0.05 < result.range_scale < 0.08  # the sensor reads about 7 % long
+
+
 # --- partial observability ------------------------------------------------------------------------
 
 

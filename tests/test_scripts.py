@@ -45,3 +45,39 @@ def test_bench_coverage_quick(capsys):
     assert "region" in out and "gaussian" in out and "cells at 15-60 dB" in out
     for row in figures["rows"]:
         assert row["solved"] >= 2 and 0.0 <= row["region"][0] <= 1.0 and row["region_ms_median"] > 0
+
+
+def test_import_plaza_reads_the_installed_gtsam_data_and_writes_the_shipped_files(tmp_path, capsys):
+    from pathlib import Path
+
+    import numpy as np
+
+    from fglocal import read_measurements_csv
+
+    facts = load_script("import_plaza").run(tmp_path, quiet=True)
+    assert facts["Plaza1"]["ranges_written"] == 3529 and facts["Plaza2"]["ranges_written"] == 1816  # every TD row, none dropped
+    assert facts["Plaza1"]["heading_is_truth"] and not facts["Plaza2"]["heading_is_truth"]
+    shipped = Path(__file__).resolve().parents[1] / "scenarios"
+    for name in ("plaza1.csv", "plaza1_truth.csv", "plaza2.csv", "plaza2_truth.csv"):  # deterministic: byte for byte
+        assert (tmp_path / name).read_bytes() == (shipped / name).read_bytes(), name
+    one, two = (read_measurements_csv(tmp_path / f"plaza{k}.csv").agents[f"plaza{k}"] for k in (1, 2))
+    assert one.local_yaw_deg is None and two.local_yaw_deg is not None  # Plaza 1's heading column is the RTK heading: left out
+    for problem, span in ((one, 1932.1), (two, 409.4)):  # units: seconds, metres, planar
+        assert np.all(np.diff(problem.time_s) >= 0) and abs(problem.time_s[-1] - problem.time_s[0] - span) < 0.1
+        assert 4.0 < problem.range_m.min() and problem.range_m.max() < 90.0
+        assert np.all(problem.ref_position_m[:, 2] == 0) and np.all(problem.local_position_m[:, 2] == 0)
+        assert len(np.unique(problem.ref_position_m, axis=0)) == 4
+    truth = np.loadtxt(tmp_path / "plaza2_truth.csv", delimiter=",", skiprows=2)
+    speed = np.hypot(*np.diff(truth[:, 1:3], axis=0).T) / np.maximum(np.diff(truth[:, 0]), 1e-3)
+    assert truth.shape == (1816, 4) and np.percentile(speed, 99) < 5.0 and np.median(speed) > 0.3  # a robot's m/s: metres and seconds
+
+
+def test_bench_plaza_quick(capsys):
+    figures = load_script("bench_plaza").run(quick=True)
+    out = capsys.readouterr().out
+    assert "120 s windows" in out and "plain gtsam Pose2" in out
+    runs = figures["runs"]["plaza2"]
+    assert runs["drift planar+scale+bias"]["rms_m"] < 0.5 < runs["rigid planar+scale+bias"]["rms_m"]
+    assert runs["drift planar+scale+bias huber"]["status"] == "ok" and 0.5 < runs["drift planar+scale+bias"]["in_95"] <= 1.0
+    assert figures["windows"]["planar+scale+bias"]["ok"] == figures["windows"]["planar+scale+bias"]["windows"] == 1
+    assert runs["plain gtsam Pose2, bias 2.5 m by hand"]["rms_m"] < 5.0
