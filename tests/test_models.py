@@ -136,3 +136,19 @@ def test_the_models_jacobian_is_the_full_jacobian_times_its_basis(model, rng):
     batch = np.stack([rot, rot])  # batched, as the screening calls it
     bdiff, bdist = range_geometry(batch, np.stack([trans, trans]), ref, local)
     np.testing.assert_allclose(model.jacobian(batch, local, bdiff, bdist)[1], model.jacobian(rot, local, diff, dist), atol=1e-9)
+
+
+@EVERY_MODEL
+def test_the_compiled_factor_terms_give_the_models_jacobian(model, rng):
+    """The batch factor's numba kernel: its distances and its columns ``factor_columns`` are the
+    model's own (numpy) distances and Jacobian, also with a range on top of its reference."""
+    from fglocal.factors.range_kernel import range_terms
+
+    rot, trans = model.project(random_rotation(rng), rng.normal(scale=300.0, size=3))
+    ref, local = rng.normal(scale=500.0, size=(9, 3)), rng.normal(scale=500.0, size=(9, 3))
+    ref[4] = rot @ local[4] + trans  # a zero range: its direction is undefined, its row 0
+    diff, dist = range_geometry(rot, trans, ref, local)
+    kernel_dist, terms = range_terms(rot, trans, ref, local, True)
+    np.testing.assert_allclose(kernel_dist, dist, rtol=1e-14, atol=1e-9)
+    np.testing.assert_allclose(terms[:, list(model.factor_columns)], model.jacobian(rot, local, diff, dist), atol=1e-9)
+    assert range_terms(rot, trans, ref, local, False)[1].shape == (0, 9)

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from fglocal import RangeProblem, read_measurements_csv, solve_agent
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code
 from fglocal.io.report import agent_report, clean
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.regions import Chart, RegionSettings, _Data, _Minimum, compute_region
 from fglocal.simulation.sweep import waypoint_coverage
 from tests.scripts_loader import load_script
-from tests.tolerances import JACOBIAN_REL
+from tests.tolerances import JACOBIAN_REL, KERNEL_REL
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 #: Coverage band for 60 seeded problems per set. The benchmark's 300-problem cells give 93-98 %
@@ -109,6 +110,32 @@ def test_exploration_jacobian_matches_central_differences(rng):
             _, rm, _ = chart.evaluate(delta - step, np.ones(10), jacobian=True)
             numeric[:, i] = (rp[0] - rm[0]) / (2 * step[0, i])
         np.testing.assert_allclose(jac[0], numeric, rtol=JACOBIAN_REL * 100, atol=1e-6)
+
+
+@pytest.mark.parametrize("name,calibration", [("6dof", RangeCalibration()), ("4dof", RangeCalibration(bias=True)),
+                                              ("planar", RangeCalibration(bias=True, scale=True))])
+def test_compiled_walk_evaluation_matches_numpy(rng, name, calibration):
+    """The numba kernel of the walks (cost, residuals, Jacobian) against the numpy reference, on
+    several charts at once, with and without the calibration columns."""
+    from fglocal.models import get_model
+    from fglocal.pipeline.regions import MultiChart
+
+    ref = rng.uniform(-500, 500, (9, 3))
+    local = rng.uniform(-300, 300, (9, 3))
+    problem = RangeProblem(ref, local, rng.uniform(800, 1200, 9), sigma_m=2.0)
+    model = get_model(name)
+    data = _Data(problem, model, model.normalization(problem), with_bias=calibration)
+    charts = [Chart(data, _Minimum(rot, np.array([900.0, -100.0, 50.0]), 3.0, 0.01 if calibration.scale else 0.0)) for rot in (np.eye(3), model.project(np.eye(3)[None], np.zeros((1, 3)))[0][0])]
+    mc = MultiChart(charts)
+    delta = rng.normal(scale=0.1, size=(7, data.dof))
+    rows = np.array([0, 1, 0, 1, 1, 0, 0])
+    weights = rng.uniform(0.5, 2.0, 9)
+    f, r, jac = mc.evaluate(delta, rows, weights, jacobian=True)
+    f0, r0, jac0 = mc.evaluate_numpy(delta, rows, weights, jacobian=True)
+    np.testing.assert_allclose(f, f0, rtol=KERNEL_REL)
+    np.testing.assert_allclose(r, r0, rtol=KERNEL_REL, atol=KERNEL_REL * 1e3)
+    np.testing.assert_allclose(jac, jac0, rtol=KERNEL_REL, atol=KERNEL_REL * 1e3)
+    np.testing.assert_allclose(mc.evaluate(delta, rows, weights), f0, rtol=KERNEL_REL)
 
 
 def test_region_with_a_range_bias_profiles_it_out():

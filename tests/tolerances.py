@@ -19,3 +19,5 @@ OFFSET_ROTATION_RAD = 1e-8
 OFFSET_ROTATION_SIGMA = 1e-6
 #: ... and translation relative to the scene size [-].
 OFFSET_TRANSLATION_REL = 1e-8
+#: A compiled kernel against its numpy reference (the same arithmetic in another order) [-], relative.
+KERNEL_REL = 1e-10

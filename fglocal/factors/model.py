@@ -24,8 +24,8 @@ import numpy as np
 from fglocal.core.calibration import RangeCalibration
 from fglocal.errors import InputError
 from fglocal.factors.range import range_noise
+from fglocal.factors.range_kernel import range_terms
 from fglocal.models import Model, get_model
-from fglocal.models.base import range_geometry
 
 
 def _arrays(ref_position_m, local_position_m, range_m):
@@ -42,17 +42,21 @@ def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key:
     calibration = RangeCalibration(bias=bias_key is not None, scale=scale_key is not None)
     keys = [pose_key] + [k for k in (bias_key, scale_key) if k is not None]
 
+    columns = list(model.factor_columns)
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         rotation, translation = model.from_values(values, pose_key)
-        diff, dist = range_geometry(rotation, translation, ref, local)
+        # compiled: (dist, [l x R^T u, R^T u, u]); the model's Jacobian is a choice of those columns
+        dist, terms = range_terms(np.ascontiguousarray(rotation), np.ascontiguousarray(translation, dtype=float), ref, local, jacobians is not None)
         bias = values.atVector(bias_key)[0] if bias_key is not None else 0.0
         scale = values.atVector(scale_key)[0] if scale_key is not None else 0.0
         if jacobians is not None:
-            full = calibration.jacobian(model.jacobian(rotation, local, diff, dist), dist, scale)
-            jacobians[0] = full[:, :model.dof]
-            for j in range(calibration.count):
-                jacobians[1 + j] = full[:, model.dof + j:model.dof + j + 1]
-        return calibration.predicted(dist, bias, scale) - ranges
+            jacobians[0] = terms[:, columns] * (1.0 + scale)
+            if calibration.bias:
+                jacobians[1] = np.ones((len(dist), 1))
+            if calibration.scale:
+                jacobians[1 + int(calibration.bias)] = dist[:, None].copy()
+        return (1.0 + scale) * dist + bias - ranges
 
     return gtsam.CustomFactor(noise, keys, error)
 

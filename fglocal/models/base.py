@@ -91,6 +91,8 @@ class Model(abc.ABC):
             [min_unique, cap] (:class:`fglocal.initialization.consensus.ConsensusSettings`).
         heights_known: the model takes the heights as given (world z = local z): no mirror about
             a plane exists and planar data need no warning.
+        factor_columns: the columns of :func:`fglocal.factors.range_kernel.range_terms`
+            ([l x R^T u, R^T u, u] per range) that make :meth:`jacobian` (the compiled factor's).
     """
 
     name: ClassVar[str]
@@ -105,6 +107,7 @@ class Model(abc.ABC):
     consensus_subsets: ClassVar[int] = 300
     consensus_subset_cap: ClassVar[int | None] = None
     heights_known: ClassVar[bool] = False
+    factor_columns: ClassVar[tuple[int, ...]]
 
     # --- the parameterisation ---------------------------------------------------------------------
 

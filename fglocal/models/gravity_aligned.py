@@ -51,6 +51,7 @@ class GravityAligned(Model):
     yaw_ring: int = 16
 
     name: ClassVar[str] = "4dof"
+    factor_columns: ClassVar[tuple[int, ...]] = (2, 6, 7, 8)  # [l x R^T u, R^T u, u] -> jacobian
     title: ClassVar[str] = "gravity-aligned"
     dof: ClassVar[int] = 4
     parameter_names: ClassVar[tuple[str, ...]] = ("yaw", "t_x", "t_y", "t_z")

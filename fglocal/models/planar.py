@@ -53,6 +53,7 @@ class Planar(Model):
     yaw_ring: int = 16
 
     name: ClassVar[str] = "planar"
+    factor_columns: ClassVar[tuple[int, ...]] = (2, 6, 7)  # [l x R^T u, R^T u, u] -> jacobian
     title: ClassVar[str] = "planar"
     dof: ClassVar[int] = 3
     parameter_names: ClassVar[tuple[str, ...]] = ("yaw", "t_x", "t_y")

@@ -69,6 +69,7 @@ from fglocal.core.so3 import log_map as log_so3
 from fglocal.core.so3 import project_to_so3
 from fglocal.core.so3 import skew as _skew_batch
 from fglocal.models import Model
+from fglocal.pipeline.region_kernel import walk_evaluate
 from fglocal.pipeline.search import SearchSettings, same_minimum, screen
 
 
@@ -178,6 +179,8 @@ class RegionSettings:
             (LM), adds it and restarts (the new cost_min changes every statistic).
         refine_minima, refine_iterations: refine every supplied pose (vectorised LM) and merge
             duplicates first, so that unpolished (screened) minima can be passed in.
+        compiled: evaluate the walks with the numba kernel (:mod:`fglocal.pipeline.region_kernel`;
+            off: the numpy reference, the same figures to round-off).
     """
 
     level: float = 0.95
@@ -200,6 +203,7 @@ class RegionSettings:
     refine_minima: bool = True
     refine_iterations: int = 20
     skip_contained: bool = True
+    compiled: bool = True
 
 
 @dataclasses.dataclass
@@ -420,7 +424,7 @@ def _directions(d: int, m: int, seed: int) -> np.ndarray:
 class MultiChart:
     """Several charts stacked so that walks from every base are evaluated in one batch."""
 
-    def __init__(self, charts: list):
+    def __init__(self, charts: list, compiled: bool = True):
         self.charts = charts
         self.problem = charts[0].problem
         self.centred = np.stack([c.centred for c in charts])  # (C, N, 3)
@@ -429,8 +433,24 @@ class MultiChart:
         self.pivots = np.stack([c.pivot for c in charts])  # (C, 3)
         self.biases = np.array([c.bias for c in charts])  # (C,)
         self.scales = np.array([c.scale for c in charts])  # (C,)
+        self.compiled = compiled
+        calibration, column = self.problem.calibration, self.problem.model.dof  # the step's calibration columns (-1: held)
+        self.bias_col = column if calibration.bias else -1
+        self.scale_col = column + int(calibration.bias) if calibration.scale else -1
 
     def evaluate(self, delta, rows, weights, jacobian=False):
+        """f = sum w r^2 of each walk (step delta (M, d) on chart rows (M,)); with the residuals
+        (M, N) and the Jacobian (M, N, d). Compiled (:mod:`fglocal.pipeline.region_kernel`)
+        unless ``compiled`` is off; :meth:`evaluate_numpy` is the reference."""
+        if not self.compiled:
+            return self.evaluate_numpy(delta, rows, weights, jacobian)
+        f, r, jac = walk_evaluate(np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(rows, dtype=np.int64), self.centred, self.a_omega,
+                                  self.pivots, self.b_t, self.problem.ref, self.problem.ranges, np.ascontiguousarray(weights, dtype=float),
+                                  self.biases, self.scales, self.bias_col, self.scale_col, jacobian)
+        return (f, r, jac) if jacobian else f
+
+    def evaluate_numpy(self, delta, rows, weights, jacobian=False):
+        """The numpy form of :meth:`evaluate` (the reference the kernel is tested against)."""
         a_om = self.a_omega[rows]
         phi = np.matmul(a_om, delta[..., None])[..., 0]
         w = exp_so3(phi)
@@ -486,7 +506,7 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     Returns (per chart: deltas (S, d), stats (S,) about f0s[c], Hessian), capped, best
     (chart index, delta, f) if a cost below f_global was met.
     """
-    mc = MultiChart(charts)
+    mc = MultiChart(charts, settings.compiled)
     d = mc.b_t.shape[1]
     rows_l: list[np.ndarray] = []
     tan_l: list[np.ndarray] = []

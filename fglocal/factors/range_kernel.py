@@ -1,0 +1,44 @@
+"""The batch range factor's inner arithmetic compiled by numba (issue 14).
+
+gtsam calls a ``CustomFactor`` back into Python at every linearisation and error evaluation; for
+one agent's N ranges the numpy form costs some 45 us per call in small-array overhead, which made
+the Python callback most of gtsam LM's time. Here one pose's ranges are one compiled loop:
+
+    p_k = R l_k + T - x_k,   dist_k = |p_k|,   u_k = p_k / dist_k,
+    terms_k = [ (l_k x R^T u_k)^T, (R^T u_k)^T, u_k^T ]   (9 numbers per range),
+
+from which every pose model's Jacobian is a choice of columns (``Model.factor_columns``: for
+6 DOF [l x R^T u, R^T u] in gtsam's Pose3 tangent, for the yaw models the z column of the
+cross product and world u). ``tests/test_models.py`` checks the choice against ``Model.jacobian``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_MIN_DISTANCE = 1e-12  # as fglocal.models.base.MIN_DISTANCE: below it the direction is 0
+
+
+@njit(cache=True)
+def range_terms(rotation, translation, ref, local, want_terms):
+    """(dist (N,), terms (N, 9) or (0, 9)) of one pose (see the module docstring)."""
+    n = ref.shape[0]
+    dist = np.empty(n)
+    terms = np.zeros((n if want_terms else 0, 9))
+    for k in range(n):
+        lx, ly, lz = local[k, 0], local[k, 1], local[k, 2]
+        px = rotation[0, 0] * lx + rotation[0, 1] * ly + rotation[0, 2] * lz + translation[0] - ref[k, 0]
+        py = rotation[1, 0] * lx + rotation[1, 1] * ly + rotation[1, 2] * lz + translation[1] - ref[k, 1]
+        pz = rotation[2, 0] * lx + rotation[2, 1] * ly + rotation[2, 2] * lz + translation[2] - ref[k, 2]
+        d = np.sqrt(px * px + py * py + pz * pz)
+        dist[k] = d
+        if want_terms and d >= _MIN_DISTANCE:
+            ux, uy, uz = px / d, py / d, pz / d
+            vx = rotation[0, 0] * ux + rotation[1, 0] * uy + rotation[2, 0] * uz  # R^T u
+            vy = rotation[0, 1] * ux + rotation[1, 1] * uy + rotation[2, 1] * uz
+            vz = rotation[0, 2] * ux + rotation[1, 2] * uy + rotation[2, 2] * uz
+            terms[k, 0], terms[k, 1], terms[k, 2] = ly * vz - lz * vy, lz * vx - lx * vz, lx * vy - ly * vx
+            terms[k, 3], terms[k, 4], terms[k, 5] = vx, vy, vz
+            terms[k, 6], terms[k, 7], terms[k, 8] = ux, uy, uz
+    return dist, terms
