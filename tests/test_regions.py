@@ -138,6 +138,35 @@ def test_compiled_walk_evaluation_matches_numpy(rng, name, calibration):
     np.testing.assert_allclose(mc.evaluate(delta, rows, weights), f0, rtol=KERNEL_REL)
 
 
+@pytest.mark.parametrize("case", ["flight", "4dof-bias", "rays"])
+def test_compiled_walks_give_the_numpy_walks_region(case):
+    """The compiled profile walks against the numpy walks (each also with its own evaluation):
+    the same samples in another order, so the same parts, flags and ellipsoids to round-off; on
+    the real flight (two minima, one explored from the other's region) and with a bias column."""
+    import dataclasses
+
+    if case == "flight":
+        problem, model, calibration = read_measurements_csv(FLIGHT).agents["uav2"], "6dof", RangeCalibration()
+    else:
+        problem, _ = bench.make_problem(np.random.default_rng(5), 12, 20.0, "4dof", True)
+        model, calibration = ("4dof", RangeCalibration(bias=True)) if case == "4dof-bias" else ("6dof", RangeCalibration())
+    from fglocal.models import get_model
+
+    fit = solve_agent(problem, SolveParams(model=model, estimate_bias=calibration.bias))
+    settings = RegionSettings(method="rays") if case == "rays" else RegionSettings()
+    minima = [(m["rot"], m["t"], m["bias_m"]) for m in fit.region.minima]
+    regions = [compute_region(problem, get_model(model), minima, dataclasses.replace(settings, compiled=compiled), with_bias=calibration)
+               for compiled in (True, False)]
+    compiled, reference = regions
+    assert len(compiled.samples_stat) == len(reference.samples_stat)
+    np.testing.assert_allclose(np.sort(compiled.samples_stat), np.sort(reference.samples_stat), rtol=1e-8, atol=1e-8)
+    assert (compiled.capped, compiled.gaussian_consistent) == (reference.capped, reference.gaussian_consistent)
+    for parts_c, parts_r in zip(compiled.waypoint_regions, reference.waypoint_regions):
+        assert len(parts_c) == len(parts_r)
+        for ec, er in zip(parts_c, parts_r):
+            np.testing.assert_allclose(ec["shape_m2"], er["shape_m2"], rtol=1e-8, atol=1e-8 * np.abs(er["shape_m2"]).max())
+
+
 def test_region_with_a_range_bias_profiles_it_out():
     rng = np.random.default_rng(11)
     problem, truth = bench.make_problem(rng, 20, 40.0, "6dof", True)

@@ -73,10 +73,10 @@ def check_drift_input(problem: RangeProblem, params) -> None:
     agent = problem.agent
     if problem.time_s is None:
         raise InputError(f"agent {agent!r}: --ins-drift needs the time of every range; add a 't' column [s]")
-    if problem.local_quaternion_wxyz is not None and model.name != "6dof":
+    if problem.local_quaternion_wxyz is not None and model.ins_attitude != "quaternion":
         raise InputError(f"agent {agent!r}: the quaternion columns local_qw..local_qz give a 6-DOF attitude; use --model 6dof, or give "
                          "local_yaw_deg for --model " + model.name)
-    if problem.local_yaw_deg is not None and model.name == "6dof":
+    if problem.local_yaw_deg is not None and model.ins_attitude != "yaw":
         raise InputError(f"agent {agent!r}: local_yaw_deg is an INS heading for --model planar or 4dof; for --model 6dof give the attitude "
                          "as local_qw, local_qx, local_qy, local_qz")
     if spec.lateral != 1.0 and problem.local_yaw_deg is None and problem.local_quaternion_wxyz is None:

@@ -91,6 +91,8 @@ class Model(abc.ABC):
             [min_unique, cap] (:class:`fglocal.initialization.consensus.ConsensusSettings`).
         heights_known: the model takes the heights as given (world z = local z): no mirror about
             a plane exists and planar data need no warning.
+        ins_attitude: the INS attitude the model's drift chain takes from the CSV: "quaternion"
+            (local_qw..local_qz, a full rotation) or "yaw" (local_yaw_deg, the yaw models).
         factor_columns: the columns of :func:`fglocal.factors.range_kernel.range_terms`
             ([l x R^T u, R^T u, u] per range) that make :meth:`jacobian` (the compiled factor's).
     """
@@ -107,6 +109,7 @@ class Model(abc.ABC):
     consensus_subsets: ClassVar[int] = 300
     consensus_subset_cap: ClassVar[int | None] = None
     heights_known: ClassVar[bool] = False
+    ins_attitude: ClassVar[str] = "yaw"
     factor_columns: ClassVar[tuple[int, ...]]
 
     # --- the parameterisation ---------------------------------------------------------------------

@@ -39,6 +39,7 @@ class Pose6(Model):
     """Every rotation and translation: 6 unknowns (paper Sec. II)."""
 
     name: ClassVar[str] = "6dof"
+    ins_attitude: ClassVar[str] = "quaternion"
     factor_columns: ClassVar[tuple[int, ...]] = (0, 1, 2, 3, 4, 5)  # [l x R^T u, R^T u, u] -> jacobian
     title: ClassVar[str] = "full pose"
     dof: ClassVar[int] = 6

@@ -197,7 +197,7 @@ def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.n
         findings.append(Finding(Code.PLANAR_DATA,
             f"both trajectories lie exactly in a plane (out-of-plane spread {shapes.ref_spreads_m[2]:.2g} m for the reference and "
             f"{shapes.agent_spreads_m[2]:.2g} m for the agent): the ranges cannot tell the agent from its mirror image about that plane"
-            + (", and the height offset has no gradient when both planes are the same" if model.name == "4dof" else "")
+            + (", and the height offset has no gradient when both planes are the same" if model.ins_attitude == "yaw" else "")  # a yaw model with free heights
             + "; if the heights are known in both frames (a ground robot ranging to beacons, z as given), solve with --model planar"))
     elif nearly_coplanar and observable and not model.heights_known:
         findings.append(Finding(Code.NEARLY_COPLANAR,

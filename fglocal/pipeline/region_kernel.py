@@ -59,57 +59,228 @@ def _exp_and_left_jacobian(phi, w, jl):
 
 
 @njit(cache=True)
+def _evaluate_one(c, delta, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, want_jacobian, r_out, jac):
+    """f of one step ``delta`` (d,) on chart c; with ``want_jacobian`` r_out (N,) and jac (N, d) filled."""
+    d = delta.shape[0]
+    n = ref.shape[0]
+    dof = a_omega.shape[2]
+    phi, w, jl, aj = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, dof))
+    shift, q, diff = np.empty(3), np.empty(3), np.empty(3)
+    for i in range(3):
+        s = 0.0
+        for j in range(dof):
+            s += a_omega[c, i, j] * delta[j]
+        phi[i] = s
+        s = pivots[c, i]
+        for j in range(d):
+            s += b_t[i, j] * delta[j]
+        shift[i] = s
+    _exp_and_left_jacobian(phi, w, jl)
+    if want_jacobian:
+        for i in range(3):
+            for j in range(dof):
+                aj[i, j] = jl[i, 0] * a_omega[c, 0, j] + jl[i, 1] * a_omega[c, 1, j] + jl[i, 2] * a_omega[c, 2, j]
+    bias = bias0[c] + (delta[bias_col] if bias_col >= 0 else 0.0)
+    scale = scale0[c] + (delta[scale_col] if scale_col >= 0 else 0.0)
+    total = 0.0
+    for k in range(n):
+        for i in range(3):
+            q[i] = w[i, 0] * centred[c, k, 0] + w[i, 1] * centred[c, k, 1] + w[i, 2] * centred[c, k, 2]
+            diff[i] = q[i] + shift[i] - ref[k, i]
+        dist = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
+        r = (1.0 + scale) * dist + bias - ranges[k]
+        total += weights[k] * r * r
+        if want_jacobian:
+            r_out[k] = r
+            inv = 1.0 / max(dist, _MIN_DISTANCE)
+            ux, uy, uz = diff[0] * inv, diff[1] * inv, diff[2] * inv
+            cx, cy, cz = q[1] * uz - q[2] * uy, q[2] * ux - q[0] * uz, q[0] * uy - q[1] * ux
+            for j in range(d):
+                s = ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j]
+                if j < dof:
+                    s += cx * aj[0, j] + cy * aj[1, j] + cz * aj[2, j]
+                jac[k, j] = (1.0 + scale) * s
+            if bias_col >= 0:
+                jac[k, bias_col] += 1.0
+            if scale_col >= 0:
+                jac[k, scale_col] += dist
+    return total
+
+
+@njit(cache=True)
 def walk_evaluate(delta, rows, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, want_jacobian):
     """(f (M,), r (M, N), jac (M, N, d)) of every walk (see the module docstring); ``bias_col`` /
     ``scale_col`` are the step's calibration columns (-1: held at the chart's value). Without
     ``want_jacobian`` r and jac are left empty (shape (0, ...))."""
     m_count, d = delta.shape
     n = ref.shape[0]
-    dof = a_omega.shape[2]
     f = np.empty(m_count)
     r_out = np.empty((m_count if want_jacobian else 0, n))
     jac = np.empty((m_count if want_jacobian else 0, n, d))
-    phi, w, jl, aj = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, dof))
-    shift, q, diff = np.empty(3), np.empty(3), np.empty(3)
+    r_tmp, jac_tmp = np.empty(n), np.empty((n, d))
+    for m in range(m_count):
+        f[m] = _evaluate_one(rows[m], delta[m], centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col,
+                             want_jacobian, r_out[m] if want_jacobian else r_tmp, jac[m] if want_jacobian else jac_tmp)
+    return f, r_out, jac
+
+
+@njit(cache=True)
+def _solve_small(a, b, out):
+    """out = a^-1 b for a small (d, d) system by Gaussian elimination with partial pivoting; the
+    pseudo-inverse when a pivot is exactly zero (data exactly in a plane leave a flat direction),
+    as numpy's solve-or-pinv of the reference."""
+    d = b.shape[0]
+    m = a.copy()
+    x = b.copy()
+    for col in range(d):
+        piv = col
+        for i in range(col + 1, d):
+            if abs(m[i, col]) > abs(m[piv, col]):
+                piv = i
+        if m[piv, col] == 0.0:
+            out[:] = np.linalg.pinv(a) @ b
+            return
+        if piv != col:
+            for j in range(d):
+                m[col, j], m[piv, j] = m[piv, j], m[col, j]
+            x[col], x[piv] = x[piv], x[col]
+        for i in range(col + 1, d):
+            factor = m[i, col] / m[col, col]
+            for j in range(col, d):
+                m[i, j] -= factor * m[col, j]
+            x[i] -= factor * x[col]
+    for i in range(d - 1, -1, -1):
+        s = x[i]
+        for j in range(i + 1, d):
+            s -= m[i, j] * out[j]
+        out[i] = s / m[i, i]
+
+
+@njit(cache=True)
+def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0,
+                  bias_col, scale_col, corrector, corrector_steps, restart_on_better, f_global, max_step_rad, max_step_m, max_whitened,
+                  max_translation_m):
+    """Every profile walk of :func:`fglocal.pipeline.regions._explore` (predictor, constrained
+    Gauss-Newton corrector on the hyperplane w^T delta = s, threshold crossing interpolated, secant
+    tangent, step from f ~ alpha s^2, caps), one walk at a time.
+
+    Returns (samples (M, L + 2, d), sample statistics (M, L + 2), samples per walk (M,), capped,
+    best walk (-1: none met a cost below ``f_global``), its step (d,), its cost)."""
+    m_count, d = tangent0.shape
+    n = ref.shape[0]
+    width = int(max_levels.max()) + 2 if m_count else 2
+    samples, stats, counts = np.zeros((m_count, width, d)), np.zeros((m_count, width)), np.zeros(m_count, np.int64)
+    capped = False
+    best_walk, best_delta, best_f = -1, np.zeros(d), np.inf
+    delta, prev_delta, tg, pred, cur, cand, mid = np.empty(d), np.empty(d), np.empty(d), np.empty(d), np.empty(d), np.empty(d), np.empty(d)
+    r, jac, r_c, jac_c = np.empty(n), np.empty((n, d)), np.empty(n), np.empty((n, d))
+    a, g, x, y = np.empty((d, d)), np.empty(d), np.empty(d), np.empty(d)
+    tol = 1e-9 * max(f_global, 1.0)
     for m in range(m_count):
         c = rows[m]
-        for i in range(3):
-            s = 0.0
-            for j in range(dof):
-                s += a_omega[c, i, j] * delta[m, j]
-            phi[i] = s
-            s = pivots[c, i]
-            for j in range(d):
-                s += b_t[i, j] * delta[m, j]
-            shift[i] = s
-        _exp_and_left_jacobian(phi, w, jl)
-        if want_jacobian:
+        root = np.sqrt(thr[m])
+        delta[:] = 0.0
+        prev_delta[:] = 0.0
+        tg[:] = tangent0[m]
+        s, prev_s, fval, step = 0.0, 0.0, 0.0, 0.85 * root
+        active = True
+        for _level in range(max_levels[m]):
+            rot_norm, tr_norm = 0.0, 0.0
             for i in range(3):
-                for j in range(dof):
-                    aj[i, j] = jl[i, 0] * a_omega[c, 0, j] + jl[i, 1] * a_omega[c, 1, j] + jl[i, 2] * a_omega[c, 2, j]
-        bias = bias0[c] + (delta[m, bias_col] if bias_col >= 0 else 0.0)
-        scale = scale0[c] + (delta[m, scale_col] if scale_col >= 0 else 0.0)
-        total = 0.0
-        for k in range(n):
-            for i in range(3):
-                q[i] = w[i, 0] * centred[c, k, 0] + w[i, 1] * centred[c, k, 1] + w[i, 2] * centred[c, k, 2]
-                diff[i] = q[i] + shift[i] - ref[k, i]
-            dist = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
-            r = (1.0 + scale) * dist + bias - ranges[k]
-            total += weights[k] * r * r
-            if want_jacobian:
-                r_out[m, k] = r
-                inv = 1.0 / max(dist, _MIN_DISTANCE)
-                ux, uy, uz = diff[0] * inv, diff[1] * inv, diff[2] * inv
-                cx, cy, cz = q[1] * uz - q[2] * uy, q[2] * ux - q[0] * uz, q[0] * uy - q[1] * ux
+                u, v = 0.0, 0.0
                 for j in range(d):
-                    s = ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j]
-                    if j < dof:
-                        s += cx * aj[0, j] + cy * aj[1, j] + cz * aj[2, j]
-                    jac[m, k, j] = (1.0 + scale) * s
-                if bias_col >= 0:
-                    jac[m, k, bias_col] += 1.0
-                if scale_col >= 0:
-                    jac[m, k, scale_col] += dist
-        f[m] = total
-    return f, r_out, jac
+                    u += a_omega[c, i, j] * tg[j]
+                    v += b_t[i, j] * tg[j]
+                rot_norm += u * u
+                tr_norm += v * v
+            limit = min(max_step_rad / max(np.sqrt(rot_norm), 1e-300), max_step_m / max(np.sqrt(tr_norm), 1e-300))
+            step = min(step, limit)
+            s_new = s + step
+            for j in range(d):
+                pred[j] = delta[j] + step * tg[j]
+            cur[:] = pred
+            if corrector:
+                fc = _evaluate_one(c, pred, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, True, r, jac)
+                for _ in range(corrector_steps):
+                    for i in range(d):
+                        gi = 0.0
+                        for k in range(n):
+                            gi += jac[k, i] * weights[k] * r[k]
+                        g[i] = gi
+                        for j in range(i, d):
+                            aij = 0.0
+                            for k in range(n):
+                                aij += jac[k, i] * weights[k] * jac[k, j]
+                            a[i, j] = aij + 1e-6 * hessians[c, i, j]
+                            a[j, i] = aij + 1e-6 * hessians[c, j, i]
+                    _solve_small(a, g, x)
+                    _solve_small(a, wvec[m].copy(), y)
+                    num, den = 0.0, 0.0
+                    for j in range(d):
+                        num += wvec[m, j] * x[j]
+                        den += wvec[m, j] * y[j]
+                    lam = num / den
+                    for j in range(d):
+                        cand[j] = cur[j] - x[j] + lam * y[j]
+                    f_c = _evaluate_one(c, cand, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, True,
+                                        r_c, jac_c)
+                    if f_c < fc:
+                        cur[:] = cand
+                        fc = f_c
+                        r[:] = r_c
+                        jac[:, :] = jac_c
+            else:
+                fc = _evaluate_one(c, pred, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, False, r, jac)
+            stat = fc - f0[m]
+            if restart_on_better and fc < f_global - tol and fc < best_f:
+                best_walk, best_f = m, fc
+                best_delta[:] = cur
+            if stat > thr[m]:  # crossed: interpolate between the last inside point and this one
+                frac = min(max((thr[m] - fval) / max(stat - fval, 1e-300), 0.0), 1.0)
+                for _ in range(2):  # the interpolated point, then halfway back when it is outside
+                    for j in range(d):
+                        mid[j] = delta[j] + frac * (cur[j] - delta[j])
+                    f_mid = _evaluate_one(c, mid, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, False,
+                                          r_c, jac_c) - f0[m]
+                    if f_mid <= thr[m]:
+                        samples[m, counts[m]] = mid
+                        stats[m, counts[m]] = f_mid
+                        counts[m] += 1
+                        break
+                    frac *= 0.5
+                active = False
+                break
+            samples[m, counts[m]] = cur
+            stats[m, counts[m]] = stat
+            counts[m] += 1
+            prev_delta[:] = delta
+            prev_s = s
+            delta[:] = cur
+            s, fval = s_new, stat
+            # secant tangent (keeps w^T tangent = 1) and the next step from f ~ alpha s^2
+            moved = max(s - prev_s, 1e-300)
+            norm = 0.0
+            for j in range(d):
+                norm += wvec[m, j] * (delta[j] - prev_delta[j]) / moved
+            if abs(norm) > 1e-9:
+                for j in range(d):
+                    tg[j] = (delta[j] - prev_delta[j]) / moved / norm
+            alpha = max(fval, 1e-3 * thr[m]) / max(s, 1e-300) ** 2
+            target = np.sqrt(thr[m] / alpha) * 1.02
+            step = min(max(target - s, 0.15 * s), 1.5 * s)
+            # caps: whitened length, rotation angle, translation after the pivot rotation
+            rot2, tr2 = 0.0, 0.0
+            for i in range(3):
+                u, v = 0.0, 0.0
+                for j in range(d):
+                    u += a_omega[c, i, j] * delta[j]
+                    v += b_t[i, j] * delta[j]
+                rot2 += u * u
+                tr2 += v * v
+            if s > max_whitened * root or np.sqrt(rot2) > np.pi or np.sqrt(tr2) > max_translation_m:
+                capped = True
+                active = False
+                break
+        if active:  # still inside when its levels ran out
+            capped = True
+    return samples, stats, counts, capped, best_walk, best_delta, best_f

@@ -69,7 +69,7 @@ from fglocal.core.so3 import log_map as log_so3
 from fglocal.core.so3 import project_to_so3
 from fglocal.core.so3 import skew as _skew_batch
 from fglocal.models import Model
-from fglocal.pipeline.region_kernel import walk_evaluate
+from fglocal.pipeline.region_kernel import profile_walks, walk_evaluate
 from fglocal.pipeline.search import SearchSettings, same_minimum, screen
 
 
@@ -287,7 +287,12 @@ class Region:
         """(N,) volume of each waypoint's union, bounded above by the sum of its ellipsoids
         (exact when they do not overlap) [m^3; m^2 (area) with 2 waypoint dimensions]."""
         q = self.waypoint_dims
-        return np.array([sum(_ball(q) * np.sqrt(max(float(_volume_det(e["shape_m2"], q)), 0.0)) for e in reg) for reg in self.waypoint_regions])
+        parts = [len(reg) for reg in self.waypoint_regions]
+        if not parts:
+            return np.zeros(0)
+        shapes = np.array([e["shape_m2"] for reg in self.waypoint_regions for e in reg]).reshape(-1, 3, 3)
+        volumes = _ball(q) * np.sqrt(np.maximum(_volume_det(shapes, q), 0.0))
+        return np.add.reduceat(volumes, np.r_[0, np.cumsum(parts)[:-1]])
 
 
 def _ball(q: int) -> float:
@@ -410,12 +415,15 @@ def _hessian(chart: Chart, weights):
     return jac[0].T @ (jac[0] * weights[:, None])
 
 
+@functools.lru_cache(maxsize=64)
 def _directions(d: int, m: int, seed: int) -> np.ndarray:
-    """m unit vectors in R^d (antipodal pairs, fixed seed) plus the 2 d axes."""
+    """m unit vectors in R^d (antipodal pairs, fixed seed) plus the 2 d axes (cached, read-only)."""
     rng = np.random.default_rng(seed)
     half = rng.normal(size=((m + 1) // 2, d))
     half /= np.linalg.norm(half, axis=1, keepdims=True)
-    return np.vstack([np.eye(d), -np.eye(d), half, -half])
+    out = np.vstack([np.eye(d), -np.eye(d), half, -half])
+    out.flags.writeable = False
+    return out
 
 
 # --------------------------------------------------------------------------- exploration
@@ -507,7 +515,6 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     (chart index, delta, f) if a cost below f_global was met.
     """
     mc = MultiChart(charts, settings.compiled)
-    d = mc.b_t.shape[1]
     rows_l: list[np.ndarray] = []
     tan_l: list[np.ndarray] = []
     w_l: list[np.ndarray] = []
@@ -528,6 +535,37 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     hstack = np.stack(hess)
     max_lev = np.concatenate(lev_l)
     f0, thr = np.asarray(f0s, float)[rows], np.asarray(thrs, float)[rows]
+    if settings.compiled and not (settings.method == "profile_rays" and settings.lazy_corrector < np.inf):
+        walked = _walks_compiled(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
+    else:
+        walked = _walks_numpy(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
+    (dl, st, rr), capped, best = walked
+    per_chart = [(dl[rr == c], st[rr == c], hess[c]) for c in range(len(charts))]
+    return per_chart, capped, best
+
+
+def _walks_compiled(mc: MultiChart, settings: RegionSettings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global: float):
+    """The walks in compiled code (:func:`fglocal.pipeline.region_kernel.profile_walks`): the same
+    samples as :func:`_walks_numpy` to round-off, in walk order instead of level order."""
+    problem = mc.problem
+    samples, stats_, counts, capped, best_walk, best_delta, best_f = profile_walks(
+        rows.astype(np.int64), np.ascontiguousarray(tangent), np.ascontiguousarray(wvec), max_lev.astype(np.int64), f0, thr, hstack, mc.centred,
+        mc.a_omega, mc.pivots, mc.b_t, problem.ref, problem.ranges, np.ascontiguousarray(weights, dtype=float), mc.biases, mc.scales,
+        mc.bias_col, mc.scale_col, settings.method == "profile_rays", settings.corrector_steps, settings.restart_on_better, f_global,
+        settings.max_step_rad, settings.max_step_rel * problem.scale, settings.max_whitened, settings.max_translation_rel * problem.scale)
+    taken = np.arange(samples.shape[1])[None, :] < counts[:, None]
+    charts = np.arange(len(mc.charts))
+    d = samples.shape[2]
+    out = (np.vstack([np.zeros((len(charts), d)), samples[taken]]), np.concatenate([np.zeros(len(charts)), stats_[taken]]),
+           np.concatenate([charts, np.repeat(rows, counts)]))
+    best = (int(rows[best_walk]), best_delta.copy(), float(best_f)) if best_walk >= 0 else None
+    return out, bool(capped), best
+
+
+def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global: float):
+    """The walks, all active ones advanced one level at a time in numpy (the reference)."""
+    charts = mc.charts
+    d = mc.b_t.shape[1]
     root = np.sqrt(thr)
     m = len(rows)
     delta = np.zeros((m, d))
@@ -615,9 +653,7 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
             active[ii[far]] = False
     if np.any(active):  # walks still inside the region when their levels ran out
         capped = True
-    dl, st, rr = np.vstack(out_delta), np.concatenate(out_stat), np.concatenate(out_rows)
-    per_chart = [(dl[rr == c], st[rr == c], hess[c]) for c in range(len(charts))]
-    return per_chart, capped, best
+    return (np.vstack(out_delta), np.concatenate(out_stat), np.concatenate(out_rows)), capped, best
 
 
 def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool, q: int = 3):
