@@ -1,0 +1,1 @@
+"""Online localization: ranges one at a time (:class:`fglocal.online.tracker.RangeTracker`)."""

@@ -1,0 +1,381 @@
+"""Ranges one at a time: :class:`RangeTracker` keeps each agent's estimate current as ranges arrive.
+
+Each agent of a star (keyed by its name) moves through three phases:
+
+1. *buffering*: fewer ranges than the pipeline can solve (``check_solvable``: the model's
+   ``min_solvable``, trajectories that move); the step reports ``unobservable`` with that reason.
+2. *full solve*: :func:`fglocal.pipeline.solve.solve_agent` (SDP or yaw search, multi-start search,
+   gtsam LM, alternatives, status) on every range so far. It runs on the first solvable range, when
+   a range is surprising, when the likelihood-ratio verdict on the tracked minima could change, and
+   on a schedule (each time N has grown by ``resolve_growth``).
+3. *cheap update*: gtsam LM on the agent's batch factor, warm-started from the previous estimate
+   (and from each alternative of an ``ambiguous`` solve), then the gtsam marginal.
+
+A range k is *surprising* when its normalised innovation at the current estimate,
+nu = (d_k - d_hat_k) / sqrt(J_k Sigma J_k^T + sigma_k^2) (J_k the range's row of the paper's MLE
+Jacobian, Sigma the pose marginal), exceeds ``surprise_sigma``. The status of a cheap update is
+the status of the last full solve: an ``ambiguous`` solve stays ambiguous until a full solve says
+otherwise (cheap updates never turn it ok), and an unobservable one reports no pose.
+``finalize`` runs the batch pipeline with the caller's parameters on all the data, so the final
+result is the batch result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+
+import gtsam
+import numpy as np
+
+from fglocal.core.normalization import Normalization
+from fglocal.core.problem import RangeProblem
+from fglocal.errors import InputError, ProblemError
+from fglocal.factors.range import MIN_DISTANCE_M
+from fglocal.models.base import range_geometry
+from fglocal.online.update import Minimum, pose_covariance, refine_minima
+from fglocal.pipeline.ambiguity import likelihood_ratio_close
+from fglocal.pipeline.lm import RefineSettings
+from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.refine import AgentGraph
+from fglocal.pipeline.result import AgentResult, Status
+from fglocal.pipeline.solve import check_solvable, solve_agent
+
+#: Default of ``surprise_sigma``: a range beyond this many predicted sigmas triggers a full solve
+#: (two-sided Gaussian tail 6e-5: about one false alarm in 16,000 ranges).
+SURPRISE_SIGMA = 4.0
+#: Default of ``resolve_growth``: a full solve each time N has grown by this factor (doubling).
+RESOLVE_GROWTH = 2.0
+#: Default of ``unresolved_growth``: after a full solve without a pose (unobservable, failed), the
+#: next full solve once N has grown by this factor (the geometry may change with every range).
+UNRESOLVED_GROWTH = 1.25
+#: Cheap updates: few LM iterations suffice from the previous estimate (one new range moves it little).
+CHEAP_ITERATIONS = 20
+#: gtsam's LM for ``engine="gtsam"`` (looser than the pipeline's: it starts at the previous minimum).
+CHEAP_REFINE = RefineSettings(max_iterations=CHEAP_ITERATIONS, relative_error_tol=1e-6, absolute_error_tol=1e-4)
+
+ENGINES = ("numpy", "gtsam")
+#: What made a step a full solve, or what the step was.
+TRIGGERS = ("buffering", "first", "schedule", "surprise", "verdict", "held", "cheap", "final")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackStep:
+    """The tracker's answer after one range.
+
+    Attributes:
+        agent: the agent the range belongs to.
+        row: 0-based index of this range among every range added to the tracker.
+        t: the range's time [s], or None.
+        num_measurements: ranges of this agent so far.
+        status: the verdict; that of the last full solve on a cheap update; ``unobservable`` while buffering.
+        status_reason: why, in one sentence ("" when ok).
+        buffering: True while there are too few ranges to solve.
+        world_T_local: the estimate (``gtsam.Pose3``, p_world = R p_local + T), or None when no pose is determined.
+        covariance: gtsam's 6x6 marginal of ``world_T_local`` (right tangent, [omega rad, v m] in the
+            local frame: world_T_local * Exp(xi)), or None.
+        cost: 0.5 * sum((residual / sigma)^2) over this agent's ranges at the estimate (unit sigma when
+            unknown), or None.
+        full_solve: True when this step ran the whole pipeline.
+        trigger: one of :data:`TRIGGERS`: why this step was a full solve ("first", "schedule",
+            "surprise", "verdict", "final") or what it was instead ("buffering", "cheap", "held": no pose yet).
+        innovation_sigma: the new range's normalised innovation |nu| at the previous estimate, or None.
+        update_s: wall time of this ``add`` [s].
+        region: the 95 % likelihood-ratio region, on steps whose full solve computed one; else None.
+        result: the full solve's :class:`fglocal.AgentResult` on full steps, else None.
+    """
+
+    agent: str
+    row: int
+    t: float | None
+    num_measurements: int
+    status: Status
+    status_reason: str
+    buffering: bool
+    world_T_local: gtsam.Pose3 | None
+    covariance: np.ndarray | None
+    cost: float | None
+    full_solve: bool
+    trigger: str
+    innovation_sigma: float | None
+    update_s: float
+    region: object | None = None
+    result: AgentResult | None = None
+
+    def as_dict(self) -> dict:
+        """A JSON-ready record (rotation as 3x3 rows, translation [m], covariance 6x6 right tangent)."""
+        pose = self.world_T_local
+        return {"row": self.row, "t": self.t, "agent": self.agent, "n": self.num_measurements, "status": self.status.value,
+                "status_reason": self.status_reason, "buffering": self.buffering,
+                "rotation": None if pose is None else pose.rotation().matrix().tolist(),
+                "translation": None if pose is None else np.asarray(pose.translation()).tolist(),
+                "covariance": None if self.covariance is None else np.asarray(self.covariance).tolist(),
+                "cost": self.cost, "full_solve": self.full_solve, "trigger": self.trigger,
+                "innovation_sigma": self.innovation_sigma, "update_ms": 1e3 * self.update_s}
+
+
+class _Rows:
+    """Growing (capacity-doubling) arrays of one agent's ranges: O(1) amortised per range."""
+
+    def __init__(self):
+        self.n, self.ref, self.local, self.ranges, self.sigma = 0, np.empty((8, 3)), np.empty((8, 3)), np.empty(8), np.empty(8)
+        self.times: list[float | None] = []
+
+    def append(self, ref: np.ndarray, local: np.ndarray, range_m: float, sigma: float, when: float | None) -> None:
+        if self.n == len(self.ranges):
+            grow = lambda a: np.concatenate([a, np.empty_like(a)])  # noqa: E731
+            self.ref, self.local, self.ranges, self.sigma = grow(self.ref), grow(self.local), grow(self.ranges), grow(self.sigma)
+        self.ref[self.n], self.local[self.n], self.ranges[self.n], self.sigma[self.n] = ref, local, range_m, sigma
+        self.times.append(when)
+        self.n += 1
+
+
+class _AgentTrack:
+    """One agent's ranges and what the tracker knows about them."""
+
+    def __init__(self, agent: str, sigma_known: bool):
+        self.agent, self.sigma_known = agent, sigma_known
+        self.rows = _Rows()
+        self.last: AgentResult | None = None  # the last full solve
+        self.solved_at = 0  # N of the last full solve
+        self.norm: Normalization | None = None  # the coordinates of the cheap updates, set at each full solve
+        self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
+        self.covariance: np.ndarray | None = None
+
+    def problem(self) -> RangeProblem:
+        rows, n = self.rows, self.rows.n
+        times = None if any(t is None for t in rows.times) else np.array(rows.times, dtype=float)
+        return RangeProblem(rows.ref[:n].copy(), rows.local[:n].copy(), rows.ranges[:n].copy(),
+                            rows.sigma[:n].copy() if self.sigma_known else None, times, self.agent)
+
+    def arrays(self):
+        n = self.rows.n
+        return self.rows.ref[:n], self.rows.local[:n], self.rows.ranges[:n], self.rows.sigma[:n] if self.sigma_known else None
+
+
+def _point(value, name: str) -> np.ndarray:
+    if isinstance(value, gtsam.Pose3):
+        value = value.translation()
+    try:
+        point = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be 3 numbers [m] (a gtsam.Point3 or a sequence), got {type(value).__name__}") from None
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise InputError(f"{name} must be 3 finite numbers [m], got {value!r}")
+    return point
+
+
+def _positive(value, name: str, what: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be {what}, got {type(value).__name__}") from None
+    if not np.isfinite(number) or number <= 0:
+        raise InputError(f"{name} must be {what}, got {value!r}")
+    return number
+
+
+class RangeTracker:
+    """Keep ``world_T_local`` current for every GPS-denied agent of a star as ranges arrive.
+
+    Args:
+        sigma_m: default range standard deviation [m] of every range; None: estimated from the
+            residuals (then every range of an agent must omit ``sigma_m``).
+        model: the pose model ("6dof", "4dof", "planar" or a :class:`fglocal.Model`); overrides ``params.model``.
+        params: the pipeline's options for the full solves and ``finalize`` (least squares and a
+            rigid frame only: ``robust`` and ``ins_drift`` are refused).
+        surprise_sigma: a new range whose normalised innovation exceeds this triggers a full solve.
+        resolve_growth: a full solve each time an agent's N has grown by this factor since the last one.
+        unresolved_growth: the same after a full solve that gave no pose.
+        stream_region: compute the likelihood-ratio region in the full solves during the stream too
+            (it costs about as much as the rest of a solve); ``finalize`` always uses ``params``.
+        engine: the cheap update's LM on the batch cost: "numpy" (:mod:`fglocal.online.update`,
+            the default) or "gtsam" (gtsam's LM on the batch factor, ``AgentGraph.optimize``); the same
+            minimum, ``scripts/bench_tracker.py`` measures both.
+    """
+
+    def __init__(self, sigma_m: float | None = None, model=None, params: SolveParams | None = None, *,
+                 surprise_sigma: float = SURPRISE_SIGMA, resolve_growth: float = RESOLVE_GROWTH,
+                 unresolved_growth: float = UNRESOLVED_GROWTH, stream_region: bool = False, engine: str = "numpy"):
+        params = SolveParams() if params is None else params
+        if not isinstance(params, SolveParams):
+            raise InputError(f"params must be a fglocal.SolveParams, got {type(params).__name__}")
+        if model is not None:
+            params = dataclasses.replace(params, model=model)
+        if params.robust is not None or params.ins_drift is not None:
+            raise InputError("RangeTracker tracks a rigid least-squares fit; drop params.robust and params.ins_drift "
+                             "(run solve_agent on the whole flight for those)")
+        if engine not in ENGINES:
+            raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+        self.sigma_m = None if sigma_m is None else _positive(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
+        self.params = params
+        self.stream_params = params if stream_region else dataclasses.replace(params, region=None)
+        self.surprise_sigma = _positive(surprise_sigma, "surprise_sigma", "a positive number of sigmas")
+        self.resolve_growth = _positive(resolve_growth, "resolve_growth", "a growth factor > 1")
+        self.unresolved_growth = _positive(unresolved_growth, "unresolved_growth", "a growth factor > 1")
+        if self.resolve_growth <= 1 or self.unresolved_growth <= 1:
+            raise InputError("resolve_growth and unresolved_growth must be growth factors > 1 (2 re-solves at every doubling of N)")
+        self.engine = engine
+        self.agents: dict[str, _AgentTrack] = {}
+        self.rows = 0
+
+    # --- the public steps ------------------------------------------------------------------------------
+
+    def add(self, ref_position, local_position, range_m, t: float | None = None, sigma_m: float | None = None,
+            agent: str = "agent") -> TrackStep:
+        """Add one range and return the current estimate of ``agent``.
+
+        Args:
+            ref_position: the reference's position in world coordinates [m] (3 numbers or a ``gtsam.Point3``).
+            local_position: the agent's INS position in its local frame [m] (3 numbers, a
+                ``gtsam.Point3``, or a ``gtsam.Pose3`` whose translation is taken: only the position ranges).
+            range_m: the measured distance [m], > 0.
+            t: the range's time [s] (optional; ranges are taken in the order they are added).
+            sigma_m: this range's standard deviation [m]; default the tracker's ``sigma_m``.
+            agent: the agent's name (one tracker follows every agent of a star).
+        """
+        started = time.perf_counter()
+        if not isinstance(agent, str) or not agent:
+            raise InputError(f"agent must be a non-empty name (str), got {agent!r}")
+        ref, local = _point(ref_position, "ref_position"), _point(local_position, "local_position")
+        measured = _positive(range_m, "range_m", "a positive distance [m]")
+        sigma = self.sigma_m if sigma_m is None else _positive(sigma_m, "sigma_m", "a positive range standard deviation [m]")
+        when = None if t is None else float(t)
+        if when is not None and not np.isfinite(when):
+            raise InputError(f"t must be a finite time [s] or None, got {t!r}")
+        track = self.agents.get(agent)
+        if track is None:
+            track = self.agents[agent] = _AgentTrack(agent, sigma is not None)
+        if (sigma is not None) != track.sigma_known:
+            raise InputError(f"agent {agent!r}: give sigma_m for every range or for none (the earlier ranges had "
+                             f"{'a' if track.sigma_known else 'no'} sigma); or set RangeTracker(sigma_m=...)")
+        row = self.rows
+        self.rows += 1
+        innovation = self._innovation(track, ref, local, measured, sigma)
+        track.rows.append(ref, local, measured, np.nan if sigma is None else sigma, when)
+        return self._step(track, row, when, innovation, started)
+
+    def finalize(self, agent: str | None = None) -> dict[str, AgentResult]:
+        """The batch pipeline (``solve_agent`` with the tracker's ``params``) on every range of each
+        agent (or of ``agent``): the final results, equal to a batch solve of the same data.
+        Agents still buffering are left out."""
+        names = list(self.agents) if agent is None else [agent]
+        out = {}
+        for name in names:
+            track = self._track(name)
+            problem = track.problem()
+            try:
+                check_solvable(problem, self.params)
+            except ProblemError:
+                continue
+            out[name] = self._full(track, problem, self.params)
+        return out
+
+    def problem(self, agent: str = "agent") -> RangeProblem:
+        """Every range of ``agent`` so far, as a :class:`fglocal.RangeProblem`."""
+        return self._track(agent).problem()
+
+    # --- the steps ---------------------------------------------------------------------------------------
+
+    def _track(self, agent: str) -> _AgentTrack:
+        if agent not in self.agents:
+            raise InputError(f"no ranges of agent {agent!r} were added; the agents are {', '.join(self.agents) or '(none)'}")
+        return self.agents[agent]
+
+    def _step(self, track: _AgentTrack, row: int, when, innovation: float | None, started: float) -> TrackStep:
+        n = track.rows.n
+        if track.last is None:
+            try:
+                check_solvable(track.problem(), self.params)
+            except ProblemError as exc:
+                return TrackStep(track.agent, row, when, n, Status.UNOBSERVABLE, f"buffering: {exc}", True, None, None, None, False,
+                                 "buffering", None, time.perf_counter() - started)
+            trigger = "first"
+        elif track.minima and innovation is not None and innovation > self.surprise_sigma:
+            trigger = "surprise"
+        elif n >= (self.resolve_growth if track.minima else self.unresolved_growth) * track.solved_at:
+            trigger = "schedule"
+        elif not track.minima:  # the last full solve gave no pose: hold its verdict until the next one
+            held = track.last
+            return TrackStep(track.agent, row, when, n, held.status, held.status_reason, False, None, None, None, False, "held",
+                             innovation, time.perf_counter() - started)
+        else:
+            trigger = self._cheap(track)
+        result = None
+        if trigger != "cheap":
+            result = self._full(track, track.problem(), self.stream_params)
+        last, best = track.last, (track.minima[0] if track.minima else None)
+        assert last is not None  # a full solve ran on this or an earlier step
+        pose = None if best is None else gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
+        return TrackStep(track.agent, row, when, n, last.status, last.status_reason, False, pose, track.covariance, None if best is None else best.cost, result is not None, trigger, innovation,
+                         time.perf_counter() - started, None if result is None else result.region, result)
+
+    def _full(self, track: _AgentTrack, problem: RangeProblem, params: SolveParams) -> AgentResult:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
+            result = solve_agent(problem, params)
+        track.last, track.solved_at = result, problem.num_measurements
+        track.covariance = result.covariance
+        track.norm = params.model.normalization(problem)
+        if result.world_R_local is None:
+            track.minima = []
+            return result
+        fits = [(result.world_R_local, result.world_t_local, result.range_bias_m, result.range_scale, result.cost or 0.0)]
+        fits += [(a.world_R_local, a.world_t_local, a.range_bias_m, a.range_scale, a.cost) for a in result.alternatives]
+        track.minima = [Minimum(np.asarray(r, dtype=float), np.asarray(t, dtype=float), b or 0.0, k or 0.0, float(c)) for r, t, b, k, c in fits]
+        return result
+
+    def _cheap(self, track: _AgentTrack) -> str:
+        """Warm-started LM of every tracked minimum on all the agent's ranges; "verdict" when the
+        likelihood-ratio test on them could change the status (an alternative now fits better, or no
+        longer fits statistically as well), else "cheap" with the estimate and its marginal updated."""
+        params, n, norm = self.params, track.rows.n, track.norm
+        assert norm is not None  # set by the full solve that gave the minima
+        ref, local, ranges, sigma = track.arrays()
+        if self.engine == "gtsam":
+            refined = [self._gtsam_lm(track, m) for m in track.minima]
+        else:
+            refined = refine_minima(params.model, params.calibration, norm, track.minima, ref, local, ranges, sigma, CHEAP_ITERATIONS)
+        best, others = refined[0], refined[1:]
+        for other in others:
+            if other.cost < best.cost:
+                return "verdict"  # an alternative is now the better fit: the pipeline decides again
+            close, _ = likelihood_ratio_close(best.cost, other.cost, n, not track.sigma_known, params.search.confidence, params.dof)
+            if not close:
+                return "verdict"  # the ambiguity may be resolved: only a full solve may say ok
+        track.minima = refined
+        if track.sigma_known:
+            variance_scale: float | None = 1.0
+        else:  # sigma_hat^2 = SSR / (N - dof) for unit weights
+            variance_scale = 2.0 * best.cost / (n - params.dof) if n > params.dof else None
+        track.covariance = None if variance_scale is None else pose_covariance(params.model, params.calibration, norm, best, ref, local, sigma,
+                                                                               variance_scale)
+        return "cheap"
+
+    def _gtsam_lm(self, track: _AgentTrack, start: Minimum) -> Minimum:
+        """The cheap update by gtsam's LM on the batch factor (``engine="gtsam"``, for comparison)."""
+        problem = track.problem()
+        graph = AgentGraph(problem, self.params.model, problem.sigma_m, calibration=self.params.calibration)
+        r = graph.optimize(start.rotation, start.translation, start.bias_m, CHEAP_REFINE, scale=start.scale)
+        return Minimum(r.world_R_local, np.asarray(r.world_t_local), r.bias_m, r.scale, r.final_cost)
+
+    def _innovation(self, track: _AgentTrack, ref, local, measured: float, sigma: float | None) -> float | None:
+        """|nu| of a new range at the current best estimate (paper eq. MLE, linearised):
+        nu = (d - d_hat) / sqrt(J Sigma J^T + sigma^2), J = (1 + k) [(l x R^T u)^T, (R^T u)^T]."""
+        if not track.minima or track.covariance is None:
+            return None
+        best = track.minima[0]
+        pose = gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
+        rotation, translation = best.rotation, np.asarray(pose.translation())
+        diff, dist = range_geometry(rotation, translation, ref[None, :], local[None, :])
+        d = float(dist[0])
+        unit_local = rotation.T @ (diff[0] / max(d, MIN_DISTANCE_M))
+        row = (1.0 + best.scale) * np.concatenate([np.cross(local, unit_local), unit_local])
+        if sigma is None:
+            sigma = track.last.sigma_m if track.last is not None else None
+            if sigma is None:
+                return None
+        variance = float(row @ track.covariance @ row) + sigma**2
+        predicted = (1.0 + best.scale) * d + best.bias_m
+        return abs(measured - predicted) / np.sqrt(variance)
