@@ -191,9 +191,9 @@ def _range_factors(chain: _Chain, i: int, sigma, robust: str | None, robust_k: f
     ref = problem.ref_position_m[rows] - chain.world_centre
     sigma_rows = np.broadcast_to(np.asarray(sigma, dtype=float), (problem.num_measurements,))[rows]
     if robust is None:
-        return [model_range_factor(chain.model, waypoint_key(i), ref, chain.lever[rows], problem.range_m[rows], sigma_rows, **keys)]
+        return [model_range_factor(chain.model, waypoint_key(i), problem.range_m[rows], sigma_rows, chain.lever[rows], ref, **keys)]
     noises = [robust_noise_model(robust, s, robust_k) for s in sigma_rows]
-    return model_range_factors(chain.model, waypoint_key(i), ref, chain.lever[rows], problem.range_m[rows], noises, **keys)
+    return model_range_factors(chain.model, waypoint_key(i), problem.range_m[rows], noises, chain.lever[rows], ref, **keys)
 
 
 def _segments(chain: _Chain, seed_rows: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:

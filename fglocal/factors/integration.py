@@ -28,7 +28,7 @@ import numpy as np
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.links import batch_pose_pose_range_factor, range_factor_with_point_variables
-from fglocal.factors.range import batch_range_factor
+from fglocal.factors.range import batch_range_factor, range_factor_to_point
 
 
 def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
@@ -106,8 +106,8 @@ def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     exact = ~(ref_var | ins_var)
     if exact.any():
         rows = np.flatnonzero(exact)
-        graph.add(batch_range_factor(pose_key, problem.ref_position_m[rows], problem.local_position_m[rows], problem.range_m[rows],
-                                     None if sigmas is None else sigmas[rows]))
+        graph.add(batch_range_factor(pose_key, problem.range_m[rows], None if sigmas is None else sigmas[rows],
+                                     problem.local_position_m[rows], problem.ref_position_m[rows]))
     added: set = set()
     for k in np.flatnonzero(~exact):
         noise = _range_noise(None if sigmas is None else sigmas[k])
@@ -116,11 +116,10 @@ def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
         if ins_var[k]:
             _add_position_variable(graph, values, ins_keys[k], problem.local_position_m[k], ins_sigma[k], added)
             graph.add(range_factor_with_point_variables(
-                noise, problem.range_m[k], a_pose_key=pose_key, a_point_key=ins_keys[k],
+                problem.range_m[k], noise, a_pose_key=pose_key, a_point_key=ins_keys[k],
                 b_point_key=ref_keys[k] if ref_var[k] else None, b_point=None if ref_var[k] else problem.ref_position_m[k]))
         else:  # C++ factor: range from pose * body_T_sensor (the INS point) to the reference point
-            graph.add(gtsam.RangeFactorWithTransform3D(pose_key, ref_keys[k], float(problem.range_m[k]), noise,
-                                                        gtsam.Pose3(gtsam.Rot3(), problem.local_position_m[k])))
+            graph.add(range_factor_to_point(pose_key, ref_keys[k], problem.range_m[k], noise, problem.local_position_m[k]))
     if insert_initial and not values.exists(pose_key):
         pose = initial if initial is not None else initial_pose(problem)
         values.insert(pose_key, pose)
@@ -152,7 +151,7 @@ def add_link_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, a_k
     exact = ~(a_var | b_var)
     if exact.any():
         rows = np.flatnonzero(exact)
-        graph.add(batch_pose_pose_range_factor(a_key, b_key, a_local[rows], b_local[rows], ranges[rows], None if sigmas is None else sigmas[rows]))
+        graph.add(batch_pose_pose_range_factor(a_key, b_key, ranges[rows], None if sigmas is None else sigmas[rows], a_local[rows], b_local[rows]))
     added: set = set()
     for k in np.flatnonzero(~exact):
         if a_var[k]:
@@ -160,6 +159,6 @@ def add_link_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, a_k
         if b_var[k]:
             _add_position_variable(graph, values, b_keys[k], b_local[k], b_sigma[k], added)
         graph.add(range_factor_with_point_variables(
-            _range_noise(None if sigmas is None else sigmas[k]), ranges[k],
+            ranges[k], _range_noise(None if sigmas is None else sigmas[k]),
             a_pose_key=a_key, a_point_key=a_keys[k] if a_var[k] else None, a_point=None if a_var[k] else a_local[k],
             b_pose_key=b_key, b_point_key=b_keys[k] if b_var[k] else None, b_point=None if b_var[k] else b_local[k]))

@@ -18,7 +18,8 @@ import numpy as np
 
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
-from fglocal.factors.range import MIN_DISTANCE_M, as_point, range_noise
+from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
+from fglocal.factors.range import MIN_DISTANCE_M
 
 
 def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
@@ -52,48 +53,54 @@ def _pose_pose_error(a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarra
     return error
 
 
-def batch_pose_pose_range_factor(a_key: int, b_key: int, a_local_m, b_local_m, range_m, sigma_m=None) -> gtsam.CustomFactor:
-    """All ranges between two GPS-denied agents a and b as one factor (M-dimensional error).
+def batch_pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None) -> gtsam.CustomFactor:
+    """All ranges between two GPS-denied agents a and b as one factor (M-dimensional error; gtsam's order).
 
     Args:
         a_key, b_key: the caller's keys of the two agents' ``world_T_local`` (Pose3), distinct.
-        a_local_m, b_local_m: (M, 3) each agent's INS point at each range, in its own frame [m].
         range_m: (M,) measured distances [m], > 0.
-        sigma_m: (M,) or scalar range standard deviation [m]; None for unit weights.
+        noise_model: an M-dimensional gtsam noise model, a sigma [m] (scalar or (M,)), or None (unit weights).
+        a_local_m, b_local_m: (M, 3) each agent's INS point at each range, in its own frame [m].
 
-    error_k = |a_T.transformFrom(a_local_k) - b_T.transformFrom(b_local_k)| - range_k.
+    error_k = |a_T.transformFrom(a_local_k) - b_T.transformFrom(b_local_k)| - range_k. The 0.2 order
+    ``(a_key, b_key, a_local_m, b_local_m, range_m, sigma_m)`` is still accepted.
     """
-    a_local = np.ascontiguousarray(a_local_m, dtype=float)
-    b_local = np.ascontiguousarray(b_local_m, dtype=float)
-    ranges = np.ascontiguousarray(range_m, dtype=float).reshape(-1)
+    where = "batch_pose_pose_range_factor"
+    if np.ndim(range_m) == 2:  # the 0.2 order: (a, b, a_local, b_local, ranges, sigma)
+        range_m, noise_model, a_local_m, b_local_m = a_local_m, b_local_m, range_m, noise_model
+    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
+    if a == b:
+        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
+    ranges = as_ranges(range_m, where)
     n = len(ranges)
-    if a_local.shape != (n, 3) or b_local.shape != (n, 3):
-        raise InputError(f"batch_pose_pose_range_factor: a_local_m {a_local.shape} and b_local_m {b_local.shape} must both be ({n}, 3)")
-    if a_key == b_key:
-        raise InputError("batch_pose_pose_range_factor: a_key and b_key are the same key; a range links two different agents")
-    if not np.all(np.isfinite(ranges)) or np.any(ranges <= 0):
-        raise InputError("batch_pose_pose_range_factor: range_m must be positive distances [m]")
-    return gtsam.CustomFactor(range_noise(n, sigma_m), [a_key, b_key], _pose_pose_error(a_local, b_local, ranges))
+    a_local = as_points(a_local_m, n, "a_local_m", where)
+    b_local = as_points(b_local_m, n, "b_local_m", where)
+    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _pose_pose_error(a_local, b_local, ranges))
 
 
-def pose_pose_range_factor(a_key: int, b_key: int, a_local_position, b_local_position, range_m: float, noise_model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """One range between two GPS-denied agents (each end an INS point of its own agent).
+def pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model, a_local_position, b_local_position) -> gtsam.CustomFactor:
+    """One range between two GPS-denied agents, each end an INS point of its own agent (gtsam's order:
+    keys, range [m], noise model (1-dimensional, Gaussian or robust; or a sigma [m]), lever arms).
 
-    ``noise_model`` is 1-dimensional (Gaussian or robust); see :func:`batch_pose_pose_range_factor`.
+    With ``b_local_position`` zero this is gtsam's C++ ``RangeFactorWithTransformPose3``
+    (:func:`fglocal.factors.range.range_factor_to_pose`); gtsam has no factor with a lever arm on
+    both ends, so this one is a Python factor. The 0.2 order ``(a_key, b_key, a_local, b_local,
+    range_m, noise_model)`` is still accepted.
     """
-    a_local = as_point(a_local_position, "a_local_position")[None, :]
-    b_local = as_point(b_local_position, "b_local_position")[None, :]
-    measured = float(range_m)
-    if not np.isfinite(measured) or measured <= 0:
-        raise InputError(f"range_m must be a positive distance [m], got {range_m!r}")
-    if noise_model.dim() != 1:
-        raise InputError(f"noise_model must be 1-dimensional, got dimension {noise_model.dim()}")
-    if a_key == b_key:
-        raise InputError("pose_pose_range_factor: a_key and b_key are the same key; a range links two different agents")
-    return gtsam.CustomFactor(noise_model, [a_key, b_key], _pose_pose_error(a_local, b_local, np.array([measured])))
+    where = "pose_pose_range_factor"
+    if is_position(range_m):  # the 0.2 order
+        range_m, noise_model, a_local_position, b_local_position = a_local_position, b_local_position, range_m, noise_model
+    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
+    if a == b:
+        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
+    measured = as_range(range_m, where)
+    noise = as_noise(noise_model, 1, where)
+    a_local = as_point(a_local_position, "a_local_position", where)[None, :]
+    b_local = as_point(b_local_position, "b_local_position", where)[None, :]
+    return gtsam.CustomFactor(noise, [a, b], _pose_pose_error(a_local, b_local, np.array([measured])))
 
 
-def range_factor_with_point_variables(noise_model: gtsam.noiseModel.Base, range_m: float, *,
+def range_factor_with_point_variables(range_m, noise_model=None, *,
                                       a_pose_key: int | None = None, a_point_key: int | None = None, a_point=None,
                                       b_pose_key: int | None = None, b_point_key: int | None = None, b_point=None) -> gtsam.CustomFactor:
     """One range whose end points may be variables (GPS-noise and INS-noise options).
@@ -104,25 +111,29 @@ def range_factor_with_point_variables(noise_model: gtsam.noiseModel.Base, range_
     key (pair it with ``gtsam.PriorFactorPoint3``); an INS point with noise is an end with a pose
     key and a point key (pair it with a prior at the INS value, in the agent's frame).
 
-    error = |T_a p_a - T_b p_b| - range_m; Jacobians in the header of this section.
+    error = |T_a p_a - T_b p_b| - range_m; Jacobians in the header of this section. gtsam's order
+    (range [m], then the noise model: 1-dimensional, a sigma [m] or None); the keys are keywords
+    because either end may have none. The 0.2 order ``(noise_model, range_m, ...)`` is still accepted.
     """
-    measured = float(range_m)
-    if not np.isfinite(measured) or measured <= 0:
-        raise InputError(f"range_m must be a positive distance [m], got {range_m!r}")
-    if noise_model.dim() != 1:
-        raise InputError(f"noise_model must be 1-dimensional, got dimension {noise_model.dim()}")
+    where = "range_factor_with_point_variables"
+    if isinstance(range_m, gtsam.noiseModel.Base):  # the 0.2 order: (noise, range)
+        range_m, noise_model = noise_model, range_m
+    measured = as_range(range_m, where)
+    noise_model = as_noise(noise_model, 1, where)
     sides = []
     keys: list[int] = []
     for name, pose_key, point_key, point in (("a", a_pose_key, a_point_key, a_point), ("b", b_pose_key, b_point_key, b_point)):
         if (point_key is None) == (point is None):
             raise InputError(f"end {name}: give exactly one of {name}_point_key (a Point3 variable) and {name}_point (a known point)")
+        pose_key = None if pose_key is None else as_key(pose_key, f"{name}_pose_key", where)
+        point_key = None if point_key is None else as_key(point_key, f"{name}_point_key", where)
         pose_slot = None if pose_key is None else len(keys)
         if pose_key is not None:
             keys.append(pose_key)
         point_slot = None if point_key is None else len(keys)
         if point_key is not None:
             keys.append(point_key)
-        fixed = None if point is None else as_point(point, f"{name}_point")
+        fixed = None if point is None else as_point(point, f"{name}_point", where)
         sides.append((pose_slot, point_slot, fixed))
     if len(set(keys)) != len(keys):
         raise InputError("range_factor_with_point_variables: the two ends share a key; a range links two different points")

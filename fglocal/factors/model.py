@@ -23,19 +23,20 @@ import numpy as np
 
 from fglocal.core.calibration import RangeCalibration
 from fglocal.errors import InputError
-from fglocal.factors.range import range_noise
+from fglocal.factors.arguments import as_key, as_noise, as_points, as_ranges
 from fglocal.factors.range_kernel import range_terms
 from fglocal.models import Model, get_model
 
 
-def _arrays(ref_position_m, local_position_m, range_m):
-    ref = np.ascontiguousarray(np.atleast_2d(ref_position_m), dtype=float)
-    local = np.ascontiguousarray(np.atleast_2d(local_position_m), dtype=float)
-    ranges = np.ascontiguousarray(np.atleast_1d(range_m), dtype=float)
+def _arrays(where: str, range_m, local_position_m, ref_position_m):
+    ranges = as_ranges(range_m, where)
     n = len(ranges)
-    if ref.shape != (n, 3) or local.shape != (n, 3):
-        raise InputError(f"ref_position_m {ref.shape} and local_position_m {local.shape} must both be ({n}, 3)")
-    return ref, local, ranges
+    return as_points(ref_position_m, n, "ref_position_m", where), as_points(local_position_m, n, "local_position_m", where), ranges
+
+
+def _legacy_order(range_m, ref_position_m) -> bool:
+    """The 0.2 order (model, key, refs, locals, ranges, sigma): a position table where gtsam puts the ranges."""
+    return np.ndim(range_m) == 2 or (np.shape(range_m) == (3,) and np.size(ref_position_m) == 1)
 
 
 def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key: int | None, ref, local, ranges) -> gtsam.CustomFactor:
@@ -61,31 +62,45 @@ def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key:
     return gtsam.CustomFactor(noise, keys, error)
 
 
-def model_range_factor(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, sigma_m=None,
+def model_range_factor(model: str | Model, pose_key: int, range_m, noise_model=None, local_position_m=None, ref_position_m=None,
                        bias_key: int | None = None, scale_key: int | None = None) -> gtsam.CustomFactor:
-    """All of one agent's ranges as one factor on the model's variable.
+    """All of one agent's ranges as one factor on the model's variable (gtsam's order after the model).
 
     Args:
         model: the pose model (or its name) whose variable ``pose_key`` holds.
-        ref_position_m, local_position_m: (N, 3) [m]; range_m: (N,) [m].
-        sigma_m: scalar or (N,) range standard deviation [m]; None for unit weights.
+        range_m: (N,) [m]; noise_model: an N-dimensional gtsam noise model, a sigma [m] (scalar or (N,)), or None (unit weights).
+        local_position_m, ref_position_m: (N, 3) [m].
         bias_key: key of a 1-vector range bias b [m] (d = |.| + b), or None for no bias.
         scale_key: key of a 1-vector range scale error k [-] (d = (1 + k) |.| + b), or None for no scale.
+
+    The 0.2 order ``(model, pose_key, ref_position_m, local_position_m, range_m, sigma_m)`` is still accepted.
     """
+    where = "model_range_factor"
+    if _legacy_order(range_m, ref_position_m):
+        range_m, noise_model, local_position_m, ref_position_m = local_position_m, ref_position_m, noise_model, range_m
     model = get_model(model)
-    ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
-    return _factor(model, range_noise(len(ranges), sigma_m), pose_key, bias_key, scale_key, ref, local, ranges)
+    ref, local, ranges = _arrays(where, range_m, local_position_m, ref_position_m)
+    keys = [None if k is None else as_key(k, name, where) for k, name in ((bias_key, "bias_key"), (scale_key, "scale_key"))]
+    return _factor(model, as_noise(noise_model, len(ranges), where), as_key(pose_key, "pose_key", where), keys[0], keys[1], ref, local, ranges)
 
 
-def model_range_factors(model: str | Model, pose_key: int, ref_position_m, local_position_m, range_m, noise_models,
+def model_range_factors(model: str | Model, pose_key: int, range_m, noise_models=None, local_position_m=None, ref_position_m=None,
                         bias_key: int | None = None, scale_key: int | None = None) -> list[gtsam.CustomFactor]:
     """One factor per range (what a robust noise model needs, see the module docstring).
 
-    ``noise_models``: one 1-dimensional gtsam noise model per range, or a single one for all.
+    ``noise_models``: one 1-dimensional gtsam noise model (or sigma [m]) per range, or a single one
+    for all, or None (unit weights). The 0.2 order (positions before the ranges) is still accepted.
     """
+    where = "model_range_factors"
+    if _legacy_order(range_m, ref_position_m):
+        range_m, noise_models, local_position_m, ref_position_m = local_position_m, ref_position_m, noise_models, range_m
     model = get_model(model)
-    ref, local, ranges = _arrays(ref_position_m, local_position_m, range_m)
+    ref, local, ranges = _arrays(where, range_m, local_position_m, ref_position_m)
     if not isinstance(noise_models, (list, tuple)):
         noise_models = [noise_models] * len(ranges)
-    return [_factor(model, noise_models[k], pose_key, bias_key, scale_key, ref[k:k + 1], local[k:k + 1], ranges[k:k + 1])
-            for k in range(len(ranges))]
+    if len(noise_models) != len(ranges):
+        raise InputError(f"{where}: {len(noise_models)} noise models for {len(ranges)} ranges; give one per range, or one for all")
+    noises = [as_noise(m, 1, where) for m in noise_models]
+    key = as_key(pose_key, "pose_key", where)
+    keys = [None if k is None else as_key(k, name, where) for k, name in ((bias_key, "bias_key"), (scale_key, "scale_key"))]
+    return [_factor(model, noises[k], key, keys[0], keys[1], ref[k:k + 1], local[k:k + 1], ranges[k:k + 1]) for k in range(len(ranges))]

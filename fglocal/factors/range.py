@@ -26,16 +26,10 @@ import numpy as np
 
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
+from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
 
 #: Below this distance [m] the direction u is undefined; the Jacobian is set to zero there.
 MIN_DISTANCE_M = 1e-12
-
-
-def as_point(value, name: str) -> np.ndarray:
-    point = np.asarray(value, dtype=float).reshape(-1)
-    if point.shape != (3,) or not np.all(np.isfinite(point)):
-        raise InputError(f"{name} must be 3 finite numbers [m], got {value!r}")
-    return point
 
 
 def range_noise(n: int, sigma_m) -> gtsam.noiseModel.Base:
@@ -67,28 +61,33 @@ def range_errors_and_jacobian(world_T_local: gtsam.Pose3, ref: np.ndarray, local
     return error, jacobian
 
 
-def range_factor(pose_key: int, ref_position, local_position, range_m: float, noise_model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """One range between a known reference position and an agent's INS point.
+def range_factor(pose_key: int, range_m, noise_model, local_position, ref_position) -> gtsam.CustomFactor:
+    """One range between an agent's INS point and a known reference position (gtsam's order).
 
     Args:
         pose_key: the caller's key of the agent's ``world_T_local`` (a ``gtsam.Pose3``).
-        ref_position: reference position in world coordinates [m], 3 numbers.
-        local_position: the agent's INS position in its local frame [m], 3 numbers.
         range_m: measured distance [m], > 0.
-        noise_model: 1-dimensional gtsam noise model (e.g. ``noiseModel.Isotropic.Sigma(1, sigma_m)``,
-            or a robust model).
+        noise_model: 1-dimensional gtsam noise model (Gaussian or robust), a sigma [m], or None (unit).
+        local_position: the agent's INS position in its local frame [m] (the lever arm: 3 numbers,
+            ``gtsam.Point3``, or a ``gtsam.Pose3`` body_T_sensor, whose translation is taken).
+        ref_position: reference position in world coordinates [m].
 
     Returns:
         A ``gtsam.CustomFactor`` with error ``|world_T_local.transformFrom(local) - ref| - range``.
+        A Python factor: it cannot be serialized by gtsam; :func:`range_factor_to_point` is the same
+        mathematics on gtsam's C++ ``RangeFactorWithTransform3D`` with the reference as a Point3 variable.
+
+    The 0.2 order ``(pose_key, ref_position, local_position, range_m, noise_model)`` is still accepted.
     """
-    ref = as_point(ref_position, "ref_position")
-    local = as_point(local_position, "local_position")
-    measured = float(range_m)
-    if not np.isfinite(measured) or measured <= 0:
-        raise InputError(f"range_m must be a positive distance [m], got {range_m!r}")
-    if noise_model.dim() != 1:
-        raise InputError(f"noise_model must be 1-dimensional, got dimension {noise_model.dim()}")
-    ref_row, local_row, range_row = ref[None, :], local[None, :], np.array([measured])
+    where = "range_factor"
+    if is_position(range_m) and not is_position(ref_position):  # the 0.2 order: (key, ref, local, range, noise)
+        range_m, noise_model, local_position, ref_position = local_position, ref_position, noise_model, range_m
+    key = as_key(pose_key, "pose_key", where)
+    measured = as_range(range_m, where)
+    noise = as_noise(noise_model, 1, where)
+    ref_row = as_point(ref_position, "ref_position", where)[None, :]
+    local_row = as_point(local_position, "local_position", where)[None, :]
+    range_row = np.array([measured])
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         pose = values.atPose3(this.keys()[0])
@@ -97,28 +96,63 @@ def range_factor(pose_key: int, ref_position, local_position, range_m: float, no
             jacobians[0] = jac
         return err
 
-    return gtsam.CustomFactor(noise_model, [pose_key], error)
+    return gtsam.CustomFactor(noise, [key], error)
 
 
-def batch_range_factor(pose_key: int, ref_position_m, local_position_m, range_m, sigma_m=None) -> gtsam.CustomFactor:
+def range_factor_to_point(pose_key: int, point_key: int, range_m, noise_model, local_position) -> gtsam.RangeFactorWithTransform3D:
+    """One range between an agent's INS point and a reference position held as a ``Point3`` variable.
+
+    gtsam's C++ ``RangeFactorWithTransform3D(pose_key, point_key, range_m, noise, body_T_sensor)``
+    with body_T_sensor = Pose3(I, local_position): error |world_T_local.transformFrom(local) - p| - range,
+    the same as :func:`range_factor` with the reference a variable. Linearises in about 1 us against
+    about 60 us for a Python factor (``scripts/bench_tracker.py``), and serializes and pickles with
+    the graph. Pin a known reference with ``gtsam.PriorFactorPoint3`` (its GPS sigma) or
+    ``gtsam.NonlinearEqualityPoint3``.
+    """
+    where = "range_factor_to_point"
+    key, point = as_key(pose_key, "pose_key", where), as_key(point_key, "point_key", where)
+    if key == point:
+        raise InputError(f"{where}: pose_key and point_key are the same key; the pose and the reference point are two variables")
+    lever = as_point(local_position, "local_position", where)
+    return gtsam.RangeFactorWithTransform3D(key, point, as_range(range_m, where), as_noise(noise_model, 1, where), gtsam.Pose3(gtsam.Rot3(), lever))
+
+
+def range_factor_to_pose(pose_key: int, other_pose_key: int, range_m, noise_model, local_position) -> gtsam.RangeFactorWithTransformPose3:
+    """One range between an agent's INS point and the origin of another ``Pose3`` variable (e.g. the
+    reference vehicle's GPS pose): gtsam's C++ ``RangeFactorWithTransformPose3`` with body_T_sensor =
+    Pose3(I, local_position) on ``pose_key``; error |world_T_local.transformFrom(local) - other.translation()| - range."""
+    where = "range_factor_to_pose"
+    key, other = as_key(pose_key, "pose_key", where), as_key(other_pose_key, "other_pose_key", where)
+    if key == other:
+        raise InputError(f"{where}: pose_key and other_pose_key are the same key; a range links two different poses")
+    lever = as_point(local_position, "local_position", where)
+    return gtsam.RangeFactorWithTransformPose3(key, other, as_range(range_m, where), as_noise(noise_model, 1, where), gtsam.Pose3(gtsam.Rot3(), lever))
+
+
+def batch_range_factor(pose_key: int, range_m, noise_model=None, local_position_m=None, ref_position_m=None) -> gtsam.CustomFactor:
     """All of one agent's ranges as one factor (N-dimensional error, one vectorised evaluation).
 
     Args:
         pose_key: the caller's key of the agent's ``world_T_local``.
-        ref_position_m: (N, 3) reference positions in world coordinates [m].
-        local_position_m: (N, 3) INS positions in the agent's local frame [m].
         range_m: (N,) measured distances [m].
-        sigma_m: (N,) or scalar range standard deviation [m]; None for unit weights.
+        noise_model: an N-dimensional gtsam noise model, a sigma [m] (scalar or (N,)), or None (unit weights).
+        local_position_m: (N, 3) INS positions in the agent's local frame [m].
+        ref_position_m: (N, 3) reference positions in world coordinates [m].
 
-    The summed cost equals that of N :func:`range_factor` s with the same sigmas.
+    The summed cost equals that of N :func:`range_factor` s with the same sigmas. The 0.2 order
+    ``(pose_key, ref_position_m, local_position_m, range_m, sigma_m)`` is still accepted.
     """
-    ref = np.ascontiguousarray(ref_position_m, dtype=float)
-    local = np.ascontiguousarray(local_position_m, dtype=float)
-    ranges = np.ascontiguousarray(range_m, dtype=float)
+    where = "batch_range_factor"
+    if np.ndim(range_m) == 2:  # the 0.2 order: (key, refs, locals, ranges, sigma)
+        range_m, noise_model, local_position_m, ref_position_m = local_position_m, ref_position_m, noise_model, range_m
+    key = as_key(pose_key, "pose_key", where)
+    ranges = as_ranges(range_m, where)
     n = len(ranges)
-    if ref.shape != (n, 3) or local.shape != (n, 3):
-        raise InputError(f"batch_range_factor: ref_position_m {ref.shape} and local_position_m {local.shape} must both be ({n}, 3)")
-    noise = range_noise(n, sigma_m)
+    if local_position_m is None or ref_position_m is None:
+        raise InputError(f"{where}: give local_position_m and ref_position_m, ({n}, 3) each [m]")
+    local = as_points(local_position_m, n, "local_position_m", where)
+    ref = as_points(ref_position_m, n, "ref_position_m", where)
+    noise = as_noise(noise_model, n, where)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         pose = values.atPose3(this.keys()[0])
@@ -127,4 +161,4 @@ def batch_range_factor(pose_key: int, ref_position_m, local_position_m, range_m,
             jacobians[0] = jac
         return err
 
-    return gtsam.CustomFactor(noise, [pose_key], error)
+    return gtsam.CustomFactor(noise, [key], error)

@@ -137,11 +137,11 @@ class AgentGraph:
         keys = dict(bias_key=self.bias_key if self.calibration.bias else None, scale_key=self.scale_key if self.calibration.scale else None)
         self.graph = gtsam.NonlinearFactorGraph()
         if robust is None:
-            self.graph.add(model_range_factor(self.model, self.key, ref, local, problem.range_m, sigma_m, **keys))
+            self.graph.add(model_range_factor(self.model, self.key, problem.range_m, sigma_m, local, ref, **keys))
         else:
             sigma = np.broadcast_to(np.asarray(1.0 if sigma_m is None else sigma_m, dtype=float), (problem.num_measurements,))
             noises = [robust_noise_model(robust, s, robust_k) for s in sigma]
-            for factor in model_range_factors(self.model, self.key, ref, local, problem.range_m, noises, **keys):
+            for factor in model_range_factors(self.model, self.key, problem.range_m, noises, local, ref, **keys):
                 self.graph.add(factor)
 
     @property

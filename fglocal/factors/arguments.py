@@ -1,0 +1,100 @@
+"""The factors' one argument convention and its checks (docs/library.md, "gtsam-native API").
+
+Every factor constructor takes gtsam's order: keys, measured range(s) [m], noise model, then the
+lever arms / positions. A noise model may be a gtsam noise model of the factor's dimension, a
+range sigma [m] (a number, or one per range for a batch factor), or None for unit weights. A
+position may be 3 numbers, a ``gtsam.Point3`` or a ``gtsam.Pose3`` (a range sees only where the
+sensor is, so a ``body_T_sensor`` Pose3 counts as its translation; its rotation cannot change a
+range). Anything else is refused with an :class:`fglocal.errors.InputError` naming the argument.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fglocal.errors import InputError
+
+
+def as_key(value, name: str, where: str) -> int:
+    """A gtsam key (an int such as ``gtsam.symbol('a', 0)``)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(f"{where}: {name} must be a gtsam key (an int such as gtsam.symbol('a', 0)), got {value!r}")
+    return int(value)
+
+
+def as_point(value, name: str, where: str = "") -> np.ndarray:
+    """3 finite numbers [m]; a Pose3 gives its translation."""
+    if isinstance(value, gtsam.Pose3):
+        value = value.translation()
+    try:
+        point = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        point = np.zeros(0)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        prefix = f"{where}: " if where else ""
+        raise InputError(f"{prefix}{name} must be 3 finite numbers [m] (a gtsam.Point3, or a gtsam.Pose3 whose translation is taken), got {value!r}")
+    return point
+
+
+def as_points(value, n: int, name: str, where: str) -> np.ndarray:
+    """(n, 3) finite positions [m] (a list of Point3 or Pose3 allowed)."""
+    if isinstance(value, (list, tuple)) and value and isinstance(value[0], gtsam.Pose3):
+        value = [p.translation() for p in value]
+    try:
+        points = np.ascontiguousarray(np.atleast_2d(np.asarray(value, dtype=float)))
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {name} must be ({n}, 3) positions [m], got {type(value).__name__}") from None
+    if points.shape != (n, 3) or not np.all(np.isfinite(points)):
+        raise InputError(f"{where}: {name} has shape {points.shape}; give ({n}, 3) finite positions [m], one row per range")
+    return points
+
+
+def as_range(value, where: str) -> float:
+    """One measured distance [m] > 0."""
+    try:
+        measured = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: range_m must be a positive distance [m] (measured comes after the keys, gtsam's order), got {type(value).__name__}") from None
+    if not np.isfinite(measured) or measured <= 0:
+        raise InputError(f"{where}: range_m must be a positive distance [m], got {value!r}")
+    return measured
+
+
+def as_ranges(value, where: str) -> np.ndarray:
+    """(N,) measured distances [m] > 0."""
+    try:
+        ranges = np.ascontiguousarray(np.atleast_1d(np.asarray(value, dtype=float)))
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: range_m must be positive distances [m], got {type(value).__name__}") from None
+    if ranges.ndim != 1 or not np.all(np.isfinite(ranges)) or np.any(ranges <= 0):
+        raise InputError(f"{where}: range_m must be a 1-D array of positive distances [m] (measured comes after the keys, gtsam's order)")
+    return ranges
+
+
+def as_noise(value, n: int, where: str) -> gtsam.noiseModel.Base:
+    """A noise model of dimension ``n`` from a gtsam noise model, a sigma [m] (scalar or (n,)), or None (unit)."""
+    if isinstance(value, gtsam.noiseModel.Base):
+        if value.dim() != n:
+            raise InputError(f"{where}: noise_model has dimension {value.dim()}; give a {n}-dimensional one, or a sigma [m]")
+        return value
+    if value is None:
+        return gtsam.noiseModel.Unit.Create(n)
+    try:
+        sigma = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: noise_model must be a gtsam noise model, a range sigma [m] (one, or one per range) or None (unit weights), "
+                         f"got {type(value).__name__}") from None
+    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+        raise InputError(f"{where}: the range sigma must be positive standard deviations [m]; omit it for unit weights")
+    return gtsam.noiseModel.Isotropic.Sigma(1, float(sigma[0])) if n == 1 else gtsam.noiseModel.Diagonal.Sigmas(sigma)
+
+
+def is_position(value) -> bool:
+    """True when ``value`` looks like a 3-vector position (the 0.2 argument order put one where gtsam puts the range)."""
+    if isinstance(value, gtsam.Pose3):
+        return True
+    try:
+        return np.asarray(value, dtype=float).shape == (3,)
+    except (TypeError, ValueError):
+        return False
