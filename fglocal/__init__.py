@@ -7,7 +7,8 @@ The user API is re-exported here; the subpackages show the stages (docs/design.m
 ``core`` (data, normalisation, rotations, findings, keys, range calibration), ``factors`` (gtsam
 factors and drop-in helpers), ``models`` (6-DOF, gravity-aligned 4-DOF, planar), ``initialization``
 (SDP, yaw search, starts, consensus), ``pipeline`` (search, refine, robust, uncertainty,
-observability, ambiguity, status: :func:`solve_agent`), ``drift`` (the INS drift chain),
+observability, ambiguity, status: :func:`solve_agent`), ``online`` (:class:`RangeTracker`: ranges
+one at a time), ``drift`` (the INS drift chain),
 ``network``, ``simulation`` (scenarios, CRLB, sweeps), ``planning``, ``io`` (CSV files, reports,
 plots) and ``cli``.
 """
@@ -22,12 +23,13 @@ from fglocal.errors import FglocalError, InputError, ProblemError, SolverError
 from fglocal.factors.integration import add_link_ranges, add_reference_ranges, initial_pose
 from fglocal.factors.links import batch_pose_pose_range_factor, pose_pose_range_factor, range_factor_with_point_variables
 from fglocal.factors.model import model_range_factor, model_range_factors
-from fglocal.factors.range import batch_range_factor, range_factor
+from fglocal.factors.range import batch_range_factor, range_factor, range_factor_to_point, range_factor_to_pose
 from fglocal.initialization.sdp import ConstraintSet, InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
 from fglocal.io.csv_files import detect_csv_format, read_links_csv, read_measurements_csv, write_links_csv, write_measurements_csv
 from fglocal.models import GravityAligned, Model, Planar, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
 from fglocal.network.solver import NetworkParams, NetworkResult, solve_network
+from fglocal.online.tracker import RangeTracker, TrackStep
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.lm import RefineSettings
@@ -52,8 +54,10 @@ __all__ = [
     "Model", "Pose6", "GravityAligned", "Planar", "get_model", "RangeCalibration", "DriftSpec", "PartialEstimate",
     "sdp_initialize", "linear_initialize", "refine_lm", "refine_gradient_flow", "project_to_so3",
     "world_sigmas", "point_covariances_world",
+    # online: ranges one at a time
+    "RangeTracker", "TrackStep",
     # gtsam factors and drop-in helpers
-    "range_factor", "batch_range_factor", "model_range_factor", "model_range_factors", "pose_pose_range_factor",
+    "range_factor", "range_factor_to_point", "range_factor_to_pose", "batch_range_factor", "model_range_factor", "model_range_factors", "pose_pose_range_factor",
     "batch_pose_pose_range_factor", "range_factor_with_point_variables", "add_reference_ranges", "add_link_ranges",
     "initial_pose", "pose_key", "bias_key", "scale_key", "waypoint_key",
     # files

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import gtsam
 
-#: Symbol character of the GPS-denied agents' ``world_T_local`` poses.
-POSE_SYMBOL = "x"
+#: Symbol character of the GPS-denied agents' ``world_T_local`` poses ("T": not gtsam's usual robot-pose
+#: "x", so fglocal's own keys do not collide with a caller's ``x0, x1, ...`` when graphs are merged).
+POSE_SYMBOL = "T"
 
 
 def pose_key(agent_index: int) -> int:
-    """Key of agent ``agent_index``'s ``world_T_local`` pose: ``gtsam.symbol('x', i)``."""
+    """Key of agent ``agent_index``'s ``world_T_local`` pose: ``gtsam.symbol('T', i)``."""
     return gtsam.symbol(POSE_SYMBOL, agent_index)
 
 #: Symbol character of reference (GPS) positions modelled as Point3 variables (GPS-noise option).

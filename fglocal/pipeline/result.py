@@ -186,6 +186,13 @@ class AgentResult:
         return self.refinement
 
     @property
+    def best_fit_world_T_local(self) -> gtsam.Pose3 | None:
+        """The least-cost fit as a ``gtsam.Pose3`` even when the status withholds the pose
+        (``world_T_local`` is None when unobservable): a value to insert into ``gtsam.Values`` as a
+        starting point, not an estimate the data determine. None when nothing was fitted."""
+        return None if self.refinement is None else self.refinement.world_T_local
+
+    @property
     def yaw_sigma_deg(self) -> float | None:
         """1-sigma of the yaw [deg] for a model with a yaw parameter (4 DOF), else None."""
         from fglocal.models import get_model
