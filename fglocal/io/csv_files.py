@@ -153,6 +153,14 @@ def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint:
     if header is None:
         raise InputError(f"{path}: the file is empty; expected a header row: {hint}")
     header_line, names = header
+    column = check_header(path, header_line, names, required, optional, hint)
+    if not rows:
+        raise InputError(f"{path}: header only, no {rows_name}; add one row per {row_name}")
+    return Table(path, column, rows)
+
+
+def check_header(path, header_line: int, names: list[str], required: tuple[str, ...], optional: tuple[str, ...], hint: str) -> dict[str, int]:
+    """The header's columns (name -> index): every required column once and nothing unknown."""
     known = set(required) | set(optional)
     for name in names:
         if name not in known:
@@ -162,9 +170,7 @@ def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint:
     missing = [name for name in required if name not in names]
     if missing:
         raise InputError(f"{path}: missing column {missing[0]!r}; the header must name {hint}")
-    if not rows:
-        raise InputError(f"{path}: header only, no {rows_name}; add one row per {row_name}")
-    return Table(path, {name: names.index(name) for name in names}, rows)
+    return {name: names.index(name) for name in names}
 
 
 #: Columns that hold names, not numbers.

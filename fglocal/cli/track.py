@@ -1,0 +1,103 @@
+"""``fglocal track``: ranges one at a time from a measurement CSV or a pipe, one JSON line per range.
+
+A thin layer over :class:`fglocal.RangeTracker`: rows are read as they arrive
+(:func:`fglocal.io.csv_stream.iter_measurement_rows`, the same checks as ``fglocal solve``), each is
+added, and its step is written (and flushed) at once; after the last row every agent's final batch
+solve is written with ``"trigger": "final"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from fglocal.cli.common import check_output_file, positive_float
+
+
+def add_parser(commands) -> None:
+    from fglocal.models import MODEL_NAMES
+
+    track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range")
+    track.add_argument("input", help="measurement CSV (as for 'fglocal solve'), rows in time order, or '-' for standard input")
+    track.add_argument("--jsonl", metavar="OUT", help="write one JSON line per range to OUT ('-' for stdout; the progress lines then go to stderr)")
+    track.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
+                       "(default: the file's sigma column, else estimated from the residuals)")
+    track.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
+    track.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
+    track.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
+    track.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
+    track.set_defaults(run=run)
+
+
+def _lines(path: str):
+    """The input's lines as bytes, as they arrive (standard input for '-')."""
+    if path == "-":
+        yield from iter(sys.stdin.buffer.readline, b"")
+        return
+    from fglocal.io.csv_files import read_text
+
+    try:
+        handle = open(path, "rb")
+    except OSError:
+        read_text(path)  # the solver's one-line message for a missing file, a directory, permissions
+        raise
+    with handle:
+        yield from handle
+
+
+def _final_record(name: str, result, row: int, seconds: float) -> dict:
+    pose = result.world_T_local
+    return {"row": row, "t": None, "agent": name, "n": result.num_measurements, "status": result.status.value, "status_reason": result.status_reason,
+            "buffering": False, "rotation": None if pose is None else pose.rotation().matrix().tolist(),
+            "translation": None if pose is None else list(map(float, pose.translation())),
+            "covariance": None if result.covariance is None else result.covariance.tolist(), "cost": result.cost,
+            "full_solve": True, "trigger": "final", "innovation_sigma": None, "update_ms": 1e3 * seconds}
+
+
+def run(args: argparse.Namespace) -> int:
+    from fglocal.errors import InputError
+    from fglocal.io.csv_stream import iter_measurement_rows
+    from fglocal.online.tracker import RangeTracker
+    from fglocal.pipeline.params import SolveParams
+    from fglocal.pipeline.regions import RegionSettings
+
+    check_output_file(args.jsonl, "--jsonl", allow_stdout=True)
+    params = SolveParams(model=args.model, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
+                         region=None if args.no_region else RegionSettings())
+    tracker = RangeTracker(sigma_m=args.sigma, params=params)
+    progress = sys.stderr if args.jsonl == "-" else sys.stdout
+    out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else open(args.jsonl, "w"))
+    source = "stdin" if args.input == "-" else args.input
+    try:
+        for record in iter_measurement_rows(source, _lines(args.input)):
+            try:
+                step = tracker.add(record.ref_position_m, record.local_position_m, record.range_m, t=record.t, sigma_m=record.sigma_m, agent=record.agent)
+            except InputError as exc:
+                raise InputError(f"{source}: line {record.line}: {exc}") from None
+            _emit(out, step.as_dict())
+            print(f"row {step.row} {step.agent} n={step.num_measurements} {step.status.value}"
+                  + (f" full solve ({step.trigger})" if step.full_solve else f" {step.trigger}") + f" {1e3 * step.update_s:.1f} ms", file=progress, flush=True)
+        for name in tracker.agents:
+            t0 = time.perf_counter()
+            final = tracker.finalize(name)
+            if name in final:
+                _emit(out, _final_record(name, final[name], tracker.rows, time.perf_counter() - t0))
+                print(f"final {name}: {final[name].status.value} (batch solve of {final[name].num_measurements} ranges)", file=progress, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
+        print("fglocal: output closed (broken pipe); stopped", file=sys.stderr)
+        return 1
+    finally:
+        if out is not None and out is not sys.stdout:
+            out.close()
+    return 0
+
+
+def _emit(out, record: dict) -> None:
+    if out is not None:
+        out.write(json.dumps(record, allow_nan=False) + "\n")
+        out.flush()
