@@ -21,3 +21,12 @@ OFFSET_ROTATION_SIGMA = 1e-6
 OFFSET_TRANSLATION_REL = 1e-8
 #: A compiled kernel against its numpy reference (the same arithmetic in another order) [-], relative.
 KERNEL_REL = 1e-10
+#: The tracker's final result against the batch solve of the same data: rotation [rad], translation [m].
+FINAL_ROTATION_RAD = 1e-9
+FINAL_TRANSLATION_M = 1e-6
+#: The tracker's estimate against the best cost over the data so far, in chi-square units (2 x cost difference).
+TRACKER_CHI2_UNITS = 1.0
+#: Share of seeded tracker steps that must be within TRACKER_CHI2_UNITS (the benchmark's target is 95 %).
+TRACKER_MIN_SHARE = 0.9
+#: The cheap step's numpy LM may end above gtsam's LM on the same batch factor by at most this, in chi-square units.
+ENGINES_CHI2_UNITS = 1e-2

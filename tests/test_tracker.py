@@ -1,0 +1,175 @@
+"""fglocal.RangeTracker: buffering, the first full solve, surprises, honest status, several agents, final = batch."""
+
+import json
+
+import gtsam
+import numpy as np
+import pytest
+
+import fglocal
+from fglocal.core.so3 import geodesic_angle_rad
+from tests.tolerances import ENGINES_CHI2_UNITS, FINAL_ROTATION_RAD, FINAL_TRANSLATION_M, TRACKER_CHI2_UNITS, TRACKER_MIN_SHARE
+
+BATCH = fglocal.SolveParams(region=None)
+
+
+def _sequence(n=30, snr_db=30.0, seed=0):
+    return fglocal.simulate(n, snr_db=snr_db, seed=seed).problem()
+
+
+def _feed(tracker, problem, upto=None, agent="agent"):
+    sigma = problem.sigma_m if problem.sigma_m is not None else [None] * problem.num_measurements
+    times = problem.time_s if problem.time_s is not None else [None] * problem.num_measurements
+    return [tracker.add(problem.ref_position_m[k], problem.local_position_m[k], problem.range_m[k], t=times[k], sigma_m=sigma[k], agent=agent)
+            for k in range(upto or problem.num_measurements)]
+
+
+def test_buffers_until_the_pipeline_can_solve_then_solves_fully():
+    problem = _sequence(10)
+    steps = _feed(fglocal.RangeTracker(), problem)
+    params = fglocal.SolveParams()
+    for step in steps[:params.min_solvable - 1]:
+        assert step.buffering and not step.full_solve and step.world_T_local is None and step.trigger == "buffering"
+        assert step.status == fglocal.Status.UNOBSERVABLE and "buffering" in step.status_reason
+    first = steps[params.min_solvable - 1]
+    assert first.full_solve and first.trigger == "first" and not first.buffering
+    assert first.result is not None and first.result.num_measurements == params.min_solvable
+    batch = fglocal.solve_agent(problem.subset(np.arange(params.min_solvable)), BATCH)
+    assert first.status == batch.status
+    assert [s.num_measurements for s in steps] == list(range(1, 11)) and [s.row for s in steps] == list(range(10))
+
+
+def test_cheap_steps_follow_the_best_cost_on_seeded_sequences():
+    """Statistical: over 5 seeded sequences at 30 dB, the share of steps from the 8th range on within
+    one chi-square unit of the batch cost of the same prefix is at least TRACKER_MIN_SHARE."""
+    hits = total = cheap = 0
+    for seed in range(5):
+        problem = _sequence(22, 30.0, seed)
+        steps = _feed(fglocal.RangeTracker(), problem)
+        for n in range(8, problem.num_measurements + 1):
+            best = fglocal.solve_agent(problem.subset(np.arange(n)), BATCH).cost
+            step = steps[n - 1]
+            total += 1
+            cheap += step.trigger == "cheap"
+            hits += step.cost is not None and 2.0 * (step.cost - best) <= TRACKER_CHI2_UNITS
+    assert hits / total >= TRACKER_MIN_SHARE, (hits, total)
+    assert cheap / total >= 0.5  # most steps are cheap updates, not full solves
+
+
+def test_a_conflicting_range_triggers_a_full_solve():
+    problem = _sequence(20, 40.0, 3)
+    tracker = fglocal.RangeTracker()
+    steps = _feed(tracker, problem, 12)
+    assert steps[-1].trigger == "cheap" and steps[-1].covariance is not None
+    k = 12
+    wrong = problem.range_m[k] + 50.0 * problem.sigma_m[k]  # 50 sigma off the prediction
+    step = tracker.add(problem.ref_position_m[k], problem.local_position_m[k], wrong, sigma_m=problem.sigma_m[k])
+    assert step.full_solve and step.trigger == "surprise" and step.innovation_sigma > tracker.surprise_sigma
+    # an ordinary range does not
+    quiet = fglocal.RangeTracker()
+    _feed(quiet, problem, 12)
+    ordinary = quiet.add(problem.ref_position_m[k], problem.local_position_m[k], problem.range_m[k], sigma_m=problem.sigma_m[k])
+    assert ordinary.trigger == "cheap" and ordinary.innovation_sigma < quiet.surprise_sigma
+
+
+def test_schedule_resolves_at_every_doubling():
+    steps = _feed(fglocal.RangeTracker(), _sequence(40, 50.0, 1))
+    full = [s for s in steps if s.full_solve]
+    scheduled = [(a.num_measurements, b.num_measurements) for a, b in zip(full, full[1:]) if b.trigger == "schedule" and a.world_T_local is not None]
+    assert scheduled and all(after == 2 * before for before, after in scheduled)
+    assert all(b.num_measurements <= 2 * a.num_measurements for a, b in zip(full, full[1:]))
+
+
+def test_final_result_equals_the_batch_solve():
+    problem = _sequence(25, 30.0, 2)
+    tracker = fglocal.RangeTracker()
+    steps = _feed(tracker, problem)
+    final = tracker.finalize()["agent"]
+    batch = fglocal.solve_agent(problem)
+    assert final.status == batch.status and final.num_measurements == batch.num_measurements
+    assert geodesic_angle_rad(final.world_R_local, batch.world_R_local) <= FINAL_ROTATION_RAD
+    assert np.linalg.norm(final.world_t_local - batch.world_t_local) <= FINAL_TRANSLATION_M
+    assert final.region is not None  # finalize uses the caller's params, region included
+    assert 2.0 * (steps[-1].cost - batch.cost) <= TRACKER_CHI2_UNITS  # and the last add was already there
+
+
+def test_an_ambiguous_solve_stays_ambiguous_on_cheap_steps():
+    flight = fglocal.read_measurements_csv("scenarios/dstg_flight.csv").agents["uav2"]
+    steps = _feed(fglocal.RangeTracker(), flight)
+    last_full = None
+    for step in steps:
+        if step.full_solve:
+            last_full = step
+        elif last_full is not None:
+            assert step.status == last_full.status and step.status_reason == last_full.status_reason
+    assert steps[-1].status == fglocal.Status.AMBIGUOUS  # the mirror: cheap updates never turn it ok
+    assert fglocal.solve_agent(flight).status == fglocal.Status.AMBIGUOUS
+
+
+def test_several_agents_are_tracked_apart():
+    scenario = fglocal.simulate(16, snr_db=40.0, seed=4, agents=2)
+    tracker = fglocal.RangeTracker()
+    names = list(scenario.star.agents)
+    for k in range(16):  # interleaved, as a star's ranges arrive
+        for name in names:
+            p = scenario.star.agents[name]
+            step = tracker.add(p.ref_position_m[k], p.local_position_m[k], p.range_m[k], sigma_m=p.sigma_m[k], agent=name)
+            assert step.agent == name and step.num_measurements == k + 1
+    finals = tracker.finalize()
+    assert set(finals) == set(names)
+    for name in names:
+        batch = fglocal.solve_agent(scenario.star.agents[name])
+        assert geodesic_angle_rad(finals[name].world_R_local, batch.world_R_local) <= FINAL_ROTATION_RAD
+
+
+def test_engines_reach_the_same_minimum():
+    problem = _sequence(20, 30.0, 5)
+    a = _feed(fglocal.RangeTracker(engine="numpy"), problem)
+    b = _feed(fglocal.RangeTracker(engine="gtsam"), problem)
+    for x, y in zip(a, b):
+        if x.trigger == y.trigger == "cheap":  # gtsam's LM stops earlier along flat valleys: numpy's is never worse
+            assert 2.0 * (x.cost - y.cost) <= ENGINES_CHI2_UNITS and abs(2.0 * (x.cost - y.cost)) <= TRACKER_CHI2_UNITS
+
+
+def test_steps_serialise_as_json_and_poses_are_gtsam():
+    steps = _feed(fglocal.RangeTracker(sigma_m=5.0), _sequence(10), None)
+    for step in steps:
+        record = json.loads(json.dumps(step.as_dict(), allow_nan=False))
+        assert {"row", "t", "agent", "status", "rotation", "translation", "covariance", "update_ms", "full_solve"} <= set(record)
+        assert step.world_T_local is None or isinstance(step.world_T_local, gtsam.Pose3)
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: fglocal.RangeTracker(params="fast"), "params"),
+    (lambda: fglocal.RangeTracker(params=fglocal.SolveParams(robust="huber")), "robust"),
+    (lambda: fglocal.RangeTracker(engine="isam3"), "engine"),
+    (lambda: fglocal.RangeTracker(sigma_m=-1.0), "sigma_m"),
+    (lambda: fglocal.RangeTracker(resolve_growth=1.0), "resolve_growth"),
+    (lambda: fglocal.RangeTracker().add([0, 0], [1, 2, 3], 10.0), "ref_position"),
+    (lambda: fglocal.RangeTracker().add([0, 0, 0], "here", 10.0), "local_position"),
+    (lambda: fglocal.RangeTracker().add([0, 0, 0], [1, 2, 3], "far"), "range_m"),
+    (lambda: fglocal.RangeTracker().add([0, 0, 0], [1, 2, 3], 0.0), "range_m"),
+    (lambda: fglocal.RangeTracker().add([0, 0, 0], [1, 2, 3], 10.0, agent=3), "agent"),
+    (lambda: fglocal.RangeTracker().finalize("nobody"), "nobody"),
+])
+def test_bad_arguments_are_one_line_fglocal_errors(make, field):
+    with pytest.raises(fglocal.InputError, match=field) as info:
+        make()
+    assert "\n" not in str(info.value)
+
+
+def test_sigma_for_every_range_or_none():
+    tracker = fglocal.RangeTracker()
+    tracker.add([0, 0, 0], [1, 2, 3], 10.0, sigma_m=1.0)
+    with pytest.raises(fglocal.InputError, match="sigma_m for every range or for none"):
+        tracker.add([1, 0, 0], [1, 2, 4], 10.0)
+
+
+def test_a_pose3_lever_arm_is_its_translation():
+    problem = _sequence(8)
+    a, b = fglocal.RangeTracker(), fglocal.RangeTracker()
+    for k in range(8):
+        ref, local = problem.ref_position_m[k], problem.local_position_m[k]
+        sa = a.add(gtsam.Point3(ref), gtsam.Pose3(gtsam.Rot3.Rodrigues(0.3, 0.1, 0.2), local), problem.range_m[k], sigma_m=problem.sigma_m[k])
+        sb = b.add(ref, local, problem.range_m[k], sigma_m=problem.sigma_m[k])
+    assert sa.cost == sb.cost
