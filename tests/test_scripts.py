@@ -81,3 +81,14 @@ def test_bench_plaza_quick(capsys):
     assert runs["drift planar+scale+bias huber"]["status"] == "ok" and 0.5 < runs["drift planar+scale+bias"]["in_95"] <= 1.0
     assert figures["windows"]["planar+scale+bias"]["ok"] == figures["windows"]["planar+scale+bias"]["windows"] == 1
     assert runs["plain gtsam Pose2, bias 2.5 m by hand"]["rms_m"] < 5.0
+
+
+def test_bench_tracker_quick(capsys):
+    figures = load_script("bench_tracker").run(quick=True, sequences=1, length=16, snrs=(30.0,))
+    out = capsys.readouterr().out
+    assert "within one chi-square unit" in out and "per-range linearisation" in out
+    row = figures["rows"][30.0]
+    assert 0.0 <= row["share"] <= 1.0 and row["scored"] == 16 - 8 + 1
+    assert row["final_equal"] == row["sequences"] == 1
+    assert row["paper_ms"] > 0 and 0 < row["add_median_ms"] <= row["add_p95_ms"]
+    assert all(v > 0 for v in figures["linearisation_us"].values())

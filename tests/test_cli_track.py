@@ -1,0 +1,81 @@
+"""``fglocal track``: a file and a pipe, one JSON line per range, the final batch solve, one-line errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fglocal
+from fglocal.cli.main import main
+from tests.tolerances import FINAL_ROTATION_RAD
+
+FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
+KEYS = {"row", "t", "agent", "n", "status", "rotation", "translation", "covariance", "update_ms", "full_solve", "trigger"}
+
+
+def _records(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def test_track_a_file_writes_one_line_per_range_and_the_final_solve(tmp_path, capsys):
+    out = tmp_path / "steps.jsonl"
+    assert main(["track", str(FLIGHT), "--jsonl", str(out)]) == 0
+    records = _records(out.read_text())
+    flight = fglocal.read_measurements_csv(FLIGHT).agents["uav2"]
+    assert len(records) == flight.num_measurements + 1
+    assert all(KEYS <= set(r) for r in records)
+    assert [r["row"] for r in records[:-1]] == list(range(flight.num_measurements))
+    assert records[0]["status"] == "unobservable" and records[0]["rotation"] is None and records[0]["buffering"]
+    final = records[-1]
+    assert final["trigger"] == "final" and final["status"] == "ambiguous"
+    batch = fglocal.solve_agent(flight)
+    angle = fglocal.core.so3.geodesic_angle_rad(np.array(final["rotation"]), batch.world_R_local)
+    assert angle <= FINAL_ROTATION_RAD
+    assert "final uav2: ambiguous" in capsys.readouterr().out
+
+
+def test_track_reads_a_pipe_and_writes_to_stdout():
+    text = FLIGHT.read_text()
+    done = subprocess.run([sys.executable, "-m", "fglocal.cli", "track", "-", "--jsonl", "-"], input=text, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    records = _records(done.stdout)  # stdout holds only JSON lines; progress went to stderr
+    assert len(records) == len(text.strip().splitlines())  # rows + the final line (the header is not a row)
+    assert records[-1]["trigger"] == "final" and "row 10 uav2" in done.stderr
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("t,agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range\n1,a,0,0,0,1,1,1,5\n2,a,0,0,0,1,1,1,-5\n", "line 3, column 'range'"),
+    ("t,agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range\n2,a,0,0,0,1,1,1,5\n1,a,0,0,0,1,1,1,5\n", "time order"),
+    ("t,agent,ref_x,ref_y,ref_z,local_x,local_y,range\n", "missing column 'local_z'"),
+    ("t,agent,ref_x,ref_y,ref_z,local_x,local_y,local_z,range\n1,a,0,0,0,1,1,1\n", "short row"),
+    ("", "empty"),
+])
+def test_bad_rows_stop_with_one_line(tmp_path, capsys, rows, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(rows)
+    assert main(["track", str(path), "--jsonl", str(tmp_path / "out.jsonl")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and err[0].startswith("fglocal: error:")
+
+
+def test_missing_file_is_one_line(tmp_path, capsys):
+    assert main(["track", str(tmp_path / "missing.csv")]) == 1
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_a_closed_pipe_exits_with_one_line(tmp_path):
+    long = tmp_path / "long.csv"  # long enough that the tracker is still writing when the reader goes
+    fglocal.write_measurements_csv(long, fglocal.simulate(150, snr_db=40.0, seed=1).star)
+    script = f"import sys; sys.stdout.write(open({str(long)!r}).read())"
+    producer = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
+    tracker = subprocess.Popen([sys.executable, "-m", "fglocal.cli", "track", "-", "--jsonl", "-"], stdin=producer.stdout,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    producer.stdout.close()
+    tracker.stdout.readline()
+    tracker.stdout.close()  # the reader goes away after one line
+    err = tracker.stderr.read().decode()
+    assert tracker.wait(timeout=180) == 1
+    assert "broken pipe" in err and "Traceback" not in err
