@@ -173,3 +173,16 @@ def test_a_pose3_lever_arm_is_its_translation():
         sa = a.add(gtsam.Point3(ref), gtsam.Pose3(gtsam.Rot3.Rodrigues(0.3, 0.1, 0.2), local), problem.range_m[k], sigma_m=problem.sigma_m[k])
         sb = b.add(ref, local, problem.range_m[k], sigma_m=problem.sigma_m[k])
     assert sa.cost == sb.cost
+
+
+def test_the_library_page_tracker_snippet_runs(monkeypatch):
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)
+    page = (root / "docs" / "library.md").read_text()
+    (snippet,) = re.findall(r"<!-- tracker-snippet -->\n```python\n(.*?)```", page, flags=re.S)
+    scope: dict = {}
+    exec(compile(snippet, "docs/library.md", "exec"), scope)
+    assert scope["final"].status == fglocal.Status.AMBIGUOUS and scope["step"].status == fglocal.Status.AMBIGUOUS
