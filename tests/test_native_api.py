@@ -2,6 +2,7 @@
 the 0.2 orders, noise and lever-arm conversions, wrong types, serialization, Pose3 in and out."""
 
 import pickle
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -15,6 +16,7 @@ from tests.sampling import random_rotation
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
 
 seeds = st.integers(0, 2**32 - 1)
+FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 A, B, P = gtsam.symbol("a", 1), gtsam.symbol("b", 2), gtsam.symbol("p", 3)
 
 
@@ -141,7 +143,7 @@ def test_a_graph_of_the_cpp_factors_serializes_and_pickles(rng):
 
 
 def test_pose3_in_and_out():
-    flight = fglocal.read_measurements_csv("scenarios/dstg_flight.csv").agents["uav2"]
+    flight = fglocal.read_measurements_csv(FLIGHT).agents["uav2"]
     result = fglocal.solve_agent(flight, fglocal.SolveParams(region=None))
     assert isinstance(result.world_T_local, gtsam.Pose3) and isinstance(result.initial.world_T_local, gtsam.Pose3)
     again = fglocal.solve_agent(flight, fglocal.SolveParams(region=None), initial=result.world_T_local)

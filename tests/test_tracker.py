@@ -1,6 +1,7 @@
 """fglocal.RangeTracker: buffering, the first full solve, surprises, honest status, several agents, final = batch."""
 
 import json
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -11,6 +12,7 @@ from fglocal.core.so3 import geodesic_angle_rad
 from tests.tolerances import ENGINES_CHI2_UNITS, FINAL_ROTATION_RAD, FINAL_TRANSLATION_M, TRACKER_CHI2_UNITS, TRACKER_MIN_SHARE
 
 BATCH = fglocal.SolveParams(region=None)
+FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 
 
 def _sequence(n=30, snr_db=30.0, seed=0):
@@ -94,7 +96,7 @@ def test_final_result_equals_the_batch_solve():
 
 
 def test_an_ambiguous_solve_stays_ambiguous_on_cheap_steps():
-    flight = fglocal.read_measurements_csv("scenarios/dstg_flight.csv").agents["uav2"]
+    flight = fglocal.read_measurements_csv(FLIGHT).agents["uav2"]
     steps = _feed(fglocal.RangeTracker(), flight)
     last_full = None
     for step in steps:
@@ -177,7 +179,6 @@ def test_a_pose3_lever_arm_is_its_translation():
 
 def test_the_library_page_tracker_snippet_runs(monkeypatch):
     import re
-    from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     monkeypatch.chdir(root)
