@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import fglocal
 from tests.sampling import random_rotation
-from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
+from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL, OFFSET_ROTATION_SIGMA
 
 seeds = st.integers(0, 2**32 - 1)
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
@@ -147,7 +147,9 @@ def test_pose3_in_and_out():
     result = fglocal.solve_agent(flight, fglocal.SolveParams(region=None))
     assert isinstance(result.world_T_local, gtsam.Pose3) and isinstance(result.initial.world_T_local, gtsam.Pose3)
     again = fglocal.solve_agent(flight, fglocal.SolveParams(region=None), initial=result.world_T_local)
-    assert again.world_T_local.equals(result.world_T_local, 1e-6)
+    # the same minimum, to what LM's cost tolerance fixes: a fraction of each direction's own 1-sigma (the flight's height is 1.7 km)
+    xi = result.world_T_local.localCoordinates(again.world_T_local)
+    assert np.all(np.abs(xi) <= OFFSET_ROTATION_SIGMA * np.sqrt(np.diagonal(result.covariance)))
     assert result.best_fit_world_T_local.equals(result.world_T_local, 1e-12)
     with pytest.raises(fglocal.InputError, match="initial"):
         fglocal.solve_agent(flight, initial="identity")

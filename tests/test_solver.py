@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from fglocal import InitialEstimate, ProblemError, RangeProblem, SolveParams, Status, solve_agent
 from fglocal.core.so3 import geodesic_angle_rad
-from fglocal.pipeline.refine import residuals_m
+from fglocal.pipeline.refine import FINISH_ROUND_OFF, residuals_m
 from tests.sampling import random_problem, random_rotation
 from tests.tolerances import (
     COVARIANCE_REL,
@@ -147,7 +147,9 @@ def test_timings_and_diagnostics_are_recorded(rng):
     result = solve_agent(problem)
     assert {"sdp_compile", "sdp_solve", "procrustes", "refine", "marginals", "total"} <= set(result.timings_s)
     assert all(v >= 0 for v in result.timings_s.values())
-    assert result.refinement.converged and result.refinement.final_cost <= result.refinement.initial_cost
+    # LM never raises the cost; its Gauss-Newton finish may, by round-off (FINISH_ROUND_OFF)
+    initial = result.refinement.initial_cost
+    assert result.refinement.converged and result.refinement.final_cost <= initial + FINISH_ROUND_OFF * max(1.0, initial)
     assert result.fisher.rank == 6
 
 

@@ -35,7 +35,7 @@ QUATERNION_COLUMNS = ("local_qw", "local_qx", "local_qy", "local_qz")
 ORIENTATION_COLUMNS = ("local_yaw_deg",) + QUATERNION_COLUMNS
 OPTIONAL_COLUMNS = ("t", "agent", "sigma") + ORIENTATION_COLUMNS
 DEFAULT_AGENT = "agent"
-_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma][, local_yaw_deg | local_qw, local_qx, local_qy, local_qz]"
+HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma][, local_yaw_deg | local_qw, local_qx, local_qy, local_qz]"
 
 PLAN_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z")
 _PLAN_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma]"
@@ -67,7 +67,7 @@ def read_text(path: str | Path) -> str:
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror}); check the permissions") from None
     if b"\x00" in data:
-        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {_HEADER_HINT}")
+        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {HEADER_HINT}")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -90,7 +90,8 @@ def parse_number(cell: str, path, line: int, column: str) -> float:
     return value
 
 
-def _split(path, number: int, line: str) -> list[str]:
+def split_row(path, number: int, line: str) -> list[str]:
+    """The cells of one CSV line (quotes honoured), or one line naming the file and line."""
     if '"' not in line:
         cells = line.split(",")
     else:
@@ -105,7 +106,7 @@ def _split(path, number: int, line: str) -> list[str]:
 
 def header_names(header_text: str) -> list[str]:
     """The header row's column names, stripped and lower-cased."""
-    return [name.strip().lower() for name in _split("header", 1, header_text)]
+    return [name.strip().lower() for name in split_row("header", 1, header_text)]
 
 
 def _lines(text: str):
@@ -145,7 +146,7 @@ def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint:
         if header is None:
             header = (number, header_names(line))
             continue
-        cells = _split(path, number, line)
+        cells = split_row(path, number, line)
         if len(cells) != len(header[1]):
             kind = "short" if len(cells) < len(header[1]) else "long"
             raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(header[1])} ({kind} row); one value per column")
@@ -193,7 +194,8 @@ def _reads_as_row(path, number: int, line: str, header) -> bool:
     return True
 
 
-def _agent_name(table: Table, number: int, cells: list[str]) -> str:
+def agent_name(table: Table, number: int, cells: list[str]) -> str:
+    """The row's agent (the default agent without an agent column)."""
     if "agent" not in table.column:
         return DEFAULT_AGENT
     agent = cells[table.column["agent"]].strip()
@@ -202,7 +204,8 @@ def _agent_name(table: Table, number: int, cells: list[str]) -> str:
     return agent
 
 
-def _positive(table: Table, number: int, value: float, name: str, what: str) -> float:
+def positive_value(table: Table, number: int, value: float, name: str, what: str) -> float:
+    """``value`` when positive, else one line naming the file, line and column."""
     if value <= 0:
         raise InputError(f"{table.path}: line {number}, column {name!r}: {value:g} {what}")
     return value
@@ -235,16 +238,16 @@ def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProb
     """
     if not isinstance(path, (str, Path)):
         raise InputError(f"read_measurements_csv takes a file path (str or pathlib.Path), got {type(path).__name__}")
-    table = read_table(path, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, _HEADER_HINT, "measurements", text=text)
-    _check_orientation_columns(table)
+    table = read_table(path, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, HEADER_HINT, "measurements", text=text)
+    check_orientation_columns(table)
     extras = [name for name in ("sigma", "t") + ORIENTATION_COLUMNS if name in table.column]
     columns = _Columns(REQUIRED_COLUMNS + tuple(extras))
     for number, cells in table.rows:
-        agent = _agent_name(table, number, cells)
+        agent = agent_name(table, number, cells)
         values = {name: table.number(number, cells, name) for name in REQUIRED_COLUMNS + tuple(extras)}
-        _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
+        positive_value(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
         if "sigma" in values:
-            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+            positive_value(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
         if "local_qw" in values:
             _unit_quaternion(table, number, values)
         columns.add(agent, values)
@@ -260,7 +263,7 @@ def read_measurements_csv(path: str | Path, text: str | None = None) -> StarProb
     return StarProblem(problems, source=str(path))
 
 
-def _check_orientation_columns(table: Table) -> None:
+def check_orientation_columns(table: Table) -> None:
     """The INS orientation is a heading or a whole quaternion, never both, never part of one."""
     present = [name for name in QUATERNION_COLUMNS if name in table.column]
     if present and len(present) < 4:
@@ -326,8 +329,8 @@ def read_trajectories_csv(path: str | Path, text: str | None = None) -> dict[str
     for number, cells in table.rows:
         values = {name: table.number(number, cells, name) for name in PLAN_COLUMNS + tuple(extras)}
         if "sigma" in values:
-            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
-        columns.add(_agent_name(table, number, cells), values)
+            positive_value(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+        columns.add(agent_name(table, number, cells), values)
     out = {}
     for agent in columns.store:
         c = columns.arrays(agent)
@@ -371,9 +374,9 @@ def read_links_csv(path: str | Path, reference: str = "ref", text: str | None = 
             raise InputError(f"{path}: line {number}, column 'b': both ends are {a!r}; a range links two different agents")
         saw_reference = saw_reference or reference in (a, b)
         values = {name: table.number(number, cells, name) for name in numeric}
-        _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
+        positive_value(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
         if "sigma" in values:
-            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+            positive_value(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
         for name in ("a_sigma", "b_sigma"):
             if name in values and values[name] < 0:
                 raise InputError(f"{path}: line {number}, column {name!r}: {values[name]:g} must be >= 0 [m] (0: exact position)")

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from fglocal.errors import InputError
-from fglocal.io.csv_files import _HEADER_HINT, OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Table, _agent_name, _check_orientation_columns, _positive, _split, check_header, header_names
+from fglocal.io.csv_files import HEADER_HINT, OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Table, agent_name, check_header, check_orientation_columns, header_names, positive_value, split_row
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +31,7 @@ class MeasurementRow:
 
 def _decode(path, number: int, raw: bytes) -> str:
     if b"\x00" in raw:
-        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {_HEADER_HINT}")
+        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {HEADER_HINT}")
     try:
         text = raw.decode("utf-8-sig" if number == 1 else "utf-8")
     except UnicodeDecodeError as exc:
@@ -52,26 +52,26 @@ def iter_measurement_rows(path: str, lines: Iterable[bytes]) -> Iterator[Measure
         if table is None:
             names = header_names(line)
             header_line = number
-            table = Table(path, check_header(path, number, names, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, _HEADER_HINT), [])
-            _check_orientation_columns(table)
+            table = Table(path, check_header(path, number, names, REQUIRED_COLUMNS, OPTIONAL_COLUMNS, HEADER_HINT), [])
+            check_orientation_columns(table)
             continue
-        cells = _split(path, number, line)
+        cells = split_row(path, number, line)
         if len(cells) != len(table.column):
             kind = "short" if len(cells) < len(table.column) else "long"
             raise InputError(f"{path}: line {number} has {len(cells)} cells but the header has {len(table.column)} ({kind} row); one value per column")
         values = {name: table.number(number, cells, name) for name in REQUIRED_COLUMNS + tuple(n for n in ("t", "sigma") if n in table.column)}
-        _positive(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
+        positive_value(table, number, values["range"], "range", "is not a positive distance [m]; repair or delete the row")
         if "sigma" in values:
-            _positive(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
+            positive_value(table, number, values["sigma"], "sigma", "must be a positive standard deviation [m]")
         t = values.get("t")
         if t is not None and previous_t is not None and t < previous_t:
             raise InputError(f"{path}: line {number}, column 't': {t:g} s is before the previous row's {previous_t:g} s; "
                              "give the rows in time order (sort the file by t)")
         previous_t = t if t is not None else previous_t
         rows += 1
-        yield MeasurementRow(number, _agent_name(table, number, cells), t, np.array([values["ref_x"], values["ref_y"], values["ref_z"]]),
+        yield MeasurementRow(number, agent_name(table, number, cells), t, np.array([values["ref_x"], values["ref_y"], values["ref_z"]]),
                              np.array([values["local_x"], values["local_y"], values["local_z"]]), values["range"], values.get("sigma"))
     if table is None:
-        raise InputError(f"{path}: the file is empty; expected a header row: {_HEADER_HINT}")
+        raise InputError(f"{path}: the file is empty; expected a header row: {HEADER_HINT}")
     if rows == 0:
         raise InputError(f"{path}: line {header_line}: header only, no measurements; add one row per range")
