@@ -150,6 +150,7 @@ def test_pose3_in_and_out():
     # the same minimum, to what LM's cost tolerance fixes: a fraction of each direction's own 1-sigma (the flight's height is 1.7 km)
     xi = result.world_T_local.localCoordinates(again.world_T_local)
     assert np.all(np.abs(xi) <= OFFSET_ROTATION_SIGMA * np.sqrt(np.diagonal(result.covariance)))
+    assert again.status == fglocal.Status.OK and any(f.code == fglocal.Code.SEARCH_OFF for f in again.findings)  # uniqueness not checked
     assert result.best_fit_world_T_local.equals(result.world_T_local, 1e-12)
     with pytest.raises(fglocal.InputError, match="initial"):
         fglocal.solve_agent(flight, initial="identity")

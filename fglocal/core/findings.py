@@ -49,6 +49,7 @@ class Code(str, enum.Enum):
     SDP_FAILED = "sdp_failed"
     REFINEMENT_CAP = "refinement_cap"
     NO_SIGMA_DOF = "no_sigma_dof"
+    SEARCH_OFF = "search_off"
     # the uncertainty
     NON_GAUSSIAN = "non_gaussian"
 
@@ -78,6 +79,7 @@ _EFFECTS = {
     Code.SDP_FAILED: Effect.WARNING,
     Code.REFINEMENT_CAP: Effect.WARNING,
     Code.NO_SIGMA_DOF: Effect.WARNING,
+    Code.SEARCH_OFF: Effect.WARNING,
     Code.NON_GAUSSIAN: Effect.UNCERTAINTY,
 }
 

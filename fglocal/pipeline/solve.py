@@ -470,6 +470,10 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         run.timings["total"] = time.perf_counter() - run.started
         return AgentResult.failed(problem.agent, str(exc), problem.num_measurements, timings_s=run.timings, model=run.model.name, dof=params.dof)
     searching = initial is None and params.robust is None and params.search.enabled
+    if not searching and params.robust is None:  # the robust path's consensus is a search of its own
+        why, fix = (("a caller's initial value", "solve without one") if initial is not None else ("--no-search", "drop --no-search"))
+        run.findings.append(Finding(Code.SEARCH_OFF, f"no multi-hypothesis search ({why}): other minima were not looked for, so the status "
+                                    f"does not say that the solution is unique; {fix} to check"))
     candidates, num_starts = _search(run, init, searching)
     if params.robust is None:
         graph = _least_squares_graph(run, problem)
