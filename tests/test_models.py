@@ -148,7 +148,9 @@ def test_the_compiled_factor_terms_give_the_models_jacobian(model, rng):
     ref, local = rng.normal(scale=500.0, size=(9, 3)), rng.normal(scale=500.0, size=(9, 3))
     ref[4] = rot @ local[4] + trans  # a zero range: its direction is undefined, its row 0
     diff, dist = range_geometry(rot, trans, ref, local)
-    kernel_dist, terms = range_terms(rot, trans, ref, local, True)
+    columns = np.array(model.factor_columns)
+    kernel_dist, jacobian = range_terms(rot, trans, ref, local, columns, 1.0, True)
     np.testing.assert_allclose(kernel_dist, dist, rtol=1e-14, atol=1e-9)
-    np.testing.assert_allclose(terms[:, list(model.factor_columns)], model.jacobian(rot, local, diff, dist), atol=1e-9)
-    assert range_terms(rot, trans, ref, local, False)[1].shape == (0, 9)
+    np.testing.assert_allclose(jacobian, model.jacobian(rot, local, diff, dist), atol=1e-9)
+    np.testing.assert_allclose(range_terms(rot, trans, ref, local, columns, 1.5, True)[1], 1.5 * jacobian, atol=1e-9)
+    assert range_terms(rot, trans, ref, local, columns, 1.0, False)[1].shape == (0, len(columns))

@@ -4,6 +4,7 @@ checks made before any work, and the writers of JSON documents and figures."""
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -124,14 +125,29 @@ def check_output_file(path: str | None, option: str, suffixes: tuple[str, ...] |
         raise InputError(f"{option} {path}: unknown figure format {target.suffix or '(none)'!r}; end the name with one of {', '.join(suffixes)}")
 
 
-def emit_json(target: str, document: str, text_out) -> None:
-    """Write a JSON document to ``target`` ('-' for stdout) and say where it went."""
+def emit_json(target: str, document: str | dict, text_out) -> None:
+    """Write a JSON document to ``target`` ('-' for stdout) and say where it went. A dict is
+    streamed (``json.dump``, indent 2) instead of built as one string: the text of a 1e5-row
+    agent's report is 100 MB, and building it whole held about 1 GB (scripts/bench_memory.py)."""
     if target == "-":
-        sys.stdout.write(document + "\n")
+        _write_document(sys.stdout, document)
         sys.stdout.flush()
+        return
+    prepare_output(target)
+    try:
+        with open(target, "w") as handle:
+            _write_document(handle, document)
+    except OSError as exc:
+        raise InputError(f"{target}: cannot write ({exc.strerror}); check the folder exists") from None
+    print(f"wrote {target}", file=text_out)
+
+
+def _write_document(handle, document: str | dict) -> None:
+    if isinstance(document, str):
+        handle.write(document)
     else:
-        write_text(target, document + "\n")
-        print(f"wrote {target}", file=text_out)
+        json.dump(document, handle, indent=2, allow_nan=False)
+    handle.write("\n")
 
 
 def save_figure(figure, path: str, text_out) -> None:

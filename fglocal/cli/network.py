@@ -35,7 +35,7 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
     from fglocal.errors import InputError
     from fglocal.initialization.sdp import SdpSettings
     from fglocal.io.csv_files import LINKS_FORMAT, read_links_csv, read_measurements_csv
-    from fglocal.io.network_report import format_network_summary, network_report_json
+    from fglocal.io.network_report import format_network_summary, network_report_dict
     from fglocal.network.problem import NetworkProblem
     from fglocal.network.solver import NetworkParams, solve_network
 
@@ -62,5 +62,5 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
         if agent.status.value != "ok":
             print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason}", file=sys.stderr)
     if args.json:
-        emit_json(args.json, network_report_json(result, problem), text_out)
+        emit_json(args.json, network_report_dict(result, problem), text_out)
     return 0

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.cli import network
     from fglocal.core.problem import StarProblem
     from fglocal.io.csv_files import detect_csv_format, read_measurements_csv, read_text
-    from fglocal.io.report import format_summary, report_json
+    from fglocal.io.report import format_summary, report_dict
     from fglocal.models import DEFAULT_MODEL
     from fglocal.pipeline.solve import check_solvable, solve
 
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         if agent.status.value != "ok":
             print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason.split('; ')[0]}", file=sys.stderr)
     if args.json:
-        emit_json(args.json, report_json(result, star), text_out)
+        emit_json(args.json, report_dict(result, star), text_out)
     if args.plot:
         from fglocal.io.plotting import plot_flight_3d
 

@@ -43,16 +43,16 @@ def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key:
     calibration = RangeCalibration(bias=bias_key is not None, scale=scale_key is not None)
     keys = [pose_key] + [k for k in (bias_key, scale_key) if k is not None]
 
-    columns = list(model.factor_columns)
+    columns = np.array(model.factor_columns, dtype=np.int64)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         rotation, translation = model.from_values(values, pose_key)
-        # compiled: (dist, [l x R^T u, R^T u, u]); the model's Jacobian is a choice of those columns
-        dist, terms = range_terms(np.ascontiguousarray(rotation), np.ascontiguousarray(translation, dtype=float), ref, local, jacobians is not None)
         bias = values.atVector(bias_key)[0] if bias_key is not None else 0.0
         scale = values.atVector(scale_key)[0] if scale_key is not None else 0.0
+        # compiled: the distances and the model's Jacobian (its columns of [l x R^T u, R^T u, u]) times 1 + k
+        dist, jacobian = range_terms(rotation, translation, ref, local, columns, 1.0 + scale, jacobians is not None)
         if jacobians is not None:
-            jacobians[0] = terms[:, columns] * (1.0 + scale)
+            jacobians[0] = jacobian
             if calibration.bias:
                 jacobians[1] = np.ones((len(dist), 1))
             if calibration.scale:

@@ -24,12 +24,14 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
+from fglocal.factors.range_kernel import range_terms
 
 #: Below this distance [m] the direction u is undefined; the Jacobian is set to zero there.
 MIN_DISTANCE_M = 1e-12
+#: gtsam's Pose3 tangent [omega, v]: the first six of range_kernel's terms.
+_POSE3_COLUMNS = np.arange(6)
 
 
 def range_noise(n: int, sigma_m) -> gtsam.noiseModel.Base:
@@ -48,17 +50,10 @@ def range_errors_and_jacobian(world_T_local: gtsam.Pose3, ref: np.ndarray, local
 
     ``ref`` and ``local`` are (N, 3) [m]; ``range_m`` is (N,) [m].
     """
-    rot = world_T_local.rotation().matrix()
-    diff = rotate_rows(rot, local) + (world_T_local.translation() - ref)
-    dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    error = dist - range_m
-    if not want_jacobian:
-        return error, None
-    unit = diff / np.maximum(dist, MIN_DISTANCE_M)[:, None]
-    unit[dist < MIN_DISTANCE_M] = 0.0
-    unit_local = unit @ rot  # rows: (R^T u_k)^T
-    jacobian = np.hstack([np.cross(local, unit_local), unit_local])
-    return error, jacobian
+    # compiled (fglocal.factors.range_kernel): dist and [l x R^T u, R^T u] (Pose3's tangent)
+    matrix = world_T_local.matrix()
+    dist, jacobian = range_terms(matrix[:3, :3], matrix[:3, 3], ref, local, _POSE3_COLUMNS, 1.0, want_jacobian)
+    return dist - range_m, (jacobian if want_jacobian else None)
 
 
 def range_factor(pose_key: int, range_m, noise_model, local_position, ref_position) -> gtsam.CustomFactor:

@@ -21,11 +21,14 @@ _MIN_DISTANCE = 1e-12  # as fglocal.models.base.MIN_DISTANCE: below it the direc
 
 
 @njit(cache=True)
-def range_terms(rotation, translation, ref, local, want_terms):
-    """(dist (N,), terms (N, 9) or (0, 9)) of one pose (see the module docstring)."""
+def range_terms(rotation, translation, ref, local, columns, factor, want_jacobian):
+    """(dist (N,), jacobian (N, len(columns)) or (0, len(columns))) of one pose: the chosen
+    columns of terms_k (see the module docstring), times ``factor`` (1 + k with a range scale)."""
     n = ref.shape[0]
+    width = columns.shape[0]
     dist = np.empty(n)
-    terms = np.zeros((n if want_terms else 0, 9))
+    jacobian = np.zeros((n if want_jacobian else 0, width))
+    terms = np.empty(9)
     for k in range(n):
         lx, ly, lz = local[k, 0], local[k, 1], local[k, 2]
         px = rotation[0, 0] * lx + rotation[0, 1] * ly + rotation[0, 2] * lz + translation[0] - ref[k, 0]
@@ -33,12 +36,14 @@ def range_terms(rotation, translation, ref, local, want_terms):
         pz = rotation[2, 0] * lx + rotation[2, 1] * ly + rotation[2, 2] * lz + translation[2] - ref[k, 2]
         d = np.sqrt(px * px + py * py + pz * pz)
         dist[k] = d
-        if want_terms and d >= _MIN_DISTANCE:
+        if want_jacobian and d >= _MIN_DISTANCE:
             ux, uy, uz = px / d, py / d, pz / d
             vx = rotation[0, 0] * ux + rotation[1, 0] * uy + rotation[2, 0] * uz  # R^T u
             vy = rotation[0, 1] * ux + rotation[1, 1] * uy + rotation[2, 1] * uz
             vz = rotation[0, 2] * ux + rotation[1, 2] * uy + rotation[2, 2] * uz
-            terms[k, 0], terms[k, 1], terms[k, 2] = ly * vz - lz * vy, lz * vx - lx * vz, lx * vy - ly * vx
-            terms[k, 3], terms[k, 4], terms[k, 5] = vx, vy, vz
-            terms[k, 6], terms[k, 7], terms[k, 8] = ux, uy, uz
-    return dist, terms
+            terms[0], terms[1], terms[2] = ly * vz - lz * vy, lz * vx - lx * vz, lx * vy - ly * vx
+            terms[3], terms[4], terms[5] = vx, vy, vz
+            terms[6], terms[7], terms[8] = ux, uy, uz
+            for j in range(width):
+                jacobian[k, j] = factor * terms[columns[j]]
+    return dist, jacobian

@@ -157,6 +157,20 @@ def _solve_small(a, b, out):
 
 
 @njit(cache=True)
+def _rotation_translation_norms(a_omega, b_t, c, vec):
+    """(|A_c vec|, |B_t vec|): the world rotation angle and the translation of a step on chart c."""
+    rot2, tr2 = 0.0, 0.0
+    for i in range(3):
+        u, v = 0.0, 0.0
+        for j in range(vec.shape[0]):
+            u += a_omega[c, i, j] * vec[j]
+            v += b_t[i, j] * vec[j]
+        rot2 += u * u
+        tr2 += v * v
+    return np.sqrt(rot2), np.sqrt(tr2)
+
+
+@njit(cache=True)
 def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0,
                   bias_col, scale_col, corrector, corrector_steps, restart_on_better, f_global, max_step_rad, max_step_m, max_whitened,
                   max_translation_m):
@@ -185,15 +199,8 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
         s, prev_s, fval, step = 0.0, 0.0, 0.0, 0.85 * root
         active = True
         for _level in range(max_levels[m]):
-            rot_norm, tr_norm = 0.0, 0.0
-            for i in range(3):
-                u, v = 0.0, 0.0
-                for j in range(d):
-                    u += a_omega[c, i, j] * tg[j]
-                    v += b_t[i, j] * tg[j]
-                rot_norm += u * u
-                tr_norm += v * v
-            limit = min(max_step_rad / max(np.sqrt(rot_norm), 1e-300), max_step_m / max(np.sqrt(tr_norm), 1e-300))
+            rot_norm, tr_norm = _rotation_translation_norms(a_omega, b_t, c, tg)
+            limit = min(max_step_rad / max(rot_norm, 1e-300), max_step_m / max(tr_norm, 1e-300))
             step = min(step, limit)
             s_new = s + step
             for j in range(d):
@@ -269,15 +276,8 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
             target = np.sqrt(thr[m] / alpha) * 1.02
             step = min(max(target - s, 0.15 * s), 1.5 * s)
             # caps: whitened length, rotation angle, translation after the pivot rotation
-            rot2, tr2 = 0.0, 0.0
-            for i in range(3):
-                u, v = 0.0, 0.0
-                for j in range(d):
-                    u += a_omega[c, i, j] * delta[j]
-                    v += b_t[i, j] * delta[j]
-                rot2 += u * u
-                tr2 += v * v
-            if s > max_whitened * root or np.sqrt(rot2) > np.pi or np.sqrt(tr2) > max_translation_m:
+            rot_norm, tr_norm = _rotation_translation_norms(a_omega, b_t, c, delta)
+            if s > max_whitened * root or rot_norm > np.pi or tr_norm > max_translation_m:
                 capped = True
                 active = False
                 break

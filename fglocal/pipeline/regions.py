@@ -662,16 +662,16 @@ def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, 
     Candidates: shape0 (N, 3, 3) (the linearised unit-threshold shape) and the samples' second
     moment; each scaled to enclose every point; the smaller volume wins.
     """
-    dev = points - centre[None]  # (S, N, 3)
+    dev = np.ascontiguousarray((points - centre[None]).transpose(1, 0, 2))  # (N, S, 3): batched matmuls per waypoint
     reg = 1e-12 * np.trace(shape0, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-18 * np.eye(3)
     s0 = shape0 + reg
     inv0 = np.linalg.inv(s0)
-    m0 = np.einsum("sni,nij,snj->sn", dev, inv0, dev).max(axis=0)
+    m0 = np.sum(np.matmul(dev, inv0) * dev, axis=2).max(axis=1)  # max_s dev^T S0^-1 dev per waypoint
     k0 = np.maximum(m0, thr) if floor else np.maximum(m0, 1e-12 * thr)
     shape_a = s0 * k0[:, None, None]
-    moment = np.einsum("sni,snj->nij", dev, dev) / max(len(points), 1) + 1e-6 * s0
+    moment = np.matmul(dev.transpose(0, 2, 1), dev) / max(len(points), 1) + 1e-6 * s0
     inv1 = np.linalg.inv(moment)
-    m1 = np.einsum("sni,nij,snj->sn", dev, inv1, dev).max(axis=0)
+    m1 = np.sum(np.matmul(dev, inv1) * dev, axis=2).max(axis=1)
     shape_b = moment * np.maximum(m1, 1e-300)[:, None, None]
     det_a, det_b = _volume_det(shape_a, q), _volume_det(shape_b, q)
     use_b = (det_b < det_a) & np.isfinite(det_b) & (len(points) >= 12)
