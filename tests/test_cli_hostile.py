@@ -170,7 +170,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGKILL, -9)])
 def test_a_signal_to_sweep_leaves_no_worker_behind(sig, code, tmp_path):
     out = tmp_path / "sweep.jsonl"
-    process = subprocess.Popen([sys.executable, "-m", "fglocal", "sweep", "--snr", "20", "--n", "10", "--trials", "60", "--workers", "2",
+    process = subprocess.Popen([sys.executable, "-m", "fglocal", "sweep", "--snr", "20", "--n", "10", "--trials", "600", "--workers", "2",
                                 "--method", "fglocal", "--out", str(out), "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, cwd=tmp_path)
     deadline = time.time() + 120

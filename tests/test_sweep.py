@@ -171,8 +171,9 @@ def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path)
     import signal
     import time
 
-    # 2 x 30 trials: long enough (seconds) that the signal always lands mid-sweep, even on an idle machine
-    argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "30", "--seed", "2", "--workers", "1", "--no-progress"]
+    # 2 x 100 trials: long enough (seconds) that the signal always lands mid-sweep, even on an idle
+    # machine (2 x 30 was, until the pipeline became 4x faster: the sweep then ended first)
+    argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "100", "--seed", "2", "--workers", "1", "--no-progress"]
     path = tmp_path / "interrupted.jsonl"
     process = subprocess.Popen([sys.executable, "-m", "fglocal.cli", *argv, "--out", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -182,7 +183,7 @@ def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path)
     _, err = process.communicate(timeout=60)
     kept = len(path.read_text().splitlines()) - 1
     assert process.returncode == 130 and "rerun the same command to resume" in err
-    assert 2 <= kept < 60
+    assert 2 <= kept < 200
     assert main([*argv, "--out", str(path), "--json", str(tmp_path / "resumed.json")]) == 0
     assert main([*argv, "--out", str(tmp_path / "whole.jsonl"), "--json", str(tmp_path / "whole.json")]) == 0
     resumed = json.loads((tmp_path / "resumed.json").read_text())["cells"]

@@ -8,8 +8,10 @@ Each agent of a star (keyed by its name) moves through three phases:
    gtsam LM, alternatives, status) on every range so far. It runs on the first solvable range, when
    a range is surprising, when the likelihood-ratio verdict on the tracked minima could change, and
    on a schedule (each time N has grown by ``resolve_growth``).
-3. *cheap update*: gtsam LM on the agent's batch factor, warm-started from the previous estimate
-   (and from each alternative of an ``ambiguous`` solve), then the gtsam marginal.
+3. *cheap update*: LM on the agent's batch cost, warm-started from the previous estimate (and
+   from each alternative of an ``ambiguous`` solve): by default the search's compiled LM with the
+   marginal from J^T W J (:mod:`fglocal.online.update`), or (``engine="gtsam"``, for comparison)
+   gtsam LM on the batch factor and the gtsam marginal.
 
 A range k is *surprising* when its normalised innovation at the current estimate,
 nu = (d_k - d_hat_k) / sqrt(J_k Sigma J_k^T + sigma_k^2) (J_k the range's row of the paper's MLE
