@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fglocal.cli.main import main
+from tests.processes import default_sigint
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = ROOT / "scenarios" / "dstg_flight.csv"
@@ -172,7 +173,7 @@ def test_a_signal_to_sweep_leaves_no_worker_behind(sig, code, tmp_path):
     out = tmp_path / "sweep.jsonl"
     process = subprocess.Popen([sys.executable, "-m", "fglocal", "sweep", "--snr", "20", "--n", "10", "--trials", "600", "--workers", "2",
                                 "--method", "fglocal", "--out", str(out), "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True, cwd=tmp_path)
+                               text=True, cwd=tmp_path, preexec_fn=default_sigint)
     deadline = time.time() + 120
     while time.time() < deadline and (not out.exists() or len(out.read_text().splitlines()) < 3):
         time.sleep(0.2)  # the workers are up and running trials

@@ -12,6 +12,7 @@ from fglocal.cli.main import main
 from fglocal.errors import InputError
 from fglocal.simulation.scenario import simulate
 from fglocal.simulation.sweep import SweepGrid, TrialSpec, brute_force_best_cost, format_table, load_results, run_sweep, run_trial, summarize
+from tests.processes import default_sigint
 
 SMALL = dict(snr_db=(20.0, 40.0), n=(7, 12), trials=3, seed=7, methods=("sdp_lm", "naive_lm"), brute_force_starts=3)
 
@@ -175,7 +176,8 @@ def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path)
     # machine (2 x 30 was, until the pipeline became 4x faster: the sweep then ended first)
     argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "100", "--seed", "2", "--workers", "1", "--no-progress"]
     path = tmp_path / "interrupted.jsonl"
-    process = subprocess.Popen([sys.executable, "-m", "fglocal.cli", *argv, "--out", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([sys.executable, "-m", "fglocal.cli", *argv, "--out", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=default_sigint)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not path.exists() or len(path.read_text().splitlines()) < 3):
         time.sleep(0.05)

@@ -31,8 +31,13 @@ from fglocal.errors import InputError
 PR_SET_PDEATHSIG = 1
 
 
-def die_with_parent() -> None:
-    """Ask the kernel to send this process SIGTERM when its parent dies (Linux; elsewhere nothing)."""
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Ask the kernel to send this process SIGTERM when its parent dies (Linux; elsewhere nothing).
+
+    A worker still starting up when its parent is killed sets the request after the death, which
+    the kernel then never signals: given the parent's pid, the worker checks that its parent is
+    still that process and exits at once if not (seen: a worker outliving a SIGKILL of the sweep by
+    minutes, holding the sweep's output pipes open)."""
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -40,6 +45,8 @@ def die_with_parent() -> None:
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
         except OSError:  # no libc.so.6 (a musl system): the interrupt handling below still applies
             pass
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
 
 
 @contextmanager
@@ -52,7 +59,8 @@ def process_pool(workers: int) -> Iterator:
 
     # "spawn": forking a process that already runs solver threads (gtsam's TBB, Clarabel) can
     # deadlock the children; fresh interpreters cost a second of imports each.
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=die_with_parent,
+                               initargs=(os.getpid(),))
     try:
         yield pool
     except BaseException:
