@@ -190,6 +190,17 @@ def test_a_signal_to_sweep_leaves_no_worker_behind(sig, code, tmp_path):
     assert not [c for c in children if _alive(c)], "workers outlived the sweep"
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux-only")
+def test_a_worker_whose_parent_is_already_gone_exits_at_once():
+    """The pool's initializer: a worker that starts after its parent died (the parent-death signal
+    then never comes) must exit instead of waiting for work forever."""
+    code = "import sys; from fglocal.core.parallel import die_with_parent; die_with_parent(int(sys.argv[1])); print('alive')"
+    alive = subprocess.run([sys.executable, "-c", code, str(os.getpid())], capture_output=True, text=True, timeout=60)
+    orphan = subprocess.run([sys.executable, "-c", code, str(os.getpid() + 1)], capture_output=True, text=True, timeout=60)
+    assert (alive.returncode, alive.stdout.strip()) == (0, "alive")
+    assert (orphan.returncode, orphan.stdout) == (1, "")
+
+
 # --- fuzzing ---------------------------------------------------------------------------------------
 
 cells = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-10**30, 10**30).map(str),
