@@ -168,15 +168,6 @@ def prepare_output(path: str) -> None:
         raise InputError(f"{path}: cannot create its folder ({exc.strerror})") from None
 
 
-def write_text(path: str, text: str) -> None:
-    prepare_output(path)
-    try:
-        with open(path, "w") as handle:
-            handle.write(text)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror}); check the folder exists") from None
-
-
 def text_stream(json_target: str | None):
     """Where the human-readable summary goes: stderr when the JSON goes to stdout."""
     return sys.stderr if json_target == "-" else sys.stdout

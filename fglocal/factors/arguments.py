@@ -50,15 +50,20 @@ def as_points(value, n: int, name: str, where: str) -> np.ndarray:
     return points
 
 
+def positive_number(value, name: str, what: str, type_hint: str = "") -> float:
+    """``value`` as a finite float > 0, else one line: "{name} must be {what}, got ..."."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be {what}{type_hint}, got {type(value).__name__}") from None
+    if not np.isfinite(number) or number <= 0:
+        raise InputError(f"{name} must be {what}, got {value!r}")
+    return number
+
+
 def as_range(value, where: str) -> float:
     """One measured distance [m] > 0."""
-    try:
-        measured = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{where}: range_m must be a positive distance [m] (measured comes after the keys, gtsam's order), got {type(value).__name__}") from None
-    if not np.isfinite(measured) or measured <= 0:
-        raise InputError(f"{where}: range_m must be a positive distance [m], got {value!r}")
-    return measured
+    return positive_number(value, f"{where}: range_m", "a positive distance [m]", " (measured comes after the keys, gtsam's order)")
 
 
 def as_ranges(value, where: str) -> np.ndarray:

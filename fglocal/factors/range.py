@@ -100,28 +100,29 @@ def range_factor_to_point(pose_key: int, point_key: int, range_m, noise_model, l
     gtsam's C++ ``RangeFactorWithTransform3D(pose_key, point_key, range_m, noise, body_T_sensor)``
     with body_T_sensor = Pose3(I, local_position): error |world_T_local.transformFrom(local) - p| - range,
     the same as :func:`range_factor` with the reference a variable. Linearises in about 1 us against
-    about 60 us for a Python factor (``scripts/bench_tracker.py``), and serializes and pickles with
+    about 9 us for the Python :func:`range_factor` (``scripts/bench_tracker.py``), and serializes and pickles with
     the graph. Pin a known reference with ``gtsam.PriorFactorPoint3`` (its GPS sigma) or
     ``gtsam.NonlinearEqualityPoint3``.
     """
-    where = "range_factor_to_point"
-    key, point = as_key(pose_key, "pose_key", where), as_key(point_key, "point_key", where)
-    if key == point:
-        raise InputError(f"{where}: pose_key and point_key are the same key; the pose and the reference point are two variables")
-    lever = as_point(local_position, "local_position", where)
-    return gtsam.RangeFactorWithTransform3D(key, point, as_range(range_m, where), as_noise(noise_model, 1, where), gtsam.Pose3(gtsam.Rot3(), lever))
+    return _transform_range_factor(gtsam.RangeFactorWithTransform3D, "range_factor_to_point", pose_key, point_key, "point_key", range_m, noise_model,
+                                   local_position, "the pose and the reference point are two variables")
 
 
 def range_factor_to_pose(pose_key: int, other_pose_key: int, range_m, noise_model, local_position) -> gtsam.RangeFactorWithTransformPose3:
     """One range between an agent's INS point and the origin of another ``Pose3`` variable (e.g. the
     reference vehicle's GPS pose): gtsam's C++ ``RangeFactorWithTransformPose3`` with body_T_sensor =
     Pose3(I, local_position) on ``pose_key``; error |world_T_local.transformFrom(local) - other.translation()| - range."""
-    where = "range_factor_to_pose"
-    key, other = as_key(pose_key, "pose_key", where), as_key(other_pose_key, "other_pose_key", where)
+    return _transform_range_factor(gtsam.RangeFactorWithTransformPose3, "range_factor_to_pose", pose_key, other_pose_key, "other_pose_key", range_m,
+                                   noise_model, local_position, "a range links two different poses")
+
+
+def _transform_range_factor(factor_class, where: str, pose_key, other_key, other_name: str, range_m, noise_model, local_position, why: str):
+    """gtsam's C++ range factor with body_T_sensor = Pose3(I, local_position), its arguments checked."""
+    key, other = as_key(pose_key, "pose_key", where), as_key(other_key, other_name, where)
     if key == other:
-        raise InputError(f"{where}: pose_key and other_pose_key are the same key; a range links two different poses")
+        raise InputError(f"{where}: pose_key and {other_name} are the same key; {why}")
     lever = as_point(local_position, "local_position", where)
-    return gtsam.RangeFactorWithTransformPose3(key, other, as_range(range_m, where), as_noise(noise_model, 1, where), gtsam.Pose3(gtsam.Rot3(), lever))
+    return factor_class(key, other, as_range(range_m, where), as_noise(noise_model, 1, where), gtsam.Pose3(gtsam.Rot3(), lever))
 
 
 def batch_range_factor(pose_key: int, range_m, noise_model=None, local_position_m=None, ref_position_m=None) -> gtsam.CustomFactor:

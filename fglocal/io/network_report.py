@@ -4,8 +4,6 @@ object per agent and one for the whole network."""
 
 from __future__ import annotations
 
-import json
-
 from fglocal.io.report import CONVENTIONS, agent_report, clean, format_summary
 from fglocal.network.problem import NetworkProblem
 from fglocal.network.solver import NetworkResult
@@ -44,10 +42,6 @@ def network_report_dict(result: NetworkResult, problem: NetworkProblem) -> dict:
     }
     return clean({"fglocal_version": __version__, "source": result.source, "conventions": NETWORK_CONVENTIONS,
                    "network": network, "agents": agents})
-
-
-def network_report_json(result: NetworkResult, problem: NetworkProblem) -> str:
-    return json.dumps(network_report_dict(result, problem), indent=2, allow_nan=False)
 
 
 def format_network_summary(result: NetworkResult) -> str:

@@ -7,7 +7,6 @@ as null (JSON has no NaN).
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -203,10 +202,6 @@ def report_dict(result: StarResult, star: StarProblem | None = None, extra: dict
         agents[name] = agent_report(agent, time_s)
     document = {"fglocal_version": __version__, "source": result.source, "conventions": CONVENTIONS, **(extra or {}), "agents": agents}
     return clean(document)
-
-
-def report_json(result: StarResult, star: StarProblem | None = None) -> str:
-    return json.dumps(report_dict(result, star), indent=2, allow_nan=False)
 
 
 def _vec(values, fmt="{:.1f}") -> str:

@@ -34,6 +34,7 @@ import numpy as np
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.errors import InputError, ProblemError
+from fglocal.factors.arguments import positive_number
 from fglocal.factors.range import MIN_DISTANCE_M
 from fglocal.models.base import range_geometry
 from fglocal.online.update import Minimum, pose_covariance, refine_minima
@@ -168,16 +169,6 @@ def _point(value, name: str) -> np.ndarray:
     return point
 
 
-def _positive(value, name: str, what: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be {what}, got {type(value).__name__}") from None
-    if not np.isfinite(number) or number <= 0:
-        raise InputError(f"{name} must be {what}, got {value!r}")
-    return number
-
-
 class RangeTracker:
     """Keep ``world_T_local`` current for every GPS-denied agent of a star as ranges arrive.
 
@@ -210,12 +201,12 @@ class RangeTracker:
                              "(run solve_agent on the whole flight for those)")
         if engine not in ENGINES:
             raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-        self.sigma_m = None if sigma_m is None else _positive(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
+        self.sigma_m = None if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
         self.params = params
         self.stream_params = params if stream_region else dataclasses.replace(params, region=None)
-        self.surprise_sigma = _positive(surprise_sigma, "surprise_sigma", "a positive number of sigmas")
-        self.resolve_growth = _positive(resolve_growth, "resolve_growth", "a growth factor > 1")
-        self.unresolved_growth = _positive(unresolved_growth, "unresolved_growth", "a growth factor > 1")
+        self.surprise_sigma = positive_number(surprise_sigma, "surprise_sigma", "a positive number of sigmas")
+        self.resolve_growth = positive_number(resolve_growth, "resolve_growth", "a growth factor > 1")
+        self.unresolved_growth = positive_number(unresolved_growth, "unresolved_growth", "a growth factor > 1")
         if self.resolve_growth <= 1 or self.unresolved_growth <= 1:
             raise InputError("resolve_growth and unresolved_growth must be growth factors > 1 (2 re-solves at every doubling of N)")
         self.engine = engine
@@ -241,8 +232,8 @@ class RangeTracker:
         if not isinstance(agent, str) or not agent:
             raise InputError(f"agent must be a non-empty name (str), got {agent!r}")
         ref, local = _point(ref_position, "ref_position"), _point(local_position, "local_position")
-        measured = _positive(range_m, "range_m", "a positive distance [m]")
-        sigma = self.sigma_m if sigma_m is None else _positive(sigma_m, "sigma_m", "a positive range standard deviation [m]")
+        measured = positive_number(range_m, "range_m", "a positive distance [m]")
+        sigma = self.sigma_m if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m]")
         when = None if t is None else float(t)
         if when is not None and not np.isfinite(when):
             raise InputError(f"t must be a finite time [s] or None, got {t!r}")
