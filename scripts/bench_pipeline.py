@@ -113,7 +113,7 @@ QUICK_SPEED_SIZES, QUICK_SPEED_SNRS = (7, 12), (20.0, 60.0)
 #: The default pipeline as it was before issue 14 (the stages it had, with their settings).
 BEFORE = SolveParams(sdp=SdpSettings(solver="cvxpy"), region=None,
                      search=SearchSettings(adaptive=False, pivoted=False, nielsen_damping=False, screen_rel_tol=1e-10, basin_rotation_rad=1e-3,
-                                           basin_translation_rel=1e-3, polish_margin=None))
+                                           basin_translation_rel=1e-3, polish_margin=None, polish_engine="gtsam"))
 SPEED_STAGES = ("sdp_solve", "initialization", "hypotheses", "refine", "marginals", "region", "total")
 QUICK_SIZES = (7, 10)
 SIGMA_M = 1.0

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from fglocal import InitialEstimate, Pose6, SearchSettings, SolveParams, solve_agent
+from fglocal import InitialEstimate, Pose6, SearchSettings, SolveParams, Status, solve_agent
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import geodesic_angle_rad, project_to_so3, random_rotations
 from fglocal.initialization.starts import mirror_of, plane_reflection, translation_given_rotation
@@ -13,6 +13,8 @@ from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.refine import AgentGraph, refine_lm
 from fglocal.pipeline.search import search
 from tests.sampling import random_problem, random_rotation
+from tests.scripts_loader import load_script
+from tests.tolerances import POLISH_SIGMA
 
 seeds = st.integers(0, 2**32 - 1)
 
@@ -191,3 +193,53 @@ def test_the_compiled_screen_reaches_the_numpy_screens_minima(model_name, free_b
         assert numba_cost.min() == pytest.approx(numpy_cost.min(), rel=1e-6)
         assert geodesic_angle_rad(numba_rot[np.argmin(numba_cost)], numpy_rot[np.argmin(numpy_cost)]) < 1e-4
         np.testing.assert_allclose(np.einsum("kij,kil->kjl", numba_rot, numba_rot), np.broadcast_to(np.eye(3), numba_rot.shape), atol=1e-12)
+
+
+def _polish_cells():
+    """Seeded problems for the two polish engines: 6 DOF at N = 7 / 12 / 30 and low to high noise,
+    4 DOF with a range bias, planar with bias and scale (tests/test_regions' generator)."""
+    bench = load_script("bench_coverage")
+    out = []
+    for seed in range(6):
+        for n, sigma in ((7, 20.0), (12, 5.0), (30, 1.0)):
+            problem, *_ = random_problem(np.random.default_rng(7000 + seed), n, sigma_m=sigma)
+            out.append((problem, SolveParams()))
+        problem, _ = bench.make_problem(np.random.default_rng(7100 + seed), 12, 20.0, "4dof", True)
+        out.append((problem, SolveParams(model="4dof", estimate_bias=True)))
+        problem, _ = bench.make_problem(np.random.default_rng(7200 + seed), 15, 30.0, "planar", True)
+        out.append((problem, SolveParams(model="planar", estimate_bias=True, estimate_scale=True)))
+    return out
+
+
+def test_the_compiled_polish_reaches_the_gtsam_polish_minima():
+    """Converging every basin with the compiled LM and then refining the best with gtsam never ends
+    at a higher cost than gtsam LM from every basin, and where gtsam converges to an unambiguous
+    minimum it gives the same minimum and status; the reported step is gtsam's. (Where gtsam stops
+    at its iteration cap, crawling along a flat valley - 4 DOF with a range bias at N = 12 - the two
+    stop at different points of the valley, and the compiled one's is the lower.)"""
+    import dataclasses
+
+    compared = 0
+    for problem, params in _polish_cells():
+        compiled = solve_agent(problem, params)
+        reference = solve_agent(problem, dataclasses.replace(params, search=dataclasses.replace(params.search, polish_engine="gtsam")))
+        assert compiled.cost <= reference.cost * (1 + 1e-9) + 1e-9
+        assert compiled.refinement.method == reference.refinement.method  # gtsam's LM took the last step
+        if not (reference.refinement.converged and reference.status == Status.OK):
+            continue
+        compared += 1
+        assert compiled.status == reference.status and not compiled.alternatives
+        assert compiled.cost == pytest.approx(reference.cost, rel=1e-9, abs=1e-9)
+        # LM stops on the cost's relative change, so the two starts leave a weak direction apart by a
+        # tiny fraction of its own 1-sigma
+        sigmas = reference.world_sigmas
+        assert np.degrees(geodesic_angle_rad(compiled.world_R_local, reference.world_R_local)) <= POLISH_SIGMA * np.linalg.norm(sigmas.rotation_sigma_deg)
+        assert np.all(np.abs(compiled.waypoints_world_m - reference.waypoints_world_m) <= POLISH_SIGMA * sigmas.waypoint_sigma_m + 1e-9)
+    assert compared >= 15
+
+
+def test_the_polish_engine_is_checked():
+    from fglocal.errors import InputError
+
+    with pytest.raises(InputError, match="polish_engine"):
+        SolveParams(search=SearchSettings(polish_engine="scipy"))

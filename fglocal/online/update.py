@@ -2,11 +2,11 @@
 
 The cost is the batch factor's (:func:`fglocal.factors.model.model_range_factor`, paper eq. MLE):
 0.5 sum(((1 + k) |R l + T - x| + b - d)^2 / sigma^2) over the model's parameters and the range
-calibration's. The step is the search's screen (:func:`fglocal.pipeline.search.screen`: compiled,
-Nielsen damping, *pivoted*: the agent's trajectory rotates about the reference's centroid, which
-follows the arc-shaped valleys of range-only costs; the plain parameterisation about the agent's
-own origin crawled along them at 1e-2 of cost per iteration) on the coordinates of the last full
-solve's :class:`fglocal.core.normalization.Normalization`, from every tracked minimum at once.
+calibration's. The step is the pipeline's compiled polish (:func:`fglocal.pipeline.polish.polish`: the search's
+screen, *pivoted*: the agent's trajectory rotates about the reference's centroid, which follows the
+arc-shaped valleys of range-only costs; the plain parameterisation about the agent's own origin
+crawled along them at 1e-2 of cost per iteration) on the coordinates of the last full solve's
+:class:`fglocal.core.normalization.Normalization`, from every tracked minimum at once.
 
 A single-variable graph's gtsam marginal is (J^T W J)^-1 at the estimate, so the covariance is
 computed here from the model's Jacobian on centred coordinates and mapped to gtsam's 6x6
@@ -23,7 +23,7 @@ from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization
 from fglocal.models import Model
 from fglocal.models.base import range_geometry
-from fglocal.pipeline.search import screen
+from fglocal.pipeline.polish import polish
 
 #: The screen stops a minimum when an accepted step lowers its cost by less than this fraction.
 REL_TOL = 1e-9
@@ -46,18 +46,10 @@ class Minimum:
 def refine_minima(model: Model, calibration: RangeCalibration, norm: Normalization, minima: list[Minimum], ref: np.ndarray, local: np.ndarray,
                   ranges: np.ndarray, sigma_m: np.ndarray | None, iterations: int) -> list[Minimum]:
     """LM from every minimum on the ranges (world and INS coordinates [m]; ``sigma_m`` (N,) or None for unit weights)."""
-    scale = norm.scale_m
-    rotations = np.array([m.rotation for m in minima])
-    translations = np.array([norm.translation_to_normalized(m.rotation, m.translation) for m in minima])
-    values = np.array([[m.bias_m / scale, m.scale] for m in minima])
-    weights = np.full(len(ranges), 1.0) if sigma_m is None else (scale / sigma_m) ** 2  # cost = sum (r / sigma)^2 [m/m]
-    rot, t_n, calib, cost = screen(model, rotations, translations, values, norm.world(ref), norm.local(local), ranges / scale, weights,
-                                   iterations, calibration, rel_tol=REL_TOL)
-    out = []
-    for k in range(len(minima)):
-        chi2 = float(cost[k]) * (scale**2 if sigma_m is None else 1.0)  # unit weights: the screen's cost is in normalised units
-        out.append(Minimum(rot[k], norm.translation_from_normalized(rot[k], t_n[k]), float(calib[k, 0]) * scale, float(calib[k, 1]), 0.5 * chi2))
-    return out
+    out = polish(model, calibration, norm, [m.rotation for m in minima], [m.translation for m in minima], [m.bias_m for m in minima],
+                 [m.scale for m in minima], ref, local, ranges, sigma_m, iterations, REL_TOL)
+    return [Minimum(out.rotations[k], out.translations[k], float(out.biases_m[k]), float(out.scales[k]), float(out.costs[k]))
+            for k in range(len(minima))]
 
 
 def pose_covariance(model: Model, calibration: RangeCalibration, norm: Normalization, best: Minimum, ref: np.ndarray, local: np.ndarray,

@@ -17,6 +17,7 @@ from fglocal.pipeline.search import SearchSettings
 
 INITIALIZERS = ("sdp", "linear", "auto")
 REFINERS = ("lm", "gradient_flow")
+POLISH_ENGINES = ("compiled", "gtsam")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +76,8 @@ class SolveParams:
             raise InputError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
         if self.refiner not in REFINERS:
             raise InputError(f"refiner must be one of {', '.join(REFINERS)}, got {self.refiner!r}")
+        if self.search.polish_engine not in POLISH_ENGINES:
+            raise InputError(f"search.polish_engine must be one of {', '.join(POLISH_ENGINES)}, got {self.search.polish_engine!r}")
         if self.robust is not None and self.robust not in ESTIMATORS:
             raise InputError(f"robust must be one of {', '.join(ESTIMATORS)} (or None), got {self.robust!r}")
         if self.robust_k is not None and not self.robust_k > 0:

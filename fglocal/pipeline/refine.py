@@ -124,6 +124,7 @@ class AgentGraph:
         from fglocal.pipeline.robust import robust_noise_model
 
         self.problem, self.model = problem, get_model(model)
+        self.sigma_m, self.robust = sigma_m, robust
         self.calibration = calibration if calibration is not None else RangeCalibration(bias=with_bias)
         self.with_bias = self.calibration.bias
         self.key = pose_key(0) if key is None else key

@@ -149,13 +149,14 @@ def _damped_step(hessian, gradient, damping, d, step) -> bool:
 @njit(cache=True)
 def screen_kernel(rotations, translations, calibration, ref, local, ranges, weights, b_omega, b_t, free_bias, free_scale, iterations, rel_tol):
     """Every start's LM to its basin (see the module docstring); returns (rotations, translations,
-    calibration (K, 2) = (bias, scale) of each, costs). ``ref``/``local`` (S, N, 3),
+    calibration (K, 2) = (bias, scale) of each, costs, iterations). ``ref``/``local`` (S, N, 3),
     ``ranges``/``weights`` (S, N) with S = 1 (shared by every start) or S = K (each start its own
     data); the bias and the scale are held at each start's value unless ``free_bias`` / ``free_scale``."""
     num = rotations.shape[0]
     dof = b_omega.shape[1]
     d = dof + (1 if free_bias else 0) + (1 if free_scale else 0)
     rot_out, t_out, c_out, cost_out = rotations.copy(), translations.copy(), calibration.copy(), np.empty(num)
+    iterations_out = np.zeros(num, np.int64)
     hessian, gradient, step = np.empty((d, d)), np.empty(d), np.empty(d)
     a, w, omega = np.empty((3, dof)), np.empty((3, 3)), np.empty(3)
     rot, t, new_rot, new_t = np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty(3)
@@ -166,11 +167,15 @@ def screen_kernel(rotations, translations, calibration, ref, local, ranges, weig
         bias, scale = calibration[k, 0], calibration[k, 1]
         cost = _cost(rot, t, bias, scale, ref[s], local[s], ranges[s], weights[s])
         damping, nu = _DAMPING_INITIAL, 2.0
+        moved = True  # the normal equations are rebuilt only where the estimate moved (not after a rejected step)
         for _ in range(iterations):
-            for i in range(3):
-                for j in range(dof):
-                    a[i, j] = rot[i, 0] * b_omega[0, j] + rot[i, 1] * b_omega[1, j] + rot[i, 2] * b_omega[2, j]
-            _normal_equations(rot, t, bias, scale, ref[s], local[s], ranges[s], weights[s], a, b_t, free_bias, free_scale, d, hessian, gradient)
+            iterations_out[k] += 1
+            if moved:
+                for i in range(3):
+                    for j in range(dof):
+                        a[i, j] = rot[i, 0] * b_omega[0, j] + rot[i, 1] * b_omega[1, j] + rot[i, 2] * b_omega[2, j]
+                _normal_equations(rot, t, bias, scale, ref[s], local[s], ranges[s], weights[s], a, b_t, free_bias, free_scale, d, hessian, gradient)
+                moved = False
             new_bias, new_scale = bias, scale
             if _damped_step(hessian, gradient, damping, d, step):
                 _retract(rot, t, a, b_t, step, dof, w, omega, new_rot, new_t)
@@ -191,6 +196,7 @@ def screen_kernel(rotations, translations, calibration, ref, local, ranges, weig
                 done = cost - new_cost <= rel_tol * cost
                 damping = min(max(damping * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), _DAMPING_MIN), _DAMPING_MAX)
                 nu = 2.0
+                moved = True
                 rot[:, :] = new_rot
                 t[:] = new_t
                 bias, scale, cost = new_bias, new_scale, new_cost
@@ -203,4 +209,4 @@ def screen_kernel(rotations, translations, calibration, ref, local, ranges, weig
                 nu *= 2.0
         rot_out[k], t_out[k], cost_out[k] = rot, t, cost
         c_out[k, 0], c_out[k, 1] = bias, scale
-    return rot_out, t_out, c_out, cost_out
+    return rot_out, t_out, c_out, cost_out, iterations_out

@@ -48,7 +48,11 @@ class SearchSettings:
             this fraction (gtsam's polish then converges the survivors fully; 1e-10 until issue 14
             made the screen stop at the basin: an LM start can crawl along a flat valley for 100
             iterations at 1e-7 per step).
-        polish: distinct screened minima refined by gtsam LM.
+        polish: distinct screened minima refined (the best of them by gtsam LM).
+        polish_engine: "compiled": the basins worth polishing are converged together by the compiled
+            LM (:mod:`fglocal.pipeline.polish`), then gtsam LM refines the best from there (the
+            reported maximum-likelihood step); "gtsam": gtsam LM from each basin (before issue
+            14). Robust graphs and the gradient-flow refiner always use the latter.
         seed: seed of the random starts (the search is deterministic).
         confidence: level of the likelihood-ratio test that calls a minimum "statistically
             indistinguishable" from the best.
@@ -77,6 +81,7 @@ class SearchSettings:
     compiled: bool = True
     screen_rel_tol: float = 1e-6
     polish: int = 4
+    polish_engine: str = "compiled"
     seed: int = 0
     confidence: float = 0.95
     distinct_rotation_rad: float = 1e-3
@@ -126,8 +131,9 @@ def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
 
 def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibration_values: np.ndarray | None, ref, local, ranges, weights,
            iterations: int, free: RangeCalibration | bool = RangeCalibration(), pivoted: bool = True, rel_tol: float = 1e-10, nielsen: bool = True,
-           compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised LM over a batch of starts; returns (rotations, translations, calibration values, costs).
+           compiled: bool = True, counts: bool = False) -> tuple[np.ndarray, ...]:
+    """Vectorised LM over a batch of starts; returns (rotations, translations, calibration values,
+    costs), and with ``counts`` each start's iterations as a fifth array.
 
     ``ref``/``local`` (N, 3) and ``ranges``/``weights`` (N,) are shared by every start, or
     (K, N, 3) / (K, N) when each start has its own data (the robust consensus).
@@ -154,22 +160,24 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
 
         basis = model.basis(np.eye(3))
         shared = (lambda a: np.ascontiguousarray(a, dtype=float)) if per_start else (lambda a: np.ascontiguousarray(np.asarray(a, dtype=float)[None]))
-        rot, t, calib, cost = screen_kernel(rot, t, np.ascontiguousarray(calib), shared(ref), shared(local), shared(ranges), shared(weights),
+        rot, t, calib, cost, taken = screen_kernel(rot, t, np.ascontiguousarray(calib), shared(ref), shared(local), shared(ranges), shared(weights),
                                             np.ascontiguousarray(basis[:3]), np.ascontiguousarray(basis[3:]), bool(free.bias), bool(free.scale),
                                             int(iterations), float(rel_tol))
         rot, t = model.project(project_to_so3(rot), t)
-        return rot, t, calib, cost
+        return (rot, t, calib, cost, taken) if counts else (rot, t, calib, cost)
     d = model.dof + free.count
     damping = np.full(len(rot), 1e-3)
     nu = np.full(len(rot), 2.0)
     diff, dist, residual, cost = _costs(model, rot, t, calib, ref, local, ranges, weights)
     active = np.arange(len(rot))
+    taken = np.zeros(len(rot), np.int64)
     eye = np.eye(d)[None]
     basis = model.basis(np.eye(3))
     a_omega, b_t = basis[:3], basis[3:]
     for _ in range(iterations):
         if not len(active):
             break
+        taken[active] += 1
         rows = active if per_start else slice(None)
 
         def pick(a, rows=rows):
@@ -211,7 +219,7 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
             damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
         active = active[~done]
     rot, t = model.project(project_to_so3(rot), t)
-    return rot, t, calib, cost
+    return (rot, t, calib, cost, taken) if counts else (rot, t, calib, cost)
 
 
 def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: SearchSettings) -> bool:
@@ -304,6 +312,6 @@ def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data:
     rotations = np.stack([s.rotation for s in starts])
     translations = np.stack([s.translation_n for s in starts])
     values = np.array([[s.bias_n if calibration.bias else 0.0, s.scale if calibration.scale else 0.0] for s in starts])
-    screened = screen(model, rotations, translations, values, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
-                      pivoted=settings.pivoted, rel_tol=settings.screen_rel_tol, nielsen=settings.nielsen_damping, compiled=settings.compiled)
-    return distinct_candidates(starts, *screened, norm, settings), screened
+    rot, t, calib, cost = screen(model, rotations, translations, values, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
+                                 pivoted=settings.pivoted, rel_tol=settings.screen_rel_tol, nielsen=settings.nielsen_damping, compiled=settings.compiled)
+    return distinct_candidates(starts, rot, t, calib, cost, norm, settings), (rot, t, calib, cost)

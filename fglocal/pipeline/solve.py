@@ -31,8 +31,10 @@ from fglocal.models import Model
 from fglocal.pipeline.ambiguity import Alternative, describe_alternative, likelihood_ratio_close
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
+from fglocal.pipeline.lm import converged_reason
 from fglocal.pipeline.observability import Observability, assess
 from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.polish import polish
 from fglocal.pipeline.refine import AgentGraph, Covariances, Refinement, residuals_m
 from fglocal.pipeline.regions import Region, compute_region
 from fglocal.pipeline.result import AgentResult, StarResult, Status
@@ -229,15 +231,19 @@ def _worth_polishing(run: _Run, candidates: list[Candidate]) -> list[Candidate]:
 
 def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None) -> list[Refinement]:
     """Stage 3: refine the candidates on ``graph`` in order; minima that meet are merged (the
-    cheaper kept). With ``wanted``, stop once that many distinct minima are kept."""
+    cheaper kept). With ``wanted``, stop once that many distinct minima are kept. With the compiled
+    polish every candidate is converged in one batch and gtsam LM then refines the best."""
     t0 = time.perf_counter()
+    compiled = _compiled_polish(run, graph, candidates)
     kept: list[Refinement] = []
     nonphysical: list[Refinement] = []
     for i, c in enumerate(candidates):
         if wanted is not None and len(kept) >= wanted:
             run.unpolished = tuple(candidates[i:])
             break
-        if run.params.refiner == "gradient_flow":
+        if compiled is not None:
+            refinement = compiled[i]
+        elif run.params.refiner == "gradient_flow":
             refinement = refine_gradient_flow(graph.problem, c, run.params.refine)
         else:
             refinement = graph.optimize(c.world_R_local, c.world_t_local, c.bias_m, run.params.refine, scale=c.scale)
@@ -246,16 +252,7 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
         if not run.calibration.is_physical(refinement.scale):  # a range scale no sensor has (PHYSICAL_SCALE_FACTOR)
             nonphysical.append(refinement)
             continue
-        # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
-        # swing by |c_l| times the rotation's round-off, which is no difference of the minimum.
-        t_n = run.norm.translation_to_normalized(refinement.world_R_local, refinement.world_t_local)
-        twin = next((i for i, k in enumerate(kept) if same_minimum(k.world_R_local, run.norm.translation_to_normalized(k.world_R_local, k.world_t_local),
-                                                                    refinement.world_R_local, t_n, 1.0, run.params.search)), None)
-        if twin is None:
-            kept.append(refinement)
-        elif refinement.final_cost < kept[twin].final_cost * (1.0 - MERGE_REL_TOL) - MERGE_ABS_TOL:
-            kept[twin] = refinement  # the cheaper of two runs into one minimum, unless they tie to round-off
-    run.timings["refine"] = run.timings.get("refine", 0.0) + time.perf_counter() - t0
+        _merge(run, kept, refinement)
     if not kept and nonphysical:  # only non-physical fits: report the best, and say the data do not fix the scale
         kept = [min(nonphysical, key=lambda r: r.final_cost)]
         if not has(run.findings, Code.NONPHYSICAL_SCALE):
@@ -263,9 +260,49 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
                                         f"{PHYSICAL_SCALE_FACTOR[0]:g}-{PHYSICAL_SCALE_FACTOR[1]:g}, which no ranging sensor has: the ranges do "
                                         "not determine the scale; drop --estimate-scale, or give ranges of more varied length"))
     kept.sort(key=lambda r: r.final_cost)
+    if compiled is not None and kept:  # the maximum-likelihood step itself is gtsam's, from the best polished minimum
+        best = kept.pop(0)
+        final = graph.optimize(best.world_R_local, best.world_t_local, best.bias_m, run.params.refine, scale=best.scale)
+        _merge(run, kept, final if np.isfinite(final.final_cost) and final.final_cost <= best.final_cost * (1.0 + MERGE_REL_TOL) + MERGE_ABS_TOL else best)
+        kept.sort(key=lambda r: r.final_cost)
+    run.timings["refine"] = run.timings.get("refine", 0.0) + time.perf_counter() - t0
     if not kept:
         raise SolverError(f"agent {run.problem.agent!r}: every refinement diverged; check the input")
     return kept
+
+
+def _merge(run: _Run, kept: list[Refinement], refinement: Refinement) -> None:
+    """Add ``refinement`` to the distinct minima ``kept``, or replace its twin if it is cheaper."""
+    # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
+    # swing by |c_l| times the rotation's round-off, which is no difference of the minimum.
+    t_n = run.norm.translation_to_normalized(refinement.world_R_local, refinement.world_t_local)
+    twin = next((i for i, k in enumerate(kept) if same_minimum(k.world_R_local, run.norm.translation_to_normalized(k.world_R_local, k.world_t_local),
+                                                                refinement.world_R_local, t_n, 1.0, run.params.search)), None)
+    if twin is None:
+        kept.append(refinement)
+    elif refinement.final_cost < kept[twin].final_cost * (1.0 - MERGE_REL_TOL) - MERGE_ABS_TOL:
+        kept[twin] = refinement  # the cheaper of two runs into one minimum, unless they tie to round-off
+
+
+def _compiled_polish(run: _Run, graph: AgentGraph, candidates) -> list[Refinement] | None:
+    """Every candidate converged by the compiled LM (:mod:`fglocal.pipeline.polish`) on ``graph``'s
+    cost, or None where gtsam polishes each (a robust graph, the gradient-flow refiner, the "gtsam"
+    engine, a single candidate)."""
+    if (run.params.search.polish_engine != "compiled" or graph.robust is not None or run.params.refiner != "lm" or len(candidates) < 2):
+        return None
+    start = time.perf_counter()
+    problem, settings = graph.problem, run.params.refine
+    out = polish(run.model, run.calibration, run.norm, [c.world_R_local for c in candidates], [c.world_t_local for c in candidates],
+                 [c.bias_m for c in candidates], [c.scale for c in candidates], problem.ref_position_m, problem.local_position_m, problem.range_m,
+                 graph.sigma_m, settings.max_iterations)
+    seconds = (time.perf_counter() - start) / len(candidates)
+    refinements = []
+    for k, c in enumerate(candidates):
+        iterations = int(out.iterations[k])
+        converged, reason = converged_reason(iterations, settings)
+        refinements.append(Refinement(out.rotations[k], out.translations[k], f"{graph.method}_compiled", iterations,
+                                      graph.error(c.world_R_local, c.world_t_local, c.bias_m, c.scale), float(out.costs[k]), converged, reason, seconds, float(out.biases_m[k]), float(out.scales[k])))
+    return refinements
 
 
 def _as_candidates(minima: list[Refinement]) -> list[Candidate]:
