@@ -15,7 +15,7 @@ from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.regions import Chart, RegionSettings, _Data, _Minimum, compute_region
 from fglocal.simulation.sweep import waypoint_coverage
 from tests.scripts_loader import load_script
-from tests.tolerances import JACOBIAN_REL, KERNEL_REL
+from tests.tolerances import JACOBIAN_REL, KERNEL_REL, WALKS_REL
 
 FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 #: Coverage band for 60 seeded problems per set. The benchmark's 300-problem cells give 93-98 %
@@ -138,6 +138,57 @@ def test_compiled_walk_evaluation_matches_numpy(rng, name, calibration):
     np.testing.assert_allclose(mc.evaluate(delta, rows, weights), f0, rtol=KERNEL_REL)
 
 
+@pytest.mark.parametrize("name,samples,floor", [("6dof", 40, True), ("6dof", 5, False), ("4dof", 30, False), ("planar", 25, True)])
+def test_compiled_ellipsoid_fit_matches_numpy(rng, name, samples, floor):
+    """The compiled waypoint-ellipsoid fit against the numpy form on the chart's reported points:
+    both candidate shapes (linearised and second moment, which needs 12 samples), the floor at the
+    threshold, flat ellipses for the planar model."""
+    from fglocal.models import get_model
+    from fglocal.pipeline.region_kernel import fit_waypoint_ellipsoids
+    from fglocal.pipeline.regions import _fit_ellipsoids, waypoint_jacobians
+
+    problem = RangeProblem(rng.uniform(-500, 500, (11, 3)), rng.uniform(-300, 300, (11, 3)), rng.uniform(800, 1200, 11), sigma_m=2.0)
+    model = get_model(name)
+    data = _Data(problem, model, model.normalization(problem), with_bias=RangeCalibration(bias=True))
+    chart = Chart(data, _Minimum(model.project(np.eye(3)[None], np.zeros((1, 3)))[0][0], np.array([900.0, -100.0, 50.0]), 3.0))
+    deltas = rng.normal(scale=0.02, size=(samples, data.dof)) * np.r_[np.ones(model.dof - 3), 50 * np.ones(3), 5][-data.dof:]
+    deltas[0] = 0.0
+    jk = waypoint_jacobians(chart)
+    shape0 = np.matmul(jk @ np.linalg.inv(np.eye(data.dof) * 4.0 + 0.1), jk.transpose(0, 2, 1))
+    centre = data.reported_waypoints(chart.rot, chart.t)
+    thr, q = 7.8, data.waypoint_dims
+    shapes0, k00, used0 = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, thr, floor, q)
+    shapes, k0, used = fit_waypoint_ellipsoids(deltas, chart.reported_centred, np.ascontiguousarray(chart.a_omega), chart.pivot,
+                                               np.ascontiguousarray(chart.b_t), centre, shape0, thr, floor, q)
+    assert np.array_equal(used, used0)
+    assert not used.any() if samples < 12 else used.any()  # the moment from 12 samples on (it wins somewhere here)
+    np.testing.assert_allclose(k0, k00, rtol=KERNEL_REL * 1e3)
+    np.testing.assert_allclose(shapes, shapes0, rtol=KERNEL_REL * 1e3, atol=KERNEL_REL * 1e3 * np.abs(shapes0).max())
+
+
+@pytest.mark.parametrize("name", ["6dof", "4dof", "planar"])
+def test_compiled_pose_samples_match_numpy(rng, name):
+    """The compiled samples' poses (rotation vector of R', t') against Chart.poses and scipy's
+    logarithm, for steps from tiny to rotations near pi."""
+    from fglocal.core.so3 import exp_map, log_map
+    from fglocal.models import get_model
+    from fglocal.pipeline.region_kernel import chart_pose_samples
+
+    problem = RangeProblem(rng.uniform(-500, 500, (11, 3)), rng.uniform(-300, 300, (11, 3)), rng.uniform(800, 1200, 11), sigma_m=2.0)
+    model = get_model(name)
+    data = _Data(problem, model, model.normalization(problem), with_bias=RangeCalibration(bias=True))
+    chart = Chart(data, _Minimum(model.project(np.eye(3)[None], np.zeros((1, 3)))[0][0], np.array([900.0, -100.0, 50.0]), 3.0))
+    deltas = rng.normal(size=(60, data.dof)) * 10.0 ** rng.uniform(-9, 0.5, (60, 1))
+    deltas[0] = 0.0
+    rot, t = chart.poses(deltas)
+    rotvec, t_c = chart_pose_samples(deltas, np.ascontiguousarray(chart.a_omega), np.ascontiguousarray(chart.b_t), chart.rot, chart.t, chart.pivot)
+    np.testing.assert_allclose(t_c, t, rtol=KERNEL_REL, atol=KERNEL_REL * 1e3)
+    reference = log_map(rot)
+    near_pi = np.linalg.norm(reference, axis=1) > np.pi - 1e-6  # Log is two-valued at pi: compare as rotations
+    np.testing.assert_allclose(rotvec[~near_pi], reference[~near_pi], rtol=KERNEL_REL, atol=KERNEL_REL)
+    np.testing.assert_allclose(log_map(np.matmul(np.swapaxes(rot, 1, 2), exp_map(rotvec))), 0.0, atol=KERNEL_REL)
+
+
 @pytest.mark.parametrize("case", ["flight", "4dof-bias", "rays"])
 def test_compiled_walks_give_the_numpy_walks_region(case):
     """The compiled profile walks against the numpy walks (each also with its own evaluation):
@@ -159,12 +210,14 @@ def test_compiled_walks_give_the_numpy_walks_region(case):
                for compiled in (True, False)]
     compiled, reference = regions
     assert len(compiled.samples_stat) == len(reference.samples_stat)
-    np.testing.assert_allclose(np.sort(compiled.samples_stat), np.sort(reference.samples_stat), rtol=1e-8, atol=1e-8)
+    # each walk starts from its own implementation's Hessian (round-off apart), which the
+    # corrector's endpoints amplify to ~1e-8 of a statistic
+    np.testing.assert_allclose(np.sort(compiled.samples_stat), np.sort(reference.samples_stat), rtol=WALKS_REL, atol=WALKS_REL)
     assert (compiled.capped, compiled.gaussian_consistent) == (reference.capped, reference.gaussian_consistent)
     for parts_c, parts_r in zip(compiled.waypoint_regions, reference.waypoint_regions):
         assert len(parts_c) == len(parts_r)
         for ec, er in zip(parts_c, parts_r):
-            np.testing.assert_allclose(ec["shape_m2"], er["shape_m2"], rtol=1e-8, atol=1e-8 * np.abs(er["shape_m2"]).max())
+            np.testing.assert_allclose(ec["shape_m2"], er["shape_m2"], rtol=WALKS_REL, atol=WALKS_REL * np.abs(er["shape_m2"]).max())
 
 
 def test_region_with_a_range_bias_profiles_it_out():

@@ -21,6 +21,12 @@ OFFSET_ROTATION_SIGMA = 1e-6
 OFFSET_TRANSLATION_REL = 1e-8
 #: A compiled kernel against its numpy reference (the same arithmetic in another order) [-], relative.
 KERNEL_REL = 1e-10
+#: The compiled polish + gtsam's last step against gtsam LM from every basin: rotation and waypoints as
+#: a fraction of their 1-sigma [-] (each LM stops on the cost's relative change, from another start).
+POLISH_SIGMA = 1e-4
+#: The compiled region walks against the numpy walks, each from its own Hessian: samples' statistics
+#: and the fitted shapes [-], relative (round-off amplified by the walks' corrector steps).
+WALKS_REL = 1e-7
 #: The tracker's final result against the batch solve of the same data: rotation [rad], translation [m].
 FINAL_ROTATION_RAD = 1e-9
 FINAL_TRANSLATION_M = 1e-6

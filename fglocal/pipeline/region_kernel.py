@@ -284,3 +284,154 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
         if active:  # still inside when its levels ran out
             capped = True
     return samples, stats, counts, capped, best_walk, best_delta, best_f
+
+
+@njit(cache=True)
+def _inverse3(m, out) -> None:
+    """out = m^-1 for a 3 x 3 matrix (adjugate over the determinant)."""
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    inv_det = 1.0 / (m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02)
+    out[0, 0], out[1, 0], out[2, 0] = c00 * inv_det, c01 * inv_det, c02 * inv_det
+    out[0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) * inv_det
+    out[1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) * inv_det
+    out[2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) * inv_det
+    out[0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) * inv_det
+    out[1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) * inv_det
+    out[2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) * inv_det
+
+
+@njit(cache=True)
+def _volume_det(shape, q):
+    """Product of the q largest eigenvalues of a symmetric 3 x 3 shape (its determinant for q = 3)."""
+    if q == 3:
+        return (shape[0, 0] * (shape[1, 1] * shape[2, 2] - shape[1, 2] * shape[2, 1]) - shape[0, 1] * (shape[1, 0] * shape[2, 2] - shape[1, 2] * shape[2, 0])
+                + shape[0, 2] * (shape[1, 0] * shape[2, 1] - shape[1, 1] * shape[2, 0]))
+    ev = np.linalg.eigvalsh(shape)
+    out = 1.0
+    for i in range(3 - q, 3):
+        out *= ev[i]
+    return out
+
+
+@njit(cache=True)
+def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centres, shape0, thr, floor, q):
+    """The region's waypoint ellipsoids from one chart's samples (the compiled form of
+    :func:`fglocal.pipeline.regions._fit_ellipsoids` on :meth:`Chart.reported_points`): sample s
+    puts waypoint k at Exp(A delta_s) c_k + pivot + B_t delta_s; per waypoint the linearised shape
+    shape0[k] scaled to enclose every sample (at least ``thr`` with ``floor``) and the samples'
+    second moment scaled likewise; the smaller volume (q of its dimensions) wins, the moment only
+    from 12 samples on. Returns (shapes (K, 3, 3), k0 (K,), moment used (K,))."""
+    num, dims = deltas.shape
+    num_k = reported_centred.shape[0]
+    rotations, shifts = np.empty((num, 3, 3)), np.empty((num, 3))
+    phi, w, jl = np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+    for s in range(num):
+        for i in range(3):
+            u, v = 0.0, pivot[i]
+            for j in range(dims):
+                u += a_omega[i, j] * deltas[s, j]
+                v += b_t[i, j] * deltas[s, j]
+            phi[i], shifts[s, i] = u, v
+        _exp_and_left_jacobian(phi, w, jl)
+        rotations[s] = w
+    shapes, k0_out, used = np.empty((num_k, 3, 3)), np.empty(num_k), np.zeros(num_k, np.bool_)
+    dev = np.empty((num, 3))
+    s0, inv, moment, shape_a = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    for k in range(num_k):
+        c0, c1, c2 = reported_centred[k, 0], reported_centred[k, 1], reported_centred[k, 2]
+        for s in range(num):
+            for i in range(3):
+                dev[s, i] = rotations[s, i, 0] * c0 + rotations[s, i, 1] * c1 + rotations[s, i, 2] * c2 + shifts[s, i] - centres[k, i]
+        reg = 1e-12 * (shape0[k, 0, 0] + shape0[k, 1, 1] + shape0[k, 2, 2]) + 1e-18
+        for i in range(3):
+            for j in range(3):
+                s0[i, j] = shape0[k, i, j]
+            s0[i, i] += reg
+        _inverse3(s0, inv)
+        m0 = _max_quadratic(dev, inv)
+        k0 = max(m0, thr) if floor else max(m0, 1e-12 * thr)
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for s in range(num):
+                    acc += dev[s, i] * dev[s, j]
+                moment[i, j] = acc / max(num, 1) + 1e-6 * s0[i, j]
+                shape_a[i, j] = s0[i, j] * k0
+        _inverse3(moment, inv)
+        m1 = max(_max_quadratic(dev, inv), 1e-300)
+        det_a, det_b = _volume_det(shape_a, q), _volume_det(moment, q) * m1**q
+        use_b = det_b < det_a and np.isfinite(det_b) and num >= 12
+        for i in range(3):
+            for j in range(3):
+                shapes[k, i, j] = moment[i, j] * m1 if use_b else shape_a[i, j]
+        k0_out[k], used[k] = k0, use_b
+    return shapes, k0_out, used
+
+
+@njit(cache=True)
+def _max_quadratic(dev, inv):
+    """max over rows d of dev of d^T inv d."""
+    best = -np.inf
+    for s in range(dev.shape[0]):
+        x, y, z = dev[s, 0], dev[s, 1], dev[s, 2]
+        v = x * (inv[0, 0] * x + inv[0, 1] * y + inv[0, 2] * z) + y * (inv[1, 0] * x + inv[1, 1] * y + inv[1, 2] * z) + z * (inv[2, 0] * x + inv[2, 1] * y + inv[2, 2] * z)
+        best = max(best, v)
+    return best
+
+
+@njit(cache=True)
+def chart_pose_samples(deltas, a_omega, b_t, rot, t, pivot):
+    """The poses of one chart's samples (the compiled form of :meth:`Chart.poses` and the rotation
+    vectors of ``Region.samples_rotvec``): R' = Exp(A delta) R, t' = c + Exp(A delta)(t - c) + B_t delta,
+    and Log(R') through the unit quaternion (largest component from the diagonal, as
+    ``scipy.spatial.transform.Rotation.from_matrix``), angle in [0, pi]. Returns (rotvec (S, 3), t' (S, 3))."""
+    num, dims = deltas.shape
+    rotvec, t_out = np.empty((num, 3)), np.empty((num, 3))
+    phi, w, jl, r, quat = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(4)
+    for s in range(num):
+        for i in range(3):
+            u = 0.0
+            for j in range(dims):
+                u += a_omega[i, j] * deltas[s, j]
+            phi[i] = u
+        _exp_and_left_jacobian(phi, w, jl)
+        for i in range(3):
+            v = pivot[i]
+            for j in range(3):
+                r[i, j] = w[i, 0] * rot[0, j] + w[i, 1] * rot[1, j] + w[i, 2] * rot[2, j]
+                v += w[i, j] * (t[j] - pivot[j])
+            for j in range(dims):
+                v += b_t[i, j] * deltas[s, j]
+            t_out[s, i] = v
+        _log_rotation(r, quat, rotvec[s])
+    return rotvec, t_out
+
+
+@njit(cache=True)
+def _log_rotation(r, quat, out) -> None:
+    """out = Log(r) [rad] via the unit quaternion (x, y, z, w) in ``quat`` (work array)."""
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    pick, best = 3, trace
+    for i in range(3):
+        if r[i, i] > best:
+            pick, best = i, r[i, i]
+    if pick == 3:
+        quat[0], quat[1], quat[2], quat[3] = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], 1.0 + trace
+    else:
+        i, j, k = pick, (pick + 1) % 3, (pick + 2) % 3
+        quat[i] = 1.0 - trace + 2.0 * r[i, i]
+        quat[j] = r[j, i] + r[i, j]
+        quat[k] = r[k, i] + r[i, k]
+        quat[3] = r[k, j] - r[j, k]
+    norm = np.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2 + quat[3] ** 2)
+    if quat[3] < 0.0:
+        norm = -norm
+    for i in range(4):
+        quat[i] /= norm
+    v = np.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2)
+    angle = 2.0 * np.arctan2(v, quat[3])
+    factor = 2.0 / quat[3] * (1.0 + angle * angle / 24.0) if v < 1e-8 else angle / v
+    for i in range(3):
+        out[i] = quat[i] * factor

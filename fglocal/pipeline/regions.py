@@ -69,7 +69,7 @@ from fglocal.core.so3 import log_map as log_so3
 from fglocal.core.so3 import project_to_so3
 from fglocal.core.so3 import skew as _skew_batch
 from fglocal.models import Model
-from fglocal.pipeline.region_kernel import profile_walks, walk_evaluate
+from fglocal.pipeline.region_kernel import chart_pose_samples, fit_waypoint_ellipsoids, profile_walks, walk_evaluate
 from fglocal.pipeline.search import SearchSettings, same_minimum, screen
 
 
@@ -220,8 +220,9 @@ class Region:
         samples_rotvec, samples_t, samples_stat, samples_minimum: the pose-region samples:
             rotation vector of R' (world_R_local) [rad], t' [m], statistic, index into minima.
             Every sample is inside the sublevel set at threshold_waypoint.
-        waypoint_regions: per waypoint a union [{"center_m": c (3,), "shape_m2": S (3, 3)}]
-            of {x : (x - c)^T S^-1 (x - c) <= 1}, one ellipsoid per explored minimum.
+        waypoint_centres, waypoint_shapes: (C, N, 3) and (C, N, 3, 3): waypoint k's region is the
+            union over the C explored minima of {x : (x - c)^T S^-1 (x - c) <= 1}
+            (``waypoint_regions`` gives them as dicts, the report's form).
         gaussian_shapes: (N, 3, 3) the Gaussian ellipsoid of each waypoint at the best minimum
             (J_k H^-1 J_k^T times threshold_waypoint: with sigma known the 95 % ellipsoid of the
             gtsam marginal).
@@ -243,7 +244,8 @@ class Region:
     samples_t: np.ndarray
     samples_stat: np.ndarray
     samples_minimum: np.ndarray
-    waypoint_regions: list  # per waypoint: list of {"center_m", "shape_m2"}
+    waypoint_centres: np.ndarray  # (C, N, 3)
+    waypoint_shapes: np.ndarray  # (C, N, 3, 3)
     gaussian_shapes: np.ndarray  # (N, 3, 3) the linearised ellipsoid at the best minimum at threshold_waypoint
     gaussian_consistent: bool
     capped: bool
@@ -251,18 +253,19 @@ class Region:
     notes: list = dataclasses.field(default_factory=list)
     waypoint_dims: int = 3  # 2 for the planar model: the height is given, the shapes are flat ellipses in 3-D
 
+    @property
+    def waypoint_regions(self) -> list:
+        """Per waypoint its union as [{"center_m": c (3,), "shape_m2": S (3, 3)}], one per explored minimum."""
+        return [[{"center_m": c[k], "shape_m2": s[k]} for c, s in zip(self.waypoint_centres, self.waypoint_shapes)]
+                for k in range(self.waypoint_centres.shape[1])]
+
     def contains_waypoints(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) bool: is each point inside its waypoint's union? (With 2 waypoint
         dimensions, inside the flat ellipse's footprint: the given height is not tested.)"""
-        out = np.zeros(len(points), bool)
-        for k, x in enumerate(points):
-            for e in self.waypoint_regions[k]:
-                d = x - e["center_m"]
-                inverse = np.linalg.inv(e["shape_m2"]) if self.waypoint_dims == 3 else np.linalg.pinv(e["shape_m2"], rcond=1e-6, hermitian=True)
-                if d @ inverse @ d <= 1.0:
-                    out[k] = True
-                    break
-        return out
+        d = np.asarray(points, dtype=float)[None] - self.waypoint_centres  # (C, N, 3)
+        shapes = self.waypoint_shapes
+        inverse = np.linalg.inv(shapes) if self.waypoint_dims == 3 else np.linalg.pinv(shapes, rcond=1e-6, hermitian=True)
+        return np.any(np.einsum("cni,cnij,cnj->cn", d, inverse, d) <= 1.0, axis=0)
 
     def translation_box_m(self) -> np.ndarray:
         """(3, 2) [min, max] of the translation over the samples along world x, y, z: the bounding
@@ -272,11 +275,8 @@ class Region:
     def waypoint_extents_m(self) -> np.ndarray:
         """(N, 3) half-width of each waypoint's union along world x, y, z, about the best
         minimum's waypoint (the first part's centre) [m]."""
-        out = np.zeros((len(self.waypoint_regions), 3))
-        for k, parts in enumerate(self.waypoint_regions):
-            centre = parts[0]["center_m"]
-            out[k] = np.max([np.abs(p["center_m"] - centre) + np.sqrt(np.diagonal(p["shape_m2"])) for p in parts], axis=0)
-        return out
+        half = np.sqrt(np.diagonal(self.waypoint_shapes, axis1=2, axis2=3))  # (C, N, 3)
+        return np.max(np.abs(self.waypoint_centres - self.waypoint_centres[:1]) + half, axis=0)
 
     def volume_ratios(self) -> np.ndarray:
         """(N,) each waypoint's union volume over its Gaussian ellipsoid's (1 when the Gaussian is exact)."""
@@ -287,12 +287,7 @@ class Region:
         """(N,) volume of each waypoint's union, bounded above by the sum of its ellipsoids
         (exact when they do not overlap) [m^3; m^2 (area) with 2 waypoint dimensions]."""
         q = self.waypoint_dims
-        parts = [len(reg) for reg in self.waypoint_regions]
-        if not parts:
-            return np.zeros(0)
-        shapes = np.array([e["shape_m2"] for reg in self.waypoint_regions for e in reg]).reshape(-1, 3, 3)
-        volumes = _ball(q) * np.sqrt(np.maximum(_volume_det(shapes, q), 0.0))
-        return np.add.reduceat(volumes, np.r_[0, np.cumsum(parts)[:-1]])
+        return np.sum(_ball(q) * np.sqrt(np.maximum(_volume_det(self.waypoint_shapes, q), 0.0)), axis=0)
 
 
 def _ball(q: int) -> float:
@@ -519,10 +514,9 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     tan_l: list[np.ndarray] = []
     w_l: list[np.ndarray] = []
     lev_l: list[np.ndarray] = []
-    hess: list[np.ndarray] = []
-    for c, chart in enumerate(charts):
-        h = _hessian(chart, weights)
-        hess.append(h)
+    _, _, jac = mc.evaluate(np.zeros((len(charts), mc.problem.dof)), np.arange(len(charts)), weights, jacobian=True)
+    hess = [j.T @ (j * weights[:, None]) for j in jac]  # Gauss-Newton Hessian at each base
+    for c, h in enumerate(hess):
         evals, vecs = np.linalg.eigh(h)
         evals = np.maximum(evals, 1e-12 * max(evals[-1], 1e-300))
         dirs = dirs_list[c]
@@ -739,6 +733,10 @@ class _Pass:
             self.gaussian_shapes = shape0 * self.thr_wp
         if self.settings.method == "gaussian":
             shapes, k0 = shape0 * self.thr_wp, np.full(len(centre), self.thr_wp)
+        elif self.settings.compiled:
+            shapes, k0, _ = fit_waypoint_ellipsoids(np.ascontiguousarray(deltas, dtype=float), chart.reported_centred, np.ascontiguousarray(chart.a_omega),
+                                                    chart.pivot, np.ascontiguousarray(chart.b_t), centre, np.ascontiguousarray(shape0),
+                                                    float(self.thr_wp - self.stat_min[i]), bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims))
         else:
             shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian,
                                             self.problem.waypoint_dims)
@@ -841,9 +839,13 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
     if explored.absorbed:
         how = "explored along the axes only" if settings.contained_directions >= 0 else "not explored"
         notes.append(f"{explored.absorbed} minimum(s) already inside the best minimum's region were {how}")
-    rot_s, t_s = zip(*(chart.poses(delta) for chart, delta in zip(explored.charts, explored.deltas)))
+    if settings.compiled:
+        rotvec_s, t_s = zip(*(chart_pose_samples(np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(chart.a_omega), np.ascontiguousarray(chart.b_t),
+                                                 chart.rot, chart.t, chart.pivot) for chart, delta in zip(explored.charts, explored.deltas)))
+    else:
+        rot_s, t_s = zip(*(chart.poses(delta) for chart, delta in zip(explored.charts, explored.deltas)))
+        rotvec_s = (log_so3(np.vstack(rot_s)),)
     charts = range(len(explored.charts))
-    wp_regions = [[{"center_m": explored.centres[c][k], "shape_m2": explored.shapes[c][k]} for c in charts] for k in range(len(problem.reported_local))]
     gaussian_ok = explored.gaussian_ok and len(explored.charts) == 1 and explored.absorbed == 0 and not explored.capped
     assert explored.gaussian_shapes is not None  # the best minimum is always explored
     return Region(
@@ -852,8 +854,8 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
         minima=[{"rot": explored.minima[i].rot, "t": explored.minima[i].t, "bias_m": explored.minima[i].bias, "scale": explored.minima[i].scale,
                  "stat": float(explored.stat_min[i])}
                 for i in explored.used],
-        samples_rotvec=log_so3(np.vstack(rot_s)), samples_t=np.vstack(t_s), samples_stat=np.concatenate(explored.stats),
+        samples_rotvec=np.vstack(rotvec_s), samples_t=np.vstack(t_s), samples_stat=np.concatenate(explored.stats),
         samples_minimum=np.concatenate([np.full(len(st), c) for c, st in zip(charts, explored.stats)]),
-        waypoint_regions=wp_regions, gaussian_shapes=explored.gaussian_shapes, gaussian_consistent=bool(gaussian_ok), capped=explored.capped,
+        waypoint_centres=np.stack(explored.centres), waypoint_shapes=np.stack(explored.shapes), gaussian_shapes=explored.gaussian_shapes, gaussian_consistent=bool(gaussian_ok), capped=explored.capped,
         seconds=time.perf_counter() - start, notes=notes, waypoint_dims=problem.waypoint_dims,
     )
