@@ -20,6 +20,7 @@ The pipeline screens them all at once (:mod:`fglocal.pipeline.search`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -72,16 +73,24 @@ def translation_given_rotation(ref: np.ndarray, local: np.ndarray, ranges: np.nd
 
     ``rotation`` may be one (3, 3) matrix or a stack (K, 3, 3); the result is (3,) or (K, 3).
     """
-    stack = np.asarray(rotation)
+    stack = np.asarray(rotation, dtype=float)
     single = stack.ndim == 2
     stack = stack[None] if single else stack
-    q = np.einsum("kij,nj->kni", stack, local) - ref[None]  # R l - x
+    q = np.matmul(local[None], stack.transpose(0, 2, 1)) - ref[None]  # R l - x, (K, N, 3)
     a = np.concatenate([2.0 * q, np.ones(q.shape[:2] + (1,))], axis=2)
-    b = ranges[None] ** 2 - np.sum(q**2, axis=2)
-    w = np.ones(len(ranges)) if weights is None else weights
-    normal = np.einsum("kni,n,knj->kij", a, w, a) + 1e-12 * np.eye(4)
-    solution = np.linalg.solve(normal, np.einsum("kni,n,kn->ki", a, w, b)[..., None])[..., 0]
+    b = ranges[None] ** 2 - np.sum(q * q, axis=2)
+    a_w = a if weights is None else a * weights[None, :, None]
+    normal = np.matmul(a_w.transpose(0, 2, 1), a) + 1e-12 * np.eye(4)
+    solution = np.linalg.solve(normal, np.matmul(a_w.transpose(0, 2, 1), b[..., None]))[..., 0]
     return solution[0, :3] if single else solution[:, :3]
+
+
+@functools.lru_cache(maxsize=16)
+def seeded_rotations(seed: int, count: int) -> np.ndarray:
+    """``random_rotations`` from ``default_rng(seed)``, drawn once per (seed, count) (read-only)."""
+    out = random_rotations(np.random.default_rng(seed), count)
+    out.flags.writeable = False
+    return out
 
 
 def plane_reflection(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +142,7 @@ def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, d
         starts += [Start(name, rotation, t_n), Start(name + "+T|R", rotation, t_given)]
     starts += [Start(name + "+T|R", rotation, t_given) for (name, rotation), t_given in zip(flips, resolved[len(named):])]
     if random_starts:
-        rotations = random_rotations(np.random.default_rng(seed), random_starts)
+        rotations = seeded_rotations(seed, random_starts)
         translations = translation_given_rotation(ref, local, ranges, rotations)
         starts += [Start(f"random_{k}", rotations[k], translations[k], primary=False) for k in range(random_starts)]
     return starts

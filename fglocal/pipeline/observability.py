@@ -42,7 +42,11 @@ def _principal(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def shape_of(points: np.ndarray, tol: float) -> str:
     """"point", "line", "plane" or "volume" by the principal spreads of ``points``."""
-    s, _ = _principal(points)
+    return _shape(_principal(points)[0], tol)
+
+
+def _shape(s: np.ndarray, tol: float) -> str:
+    """The shape of principal spreads ``s`` (descending)."""
     if s[0] <= 1e-12:
         return "point"
     if s[1] <= tol * s[0]:
@@ -74,8 +78,7 @@ class TrajectoryShapes:
 def trajectory_shapes(problem: RangeProblem) -> TrajectoryShapes:
     ref_s, ref_v = _principal(problem.ref_position_m)
     agent_s, agent_v = _principal(problem.local_position_m)
-    return TrajectoryShapes(shape_of(problem.ref_position_m, EXACT_SHAPE_TOL), shape_of(problem.local_position_m, EXACT_SHAPE_TOL),
-                            shape_of(problem.ref_position_m, NEAR_SHAPE_TOL), shape_of(problem.local_position_m, NEAR_SHAPE_TOL),
+    return TrajectoryShapes(_shape(ref_s, EXACT_SHAPE_TOL), _shape(agent_s, EXACT_SHAPE_TOL), _shape(ref_s, NEAR_SHAPE_TOL), _shape(agent_s, NEAR_SHAPE_TOL),
                             ref_v[0], agent_v[0], ref_s, agent_s)
 
 
