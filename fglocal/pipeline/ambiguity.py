@@ -59,7 +59,7 @@ def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements
     residuals, (delta SSR / dof) / (SSR_best / (N - dof)) is F(dof, N - dof). "Close" means the
     test cannot reject it at ``confidence``.
     """
-    from scipy import stats
+    from scipy import special  # the survival functions scipy.stats.f / chi2 call, without their per-call overhead
 
     delta = max(2.0 * (cost_other - cost_best), 0.0)
     residual_dof = num_measurements - dof
@@ -67,9 +67,9 @@ def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements
         return True, 1.0
     if sigma_estimated:
         statistic = (delta / dof) / max(2.0 * cost_best / residual_dof, 1e-300)
-        p_value = float(stats.f.sf(statistic, dof, residual_dof))
+        p_value = float(special.fdtrc(dof, residual_dof, statistic))
     else:
-        p_value = float(stats.chi2.sf(delta, dof))
+        p_value = float(special.chdtrc(dof, delta))
     return p_value > 1.0 - confidence, p_value
 
 

@@ -99,13 +99,13 @@ def consistency_findings(problem: RangeProblem, robust: bool) -> list[Finding]:
 
 def fit_test(residuals_m: np.ndarray, sigma_m: np.ndarray, dof: int) -> FitTest | None:
     """The chi-square test of ``residuals_m`` against ``sigma_m`` with N - ``dof`` degrees of freedom (None without redundancy)."""
-    from scipy import stats
+    from scipy import special  # scipy.stats.chi2.sf's own function, without its per-call overhead
 
     redundancy = len(residuals_m) - dof
     if redundancy <= 0:
         return None
     statistic = float(np.sum((residuals_m / sigma_m) ** 2))
-    p_value = float(stats.chi2.sf(statistic, redundancy))
+    p_value = float(special.chdtrc(redundancy, statistic))
     return FitTest(statistic, redundancy, p_value, p_value < 1.0 - FIT_LEVEL, float(np.sqrt(np.sum(residuals_m**2) / redundancy)))
 
 
