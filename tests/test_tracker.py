@@ -1,5 +1,6 @@
 """fglocal.RangeTracker: buffering, the first full solve, surprises, honest status, several agents, final = batch."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -72,6 +73,20 @@ def test_a_conflicting_range_triggers_a_full_solve():
     _feed(quiet, problem, 12)
     ordinary = quiet.add(problem.ref_position_m[k], problem.local_position_m[k], problem.range_m[k], sigma_m=problem.sigma_m[k])
     assert ordinary.trigger == "cheap" and ordinary.innovation_sigma < quiet.surprise_sigma
+
+
+def test_tracked_minima_that_merge_ask_for_a_full_solve():
+    """Two tracked minima that have converged onto one pose are no ambiguity any more (and which of
+    them is cheaper is round-off): a full solve gives the verdict."""
+    problem = _sequence(20, 40.0, 3)
+    tracker = fglocal.RangeTracker()
+    _feed(tracker, problem, 12)
+    track = tracker.agents["agent"]
+    best = track.minima[0]
+    track.minima = [best, dataclasses.replace(best)]
+    assert tracker._cheap(track) == "verdict"
+    track.minima = [best]
+    assert tracker._cheap(track) == "cheap"
 
 
 def test_schedule_resolves_at_every_doubling():

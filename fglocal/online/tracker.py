@@ -43,6 +43,7 @@ from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import AgentGraph
 from fglocal.pipeline.result import AgentResult, Status
+from fglocal.pipeline.search import same_minimum
 from fglocal.pipeline.solve import check_solvable, solve_agent
 
 #: Default of ``surprise_sigma``: a range beyond this many predicted sigmas triggers a full solve
@@ -321,8 +322,9 @@ class RangeTracker:
 
     def _cheap(self, track: _AgentTrack) -> str:
         """Warm-started LM of every tracked minimum on all the agent's ranges; "verdict" when the
-        likelihood-ratio test on them could change the status (an alternative now fits better, or no
-        longer fits statistically as well), else "cheap" with the estimate and its marginal updated."""
+        likelihood-ratio test on them could change the status (an alternative now fits better, no
+        longer fits statistically as well, or has converged onto another tracked minimum), else
+        "cheap" with the estimate and its marginal updated."""
         params, n, norm = self.params, track.rows.n, track.norm
         assert norm is not None  # set by the full solve that gave the minima
         ref, local, ranges, sigma = track.arrays()
@@ -331,7 +333,9 @@ class RangeTracker:
         else:
             refined = refine_minima(params.model, params.calibration, norm, track.minima, ref, local, ranges, sigma, CHEAP_ITERATIONS)
         best, others = refined[0], refined[1:]
-        for other in others:
+        for k, other in enumerate(others):
+            if any(same_minimum(other.rotation, other.translation, m.rotation, m.translation, norm.scale_m, params.search) for m in refined[:k + 1]):
+                return "verdict"  # merged minima (their costs then differ by round-off): only a full solve may say ok
             if other.cost < best.cost:
                 return "verdict"  # an alternative is now the better fit: the pipeline decides again
             close, _ = likelihood_ratio_close(best.cost, other.cost, n, not track.sigma_known, params.search.confidence, params.dof)
