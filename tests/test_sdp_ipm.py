@@ -32,6 +32,7 @@ from fglocal.core.so3 import geodesic_angle_rad, project_to_so3
 from fglocal.initialization import sdp_ipm as fs
 from fglocal.initialization.sdp import ConstraintSet, SdpSettings, compiled_sdp, constraint_matrices, lifted_cost, theta_from_pose
 from fglocal.network.simulation import random_pair
+from tests.tolerances import IPM_KERNEL_OBJECTIVE_REL, IPM_KERNEL_X_ABS, KERNEL_REL
 
 
 def pair_problem(seed: int, n: int, snr_db: float | None = None, coplanar: bool = False, give_sigma: bool = False):
@@ -322,18 +323,25 @@ def _e(i, j):
     return m
 
 
-@pytest.mark.parametrize("what", ["X00 = 2 (row norm 1 and PSD)", "X00 + X11 + X22 = 2 (linear)", "t1 r11 = 5 (PSD bound)"])
-def test_infeasible_is_reported(what):
+INFEASIBLE = ["X00 = 2 (row norm 1 and PSD)", "X00 + X11 + X22 = 2 (linear)", "t1 r11 = 5 (PSD bound)"]
+
+
+def _infeasible(what):
+    """(equality matrices, right-hand sides) of an infeasible variant of the relaxation."""
     extra, value = {"X00 = 2 (row norm 1 and PSD)": (_e(0, 0), 2.0),
                     "X00 + X11 + X22 = 2 (linear)": (_e(0, 0) + _e(1, 1) + _e(2, 2), 2.0),
                     "t1 r11 = 5 (PSD bound)": (_e(0, 9) / 2, 5.0)}[what]
+    mats, rhs = _with_extra(extra, value)
     if what.startswith("t1"):
         # |X[0, 9]| <= sqrt(X00 X99) with X00 <= 1 and X99 <= X[9..11] trace = X[15, 16]: bounded
         # only through the cost, so add a cap X[15, 16] = 1 to make it infeasible
-        mats, rhs = _with_extra(extra, value)
         mats, rhs = [*mats, _e(15, 16) / 2], np.r_[rhs, 1.0]
-    else:
-        mats, rhs = _with_extra(extra, value)
+    return mats, rhs
+
+
+@pytest.mark.parametrize("what", INFEASIBLE)
+def test_infeasible_is_reported(what):
+    mats, rhs = _infeasible(what)
     p = problem(10, 40.0, 0)[0]
     _, status_ref, _ = fresh_cvxpy(p, mats, rhs)
     sol = fs.solve_sdp(p, fs.build_structure(mats, rhs))
@@ -387,6 +395,204 @@ def test_solution_is_a_frozen_dataclass():
         sol.status = "x"
     assert sol.iterations > 0 and sol.solve_s > 0
     assert sol.gap == pytest.approx(abs(sol.primal_objective - sol.dual_objective))
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled loop (sdp_kernel, the default) against the numpy reference loop
+
+
+def both_loops(p, st=None, **options):
+    """(numpy reference, compiled) solutions of the same problem."""
+    st = st or fs.relaxation_structure("extended")
+    return fs.solve_sdp(p, st, compiled=False, **options), fs.solve_sdp(p, st, **options)
+
+
+def assert_same_run(ref, sol, compare_x=True):
+    """The same iterations to the same status; with a solution the same objective and (where X is
+    well determined) the same X, to round-off amplified by the degenerate optimal face."""
+    assert (sol.status, sol.iterations, sol.detail) == (ref.status, ref.iterations, ref.detail)
+    assert (sol.X is None) == (ref.X is None)
+    if ref.X is None:
+        return
+    for a, b in ((sol.primal_objective, ref.primal_objective), (sol.dual_objective, ref.dual_objective)):
+        assert abs(a - b) <= IPM_KERNEL_OBJECTIVE_REL * max(1.0, abs(b))
+    assert max(sol.primal_residual, sol.dual_residual) <= FEAS_TOL
+    if compare_x:
+        assert np.abs(sol.X - ref.X).max() <= IPM_KERNEL_X_ABS
+
+
+@pytest.mark.parametrize("case", CASES, ids=_id)
+def test_compiled_loop_matches_numpy_loop(case):
+    assert_same_run(*both_loops(problem(*case)[0]))
+
+
+@pytest.mark.parametrize("options", [dict(project=False), dict(max_iter=3), dict(max_iter=0), dict(step_fraction=0.9)],
+                         ids=["no-projection", "max_iter3", "max_iter0", "step0.9"])
+@pytest.mark.parametrize("case", [(7, None, 0), (30, 40.0, 0), (100, 10.0, 1)], ids=_id)
+def test_compiled_loop_matches_numpy_loop_with_options(case, options):
+    assert_same_run(*both_loops(problem(*case)[0], **options))
+
+
+@pytest.mark.parametrize("case", [(7, None, 0), (10, None, 0), (30, None, 0), (100, 10.0, 1)], ids=_id)
+def test_compiled_loop_matches_numpy_loop_at_tol_1e10(case):
+    """Near the attainable accuracy round-off decides the run: where P moving by 1e-16 leaves the
+    numpy loop's iterations unchanged (these cases; not e.g. N30-40dB-s0, where they range over
+    20-29 and the status over optimal / optimal_inaccurate), the compiled loop takes them too. X
+    moves by up to ~2e-6 between the loops at this tolerance, as between perturbed numpy runs."""
+    assert_same_run(*both_loops(problem(*case)[0], tol=1e-10), compare_x=False)
+
+
+@pytest.mark.parametrize("case", [(7, None, 0), (10, 40.0, 1), (30, 20.0, 0), (100, 10.0, 1)], ids=_id)
+def test_compiled_loop_matches_numpy_loop_paper_constraints(case):
+    assert_same_run(*both_loops(problem(*case)[0], fs.relaxation_structure("paper")))
+
+
+@pytest.mark.parametrize("case", [(10, None, 0), (30, None, 1), (30, 40.0, 0), (100, 20.0, 1)], ids=_id)
+def test_compiled_loop_matches_numpy_loop_coplanar(case):
+    assert_same_run(*both_loops(problem(*case, coplanar=True)[0]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_loop_matches_numpy_loop_weak_geometry(seed):
+    """Loose relaxations: X is poorly determined (the numpy loop's own X moves by up to 3e-5 when
+    P moves by 1e-16, the compiled one's by 5e-5 from it), so status, iterations and objective."""
+    assert_same_run(*both_loops(problem(7, None, 10 + seed)[0]), compare_x=False)
+
+
+@pytest.mark.parametrize("name", ["zero", "E", "rank1", "rank5", "psd_rank16"])
+def test_compiled_loop_matches_numpy_loop_low_rank_cost(name):
+    """X is not unique here (test_low_rank_and_zero_cost)."""
+    assert_same_run(*both_loops(_low_rank_costs()[name]), compare_x=name == "psd_rank16")
+
+
+@pytest.mark.parametrize("what", INFEASIBLE)
+def test_compiled_loop_matches_numpy_loop_infeasible(what):
+    """The same certificate at the same iteration, except for the inconsistent linear equalities
+    (a singular Schur complement): there round-off decides when the certificate holds (the numpy
+    loop itself takes 10-17 iterations when P moves by 1e-16), so the status only."""
+    mats, rhs = _infeasible(what)
+    ref, sol = both_loops(problem(10, 40.0, 0)[0], fs.build_structure(mats, rhs))
+    assert ref.status == sol.status == "infeasible" and sol.X is None
+    if "linear" not in what:
+        assert_same_run(ref, sol)
+
+
+def test_compiled_loop_matches_numpy_loop_feasible_added_constraint():
+    mats, rhs = _with_extra(_e(0, 0), 0.5)
+    assert_same_run(*both_loops(problem(10, 40.0, 0)[0], fs.build_structure(mats, rhs)))
+
+
+@pytest.mark.parametrize("p", [-np.eye(17), -np.outer(np.eye(17)[15], np.eye(17)[15])], ids=["-I", "-e15e15"])
+def test_compiled_loop_matches_numpy_loop_unbounded(p):
+    ref, sol = both_loops(p)
+    assert ref.status == "unbounded"
+    assert_same_run(ref, sol)
+
+
+@pytest.mark.parametrize("scale", [1e100, 1e150, 1e300, 1e-300])
+def test_compiled_loop_matches_numpy_loop_extreme_scales(scale):
+    """Near overflow the two loops' different summation orders overflow at different places: the
+    same status (no X), the detail may differ (at 1e150 numpy's eigvalsh meets a NaN, the compiled
+    step a vanished step length)."""
+    ref, sol = both_loops(problem(10, None, 0)[0] * scale)
+    assert sol.status == ref.status and (sol.X is None) == (ref.X is None)
+    if ref.X is not None:
+        assert sol.iterations == ref.iterations
+
+
+def test_compiled_loop_non_finite_cost():
+    p = problem(10, None, 0)[0].copy()
+    p[3, 4] = np.inf
+    assert_same_run(*both_loops(p))
+
+
+def test_the_default_is_the_compiled_loop_and_history_uses_the_numpy_loop(monkeypatch):
+    p = problem(30, 40.0, 0)[0]
+    ref = fs.solve_relaxation(p, compiled=False)
+    history: list = []
+    with_history = fs.solve_sdp(p, fs.relaxation_structure("extended"), history=history)
+    assert len(history) == ref.iterations + 1
+    assert with_history.iterations == ref.iterations and np.array_equal(with_history.X, ref.X)  # the same (numpy) code
+
+    def numpy_loop(*args):
+        raise AssertionError("the numpy loop ran")
+
+    monkeypatch.setattr(fs, "_loop_plain", numpy_loop)
+    assert fs.solve_relaxation(p).status == "optimal"
+    assert compiled_sdp(SdpSettings()).solve(p)[1] == "optimal"  # the pipeline's solver too
+    with pytest.raises(AssertionError):
+        fs.solve_relaxation(p, compiled=False)
+    with pytest.raises(AssertionError):
+        compiled_sdp(SdpSettings(compiled=False)).solve(p)
+
+
+def test_kernel_codes_are_the_numpy_loops_words():
+    """The compiled loop's status and detail codes map to the strings the numpy loop uses."""
+    import inspect
+
+    from fglocal.initialization import sdp_kernel as kern
+
+    assert len(fs._KERNEL_STATUS) == kern.STALLED + 1 and len(fs._KERNEL_DETAIL) == kern.EIGEN
+    assert (fs._KERNEL_STATUS[kern.OPTIMAL], fs._KERNEL_STATUS[kern.STALLED]) == ("optimal", "stalled")
+    assert fs._KERNEL_DETAIL[kern.CHOLESKY_X] == "Cholesky factorisation of X failed"  # _chol(x, "X")
+    assert fs._KERNEL_DETAIL[kern.CHOLESKY_Z] == "Cholesky factorisation of Z failed"
+    source = inspect.getsource(fs._loop_plain) + inspect.getsource(fs._schur_factor)
+    for code in (kern.SCHUR, kern.TAU, kern.NON_FINITE, kern.NO_PROGRESS, kern.STEP_VANISHED):
+        assert f'"{fs._KERNEL_DETAIL[code]}"' in source
+
+
+def _symmetric(rng, scale=1.0):
+    a = rng.normal(size=(17, 17)) * scale
+    return a + a.T
+
+
+def test_kernel_smallest_eigenvalue_matches_eigvalsh():
+    """The step length's tridiagonalisation + bisection against LAPACK (to |W| eps, as dsyevd), below
+    and above a ceiling (min(smallest eigenvalue, ceiling))."""
+    from fglocal.initialization import sdp_kernel as kern
+
+    rng = np.random.default_rng(4)
+    work = [np.empty((17, 17))] + [np.empty(17) for _ in range(4)]
+    g = rng.normal(size=(17, 17))
+    lower = np.linalg.cholesky(g @ g.T + np.eye(17))
+    mats = [_symmetric(rng, 10.0 ** e) for e in (-200, -5, 0, 5, 160, 300)]
+    u = rng.normal(size=(17, 2))
+    mats += [u @ u.T * 1e6 + _symmetric(rng, 1e-6), np.diag(rng.choice([-1.0, 2.0], 17)), np.zeros((17, 17)), np.eye(17)]
+    for d in mats:
+        ev = np.linalg.eigvalsh(lower @ d @ lower.T)
+        for ceiling in (np.inf, ev[0] * (1.0 + 1e-3), ev[0] * (1.0 - 1e-3), 0.5 * (ev[0] + ev[1])):
+            expected = min(ev[0], ceiling)
+            assert abs(kern._smallest_eigenvalue(lower, d, ceiling, *work) - expected) <= KERNEL_REL * max(np.abs(ev).max(), 1e-300)
+    d = mats[2].copy()
+    d[4, 3] = np.nan
+    assert np.isnan(kern._smallest_eigenvalue(lower, d, np.inf, *work))
+
+
+def test_kernel_cholesky_fails_where_lapack_does():
+    """As LAPACK's dpotrf, also on a NaN pivot (reference LAPACK's test; OpenBLAS lets NaN through)."""
+    from scipy.linalg import lapack
+
+    from fglocal.initialization import sdp_kernel as kern
+
+    rng = np.random.default_rng(5)
+    out = np.empty((17, 17))
+    g = _symmetric(rng)
+    for a in (g @ g + np.eye(17), g, np.outer(g[0], g[0]), np.zeros((17, 17))):
+        c, info = lapack.dpotrf(a, lower=1, clean=1)
+        assert kern._cholesky(a, out) == (info == 0)
+        if info == 0:
+            assert np.abs(out - c).max() <= KERNEL_REL * np.abs(c).max()
+    assert not kern._cholesky(np.where(np.eye(17) > 0, np.nan, g @ g), out)
+
+
+def test_kernel_gram_lower_triangle():
+    from fglocal.initialization import sdp_kernel as kern
+
+    f = np.random.default_rng(6).normal(size=(31, 289))
+    g = np.zeros((31, 31))
+    kern._gram_lower(f, g)
+    assert np.abs(np.tril(g) - np.tril(f @ f.T)).max() <= KERNEL_REL * np.abs(f @ f.T).max()
+    assert not np.triu(g, 1).any()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -36,3 +36,9 @@ TRACKER_CHI2_UNITS = 1.0
 TRACKER_MIN_SHARE = 0.9
 #: The cheap step's numpy LM may end above gtsam's LM on the same batch factor by at most this, in chi-square units.
 ENGINES_CHI2_UNITS = 1e-2
+#: The interior-point method's compiled loop (initialization/sdp_kernel.py) against its numpy reference, the same
+#: iterations: objective [-], relative (measured <= 6.4e-11 on the seeded problems, 1.7e-10 on degenerate costs).
+IPM_KERNEL_OBJECTIVE_REL = 1e-9
+#: ... and X [-], absolute, where X is well determined: round-off amplified by the degenerate optimal face (measured
+#: <= 4.5e-8 on the seeded problems, median 1.3e-10; the numpy loop's own X moves by up to 1.1e-7 when P moves by 1e-16).
+IPM_KERNEL_X_ABS = 1e-6

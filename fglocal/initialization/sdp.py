@@ -134,12 +134,15 @@ class SdpSettings:
         solver: "ipm" (fglocal's structure-exploiting interior-point method,
             :mod:`fglocal.initialization.sdp_ipm`; cvxpy + Clarabel takes over when it does not
             report a solution) or "cvxpy" (cvxpy + Clarabel, compiled once: the reference).
+        compiled: the interior-point method's iteration in numba (without RLT rows,
+            :mod:`fglocal.initialization.sdp_kernel`); False: its numpy loop, the reference.
     """
 
     constraints: ConstraintSet = ConstraintSet.EXTENDED
     rlt: bool = False
     max_iter: int = 200
     solver: str = "ipm"
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if self.solver not in SDP_SOLVERS:

@@ -24,7 +24,12 @@ cvxpy + Clarabel (``scripts/bench_sdp.py``, ``tests/test_sdp_ipm.py``): the obje
 1.5e-7 or better on seeded problems (X itself is determined only to about 1e-5..1e-2 there: the
 optimal face is degenerate, and Clarabel's own X moves by up to 3e-2 between tolerances 1e-8 and
 1e-10), the rank-1 rounding gives the same rotation to a fraction of a degree, infeasible and
-unbounded problems are reported as such; it takes 12 iterations (9-17) and about 5x less time.
+unbounded problems are reported as such; it takes 12 iterations (9-17).
+
+Without RLT rows the iteration runs compiled (:func:`fglocal.initialization.sdp_kernel.plain_loop`,
+the same steps; :func:`_loop_plain` is its numpy reference, ``solve_sdp(compiled=False)``): 1.2 ms
+per solve against 4.2 ms for the numpy loop and 23 ms for cvxpy + Clarabel (``scripts/bench_sdp.py``:
+interleaved medians over 500 solves, 2-core machine with other load), the same iterations.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import lapack
+
+from fglocal.initialization import sdp_kernel
 
 N = 17  # 16 lifted unknowns + the homogeneous coordinate
 ONE = 16
@@ -95,6 +102,8 @@ class Structure:
     b: np.ndarray  # (m,)
     aat_inv: np.ndarray  # (A A^T)^-1, for the feasibility projection of dX
     kept: tuple  # indices of the input rows that were kept
+    nz_index: np.ndarray  # (nnz, 4) int64: (i, p, q, 17 p + q) of each nonzero A_i[p, q] (the compiled loop's sparse products)
+    nz_value: np.ndarray  # (nnz,) its value
     u: np.ndarray | None = None  # (17, nl): G_j = sym(u_j v_j^T)
     v: np.ndarray | None = None
 
@@ -141,7 +150,9 @@ def build_structure(matrices, rhs, rlt: bool = False) -> Structure:
     m = len(a3)
     af = a3.reshape(m, N * N).copy()
     u, v = _rlt_factors() if rlt else (None, None)
-    return Structure(a3, af, a3.reshape(m * N, N).copy(), rhs, np.linalg.pinv(af @ af.T), tuple(keep), u, v)
+    i, p, q = np.nonzero(a3)
+    return Structure(a3, af, a3.reshape(m * N, N).copy(), rhs, np.ascontiguousarray(np.linalg.pinv(af @ af.T)), tuple(keep),
+                     np.stack([i, p, q, N * p + q], axis=1).astype(np.int64), a3[i, p, q], u, v)
 
 
 @lru_cache(maxsize=8)
@@ -209,7 +220,7 @@ def _psd_step(l2: np.ndarray, l2t: np.ndarray, d2: np.ndarray, alpha: float) -> 
 
 def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float = 1e-8, tol_feas: float | None = None,
               tol_infeas: float = 1e-8, step_fraction: float = 0.97, inaccurate_tol: float = 1e-6,
-              project: bool = True, history: list | None = None) -> SdpSolution:
+              project: bool = True, history: list | None = None, compiled: bool = True) -> SdpSolution:
     """Solve ``min <cost, X> s.t. <A_i, X> = b_i, [RLT] <G_j, X> >= 0, X PSD`` for ``st``.
 
     Termination follows Clarabel: relative primal and dual residuals <= ``tol_feas`` (default
@@ -218,6 +229,8 @@ def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float =
     an iterate met ``inaccurate_tol``, the best such iterate is returned as "optimal_inaccurate".
     ``project`` restores A(dX) = target exactly after each combined step once the primal residual
     is below 1e-6 (it removes a residual floor from rounding in X dZ Z^-1). ``history``, if a list, receives one dict per iteration.
+    ``compiled``: without RLT rows and ``history``, the iteration runs in compiled code
+    (:func:`fglocal.initialization.sdp_kernel.plain_loop`); False: the numpy loop, the reference.
     """
     start = time.perf_counter()
     c = np.array(cost, dtype=float)
@@ -228,10 +241,14 @@ def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float =
                            detail="cost has non-finite entries")
     c = (c + c.T) * 0.5
     tol_feas = tol if tol_feas is None else tol_feas
-    loop = _loop_rlt if st.u is not None else _loop_plain
     with np.errstate(all="ignore"):
         try:
-            out = loop(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project, history)
+            if st.u is None and compiled and history is None:
+                out = _loop_compiled(c, st, int(max_iter), float(tol), float(tol_feas), float(tol_infeas), float(step_fraction),
+                                     float(inaccurate_tol), bool(project))
+            else:
+                loop = _loop_rlt if st.u is not None else _loop_plain
+                out = loop(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project, history)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError, OverflowError) as exc:
             out = (None, "numerical_error", 0, np.nan, np.nan, None, np.nan, np.nan, f"{type(exc).__name__}: {exc}")
     x, status, it, pobj, dobj, y, pres, dres, detail = out
@@ -256,8 +273,26 @@ def _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres):
     return xs, status, it, pobj, dobj, ys, pres, dres, detail
 
 
+#: the kernel's status and detail codes (sdp_kernel) as the numpy loop's strings
+_KERNEL_STATUS = ("optimal", "max_iterations", "infeasible", "unbounded", "numerical_error", "stalled")
+_KERNEL_DETAIL = ("", "Cholesky factorisation of X failed", "Cholesky factorisation of Z failed", "Schur complement not positive definite",
+                 "degenerate tau equation", "non-finite iterate", "no progress in 8 iterations", "step length vanished")
+
+
+def _loop_compiled(c: np.ndarray, st: Structure, max_iter: int, tol: float, tol_feas: float, tol_infeas: float, step_fraction: float,
+                   inaccurate_tol: float, project: bool) -> tuple:
+    """:func:`_loop_plain` in compiled code (:func:`fglocal.initialization.sdp_kernel.plain_loop`), the same answer."""
+    status, detail, it, x, y, tau, obj, has_best, best_x, best_y, best_obj = sdp_kernel.plain_loop(
+        c, st.nz_index, st.nz_value, st.b, st.aat_inv, _X0, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project)
+    if detail == sdp_kernel.EIGEN:  # where numpy's eigvalsh raises in _loop_plain (solve_sdp's except)
+        return None, "numerical_error", 0, np.nan, np.nan, None, np.nan, np.nan, "LinAlgError: Eigenvalues did not converge"
+    best = (0.0, best_x, best_y, *best_obj) if has_best else None
+    return _finish(_KERNEL_STATUS[status], _KERNEL_DETAIL[detail], best, x, y, tau, it, *obj)
+
+
 def _loop_plain(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project, history):
-    """The embedding without inequality rows (the default relaxation): the fast path."""
+    """The embedding without inequality rows (the default relaxation) in numpy: the reference of
+    the compiled loop (:func:`_loop_compiled`), and the loop that records ``history``."""
     a_flat, a_stack, b, aat_inv = st.a_flat, st.a_stack, st.b, st.aat_inv
     m = len(b)
     cflat = c.ravel()
@@ -618,7 +653,7 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
 
 
 def solve_relaxation(cost: np.ndarray, constraints: str = "extended", rlt: bool = False, max_iter: int = 200,
-                     tol: float = 1e-8) -> SdpSolution:
+                     tol: float = 1e-8, compiled: bool = True) -> SdpSolution:
     """Solve fglocal's SDP relaxation for one cost P (17x17, symmetrised here).
 
     Args:
@@ -627,12 +662,13 @@ def solve_relaxation(cost: np.ndarray, constraints: str = "extended", rlt: bool 
         rlt: add the 180 RLT inequalities of ``SdpSettings(rlt=True)``.
         max_iter: interior-point iteration cap.
         tol: relative feasibility and duality-gap tolerance (Clarabel's defaults are 1e-8).
+        compiled: the iteration in compiled code (without RLT rows; False: the numpy reference loop).
 
     Returns:
         an :class:`SdpSolution`; numerical trouble is reported in ``status``, never raised.
     """
     st = relaxation_structure(str(getattr(constraints, "value", constraints)), bool(rlt))
-    return solve_sdp(cost, st, max_iter=max_iter, tol=tol)
+    return solve_sdp(cost, st, max_iter=max_iter, tol=tol, compiled=compiled)
 
 
 class IpmSdp:
@@ -648,5 +684,5 @@ class IpmSdp:
         self.last: SdpSolution | None = None
 
     def solve(self, cost: np.ndarray) -> tuple[np.ndarray | None, str, float]:
-        self.last = solve_sdp(cost, self.structure, max_iter=self.settings.max_iter)
+        self.last = solve_sdp(cost, self.structure, max_iter=self.settings.max_iter, compiled=self.settings.compiled)
         return self.last.X, self.last.status, self.last.solve_s
