@@ -17,9 +17,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from fglocal.core.compiled import interruptible
+
 _MIN_DISTANCE = 1e-12  # as fglocal.models.base.MIN_DISTANCE: below it the direction is 0
 
 
+@interruptible
 @njit(cache=True)
 def range_terms(rotation, translation, ref, local, columns, factor, want_jacobian):
     """(dist (N,), jacobian (N, len(columns)) or (0, len(columns))) of one pose: the chosen

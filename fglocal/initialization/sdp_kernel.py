@@ -32,6 +32,8 @@ import math
 import numpy as np
 from numba import njit
 
+from fglocal.core.compiled import interruptible
+
 #: status codes (as sdp_ipm's strings: sdp_ipm._KERNEL_STATUS)
 OPTIMAL, MAX_ITERATIONS, INFEASIBLE, UNBOUNDED, NUMERICAL_ERROR, STALLED = range(6)
 #: detail codes (sdp_ipm._KERNEL_DETAIL); EIGEN: a non-finite step matrix, where numpy's eigvalsh raises
@@ -326,6 +328,7 @@ def _smallest_eigenvalue(l, d_mat, ceiling, w, d, e2, v, p):
     return min(0.5 * (lo + hi) / scale, ceiling)
 
 
+@interruptible
 @njit(cache=True, error_model="numpy")
 def plain_loop(c, index, value, b, aat_inv, x0, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project):
     """sdp_ipm._loop_plain (see the module docstring) for the symmetric cost c, the structure's

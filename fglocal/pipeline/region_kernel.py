@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from fglocal.core.compiled import interruptible
+
 _MIN_DISTANCE = 1e-12  # as fglocal.pipeline.regions (np.maximum(dist, 1e-12))
 
 
@@ -107,6 +109,7 @@ def _evaluate_one(c, delta, centred, a_omega, pivots, b_t, ref, ranges, weights,
     return total
 
 
+@interruptible
 @njit(cache=True)
 def walk_evaluate(delta, rows, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, want_jacobian):
     """(f (M,), r (M, N), jac (M, N, d)) of every walk (see the module docstring); ``bias_col`` /
@@ -170,6 +173,7 @@ def _rotation_translation_norms(a_omega, b_t, c, vec):
     return np.sqrt(rot2), np.sqrt(tr2)
 
 
+@interruptible
 @njit(cache=True)
 def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0,
                   bias_col, scale_col, corrector, corrector_steps, restart_on_better, f_global, max_step_rad, max_step_m, max_whitened,
@@ -315,6 +319,7 @@ def _volume_det(shape, q):
     return out
 
 
+@interruptible
 @njit(cache=True)
 def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centres, shape0, thr, floor, q):
     """The region's waypoint ellipsoids from one chart's samples (the compiled form of
@@ -381,6 +386,7 @@ def _max_quadratic(dev, inv):
     return best
 
 
+@interruptible
 @njit(cache=True)
 def chart_pose_samples(deltas, a_omega, b_t, rot, t, pivot):
     """The poses of one chart's samples (the compiled form of :meth:`Chart.poses` and the rotation

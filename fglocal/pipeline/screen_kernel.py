@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from fglocal.core.compiled import interruptible
+
 #: Below this distance a range direction is undefined (as fglocal.models.base.MIN_DISTANCE).
 _MIN_DISTANCE = 1e-12
 _DAMPING_INITIAL, _DAMPING_MIN, _DAMPING_MAX, _DAMPING_STOP = 1e-3, 1e-12, 1e12, 1e10
@@ -146,6 +148,7 @@ def _damped_step(hessian, gradient, damping, d, step) -> bool:
     return True
 
 
+@interruptible
 @njit(cache=True)
 def screen_kernel(rotations, translations, calibration, ref, local, ranges, weights, b_omega, b_t, free_bias, free_scale, iterations, rel_tol):
     """Every start's LM to its basin (see the module docstring); returns (rotations, translations,
