@@ -135,15 +135,14 @@ def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, d
         named.append((name + "+mirror", *mirror_of(rotation, named[-1][2], world_plane, local_plane)))
     base = estimate.world_R_local
     flips = [(f"sign_{side}_{k}", base @ flip if side == "right" else flip @ base) for k, flip in enumerate(_SIGN_FLIPS) for side in ("right", "left")]
-    # T given R for every named start and every sign flip, in one batched solve
-    resolved = translation_given_rotation(ref, local, ranges, np.stack([r for _, r, _ in named] + [r for _, r in flips]))
+    # T given R for every named start, every sign flip and every random rotation, in one batched solve
+    randoms = seeded_rotations(seed, random_starts) if random_starts else np.zeros((0, 3, 3))
+    resolved = translation_given_rotation(ref, local, ranges, np.concatenate([np.stack([r for _, r, _ in named] + [r for _, r in flips]), randoms]))
     starts: list[Start] = []
     for (name, rotation, t_n), t_given in zip(named, resolved):
         starts += [Start(name, rotation, t_n), Start(name + "+T|R", rotation, t_given)]
     starts += [Start(name + "+T|R", rotation, t_given) for (name, rotation), t_given in zip(flips, resolved[len(named):])]
-    if random_starts:
-        rotations = seeded_rotations(seed, random_starts)
-        translations = translation_given_rotation(ref, local, ranges, rotations)
-        starts += [Start(f"random_{k}", rotations[k], translations[k], primary=False) for k in range(random_starts)]
+    first_random = len(named) + len(flips)
+    starts += [Start(f"random_{k}", randoms[k], resolved[first_random + k], primary=False) for k in range(len(randoms))]
     return starts
 

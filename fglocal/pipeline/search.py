@@ -242,15 +242,16 @@ def distinct_candidates(starts: list[Start], rotations, translations_n, calibrat
     r2 = np.sum(flat**2, axis=1)
     close = ((r2[:, None] + r2[None] - 2.0 * flat @ flat.T < chord**2)
              & (t2[:, None] + t2[None] - 2.0 * translations_n @ translations_n.T < settings.basin_translation_rel**2))
-    order = np.argsort(costs)
     kept: list[int] = []
     counts: list[int] = []
-    for k in order:
-        hit = np.flatnonzero(close[k, kept]) if kept else np.zeros(0, dtype=int)
-        if len(hit):  # the first kept basin start k lies in
-            counts[int(hit[0])] += 1
+    rows = close.tolist()  # Python lists: the greedy pass below is per start, on a few basins each
+    for k in np.argsort(costs).tolist():
+        row = rows[k]
+        hit = next((position for position, j in enumerate(kept) if row[j]), None)  # the first kept basin start k lies in
+        if hit is not None:
+            counts[hit] += 1
             continue
-        kept.append(int(k))
+        kept.append(k)
         counts.append(1)
     calibration_n = np.asarray(calibration_n, dtype=float).reshape(len(rotations), 2)
     return [Candidate(starts[k].name, rotations[k], norm.translation_from_normalized(rotations[k], translations_n[k]),

@@ -271,6 +271,12 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
     return kept
 
 
+def _cost(problem: RangeProblem, sigma_m, c: Candidate) -> float:
+    """0.5 sum((r / sigma)^2) of candidate ``c`` (unit sigma when None): the graph's error, in numpy."""
+    r = residuals_m(problem, c.world_R_local, c.world_t_local, c.bias_m, c.scale) / (1.0 if sigma_m is None else sigma_m)
+    return 0.5 * float(r @ r)
+
+
 def _merge(run: _Run, kept: list[Refinement], refinement: Refinement) -> None:
     """Add ``refinement`` to the distinct minima ``kept``, or replace its twin if it is cheaper."""
     # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
@@ -301,7 +307,7 @@ def _compiled_polish(run: _Run, graph: AgentGraph, candidates) -> list[Refinemen
         iterations = int(out.iterations[k])
         converged, reason = converged_reason(iterations, settings)
         refinements.append(Refinement(out.rotations[k], out.translations[k], f"{graph.method}_compiled", iterations,
-                                      graph.error(c.world_R_local, c.world_t_local, c.bias_m, c.scale), float(out.costs[k]), converged, reason, seconds, float(out.biases_m[k]), float(out.scales[k])))
+                                      _cost(problem, graph.sigma_m, c), float(out.costs[k]), converged, reason, seconds, float(out.biases_m[k]), float(out.scales[k])))
     return refinements
 
 
