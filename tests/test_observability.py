@@ -86,3 +86,19 @@ def test_shapes():
     plane = np.c_[np.random.default_rng(0).normal(size=(6, 2)), np.zeros(6)]
     assert shape_of(plane, 1e-6) == "plane"
     assert shape_of(np.random.default_rng(1).normal(size=(6, 3)), 1e-6) == "volume"
+
+
+def test_lifted_singular_values_chunked_as_whole(monkeypatch):
+    """The R factor accumulated chunk by chunk has the singular values of [A b] and of A."""
+    import fglocal.initialization.sdp as sdp
+    from fglocal.core.normalization import Normalization
+    from fglocal.pipeline.observability import lifted_singular_values
+
+    rng = np.random.default_rng(3)
+    problem = RangeProblem(rng.uniform(-800, 800, (50, 3)), rng.uniform(-300, 300, (50, 3)), rng.uniform(500, 1500, 50))
+    norm = Normalization.for_problem(problem)
+    whole = lifted_singular_values(problem, norm)
+    monkeypatch.setattr(sdp, "LIFTED_CHUNK_ROWS", 7)
+    chunked = lifted_singular_values(problem, norm)
+    for a, b in zip(whole, chunked):
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * a[0])

@@ -73,29 +73,36 @@ def likelihood_ratio_close(cost_best: float, cost_other: float, num_measurements
     return p_value > 1.0 - confidence, p_value
 
 
-def describe_alternative(problem: RangeProblem, best: Refinement, other: Refinement, p_value: float, calibration=False) -> Alternative:
-    """Describe ``other`` against ``best`` in plain language (residuals with each one's own bias and
-    scale; ``calibration`` a :class:`fglocal.core.calibration.RangeCalibration`, or a bool for the bias)."""
+def describe_alternatives(problem: RangeProblem, best: Refinement, others: list[tuple[Refinement, float]], calibration=False) -> list[Alternative]:
+    """Describe each (other minimum, its p-value) against ``best`` in plain language (residuals with
+    each one's own bias and scale; ``calibration`` a :class:`fglocal.core.calibration.RangeCalibration`,
+    or a bool for the bias)."""
+    if not others:
+        return []
     calibration = RangeCalibration.of(calibration)
     best_world = rotate_rows(best.world_R_local, problem.local_position_m) + best.world_t_local
-    other_world = rotate_rows(other.world_R_local, problem.local_position_m) + other.world_t_local
     householder, offset = plane_reflection(problem.ref_position_m)
     mirrored = best_world @ householder.T + offset
     rms = lambda d: float(np.sqrt(np.mean(np.sum(d**2, axis=1))))  # noqa: E731
-    residual_rms = float(np.sqrt(np.mean(residuals_m(problem, other.world_R_local, other.world_t_local, other.bias_m, other.scale) ** 2)))
     best_rms = float(np.sqrt(np.mean(residuals_m(problem, best.world_R_local, best.world_t_local, best.bias_m, best.scale) ** 2)))
-    altitude, best_altitude = float(other_world[:, 2].mean()), float(best_world[:, 2].mean())
-    fit = f"residual RMS {residual_rms:.2f} m against {best_rms:.2f} m"
-    if calibration.bias:
-        fit += f"; range bias {other.bias_m:.1f} m against {best.bias_m:.1f} m"
-    if calibration.scale:
-        fit += f"; range scale error {other.scale:.4f} against {best.scale:.4f}"
-    if rms(mirrored - other_world) < 0.25 * rms(best_world - other_world):
-        note = (f"mirror solution: the agent reflected about the reference trajectory's plane; mean altitude {altitude:.0f} m "
-                f"against {best_altitude:.0f} m; {fit}")
-    else:
-        note = (f"another local minimum: rotation differs by {np.degrees(geodesic_angle_rad(best.world_R_local, other.world_R_local)):.1f} deg, "
-                f"translation by {np.linalg.norm(other.world_t_local - best.world_t_local):.0f} m, mean altitude {altitude:.0f} m against "
-                f"{best_altitude:.0f} m; {fit}")
-    return Alternative(other.world_R_local, np.asarray(other.world_t_local), residual_rms, float(other.final_cost), p_value, altitude, note,
-                       other.bias_m if calibration.bias else None, other.scale if calibration.scale else None)
+    best_altitude = float(best_world[:, 2].mean())
+    out = []
+    for other, p_value in others:
+        other_world = rotate_rows(other.world_R_local, problem.local_position_m) + other.world_t_local
+        residual_rms = float(np.sqrt(np.mean(residuals_m(problem, other.world_R_local, other.world_t_local, other.bias_m, other.scale) ** 2)))
+        altitude = float(other_world[:, 2].mean())
+        fit = f"residual RMS {residual_rms:.2f} m against {best_rms:.2f} m"
+        if calibration.bias:
+            fit += f"; range bias {other.bias_m:.1f} m against {best.bias_m:.1f} m"
+        if calibration.scale:
+            fit += f"; range scale error {other.scale:.4f} against {best.scale:.4f}"
+        if rms(mirrored - other_world) < 0.25 * rms(best_world - other_world):
+            note = (f"mirror solution: the agent reflected about the reference trajectory's plane; mean altitude {altitude:.0f} m "
+                    f"against {best_altitude:.0f} m; {fit}")
+        else:
+            note = (f"another local minimum: rotation differs by {np.degrees(geodesic_angle_rad(best.world_R_local, other.world_R_local)):.1f} deg, "
+                    f"translation by {np.linalg.norm(other.world_t_local - best.world_t_local):.0f} m, mean altitude {altitude:.0f} m against "
+                    f"{best_altitude:.0f} m; {fit}")
+        out.append(Alternative(other.world_R_local, np.asarray(other.world_t_local), residual_rms, float(other.final_cost), p_value, altitude, note,
+                               other.bias_m if calibration.bias else None, other.scale if calibration.scale else None))
+    return out

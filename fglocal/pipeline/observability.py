@@ -133,15 +133,14 @@ def _rank(sv: np.ndarray) -> int:
 
 
 def lifted_singular_values(problem: RangeProblem, norm: Normalization) -> tuple[np.ndarray, np.ndarray]:
-    """Singular values of [A b] and of A (paper eq. short z2, unweighted, normalised units), from a
-    QR accumulated chunk by chunk (the R factor has the matrix's singular values), so a
-    million-row problem needs no N x 17 SVD."""
-    r = np.zeros((0, 17))
-    for m in lifted_blocks(problem, norm, weighted=False):
+    """Singular values of [A b] and of A (paper eq. short z2, unweighted, normalised units): of the
+    one chunk, or of an R factor accumulated chunk by chunk (it has the matrix's singular values, and
+    its first 16 columns those of A), so a million-row problem needs no N x 17 SVD."""
+    blocks = iter(lifted_blocks(problem, norm, weighted=False))
+    r = next(blocks)
+    for m in blocks:  # more than one chunk: reduce to the R factor as it goes
         r = np.asarray(np.linalg.qr(np.vstack([r, m]), mode="r"))
-    sv_ab = np.linalg.svd(r, compute_uv=False)
-    sv_a = np.linalg.svd(np.asarray(np.linalg.qr(r[:, :16], mode="r")), compute_uv=False)
-    return sv_ab, sv_a
+    return np.linalg.svd(r, compute_uv=False), np.linalg.svd(r[:, :16], compute_uv=False)
 
 
 def _names(names) -> str:

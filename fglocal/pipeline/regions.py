@@ -121,6 +121,7 @@ class _Minimum:
     t: np.ndarray  # world_t_local [m]
     bias: float = 0.0  # range bias [m] (0 without one)
     scale: float = 0.0  # range scale error [-] (0 without one)
+    converged: bool = False  # a minimum of this cost already (the pipeline's polished minima): not refined again
 
 
 def refine_batch(data: _Data, minima: list[_Minimum], iterations: int = 20) -> tuple[list[_Minimum], np.ndarray]:
@@ -177,7 +178,7 @@ class RegionSettings:
             threshold (exact when the model is linear).
         restart_on_better: a walk that meets a cost below the best supplied minimum refines it
             (LM), adds it and restarts (the new cost_min changes every statistic).
-        refine_minima, refine_iterations: refine every supplied pose (vectorised LM) and merge
+        refine_minima, refine_iterations: refine every supplied pose not yet converged (vectorised LM) and merge
             duplicates first, so that unpolished (screened) minima can be passed in.
         compiled: evaluate the walks with the numba kernel (:mod:`fglocal.pipeline.region_kernel`;
             off: the numpy reference, the same figures to round-off).
@@ -680,7 +681,8 @@ def waypoint_jacobians(chart: Chart) -> np.ndarray:
 
 def _distinct_refined(problem: _Data, minima: list[_Minimum], settings: RegionSettings) -> list[_Minimum]:
     """Refine every supplied pose whose (unrefined) statistic is below 3x the threshold (vectorised
-    LM) and merge duplicates, so that the screened minima of the search can be passed in."""
+    LM) and merge duplicates, so that the screened minima of the search can be passed in; the
+    converged ones (a Refinement that met its tolerance) are kept as they are."""
     ssr0 = np.array([problem.ssr(m.rot, m.t, m.bias, m.scale) for m in minima])
     _, thr_wp, wscale = thresholds(problem.n, problem.dof, problem.waypoint_dims, settings.level, problem.sigma is None, ssr0.min())
     candidates = np.flatnonzero((ssr0 - ssr0.min()) * wscale <= 3.0 * thr_wp * settings.threshold_scale)
@@ -688,7 +690,11 @@ def _distinct_refined(problem: _Data, minima: list[_Minimum], settings: RegionSe
     for i in candidates[np.argsort(ssr0[candidates])]:
         if not any(np.linalg.norm(minima[i].rot - minima[k].rot) < 0.02 and np.linalg.norm(minima[i].t - minima[k].t) < 0.01 * problem.scale for k in kept):
             kept.append(int(i))
-    refined, ssr = refine_batch(problem, [minima[i] for i in kept], settings.refine_iterations)
+    todo = [i for i in kept if not minima[i].converged]
+    refined_todo, ssr_todo = refine_batch(problem, [minima[i] for i in todo], settings.refine_iterations) if todo else ([], np.zeros(0))
+    done = dict(zip(todo, zip(refined_todo, ssr_todo)))
+    refined = [done[i][0] if i in done else minima[i] for i in kept]
+    ssr = np.array([done[i][1] if i in done else ssr0[i] for i in kept])
     return [refined[i] for i in distinct(problem, refined, ssr)]
 
 
@@ -791,7 +797,8 @@ class _Pass:
 def _as_minimum(m) -> _Minimum:
     if hasattr(m, "world_R_local"):
         bias, scale = getattr(m, "bias_m", 0.0), getattr(m, "scale", 0.0)
-        return _Minimum(np.asarray(m.world_R_local, float), np.asarray(m.world_t_local, float), float(bias or 0.0), float(scale or 0.0))
+        return _Minimum(np.asarray(m.world_R_local, float), np.asarray(m.world_t_local, float), float(bias or 0.0), float(scale or 0.0),
+                        bool(getattr(m, "converged", False)))
     return _Minimum(np.asarray(m[0], float), np.asarray(m[1], float), float(m[2]) if len(m) > 2 else 0.0)
 
 

@@ -28,7 +28,7 @@ from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start
 from fglocal.models import Model
-from fglocal.pipeline.ambiguity import Alternative, describe_alternative, likelihood_ratio_close
+from fglocal.pipeline.ambiguity import Alternative, describe_alternatives, likelihood_ratio_close
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.lm import converged_reason
@@ -409,12 +409,13 @@ def _alternatives(run: _Run, fit: _Fit) -> list[Alternative]:
     """Stage 8: the other minima the likelihood-ratio test cannot reject."""
     problem, params = run.problem, run.params
     unit_weights = not problem.sigma_known and (params.robust is None or fit.refit)  # costs in m^2: the F form
-    alternatives = []
+    close_ones = []
     for other in fit.minima[1:]:
         close, p_value = likelihood_ratio_close(fit.best.final_cost, other.final_cost, fit.problem.num_measurements, unit_weights,
                                                 params.search.confidence, params.dof)
         if close:
-            alternatives.append(describe_alternative(problem, fit.best, other, p_value, run.calibration))
+            close_ones.append((other, p_value))
+    alternatives = describe_alternatives(problem, fit.best, close_ones, run.calibration)
     if alternatives:
         run.findings.append(Finding(Code.OTHER_MINIMA, f"{len(alternatives)} other solution(s) fit statistically as well (likelihood-ratio p = "
                                     + ", ".join(f"{a.p_value:.2f}" for a in alternatives) + "); see alternatives"))
