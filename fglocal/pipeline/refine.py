@@ -233,3 +233,11 @@ def residuals_m(problem: RangeProblem, world_R_local: np.ndarray, world_t_local:
     """(1 + k) |R l_k + T - x_k| + b - d_k [m] for every measurement."""
     _, dist = range_geometry(np.asarray(world_R_local, dtype=float), np.asarray(world_t_local, dtype=float), problem.ref_position_m, problem.local_position_m)
     return RangeCalibration.predicted(dist, bias_m, scale) - problem.range_m
+
+
+def whitened_cost(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0, scale: float = 0.0,
+                  sigma_m=None) -> float:
+    """0.5 sum((r / sigma)^2) of the residuals (:func:`residuals_m`), unit sigma when ``sigma_m`` is None:
+    the batch graph's error, in numpy."""
+    r = residuals_m(problem, world_R_local, world_t_local, bias_m, scale) / (1.0 if sigma_m is None else sigma_m)
+    return 0.5 * float(np.sum(r**2))

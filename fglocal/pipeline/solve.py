@@ -35,7 +35,7 @@ from fglocal.pipeline.lm import converged_reason
 from fglocal.pipeline.observability import Observability, assess
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.polish import polish
-from fglocal.pipeline.refine import AgentGraph, Covariances, Refinement, residuals_m
+from fglocal.pipeline.refine import AgentGraph, CentredFrame, Covariances, Refinement, residuals_m, whitened_cost
 from fglocal.pipeline.regions import Region, compute_region
 from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
@@ -271,12 +271,6 @@ def _refine(run: _Run, graph: AgentGraph, candidates, wanted: int | None = None)
     return kept
 
 
-def _cost(problem: RangeProblem, sigma_m, c: Candidate) -> float:
-    """0.5 sum((r / sigma)^2) of candidate ``c`` (unit sigma when None): the graph's error, in numpy."""
-    r = residuals_m(problem, c.world_R_local, c.world_t_local, c.bias_m, c.scale) / (1.0 if sigma_m is None else sigma_m)
-    return 0.5 * float(r @ r)
-
-
 def _merge(run: _Run, kept: list[Refinement], refinement: Refinement) -> None:
     """Add ``refinement`` to the distinct minima ``kept``, or replace its twin if it is cheaper."""
     # Compared in normalised coordinates (T' = (R c_l + T - c_w) / s): a far local origin makes T
@@ -306,8 +300,9 @@ def _compiled_polish(run: _Run, graph: AgentGraph, candidates) -> list[Refinemen
     for k, c in enumerate(candidates):
         iterations = int(out.iterations[k])
         converged, reason = converged_reason(iterations, settings)
-        refinements.append(Refinement(out.rotations[k], out.translations[k], f"{graph.method}_compiled", iterations,
-                                      _cost(problem, graph.sigma_m, c), float(out.costs[k]), converged, reason, seconds, float(out.biases_m[k]), float(out.scales[k])))
+        initial = whitened_cost(problem, c.world_R_local, c.world_t_local, c.bias_m, c.scale, graph.sigma_m)
+        refinements.append(Refinement(out.rotations[k], out.translations[k], f"{graph.method}_compiled", iterations, initial, float(out.costs[k]),
+                                      converged, reason, seconds, float(out.biases_m[k]), float(out.scales[k])))
     return refinements
 
 
@@ -320,7 +315,12 @@ def _residuals(problem: RangeProblem, fit: Refinement) -> np.ndarray:
 
 
 def _least_squares_graph(run: _Run, problem: RangeProblem) -> AgentGraph:
-    return AgentGraph(problem, run.model, problem.sigma_m, calibration=run.calibration)
+    return AgentGraph(problem, run.model, problem.sigma_m, calibration=run.calibration, frame=_frame(run, problem))
+
+
+def _frame(run: _Run, problem: RangeProblem) -> CentredFrame | None:
+    """The run's own centring for a graph on its problem (the one AgentGraph would compute again), else None."""
+    return CentredFrame(run.norm.world_centre_m, run.norm.local_centre_m) if problem is run.problem else None
 
 
 def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
@@ -331,7 +331,7 @@ def _reject_outliers(run: _Run, fit: _Fit) -> _Fit:
     if problem.sigma_m is None:  # re-estimate sigma from the inliers of the first robust fit and refine again at that scale
         r = _residuals(problem, fit.best)
         scale = inlier_sigma(r, np.abs(r) <= params.outlier_sigma * scale, params.dof)
-        graph = AgentGraph(problem, run.model, scale, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration)
+        graph = AgentGraph(problem, run.model, scale, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration, frame=_frame(run, problem))
         fit = _Fit(_refine(run, graph, _as_candidates(fit.minima)), graph, problem, fit.mask, robust_scale_m=scale)
     if not params.refit_inliers:
         return fit
@@ -523,7 +523,7 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
         graph = _least_squares_graph(run, problem)
     else:
         sigma = problem.sigma_m if problem.sigma_known else robust_scale
-        graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration)
+        graph = AgentGraph(problem, run.model, sigma, robust=params.robust, robust_k=params.robust_k, calibration=run.calibration, frame=_frame(run, problem))
     wanted = params.search.polish if searching else None
     fit = _Fit(_refine(run, graph, candidates, wanted), graph, problem, np.ones(problem.num_measurements, bool), robust_scale_m=robust_scale)
     if params.robust is not None:

@@ -131,11 +131,9 @@ def trial_seed(seed: int, kind: str, n: int, trial: int) -> list[int]:
 
 
 def _cost(problem: RangeProblem, world_R_local, world_t_local) -> float:
-    from fglocal.pipeline.refine import residuals_m
+    from fglocal.pipeline.refine import whitened_cost
 
-    residuals = residuals_m(problem, world_R_local, world_t_local)
-    sigma = problem.sigma_m if problem.sigma_known else 1.0
-    return 0.5 * float(np.sum((residuals / sigma) ** 2))
+    return whitened_cost(problem, world_R_local, world_t_local, sigma_m=problem.sigma_m if problem.sigma_known else None)
 
 
 def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Generator) -> float:
