@@ -6,16 +6,8 @@ from hypothesis import strategies as st
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.errors import ProblemError
-from fglocal.initialization.sdp import (
-    DIM,
-    ConstraintSet,
-    SdpSettings,
-    constraint_matrices,
-    lifted_system,
-    linear_initialize,
-    sdp_initialize,
-    theta_from_pose,
-)
+from fglocal.initialization.lifting import DIM, ConstraintSet, constraint_matrices, lifted_system, theta_from_pose
+from fglocal.initialization.sdp import SdpSettings, linear_initialize, sdp_initialize
 from tests.sampling import random_problem
 
 seeds = st.integers(0, 2**32 - 1)

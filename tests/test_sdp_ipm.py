@@ -30,7 +30,8 @@ from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import geodesic_angle_rad, project_to_so3
 from fglocal.initialization import sdp_ipm as fs
-from fglocal.initialization.sdp import ConstraintSet, SdpSettings, compiled_sdp, constraint_matrices, lifted_cost, theta_from_pose
+from fglocal.initialization.lifting import ConstraintSet, constraint_matrices, theta_from_pose
+from fglocal.initialization.sdp import SdpSettings, compiled_sdp, lifted_cost
 from fglocal.network.simulation import random_pair
 from tests.tolerances import IPM_KERNEL_OBJECTIVE_REL, IPM_KERNEL_X_ABS, KERNEL_REL
 

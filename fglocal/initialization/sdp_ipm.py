@@ -43,6 +43,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from fglocal.initialization import sdp_kernel
+from fglocal.initialization.lifting import ConstraintSet, constraint_matrices
 
 N = 17  # 16 lifted unknowns + the homogeneous coordinate
 ONE = 16
@@ -158,7 +159,6 @@ def build_structure(matrices, rhs, rlt: bool = False) -> Structure:
 @lru_cache(maxsize=8)
 def relaxation_structure(constraints: str = "extended", rlt: bool = False) -> Structure:
     """The cached structure of fglocal's relaxation for a constraint set ("extended" / "paper")."""
-    from fglocal.initialization.sdp import ConstraintSet, constraint_matrices
 
     qs = constraint_matrices(ConstraintSet(constraints))
     e = np.zeros((N, N))
