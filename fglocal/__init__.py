@@ -26,6 +26,7 @@ from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.factors.range import batch_range_factor, range_factor, range_factor_to_point, range_factor_to_pose
 from fglocal.initialization.sdp import ConstraintSet, InitialEstimate, SdpSettings, linear_initialize, sdp_initialize
 from fglocal.io.csv_files import detect_csv_format, read_links_csv, read_measurements_csv, write_links_csv, write_measurements_csv
+from fglocal.localize import solve, solve_agent
 from fglocal.models import GravityAligned, Model, Planar, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
 from fglocal.network.solver import NetworkParams, NetworkResult, solve_network
@@ -37,7 +38,6 @@ from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import refine_lm
 from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.search import SearchSettings
-from fglocal.pipeline.solve import solve, solve_agent
 from fglocal.pipeline.uncertainty import PartialEstimate, point_covariances_world, world_sigmas
 from fglocal.simulation.crlb import CramerRaoBound, cramer_rao_bound, nees, problem_crlb
 from fglocal.simulation.scenario import AgentTruth, Scenario, simulate, write_scenario

@@ -54,8 +54,8 @@ def make_problem(rng: np.random.Generator, n: int, snr_db: float, model: str, si
 
 def one_problem(args) -> dict | None:
     """Solve one seeded problem; the coverage record (None when no pose was determined)."""
+    from fglocal.localize import solve_agent
     from fglocal.pipeline.params import SolveParams
-    from fglocal.pipeline.solve import solve_agent
     from fglocal.simulation.sweep import waypoint_coverage
 
     model, n, snr, known, seed, index = args

@@ -25,7 +25,8 @@ def run(out_dir, quick: bool = True) -> list[Path]:
     from fglocal.core.so3 import geodesic_angle_rad
     from fglocal.io.csv_files import read_measurements_csv
     from fglocal.io.plotting import plot_flight_3d
-    from fglocal.pipeline.solve import SolveParams, solve
+    from fglocal.localize import solve
+    from fglocal.pipeline.params import SolveParams
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

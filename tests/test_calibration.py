@@ -8,6 +8,7 @@ import pytest
 from fglocal import RangeProblem, SolveParams, Status, solve_agent
 from fglocal.cli.main import main
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import calibration_columns
 from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.errors import ProblemError
 from fglocal.models import MODELS
@@ -30,7 +31,7 @@ def test_the_calibration_counts_and_names():
     assert both.names == ("bias", "scale") and both.count == 2 and RangeCalibration(scale=True).names == ("scale",)
     assert RangeCalibration.of(True) == RangeCalibration(bias=True) and not RangeCalibration()
     assert both.split(both.vector(1.5, 0.02)) == (1.5, 0.02) and RangeCalibration(scale=True).split([0.03]) == (0.0, 0.03)
-    np.testing.assert_allclose(both.columns(np.array([2.0, 3.0])), [[1.0, 2.0], [1.0, 3.0]])
+    np.testing.assert_allclose(calibration_columns(both, np.array([2.0, 3.0])), [[1.0, 2.0], [1.0, 3.0]])
     params = SolveParams(model="planar", estimate_bias=True, estimate_scale=True)
     assert (params.dof, params.min_solvable, params.min_unique) == (5, 5, 6)
     assert not both.is_physical(-0.6) and both.is_physical(0.07)

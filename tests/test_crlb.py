@@ -118,7 +118,7 @@ def test_efficient_at_60_db_with_30_measurements(tmp_path):
 
 def test_noise_free_estimate_is_exact():
     scenario = simulate(10, snr_db=math.inf, seed=4)
-    from fglocal.pipeline.solve import solve_agent
+    from fglocal.localize import solve_agent
 
     result = solve_agent(scenario.problem())
     truth = scenario.truth_of()
@@ -134,7 +134,7 @@ def test_rmse_meets_the_bound_for_one_geometry_over_200_noise_draws():
     of 8.0 with a heavy tail, against the bound as much as against the reported covariance.
     """
     from fglocal.core.problem import RangeProblem
-    from fglocal.pipeline.solve import solve_agent
+    from fglocal.localize import solve_agent
 
     scenario = simulate(30, snr_db=60, seed=12)
     truth, problem = scenario.truth_of(), scenario.problem()

@@ -12,12 +12,12 @@ from hypothesis import strategies as st
 
 from fglocal import GravityAligned, ProblemError, SolveParams, Status, read_measurements_csv, solve_agent
 from fglocal.cli.main import main
+from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import geodesic_angle_rad, rz, yaw_of, yaw_pitch_roll_deg
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.factors.range import range_errors_and_jacobian
 from fglocal.initialization.yaw_search import lifted_yaw_minima
-from fglocal.models.base import range_geometry
 from fglocal.pipeline.solve import check_solvable
 from tests.field_sampling import field_problem
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL

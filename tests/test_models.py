@@ -16,10 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fglocal import RangeProblem, SolveParams, Status, solve_agent
+from fglocal.core.measurement import range_geometry
 from fglocal.core.so3 import geodesic_angle_rad, random_rotation
 from fglocal.factors.model import model_range_factor
 from fglocal.models import MODELS
-from fglocal.models.base import range_geometry
 from tests.sampling import smooth_trajectory
 from tests.tolerances import JACOBIAN_REL, NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL, OFFSET_ROTATION_RAD, OFFSET_TRANSLATION_REL
 
@@ -126,7 +126,8 @@ def test_covariance_is_sigma_squared_inverse_information(model, seed):
 
 @EVERY_MODEL
 def test_the_models_jacobian_is_the_full_jacobian_times_its_basis(model, rng):
-    from fglocal.models.base import Model, full_jacobian
+    from fglocal.core.measurement import full_jacobian
+    from fglocal.models.base import Model
 
     rot, trans = model.project(random_rotation(rng), rng.normal(scale=300.0, size=3))
     ref, local = rng.normal(scale=500.0, size=(9, 3)), rng.normal(scale=500.0, size=(9, 3))
@@ -149,8 +150,8 @@ def test_the_compiled_factor_terms_give_the_models_jacobian(model, rng):
     ref[4] = rot @ local[4] + trans  # a zero range: its direction is undefined, its row 0
     diff, dist = range_geometry(rot, trans, ref, local)
     columns = np.array(model.factor_columns)
-    kernel_dist, jacobian = range_terms(rot, trans, ref, local, columns, 1.0, True)
+    kernel_dist, jacobian = range_terms(rot, trans, ref, local, columns, 0.0, True)
     np.testing.assert_allclose(kernel_dist, dist, rtol=1e-14, atol=1e-9)
     np.testing.assert_allclose(jacobian, model.jacobian(rot, local, diff, dist), atol=1e-9)
-    np.testing.assert_allclose(range_terms(rot, trans, ref, local, columns, 1.5, True)[1], 1.5 * jacobian, atol=1e-9)
-    assert range_terms(rot, trans, ref, local, columns, 1.0, False)[1].shape == (0, len(columns))
+    np.testing.assert_allclose(range_terms(rot, trans, ref, local, columns, 0.5, True)[1], 1.5 * jacobian, atol=1e-9)
+    assert range_terms(rot, trans, ref, local, columns, 0.0, False)[1].shape == (0, len(columns))

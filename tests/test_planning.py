@@ -144,3 +144,30 @@ def test_bad_region_trials_are_one_line(value, capsys):
     assert main(["plan", str(GOOD), "--sigma", "5", "--region-trials", value]) == 1
     err = capsys.readouterr().err
     assert "--region-trials" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("bias", [False, True])
+def test_a_plan_with_the_range_scale_is_the_crlb_with_its_column(bias):
+    """--estimate-scale: the pose block and the scale's sigma are those of sigma^2 (J^T J)^-1 with J
+    the Pose3 rows and the measurement model's calibration columns (1 for b, |p - x| for k)."""
+    traj = _good()
+    params = dataclasses.replace(ASSUMED, estimate_bias=bias, estimate_scale=True, region_trials=0)
+    result = plan_agent(traj, params)
+    assert result.status == Status.OK and result.estimate_scale and result.range_scale == 0.0
+    pose = gtsam.Pose3(gtsam.Rot3(ASSUMED.world_R_local), np.array(ASSUMED.translation_m))
+    ranges = np.linalg.norm(traj.local_position_m @ ASSUMED.world_R_local.T + ASSUMED.translation_m - traj.ref_position_m, axis=1)
+    _, jac = range_errors_and_jacobian(pose, traj.ref_position_m, traj.local_position_m, ranges)
+    columns = ([np.ones_like(ranges)] if bias else []) + [ranges]
+    crlb = 25.0 * np.linalg.inv(np.column_stack([jac, *columns]).T @ np.column_stack([jac, *columns]))
+    np.testing.assert_allclose(result.covariance, crlb[:6, :6], rtol=1e-6)
+    assert result.range_scale_sigma == pytest.approx(np.sqrt(crlb[-1, -1]), rel=1e-6)
+    leverages = [w["leverage"] for w in result.prediction.waypoint_information]
+    assert sum(leverages) == pytest.approx(6.0 + 1 + bias, rel=1e-9)  # the leverages sum to the unknowns
+    assert result.covariance[3, 3] > plan_agent(traj, dataclasses.replace(ASSUMED, estimate_bias=bias, region_trials=0)).covariance[3, 3]
+
+
+def test_plan_cli_takes_the_range_scale(capsys):
+    assert main(["plan", str(GOOD), "--sigma", "5", "--yaw-deg", "30", "--translation", "200,1000,50", "--estimate-scale", "--region-trials", "0",
+                 "--json", "-"]) == 0
+    agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
+    assert agent["range_scale"] == 0.0 and agent["range_scale_sigma"] > 0

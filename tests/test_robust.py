@@ -10,7 +10,7 @@ import pytest
 from fglocal import SolveParams, solve_agent
 from fglocal.cli.main import main
 from fglocal.core.so3 import geodesic_angle_rad
-from fglocal.initialization.consensus import ConsensusSettings, consensus
+from fglocal.pipeline.consensus import ConsensusSettings, consensus
 from fglocal.pipeline.robust import ESTIMATOR_K, robust_noise_model
 from tests.field_sampling import field_problem
 

@@ -91,7 +91,7 @@ def test_summary_cells_and_best_cost():
 
 def test_brute_force_finds_the_truths_basin(rng):
     scenario = simulate(20, snr_db=60, seed=2)
-    from fglocal.pipeline.solve import solve_agent
+    from fglocal.localize import solve_agent
 
     best = brute_force_best_cost(scenario.problem(), 30, rng)
     assert best == pytest.approx(solve_agent(scenario.problem()).cost, rel=1e-6)

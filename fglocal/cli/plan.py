@@ -19,6 +19,7 @@ def add_parser(commands) -> None:
     plan.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
     plan.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
     plan.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
+    plan.add_argument("--estimate-scale", action="store_true", help="plan for a jointly estimated range scale error (range = (1 + k) distance [+ bias])")
     plan.add_argument("--region-trials", default="20", metavar="K",
                       help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
     plan.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
@@ -34,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
-                        translation_m=tuple(args.translation), estimate_bias=args.estimate_bias,
+                        translation_m=tuple(args.translation), estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                         region_trials=int_option(args.region_trials, "--region-trials", 0, "give 0 (off) to 1000 noisy draws", 1000),
                         seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"))
     plans = plan_files(args.inputs, params)

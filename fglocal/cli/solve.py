@@ -7,7 +7,7 @@ import sys
 import warnings
 
 from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, positive_float, save_figure, text_stream
-from fglocal.drift.spec import DriftSpec
+from fglocal.core.drift_spec import DriftSpec
 from fglocal.errors import InputError, ProblemError
 
 
@@ -22,7 +22,7 @@ def drift_spec(text: str):
 
 def add_parser(commands) -> None:
     from fglocal.cli import network
-    from fglocal.drift.spec import SPEC_KEYS
+    from fglocal.core.drift_spec import SPEC_KEYS
     from fglocal.models import MODEL_NAMES
     from fglocal.pipeline.robust import ESTIMATORS
 
@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.core.problem import StarProblem
     from fglocal.io.csv_files import detect_csv_format, read_measurements_csv, read_text
     from fglocal.io.report import format_summary, report_dict
+    from fglocal.localize import check_solvable, solve
     from fglocal.models import DEFAULT_MODEL
-    from fglocal.pipeline.solve import check_solvable, solve
 
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)

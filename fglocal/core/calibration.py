@@ -7,9 +7,9 @@ A range is modelled as
 with b [m] a constant offset (``--estimate-bias``) and k [-] a scale error (``--estimate-scale``)
 of the agent's ranging sensor; either, both or neither is estimated jointly with the pose. Every
 stage treats them through :class:`RangeCalibration`, which knows which are free and supplies what
-is common to both: the predicted range, the Jacobian columns (de/db = 1, de/dk = |p - x|, and the
-pose's columns times 1 + k), the names and the unit each carries in normalised coordinates (b
-scales with the scene like a length, k is dimensionless).
+is common to both: the names, the unit each carries in normalised coordinates (b scales with the
+scene like a length, k is dimensionless) and the physical range of 1 + k. The range and its
+derivatives are the measurement model's (:mod:`fglocal.core.measurement`).
 
 Values travel as a pair (bias_m, scale) everywhere (0 when not estimated), so a record never
 needs to know which of the two a solve estimated.
@@ -62,31 +62,6 @@ class RangeCalibration:
 
     def __bool__(self) -> bool:
         return self.count > 0
-
-    # --- the range and its derivatives --------------------------------------------------------------
-
-    @staticmethod
-    def predicted(dist, bias, scale):
-        """(1 + k) |p - x| + b, broadcast over batches (``bias``/``scale`` (K,) against ``dist`` (K, N))."""
-        bias, scale = np.asarray(bias, dtype=float), np.asarray(scale, dtype=float)
-        if np.ndim(dist) == 2 and np.ndim(bias) == 1:
-            bias, scale = bias[:, None], scale[:, None]
-        return (1.0 + scale) * dist + bias
-
-    def columns(self, dist: np.ndarray) -> np.ndarray:
-        """(.., N, count) Jacobian of the ranges with respect to the free unknowns: de/db = 1, de/dk = |p - x|."""
-        cols = []
-        if self.bias:
-            cols.append(np.ones(np.shape(dist)))
-        if self.scale:
-            cols.append(np.asarray(dist, dtype=float))
-        return np.stack(cols, axis=-1) if cols else np.zeros(np.shape(dist) + (0,))
-
-    def jacobian(self, pose_jacobian: np.ndarray, dist: np.ndarray, scale) -> np.ndarray:
-        """[pose Jacobian (1 + k), calibration columns]: the full (.., N, dof + count) Jacobian."""
-        scale = np.asarray(scale, dtype=float)
-        factor = 1.0 + (scale[:, None, None] if np.ndim(scale) == 1 and np.ndim(pose_jacobian) == 3 else scale)
-        return np.concatenate([pose_jacobian * factor, self.columns(dist)], axis=-1)
 
     # --- values ---------------------------------------------------------------------------------------
 

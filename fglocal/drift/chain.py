@@ -5,13 +5,13 @@ CMU Plaza robot is off by 10 m RMS under the best single transform. The chain gi
 own pose at every waypoint and lets it move as much as the INS's drift allows:
 
 1. **Seed.** The run is cut into consecutive windows of ``spec.window_s``; the rigid pipeline
-   (:func:`fglocal.pipeline.solve.solve_agent`, the same model and options) solves them in time
+   (:func:`fglocal.pipeline.solve.solve_rigid`, the same model and options) solves them in time
    order until one is ``ok``; its pose and range calibration start the chain.
 2. **Waypoints.** A range starts a new waypoint when ``spec.waypoint_s`` has passed since the last
    one started; every range is tied to the latest waypoint at or before it by its INS lever arm
    (:mod:`fglocal.drift.factors`: the waypoint variable is the frame re-centred there).
 3. **Factors.** Between consecutive waypoints, the INS displacement with the spec's noise
-   (:class:`fglocal.drift.spec.DriftSpec`: growing with time and distance; in the INS body axes of
+   (:class:`fglocal.core.drift_spec.DriftSpec`: growing with time and distance; in the INS body axes of
    ``local_yaw_deg`` / ``local_q*`` when given); per waypoint, the model's range factors (robust
    m-estimators per range with ``--robust``); the range bias and scale, when estimated, are single
    variables of the whole graph.
@@ -39,17 +39,17 @@ import time
 import gtsam
 import numpy as np
 
-from fglocal.core.calibration import RangeCalibration
+from fglocal.core.drift_spec import DriftSpec
 from fglocal.core.findings import Code, Effect, Finding
 from fglocal.core.keys import bias_key, scale_key, waypoint_key
+from fglocal.core.measurement import residuals
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rz, skew
 from fglocal.drift.factors import between_noise, pose3_between_factor, yaw_between_factor
-from fglocal.drift.spec import DriftSpec
-from fglocal.drift.summary import DriftSummary
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6
+from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.refine import Refinement
 from fglocal.pipeline.result import AgentResult, Status
@@ -278,7 +278,7 @@ def _positions(chain: _Chain, values: gtsam.Values) -> tuple[np.ndarray, np.ndar
 
 def _residuals(chain: _Chain, world: np.ndarray, bias: float, scale: float) -> np.ndarray:
     dist = np.linalg.norm(world - chain.problem.ref_position_m, axis=1)
-    return RangeCalibration.predicted(dist, bias, scale) - chain.problem.range_m
+    return residuals(dist, bias, scale, chain.problem.range_m)
 
 
 def _calibration_values(values: gtsam.Values, calibration) -> tuple[float, float]:
@@ -292,7 +292,7 @@ def _calibration_values(values: gtsam.Values, calibration) -> tuple[float, float
 
 def _seed(problem: RangeProblem, params) -> tuple[AgentResult | None, np.ndarray | None, int, int, int, list[str]]:
     """(the first ok window's rigid result, its rows, its index, windows, windows tried, the statuses seen)."""
-    from fglocal.pipeline.solve import solve_agent
+    from fglocal.pipeline.solve import solve_rigid
 
     rigid = dataclasses.replace(params, ins_drift=None, region=None)  # the chain uses the seed's pose, not its region
     t = problem.time_s
@@ -307,7 +307,7 @@ def _seed(problem: RangeProblem, params) -> tuple[AgentResult | None, np.ndarray
             continue
         tried += 1
         try:
-            result = solve_agent(problem.subset(rows), rigid)
+            result = solve_rigid(problem.subset(rows), rigid)
         except (InputError, ProblemError) as exc:  # a window the rigid pipeline refuses (a stationary agent)
             seen.append(f"window {w}: {str(exc).split(';')[0]}")
             continue

@@ -16,10 +16,10 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.measurement import pose3_rows, residuals, unit_vectors
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
-from fglocal.factors.range import MIN_DISTANCE_M
 
 
 def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
@@ -30,15 +30,11 @@ def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_l
     rot_a, rot_b = a_T.rotation().matrix(), b_T.rotation().matrix()
     diff = (rotate_rows(rot_a, a_local) + a_T.translation()) - (rotate_rows(rot_b, b_local) + b_T.translation())
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    error = dist - range_m
+    error = residuals(dist, 0.0, 0.0, range_m)
     if not want_jacobian:
         return error, None, None
-    unit = diff / np.maximum(dist, MIN_DISTANCE_M)[:, None]
-    unit[dist < MIN_DISTANCE_M] = 0.0
-    unit_a, unit_b = unit @ rot_a, unit @ rot_b  # rows (R_a^T u)^T, (R_b^T u)^T
-    jac_a = np.hstack([np.cross(a_local, unit_a), unit_a])
-    jac_b = -np.hstack([np.cross(b_local, unit_b), unit_b])
-    return error, jac_a, jac_b
+    unit = unit_vectors(diff, dist)
+    return error, pose3_rows(rot_a, a_local, unit), -pose3_rows(rot_b, b_local, unit)  # the same row at each end
 
 
 def _pose_pose_error(a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray):
@@ -149,15 +145,14 @@ def range_factor_with_point_variables(range_m, noise_model=None, *,
                 pose = values.atPose3(these[pose_slot])
                 ends.append((pose.rotation().matrix(), local, pose.transformFrom(local)))
         diff = ends[0][2] - ends[1][2]
-        dist = float(np.linalg.norm(diff))
+        dist = np.sqrt(diff @ diff)
         if jacobians is not None:
-            unit = diff / dist if dist > MIN_DISTANCE_M else np.zeros(3)
+            unit = unit_vectors(diff[None], dist[None])
             for sign, (rot, local, _), (pose_slot, point_slot, _) in zip((1.0, -1.0), ends, sides):
-                unit_local = unit if rot is None else rot.T @ unit
                 if pose_slot is not None:
-                    jacobians[pose_slot] = sign * np.concatenate([np.cross(local, unit_local), unit_local])[None, :]
+                    jacobians[pose_slot] = sign * pose3_rows(rot, local[None], unit)
                 if point_slot is not None:
-                    jacobians[point_slot] = sign * unit_local[None, :]
-        return np.array([dist - measured])
+                    jacobians[point_slot] = sign * (unit if rot is None else unit @ rot)
+        return residuals(np.array([dist]), 0.0, 0.0, measured)
 
     return gtsam.CustomFactor(noise_model, keys, error)

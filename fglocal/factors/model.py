@@ -22,6 +22,7 @@ import gtsam
 import numpy as np
 
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import residuals
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_points, as_ranges
 from fglocal.factors.range_kernel import range_terms
@@ -49,15 +50,15 @@ def _factor(model: Model, noise, pose_key: int, bias_key: int | None, scale_key:
         rotation, translation = model.from_values(values, pose_key)
         bias = values.atVector(bias_key)[0] if bias_key is not None else 0.0
         scale = values.atVector(scale_key)[0] if scale_key is not None else 0.0
-        # compiled: the distances and the model's Jacobian (its columns of [l x R^T u, R^T u, u]) times 1 + k
-        dist, jacobian = range_terms(rotation, translation, ref, local, columns, 1.0 + scale, jacobians is not None)
+        # compiled (the measurement model's row): the distances and the model's Jacobian (its columns of [l x R^T u, R^T u, u]) times 1 + k
+        dist, jacobian = range_terms(rotation, translation, ref, local, columns, scale, jacobians is not None)
         if jacobians is not None:
             jacobians[0] = jacobian
             if calibration.bias:
                 jacobians[1] = np.ones((len(dist), 1))
             if calibration.scale:
                 jacobians[1 + int(calibration.bias)] = dist[:, None].copy()
-        return (1.0 + scale) * dist + bias - ranges
+        return residuals(dist, bias, scale, ranges)
 
     return gtsam.CustomFactor(noise, keys, error)
 

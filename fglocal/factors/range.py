@@ -24,6 +24,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.measurement import residuals
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
 from fglocal.factors.range_kernel import range_terms
@@ -52,8 +53,8 @@ def range_errors_and_jacobian(world_T_local: gtsam.Pose3, ref: np.ndarray, local
     """
     # compiled (fglocal.factors.range_kernel): dist and [l x R^T u, R^T u] (Pose3's tangent)
     matrix = world_T_local.matrix()
-    dist, jacobian = range_terms(matrix[:3, :3], matrix[:3, 3], ref, local, _POSE3_COLUMNS, 1.0, want_jacobian)
-    return dist - range_m, (jacobian if want_jacobian else None)
+    dist, jacobian = range_terms(matrix[:3, :3], matrix[:3, 3], ref, local, _POSE3_COLUMNS, 0.0, want_jacobian)
+    return residuals(dist, 0.0, 0.0, range_m), (jacobian if want_jacobian else None)
 
 
 def range_factor(pose_key: int, range_m, noise_model, local_position, ref_position) -> gtsam.CustomFactor:

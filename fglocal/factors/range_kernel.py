@@ -2,7 +2,8 @@
 
 gtsam calls a ``CustomFactor`` back into Python at every linearisation and error evaluation; for
 one agent's N ranges the numpy form costs some 45 us per call in small-array overhead, which made
-the Python callback most of gtsam LM's time. Here one pose's ranges are one compiled loop:
+the Python callback most of gtsam LM's time. Here one pose's ranges are one compiled loop over the
+measurement model's row (:mod:`fglocal.core.measurement_kernel`, lever R l_k) in the chart
 
     p_k = R l_k + T - x_k,   dist_k = |p_k|,   u_k = p_k / dist_k,
     terms_k = [ (l_k x R^T u_k)^T, (R^T u_k)^T, u_k^T ]   (9 numbers per range),
@@ -18,35 +19,46 @@ import numpy as np
 from numba import njit
 
 from fglocal.core.compiled import interruptible
+from fglocal.core.measurement_kernel import range_row
 
-_MIN_DISTANCE = 1e-12  # as fglocal.models.base.MIN_DISTANCE: below it the direction is 0
+
+@njit(cache=True)
+def _factor_chart(rotation, columns, a, b_t):
+    """The model's chart as columns of [l x R^T u, R^T u, u]: with lever q = R l, term j < 3 is
+    (q x u) . R e_j, term 3 + j is u . R e_j and term 6 + j is u_j, so each chosen term is a column
+    of A (the first kind) or of B_t (the others)."""
+    a[:, :] = 0.0
+    b_t[:, :] = 0.0
+    for j in range(columns.shape[0]):
+        c = columns[j]
+        for i in range(3):
+            if c < 3:
+                a[i, j] = rotation[i, c]
+            elif c < 6:
+                b_t[i, j] = rotation[i, c - 3]
+            else:
+                b_t[i, j] = 1.0 if i == c - 6 else 0.0
 
 
 @interruptible
 @njit(cache=True)
-def range_terms(rotation, translation, ref, local, columns, factor, want_jacobian):
+def range_terms(rotation, translation, ref, local, columns, scale, want_jacobian):
     """(dist (N,), jacobian (N, len(columns)) or (0, len(columns))) of one pose: the chosen
-    columns of terms_k (see the module docstring), times ``factor`` (1 + k with a range scale)."""
+    columns of terms_k (see the module docstring), times 1 + k (``scale`` = k, the range scale
+    error), by the measurement model's row (:func:`fglocal.core.measurement_kernel.range_row`)."""
     n = ref.shape[0]
     width = columns.shape[0]
     dist = np.empty(n)
     jacobian = np.zeros((n if want_jacobian else 0, width))
-    terms = np.empty(9)
+    a, b_t = np.empty((3, width)), np.empty((3, width))
+    _factor_chart(rotation, columns, a, b_t)
     for k in range(n):
         lx, ly, lz = local[k, 0], local[k, 1], local[k, 2]
-        px = rotation[0, 0] * lx + rotation[0, 1] * ly + rotation[0, 2] * lz + translation[0] - ref[k, 0]
-        py = rotation[1, 0] * lx + rotation[1, 1] * ly + rotation[1, 2] * lz + translation[1] - ref[k, 1]
-        pz = rotation[2, 0] * lx + rotation[2, 1] * ly + rotation[2, 2] * lz + translation[2] - ref[k, 2]
-        d = np.sqrt(px * px + py * py + pz * pz)
-        dist[k] = d
-        if want_jacobian and d >= _MIN_DISTANCE:
-            ux, uy, uz = px / d, py / d, pz / d
-            vx = rotation[0, 0] * ux + rotation[1, 0] * uy + rotation[2, 0] * uz  # R^T u
-            vy = rotation[0, 1] * ux + rotation[1, 1] * uy + rotation[2, 1] * uz
-            vz = rotation[0, 2] * ux + rotation[1, 2] * uy + rotation[2, 2] * uz
-            terms[0], terms[1], terms[2] = ly * vz - lz * vy, lz * vx - lx * vz, lx * vy - ly * vx
-            terms[3], terms[4], terms[5] = vx, vy, vz
-            terms[6], terms[7], terms[8] = ux, uy, uz
-            for j in range(width):
-                jacobian[k, j] = factor * terms[columns[j]]
+        qx = rotation[0, 0] * lx + rotation[0, 1] * ly + rotation[0, 2] * lz  # q = R l
+        qy = rotation[1, 0] * lx + rotation[1, 1] * ly + rotation[1, 2] * lz
+        qz = rotation[2, 0] * lx + rotation[2, 1] * ly + rotation[2, 2] * lz
+        dx, dy, dz = qx + translation[0] - ref[k, 0], qy + translation[1] - ref[k, 1], qz + translation[2] - ref[k, 2]
+        dist[k] = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if want_jacobian:
+            range_row(qx, qy, qz, dx, dy, dz, dist[k], a, b_t, scale, -1, -1, jacobian, k)
     return dist, jacobian

@@ -26,8 +26,9 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from fglocal.core.measurement import full_jacobian
 from fglocal.core.normalization import Normalization, NormalizedData
-from fglocal.core.so3 import cross, rotate_rows, skew
+from fglocal.core.so3 import skew
 
 if TYPE_CHECKING:
     import gtsam
@@ -35,41 +36,6 @@ if TYPE_CHECKING:
     from fglocal.core.findings import Finding
     from fglocal.core.problem import RangeProblem
     from fglocal.initialization.starts import Initialization
-
-#: Below this distance [same units as the inputs] a range direction is undefined; its Jacobian row is 0.
-MIN_DISTANCE = 1e-12
-
-
-def range_geometry(rotation: np.ndarray, translation: np.ndarray, ref: np.ndarray, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(diff, dist) of p = R l + T - x for one pose or a batch.
-
-    ``rotation`` (3, 3) or (K, 3, 3), ``translation`` (3,) or (K, 3); ``ref`` and ``local`` (N, 3),
-    or (K, N, 3) when each batch element has its own data. Returns diff (.., N, 3), dist (.., N).
-    """
-    if np.ndim(rotation) == 2:
-        diff = rotate_rows(rotation, local) + (translation - ref)
-    else:
-        lever = local if np.ndim(local) == 3 else local[None]
-        diff = np.matmul(lever, np.ascontiguousarray(rotation.transpose(0, 2, 1))) + (translation[:, None, :] - ref)
-    dist = np.sqrt(np.sum(diff * diff, axis=-1))
-    return diff, dist
-
-
-def unit_directions(rotation: np.ndarray, diff: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(u, R^T u) per range: the unit direction from the reference to the agent in world and local
-    axes (0 where the two coincide)."""
-    unit = diff / np.maximum(dist, MIN_DISTANCE)[..., None]
-    if np.any(dist < MIN_DISTANCE):
-        unit = np.where((dist < MIN_DISTANCE)[..., None], 0.0, unit)
-    unit_local = unit @ rotation if np.ndim(rotation) == 2 else np.einsum("kni,kij->knj", unit, rotation, optimize=True)  # rows (R^T u)^T
-    return unit, unit_local
-
-
-def full_jacobian(rotation: np.ndarray, local: np.ndarray, diff: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """(.., N, 6) Jacobian of the ranges in (omega local, dt world): rows [(l x R^T u)^T, u^T]."""
-    unit, unit_local = unit_directions(rotation, diff, dist)
-    return np.concatenate([cross(local, unit_local), unit], axis=-1)
-
 
 @dataclasses.dataclass(frozen=True)
 class Model(abc.ABC):
@@ -88,7 +54,7 @@ class Model(abc.ABC):
         lm_method: the refinement record's method name for gtsam LM on this model.
         consensus_subsets: random subsets the robust consensus draws by default.
         consensus_subset_cap: None: subsets of the minimal size; else N // 3 ranges clamped to
-            [min_unique, cap] (:class:`fglocal.initialization.consensus.ConsensusSettings`).
+            [min_unique, cap] (:class:`fglocal.pipeline.consensus.ConsensusSettings`).
         heights_known: the model takes the heights as given (world z = local z): no mirror about
             a plane exists and planar data need no warning.
         ins_attitude: the INS attitude the model's drift chain takes from the CSV: "quaternion"
@@ -182,22 +148,12 @@ class Model(abc.ABC):
         """The model's own starting values for the search (normalised coordinates), with diagnostics;
         ``data`` is the problem in ``norm``'s units (an evenly spaced subset of it on huge problems)."""
 
-    def subset_solutions(self, ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, settings, with_bias: bool) -> tuple[np.ndarray, np.ndarray]:
-        """The robust consensus's fast solve of K subsets (normalised data (K, n, 3), (K, n, 3), (K, n)):
-        ``settings.starts`` random rotations (projected onto the model) with T given R, screened
-        together by one batched LM; the best per subset. Returns rotations (K, 3, 3), translations (K, 3)."""
-        from fglocal.core.so3 import random_rotations
-        from fglocal.initialization.starts import translation_given_rotation
-        from fglocal.pipeline.search import screen
-
-        k, per = len(ranges), settings.starts
-        starts, _ = self.project(random_rotations(np.random.default_rng(settings.seed + 1), per), np.zeros((per, 3)))
-        rot = np.repeat(starts[None], k, axis=0).reshape(-1, 3, 3)
-        t = np.concatenate([translation_given_rotation(ref[j], local[j], ranges[j], starts) for j in range(k)])
-        rep = lambda a: np.repeat(a, per, axis=0)  # noqa: E731
-        rot, t, _, cost = screen(self, rot, t, None, rep(ref), rep(local), rep(ranges), np.ones(rep(ranges).shape), settings.iterations)
-        best = np.argmin(cost.reshape(k, per), axis=1) + per * np.arange(k)
-        return rot[best], t[best]
+    def subset_solutions(self, ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, settings, with_bias: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """The robust consensus's exact solve of K subsets (normalised data (K, n, 3), (K, n, 3), (K, n)),
+        where the model has one (the yaw models: the lifted yaw search); rotations (M, 3, 3) and
+        translations (M, 3). None: the consensus screens random starts instead
+        (:func:`fglocal.pipeline.consensus.screened_subset_solutions`)."""
+        return None
 
     def line_findings(self, problem: RangeProblem, rotation: np.ndarray, shapes, fisher_full_rank: bool) -> list[Finding]:
         """Findings about straight-line trajectories (exact lines), worded for the model."""

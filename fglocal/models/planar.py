@@ -30,11 +30,12 @@ from typing import ClassVar
 
 import numpy as np
 
+from fglocal.core.measurement import unit_directions
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import E_Z, rz, rz_batch, wrap_angle, yaw_of
 from fglocal.initialization.starts import Initialization, Start
 from fglocal.initialization.yaw_search import lifted_given_yaw, yaw_minima
-from fglocal.models.base import Model, unit_directions
+from fglocal.models.base import Model
 
 #: Lifted minima kept as starts (best first).
 LIFTED_MINIMA = 6

@@ -15,11 +15,12 @@ import gtsam
 import numpy as np
 
 from fglocal.core.findings import Code, Finding
+from fglocal.core.measurement import pose3_rows, unit_vectors
 from fglocal.core.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREMENTS
-from fglocal.core.so3 import cross, exp_map
+from fglocal.core.so3 import exp_map
 from fglocal.errors import ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start, pose6_starts, translation_given_rotation
-from fglocal.models.base import Model, unit_directions
+from fglocal.models.base import Model
 
 #: Two line directions closer than this angle [deg] are parallel.
 PARALLEL_DEG = 2.0
@@ -66,8 +67,7 @@ class Pose6(Model):
 
     def jacobian(self, rotation, local, diff, dist):
         """[(l x R^T u)^T, (R^T u)^T]: the full Jacobian times diag(I, R) written out."""
-        _, unit_local = unit_directions(rotation, diff, dist)
-        return np.concatenate([cross(local, unit_local), unit_local], axis=-1)
+        return pose3_rows(rotation, local, unit_vectors(diff, dist))
 
     def to_value(self, rotation, translation):
         return gtsam.Pose3(gtsam.Rot3(rotation), np.asarray(translation, dtype=float))

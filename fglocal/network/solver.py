@@ -35,6 +35,7 @@ import numpy as np
 
 from fglocal.core.findings import Code, Effect, Finding
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
+from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import rotate_rows
@@ -47,7 +48,7 @@ from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
 from fglocal.pipeline.result import AgentResult, StarResult, Status
-from fglocal.pipeline.solve import SolveParams, check_solvable, solve_agent
+from fglocal.pipeline.solve import SolveParams, check_solvable, solve_rigid
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
 
@@ -117,7 +118,7 @@ class InitOutcome:
 
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
-    """One agent on its own: :func:`fglocal.pipeline.solve.solve_agent` (SDP, the multi-hypothesis search
+    """One agent on its own: :func:`fglocal.pipeline.solve.solve_rigid` (SDP, the multi-hypothesis search
     for the global minimum, LM, the observability check) against its current references."""
     start = time.perf_counter()
 
@@ -128,7 +129,7 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
         check_solvable(problem)
     except ProblemError as exc:
         return failed(str(exc), True)
-    result = solve_agent(problem, SolveParams(sdp=sdp, refine=refine, region=None))  # the joint graph reports the uncertainty
+    result = solve_rigid(problem, SolveParams(sdp=sdp, refine=refine, region=None))  # the joint graph reports the uncertainty
     if result.status == Status.FAILED:
         return failed(result.status_reason, False, result.initial)
     if result.status == Status.UNOBSERVABLE:
@@ -363,7 +364,7 @@ def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.nd
         return out
 
     diff = ends(problem.a_index, problem.a_point_m) - ends(problem.b_index, problem.b_point_m)
-    return np.linalg.norm(diff, axis=1) - problem.range_m[rows]
+    return residuals(np.linalg.norm(diff, axis=1), 0.0, 0.0, problem.range_m[rows])
 
 
 @dataclasses.dataclass

@@ -4,7 +4,7 @@ Each agent of a star (keyed by its name) moves through three phases:
 
 1. *buffering*: fewer ranges than the pipeline can solve (``check_solvable``: the model's
    ``min_solvable``, trajectories that move); the step reports ``unobservable`` with that reason.
-2. *full solve*: :func:`fglocal.pipeline.solve.solve_agent` (SDP or yaw search, multi-start search,
+2. *full solve*: :func:`fglocal.pipeline.solve.solve_rigid` (SDP or yaw search, multi-start search,
    gtsam LM, alternatives, status) on every range so far. It runs on the first solvable range, when
    a range is surprising, when the likelihood-ratio verdict on the tracked minima could change, and
    on a schedule (each time N has grown by ``resolve_growth``).
@@ -31,12 +31,13 @@ import warnings
 import gtsam
 import numpy as np
 
+from fglocal.core import measurement
+from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.arguments import positive_number
-from fglocal.factors.range import MIN_DISTANCE_M
-from fglocal.models.base import range_geometry
 from fglocal.online.update import Minimum, pose_covariance, refine_minima
 from fglocal.pipeline.ambiguity import likelihood_ratio_close
 from fglocal.pipeline.lm import RefineSettings
@@ -44,7 +45,7 @@ from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import AgentGraph
 from fglocal.pipeline.result import AgentResult, Status
 from fglocal.pipeline.search import same_minimum
-from fglocal.pipeline.solve import check_solvable, solve_agent
+from fglocal.pipeline.solve import check_solvable, solve_rigid
 
 #: Default of ``surprise_sigma``: a range beyond this many predicted sigmas triggers a full solve
 #: (two-sided Gaussian tail 6e-5: about one false alarm in 16,000 ranges).
@@ -308,7 +309,7 @@ class RangeTracker:
     def _full(self, track: _AgentTrack, problem: RangeProblem, params: SolveParams) -> AgentResult:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
-            result = solve_agent(problem, params)
+            result = solve_rigid(problem, params)
         track.last, track.solved_at = result, problem.num_measurements
         track.covariance = result.covariance
         track.norm = params.model.normalization(problem)
@@ -366,13 +367,11 @@ class RangeTracker:
         pose = gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
         rotation, translation = best.rotation, np.asarray(pose.translation())
         diff, dist = range_geometry(rotation, translation, ref[None, :], local[None, :])
-        d = float(dist[0])
-        unit_local = rotation.T @ (diff[0] / max(d, MIN_DISTANCE_M))
-        row = (1.0 + best.scale) * np.concatenate([np.cross(local, unit_local), unit_local])
+        row = measurement.jacobian(measurement.pose3_rows(rotation, local[None, :], measurement.unit_vectors(diff, dist)), dist, best.scale,
+                                   RangeCalibration())[0]
         if sigma is None:
             sigma = track.last.sigma_m if track.last is not None else None
             if sigma is None:
                 return None
         variance = float(row @ track.covariance @ row) + sigma**2
-        predicted = (1.0 + best.scale) * d + best.bias_m
-        return abs(measured - predicted) / np.sqrt(variance)
+        return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(variance)

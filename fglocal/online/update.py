@@ -19,10 +19,11 @@ import dataclasses
 
 import numpy as np
 
+from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
 from fglocal.models import Model
-from fglocal.models.base import range_geometry
 from fglocal.pipeline.polish import polish
 
 #: The screen stops a minimum when an accepted step lowers its cost by less than this fraction.
@@ -60,7 +61,7 @@ def pose_covariance(model: Model, calibration: RangeCalibration, norm: Normaliza
     local_c = local - norm.local_centre_m
     translation_c = best.rotation @ norm.local_centre_m + best.translation - norm.world_centre_m
     diff, dist = range_geometry(best.rotation, translation_c, ref - norm.world_centre_m, local_c)
-    jac = calibration.jacobian(model.jacobian(best.rotation, local_c, diff, dist), dist, best.scale)
+    jac = measurement.jacobian(model.jacobian(best.rotation, local_c, diff, dist), dist, best.scale, calibration)
     if sigma_m is not None:
         jac = jac / sigma_m[:, None]
     information = jac.T @ jac

@@ -23,8 +23,13 @@ import dataclasses
 
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import range_geometry, residuals
 from fglocal.core.problem import RangeProblem
-from fglocal.initialization.starts import Start
+from fglocal.core.so3 import random_rotations
+from fglocal.initialization.starts import Start, translation_given_rotation
+from fglocal.models import Model, get_model
+from fglocal.pipeline.search import screen
 
 #: Normal-consistency factor of the median absolute deviation.
 MAD_TO_SIGMA = 1.4826
@@ -55,17 +60,12 @@ class ConsensusSettings:
     score_rows: int = 8192
 
     def num_subsets(self, model) -> int:
-        from fglocal.models import get_model
-
         return self.subsets if self.subsets is not None else get_model(model).consensus_subsets
 
     def size(self, model, num_measurements: int, with_bias) -> int:
         """Ranges per subset: the setting, else the model's rule; never fewer than the model's
         unique minimum (+1 per range calibration unknown: ``with_bias`` a bool or a
         :class:`fglocal.core.calibration.RangeCalibration`), never more than N."""
-        from fglocal.core.calibration import RangeCalibration
-        from fglocal.models import get_model
-
         model = get_model(model)
         extra = RangeCalibration.of(with_bias).count
         minimal = model.min_unique + extra
@@ -76,6 +76,20 @@ class ConsensusSettings:
         else:
             wanted = min(max(num_measurements // 3, model.min_unique), model.consensus_subset_cap) + extra
         return min(wanted, num_measurements)
+
+
+def screened_subset_solutions(model: Model, ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, settings: ConsensusSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Every model's solve of K subsets (normalised data (K, n, 3), (K, n, 3), (K, n)):
+    ``settings.starts`` random rotations (projected onto the model) with T given R, screened
+    together by the search's batched LM; the best per subset. Returns rotations (K, 3, 3), translations (K, 3)."""
+    k, per = len(ranges), settings.starts
+    starts, _ = model.project(random_rotations(np.random.default_rng(settings.seed + 1), per), np.zeros((per, 3)))
+    rot = np.repeat(starts[None], k, axis=0).reshape(-1, 3, 3)
+    t = np.concatenate([translation_given_rotation(ref[j], local[j], ranges[j], starts) for j in range(k)])
+    rep = lambda a: np.repeat(a, per, axis=0)  # noqa: E731
+    rot, t, _, cost = screen(model, rot, t, None, rep(ref), rep(local), rep(ranges), np.ones(rep(ranges).shape), settings.iterations)
+    best = np.argmin(cost.reshape(k, per), axis=1) + per * np.arange(k)
+    return rot[best], t[best]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,9 +109,6 @@ def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings =
     ``with_bias``: a bool (the range bias) or a :class:`fglocal.core.calibration.RangeCalibration`;
     a range scale error is left to the robust refinement (each hypothesis has k = 0, and the
     median it removes absorbs a small scale as an offset)."""
-    from fglocal.core.calibration import RangeCalibration
-    from fglocal.models import get_model
-
     model = get_model(model)
     calibration = RangeCalibration.of(with_bias)
     norm = model.normalization(problem)
@@ -106,12 +117,13 @@ def consensus(problem: RangeProblem, model="6dof", settings: ConsensusSettings =
     size = settings.size(model, n, calibration)
     rng = np.random.default_rng(settings.seed)
     subsets = np.array([rng.choice(n, size, replace=False) for _ in range(settings.num_subsets(model))])
-    rotations, translations = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, calibration.bias)
+    solved = model.subset_solutions(data.ref[subsets], data.local[subsets], data.ranges[subsets], settings, calibration.bias)
+    rotations, translations = solved if solved is not None else screened_subset_solutions(model, data.ref[subsets], data.local[subsets], data.ranges[subsets], settings)
     # Residuals of every hypothesis on every range (an evenly spaced subset on huge problems), in metres.
     rows = np.unique(np.linspace(0, n - 1, min(n, settings.score_rows)).round().astype(int))
     world_t = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rotations, translations)])
-    points = np.einsum("kij,nj->kni", rotations, problem.local_position_m[rows]) + (world_t[:, None, :] - problem.ref_position_m[rows][None])
-    residual = np.linalg.norm(points, axis=2) - problem.range_m[rows][None]
+    _, dist = range_geometry(rotations, world_t, problem.ref_position_m[rows], problem.local_position_m[rows])
+    residual = residuals(dist, 0.0, 0.0, problem.range_m[rows][None])
     bias = np.median(residual, axis=1) if calibration else np.zeros(len(residual))
     residual = residual - bias[:, None]
     if problem.sigma_m is not None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from fglocal.drift.spec import DriftSpec
+from fglocal.core.drift_spec import DriftSpec
 
 
 @dataclasses.dataclass(frozen=True)

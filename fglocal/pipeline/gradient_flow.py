@@ -9,9 +9,10 @@ import time
 
 import numpy as np
 
+from fglocal.core.measurement import range_geometry, residuals, unit_vectors, whitened_cost
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
-from fglocal.core.so3 import project_to_so3, rotate_rows
+from fglocal.core.so3 import project_to_so3
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.refine import Refinement
 
@@ -33,14 +34,13 @@ def refine_gradient_flow(problem: RangeProblem, initial, settings: RefineSetting
     weight = np.ones_like(ranges) if problem.sigma_m is None else (scale / problem.sigma_m) ** 2
 
     def cost(rot, t):
-        diff = rotate_rows(rot, local) + (t - ref)
-        return float(np.sum(weight * (np.linalg.norm(diff, axis=1) - ranges) ** 2))
+        _, dist = range_geometry(rot, t, ref, local)
+        return float(whitened_cost(residuals(dist, 0.0, 0.0, ranges), weight))
 
     def gradient(rot, t):
-        diff = rotate_rows(rot, local) + (t - ref)
-        dist = np.linalg.norm(diff, axis=1)
-        r = weight * (dist - ranges)
-        u = diff / np.maximum(dist, 1e-15)[:, None]
+        diff, dist = range_geometry(rot, t, ref, local)
+        r = weight * residuals(dist, 0.0, 0.0, ranges)
+        u = unit_vectors(diff, dist)
         grad_r = 2.0 * (u * r[:, None]).T @ local  # M = sum 2 r_k u_k l_k^T
         grad_r_tangent = 0.5 * (grad_r - rot @ grad_r.T @ rot)  # Lemma 1 (ii)
         return grad_r_tangent, 2.0 * (u * r[:, None]).sum(axis=0)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 from fglocal.core.calibration import RangeCalibration
-from fglocal.drift.spec import DriftSpec
+from fglocal.core.drift_spec import DriftSpec
 from fglocal.errors import InputError
-from fglocal.initialization.consensus import ConsensusSettings
 from fglocal.initialization.sdp import SdpSettings
 from fglocal.models import Model, Pose6, get_model
+from fglocal.pipeline.consensus import ConsensusSettings
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.regions import RegionSettings
 from fglocal.pipeline.robust import ESTIMATORS

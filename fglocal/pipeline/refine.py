@@ -18,10 +18,10 @@ import numpy as np
 
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.keys import bias_key, pose_key, scale_key
+from fglocal.core.measurement import range_geometry, residuals
 from fglocal.core.problem import RangeProblem
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6, get_model
-from fglocal.models.base import range_geometry
 from fglocal.pipeline.lm import RefineSettings, converged_reason, lm_params
 
 
@@ -232,7 +232,7 @@ def refine_lm(problem: RangeProblem, initial, settings: RefineSettings = RefineS
 def residuals_m(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0, scale: float = 0.0) -> np.ndarray:
     """(1 + k) |R l_k + T - x_k| + b - d_k [m] for every measurement."""
     _, dist = range_geometry(np.asarray(world_R_local, dtype=float), np.asarray(world_t_local, dtype=float), problem.ref_position_m, problem.local_position_m)
-    return RangeCalibration.predicted(dist, bias_m, scale) - problem.range_m
+    return residuals(dist, bias_m, scale, problem.range_m)
 
 
 def whitened_cost(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, bias_m: float = 0.0, scale: float = 0.0,

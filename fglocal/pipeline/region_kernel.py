@@ -6,10 +6,10 @@ per-call overhead (some 30 numpy calls per evaluation on arrays of a few hundred
 mathematics (pivoted chart, see :mod:`fglocal.pipeline.regions`): for walk m on chart c with
 step delta,
     phi = A_c delta,  W = Exp(phi),  q_k = W (p_k - pivot_c),
-    p'_k = q_k + pivot_c + B_t delta,  r_k = (1 + s) |p'_k - x_k| + b - d_k,  f = sum w_k r_k^2,
-    dr_k / d delta = (1 + s) ((q_k x u_k)^T J_l(phi) A_c + u_k^T B_t)  (+1 for a free bias,
-    + |p'_k - x_k| for a free scale),
-with b, s the chart's calibration plus the step's calibration coordinates.
+    p'_k = q_k + pivot_c + B_t delta,  f = sum w_k r_k^2,
+and r_k and its row from the measurement model (:mod:`fglocal.core.measurement_kernel`) with lever
+q_k, rotation tangent J_l(phi) A_c and translation columns B_t, the calibration the chart's plus
+the step's calibration coordinates.
 ``tests/test_regions.py`` checks it against the numpy form.
 """
 
@@ -19,8 +19,7 @@ import numpy as np
 from numba import njit
 
 from fglocal.core.compiled import interruptible
-
-_MIN_DISTANCE = 1e-12  # as fglocal.pipeline.regions (np.maximum(dist, 1e-12))
+from fglocal.core.measurement_kernel import range_residual, range_row
 
 
 @njit(cache=True)
@@ -90,22 +89,11 @@ def _evaluate_one(c, delta, centred, a_omega, pivots, b_t, ref, ranges, weights,
             q[i] = w[i, 0] * centred[c, k, 0] + w[i, 1] * centred[c, k, 1] + w[i, 2] * centred[c, k, 2]
             diff[i] = q[i] + shift[i] - ref[k, i]
         dist = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
-        r = (1.0 + scale) * dist + bias - ranges[k]
+        r = range_residual(dist, bias, scale, ranges[k])
         total += weights[k] * r * r
         if want_jacobian:
             r_out[k] = r
-            inv = 1.0 / max(dist, _MIN_DISTANCE)
-            ux, uy, uz = diff[0] * inv, diff[1] * inv, diff[2] * inv
-            cx, cy, cz = q[1] * uz - q[2] * uy, q[2] * ux - q[0] * uz, q[0] * uy - q[1] * ux
-            for j in range(d):
-                s = ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j]
-                if j < dof:
-                    s += cx * aj[0, j] + cy * aj[1, j] + cz * aj[2, j]
-                jac[k, j] = (1.0 + scale) * s
-            if bias_col >= 0:
-                jac[k, bias_col] += 1.0
-            if scale_col >= 0:
-                jac[k, scale_col] += dist
+            range_row(q[0], q[1], q[2], diff[0], diff[1], diff[2], dist, aj, b_t, scale, bias_col, scale_col, jac, k)
     return total
 
 

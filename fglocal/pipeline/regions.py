@@ -59,10 +59,10 @@ import time
 import numpy as np
 from scipy import stats
 
+from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
-from fglocal.core.so3 import cross as _cross
 from fglocal.core.so3 import exp_map as exp_so3
 from fglocal.core.so3 import left_jacobian as left_jacobian_so3
 from fglocal.core.so3 import log_map as log_so3
@@ -111,8 +111,8 @@ class _Data:
 
     def ssr(self, rot, t, bias: float = 0.0, scale: float = 0.0) -> float:
         """sum w r^2 with the base weights (1/sigma^2, or 1)."""
-        r = RangeCalibration.predicted(np.linalg.norm(self.waypoints(rot, t) - self.ref, axis=1), bias, scale) - self.ranges
-        return float(np.sum(self.base_weights * r * r))
+        r = measurement.residuals(np.linalg.norm(self.waypoints(rot, t) - self.ref, axis=1), bias, scale, self.ranges)
+        return float(measurement.whitened_cost(r, self.base_weights))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -362,19 +362,28 @@ class Chart:
 
     def evaluate(self, delta, weights, jacobian=False):
         """f = sum w r^2 for each row of delta (M, d); with the Jacobian (M, N, d) and residuals."""
-        phi, w = self.world_rotations(delta)
-        q = np.matmul(self.centred[None], w.transpose(0, 2, 1))
-        diff = q + (self.pivot + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
-        dist = np.sqrt(np.sum(diff * diff, axis=2))
-        bias, scale = _calibration_at(self.problem, self.bias, self.scale, delta)
-        r = (1.0 + scale) * dist + bias - self.problem.ranges[None]
-        f = (r * r) @ weights
-        if not jacobian:
-            return f
-        u = diff / np.maximum(dist, 1e-12)[..., None]
-        a = left_jacobian_so3(phi) @ self.a_omega  # (M, 3, d)
-        jac = _calibration_columns(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t, dist, scale)
-        return f, r, jac
+        return _evaluate_steps(self.problem, delta, self.centred, self.a_omega, self.pivot, self.bias, self.scale, weights, jacobian)
+
+
+def _evaluate_steps(problem: _Data, delta, centred, a_omega, pivots, bias, scale, weights, jacobian: bool):
+    """f = sum w r^2 of each step delta (M, d) on its chart (``centred`` (N, 3) or (M, N, 3),
+    ``a_omega`` (3, d) or (M, 3, d), ``pivots`` (3,) or (M, 3), the charts' calibration): the
+    measurement model (fglocal.core.measurement) with lever q = W (p - pivot) and rotation tangent
+    J_l(phi) A; with the residuals (M, N) and the Jacobian (M, N, d)."""
+    phi = np.matmul(a_omega, delta[..., None])[..., 0]
+    w = exp_so3(phi)
+    q = np.matmul(centred, w.transpose(0, 2, 1))
+    diff = q + (pivots + delta @ problem.b_t.T)[:, None, :] - problem.ref[None]
+    dist = np.sqrt(np.sum(diff * diff, axis=2))
+    b, k = _calibration_at(problem, bias, scale, delta)
+    r = measurement.residuals(dist, b, k, problem.ranges[None])
+    f = (r * r) @ weights
+    if not jacobian:
+        return f
+    dof = problem.model.dof
+    a = left_jacobian_so3(phi) @ a_omega  # (M, 3, d)
+    rows = measurement.pose_rows(q, measurement.unit_vectors(diff, dist), a[..., :dof], problem.b_t[:, :dof])
+    return f, r, measurement.jacobian(rows, dist, k, problem.calibration)
 
 
 def _calibration_at(problem: _Data, bias, scale, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -389,21 +398,6 @@ def _calibration_at(problem: _Data, bias, scale, delta: np.ndarray) -> tuple[np.
     if problem.calibration.scale:
         k = k + delta[:, column]
     return b[:, None], k[:, None]
-
-
-def _calibration_columns(problem: _Data, jac: np.ndarray, dist: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """The pose's columns times 1 + k; d r / d bias = 1 and d r / d k = |p - x| (their basis
-    columns are zero, so they are added here)."""
-    if not problem.calibration:
-        return jac
-    jac = jac * (1.0 + scale)[..., None]
-    column = problem.model.dof
-    if problem.calibration.bias:
-        jac[..., column] += 1.0
-        column += 1
-    if problem.calibration.scale:
-        jac[..., column] += dist
-    return jac
 
 
 def _hessian(chart: Chart, weights):
@@ -455,21 +449,8 @@ class MultiChart:
 
     def evaluate_numpy(self, delta, rows, weights, jacobian=False):
         """The numpy form of :meth:`evaluate` (the reference the kernel is tested against)."""
-        a_om = self.a_omega[rows]
-        phi = np.matmul(a_om, delta[..., None])[..., 0]
-        w = exp_so3(phi)
-        q = np.matmul(self.centred[rows], w.transpose(0, 2, 1))
-        diff = q + (self.pivots[rows] + delta @ self.b_t.T)[:, None, :] - self.problem.ref[None]
-        dist = np.sqrt(np.sum(diff * diff, axis=2))
-        bias, scale = _calibration_at(self.problem, self.biases[rows], self.scales[rows], delta)
-        r = (1.0 + scale) * dist + bias - self.problem.ranges[None]
-        f = (r * r) @ weights
-        if not jacobian:
-            return f
-        u = diff / np.maximum(dist, 1e-12)[..., None]
-        a = left_jacobian_so3(phi) @ a_om
-        jac = _calibration_columns(self.problem, np.matmul(_cross(q, u), a) + u @ self.b_t, dist, scale)
-        return f, r, jac
+        return _evaluate_steps(self.problem, delta, self.centred[rows], self.a_omega[rows], self.pivots[rows], self.biases[rows], self.scales[rows],
+                               weights, jacobian)
 
 
 def _solve_batch(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -14,10 +14,10 @@ import gtsam
 import numpy as np
 
 from fglocal.core.findings import Effect, Finding
-from fglocal.drift.summary import DriftSummary
 from fglocal.initialization.sdp import InitialEstimate
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest
+from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.observability import Observability
 from fglocal.pipeline.refine import Refinement
 from fglocal.pipeline.regions import Region
@@ -108,7 +108,7 @@ class AgentResult:
         range_scale, range_scale_sigma: the scale error k [-] (d = (1 + k) |.| + b) and its 1-sigma, or None.
         partial: when the geometry determines only some unknowns (status unobservable), those
             unknowns with their uncertainty and the names of the others; else None.
-        drift: with ``--ins-drift``, the chain's summary (:class:`fglocal.drift.summary.DriftSummary`);
+        drift: with ``--ins-drift``, the chain's summary (:class:`fglocal.pipeline.drift_summary.DriftSummary`);
             ``world_R_local``/``world_t_local``/``covariance`` are then the frame at the first
             waypoint, and ``waypoints_world_m``/``world_sigmas`` each range's own position on the chain.
         prediction: what ``fglocal plan`` assumed and predicts (planning only), or None.

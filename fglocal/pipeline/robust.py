@@ -1,7 +1,7 @@
 """The robust stage: m-estimator noise models, consensus starts, and the hard rejection that turns a
 robust fit into a least-squares fit on the inliers.
 
-1. **Starts** from the consensus of :mod:`fglocal.initialization.consensus` (and, for nearly
+1. **Starts** from the consensus of :mod:`fglocal.pipeline.consensus` (and, for nearly
    coplanar flight, the mirror of each consensus solution).
 2. **Robust refinement**: gtsam LM with one range factor per measurement wrapped in
    ``noiseModel.Robust`` (Huber k = 1.345, Cauchy k = 2.385, Tukey k = 4.685, in units of sigma: the
@@ -22,8 +22,8 @@ import gtsam
 import numpy as np
 
 from fglocal.errors import InputError
-from fglocal.initialization.consensus import consensus, hypothesis_starts
 from fglocal.initialization.starts import Initialization, mirror_starts
+from fglocal.pipeline.consensus import consensus, hypothesis_starts
 
 #: m-estimator tuning constants in units of sigma (95 % asymptotic efficiency under Gaussian noise).
 ESTIMATOR_K = {"huber": 1.345, "cauchy": 2.385, "tukey": 4.685}

@@ -7,10 +7,9 @@ iteration on arrays of a few hundred numbers, 50-100 iterations); here a start c
 arithmetic costs. ``scripts/bench_pipeline.py`` (Table 0) times both on the same problems, and
 ``tests/test_search.py`` checks that they reach the same minima.
 
-Step (pivoted, see :func:`fglocal.pipeline.search._pivoted_jacobian`): with A = R B_omega and
-the range calibration (b, k) (:class:`fglocal.core.calibration.RangeCalibration`),
-    r_k = (1 + k) |p_k - x_k| + b - d_k,   p_k = R l_k + t,
-    dr_k/d delta = (1 + k) ((p_k x u_k)^T A + u_k^T B_t)  (then 1 for a free bias, |p_k - x_k| for a free scale),
+Step (pivoted, see :func:`fglocal.pipeline.search._pivoted_jacobian`): the measurement model's
+residual and row (:mod:`fglocal.core.measurement_kernel`) in the chart with lever p_k = R l_k + t,
+A = R B_omega and B_t, then
     R' = Exp(A delta_pose) R,  t' = Exp(A delta_pose) t + B_t delta_pose,  b' = b + delta_b,  k' = k + delta_k.
 Damping: Nielsen's update from the gain ratio; stop on an accepted step that lowers the cost by less
 than ``rel_tol`` of it, or when the damping reaches 1e10.
@@ -22,9 +21,8 @@ import numpy as np
 from numba import njit
 
 from fglocal.core.compiled import interruptible
+from fglocal.core.measurement_kernel import range_residual, range_row
 
-#: Below this distance a range direction is undefined (as fglocal.models.base.MIN_DISTANCE).
-_MIN_DISTANCE = 1e-12
 _DAMPING_INITIAL, _DAMPING_MIN, _DAMPING_MAX, _DAMPING_STOP = 1e-3, 1e-12, 1e12, 1e10
 
 
@@ -71,44 +69,34 @@ def _cost(rot, t, bias, scale, ref, local, ranges, weights) -> float:
         px = rot[0, 0] * local[i, 0] + rot[0, 1] * local[i, 1] + rot[0, 2] * local[i, 2] + t[0] - ref[i, 0]
         py = rot[1, 0] * local[i, 0] + rot[1, 1] * local[i, 1] + rot[1, 2] * local[i, 2] + t[1] - ref[i, 1]
         pz = rot[2, 0] * local[i, 0] + rot[2, 1] * local[i, 1] + rot[2, 2] * local[i, 2] + t[2] - ref[i, 2]
-        r = (1.0 + scale) * np.sqrt(px * px + py * py + pz * pz) + bias - ranges[i]
+        r = range_residual(np.sqrt(px * px + py * py + pz * pz), bias, scale, ranges[i])
         total += weights[i] * r * r
     return total
 
 
 @njit(cache=True)
 def _normal_equations(rot, t, bias, scale, ref, local, ranges, weights, a, b_t, free_bias, free_scale, d, hessian, gradient) -> None:
-    """H = J^T W J and g = J^T W r at (rot, t, bias, scale), J in the pivoted step."""
+    """H = J^T W J and g = J^T W r at (rot, t, bias, scale), J in the pivoted step (lever q = p)."""
     dof = a.shape[1]
+    bias_col = dof if free_bias else -1
+    scale_col = dof + (1 if free_bias else 0) if free_scale else -1
     hessian[:, :] = 0.0
     gradient[:] = 0.0
-    row = np.empty(d)
+    row = np.empty((1, d))
     for i in range(ranges.shape[0]):
         qx = rot[0, 0] * local[i, 0] + rot[0, 1] * local[i, 1] + rot[0, 2] * local[i, 2] + t[0]
         qy = rot[1, 0] * local[i, 0] + rot[1, 1] * local[i, 1] + rot[1, 2] * local[i, 2] + t[1]
         qz = rot[2, 0] * local[i, 0] + rot[2, 1] * local[i, 1] + rot[2, 2] * local[i, 2] + t[2]
         dx, dy, dz = qx - ref[i, 0], qy - ref[i, 1], qz - ref[i, 2]
         dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-        inv_dist = 1.0 / max(dist, _MIN_DISTANCE)
-        ux, uy, uz = dx * inv_dist, dy * inv_dist, dz * inv_dist
-        if dist < _MIN_DISTANCE:
-            ux = uy = uz = 0.0
-        cx, cy, cz = qy * uz - qz * uy, qz * ux - qx * uz, qx * uy - qy * ux  # p x u
-        for j in range(dof):
-            row[j] = (1.0 + scale) * (cx * a[0, j] + cy * a[1, j] + cz * a[2, j] + ux * b_t[0, j] + uy * b_t[1, j] + uz * b_t[2, j])
-        column = dof
-        if free_bias:
-            row[column] = 1.0
-            column += 1
-        if free_scale:
-            row[column] = dist
-        r = (1.0 + scale) * dist + bias - ranges[i]
+        range_row(qx, qy, qz, dx, dy, dz, dist, a, b_t, scale, bias_col, scale_col, row, 0)
+        r = range_residual(dist, bias, scale, ranges[i])
         w = weights[i]
         for j in range(d):
-            wj = w * row[j]
+            wj = w * row[0, j]
             gradient[j] += wj * r
             for m in range(j, d):
-                hessian[j, m] += wj * row[m]
+                hessian[j, m] += wj * row[0, m]
     for j in range(d):
         for m in range(j):
             hessian[j, m] = hessian[m, j]

@@ -23,12 +23,13 @@ import time
 
 import numpy as np
 
+from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization, NormalizedData
-from fglocal.core.so3 import cross, exp_map, geodesic_angle_rad, project_to_so3
+from fglocal.core.so3 import exp_map, geodesic_angle_rad, project_to_so3
 from fglocal.initialization.starts import Start
 from fglocal.models import Model
-from fglocal.models.base import MIN_DISTANCE, range_geometry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,17 +111,16 @@ class Candidate:
 
 def _costs(model: Model, rot, t, calib, ref, local, ranges, weights):
     diff, dist = range_geometry(rot, t, ref, local)
-    residual = RangeCalibration.predicted(dist, calib[:, 0], calib[:, 1]) - ranges
-    return diff, dist, residual, np.sum(residual * residual * weights, axis=-1)
+    residual = measurement.residuals(dist, calib[:, 0], calib[:, 1], ranges)
+    return diff, dist, residual, measurement.whitened_cost(residual, weights)
 
 
 def _pivoted_jacobian(a_omega, b_t, rot, t, local, diff, dist):
     """(K, N, dof) range Jacobian in pivoted coordinates: the world trajectory p = R l + t rotates
     about the origin (the reference's centroid in normalised coordinates) by Exp(R B_omega d) and
     translates by B_t d, so dr_k = u_k^T ((R B_omega d) x p_k + B_t d): rows (p x u)^T R B_omega + u^T B_t."""
-    unit = diff / np.maximum(dist, MIN_DISTANCE)[..., None]
     points = np.matmul(local if np.ndim(local) == 3 else local[None], rot.transpose(0, 2, 1)) + t[:, None, :]
-    return np.matmul(cross(points, unit), np.matmul(rot, a_omega)) + unit @ b_t
+    return measurement.pose_rows(points, measurement.unit_vectors(diff, dist), np.matmul(rot, a_omega), b_t)
 
 
 def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
@@ -189,7 +189,7 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
             jac = _pivoted_jacobian(a_omega, b_t, r_a, t_a, pick(local), diff[active], dist[active])
         else:
             jac = model.jacobian(r_a, pick(local), diff[active], dist[active])  # (K, N, dof)
-        jac = free.jacobian(jac, dist[active], c_a[:, 1])  # (K, N, d): the pose's columns times 1 + k, then the calibration's
+        jac = measurement.jacobian(jac, dist[active], c_a[:, 1], free)  # (K, N, d): the pose's columns times 1 + k, then the calibration's
         jac_w = jac * (w[..., None] if per_start else w[None, :, None])
         hessian = np.matmul(jac_w.transpose(0, 2, 1), jac)
         gradient = np.einsum("kni,kn->ki", jac_w, residual[active])

@@ -23,7 +23,7 @@ import numpy as np
 from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR, RangeCalibration
 from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.normalization import Normalization, NormalizedData
-from fglocal.core.problem import RangeProblem, StarProblem
+from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start
@@ -37,7 +37,7 @@ from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.polish import polish
 from fglocal.pipeline.refine import AgentGraph, CentredFrame, Covariances, Refinement, residuals_m, whitened_cost
 from fglocal.pipeline.regions import Region, compute_region
-from fglocal.pipeline.result import AgentResult, StarResult, Status
+from fglocal.pipeline.result import AgentResult, Status
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
 from fglocal.pipeline.search import Candidate, same_minimum, search
 from fglocal.pipeline.status import decide_status
@@ -74,10 +74,6 @@ def check_solvable(problem: RangeProblem, params: SolveParams = SolveParams()) -
         raise ProblemError(f"agent {problem.agent!r}: {n} measurements cannot determine the {params.dof} unknowns of {model.unknowns}{bias} "
                            f"(model {model.name}); give at least {params.min_unique} ({params.min_solvable} can be solved but stay ambiguous)")
     check_trajectories_move(problem, "pose")
-    if params.ins_drift is not None:
-        from fglocal.drift.chain import check_drift_input
-
-        check_drift_input(problem, params)
 
 
 def check_trajectories_move(problem: RangeProblem, unknown: str = "pose") -> None:
@@ -484,12 +480,15 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
-def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), initial=None) -> AgentResult:
-    """Estimate ``world_T_local`` for one agent, with its covariance, alternatives and diagnostics.
+def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), initial=None) -> AgentResult:
+    """Estimate a rigid ``world_T_local`` for one agent (stages 1-10), with its covariance,
+    alternatives and diagnostics. Users call :func:`fglocal.solve_agent`, which is this, or the INS
+    drift chain when ``params.ins_drift`` is set.
 
     Args:
         problem: the agent's measurements.
-        params: the model, the options (robust, bias, scale, INS drift), initializer, search, refiner and their settings.
+        params: the model, the options (robust, bias, scale), initializer, search, refiner and their settings
+            (no ``ins_drift``: the chain is :func:`fglocal.drift.chain.solve_drift`).
         initial: a caller's own initial value (a ``gtsam.Pose3`` world_T_local, or an
             ``InitialEstimate``): refined without the search.
 
@@ -502,11 +501,9 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
                          "build one with fglocal.RangeProblem(ref_position_m, local_position_m, range_m) or read a CSV")
     if not isinstance(params, SolveParams):
         raise InputError(f"params must be a fglocal.SolveParams, got {type(params).__name__}")
+    if params.ins_drift is not None:
+        raise InputError("solve_rigid fits one rigid frame; a drifting INS (params.ins_drift) is solved by fglocal.solve_agent")
     check_solvable(problem, params)
-    if params.ins_drift is not None:  # the trajectory as a chain of waypoints, seeded by this pipeline on one window
-        from fglocal.drift.chain import solve_drift
-
-        return solve_drift(problem, params)
     run = _Run.begin(problem, params)
     try:
         init, robust_scale = _initialize(run, initial)
@@ -580,10 +577,3 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
         partial=partial if not has(run.findings, Code.INCONSISTENT_RANGES) else None,
     )
-
-
-def solve(star: StarProblem, params: SolveParams = SolveParams()) -> StarResult:
-    """Solve every agent of a star problem on its own (paper Remark, Sec. III)."""
-    if not isinstance(star, StarProblem):
-        raise InputError(f"solve takes a StarProblem (several agents), got {type(star).__name__}; for one agent call solve_agent")
-    return StarResult({name: solve_agent(problem, params) for name, problem in star.agents.items()}, star.source)

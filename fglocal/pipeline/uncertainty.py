@@ -15,12 +15,13 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import skew
 from fglocal.models import Model, get_model
-from fglocal.models.base import range_geometry
 
 #: A Fisher information whose smallest singular value is below this fraction of its largest
 #: (in normalised units: rotation [rad], translation [scene size]) is treated as singular.
@@ -122,7 +123,7 @@ def fisher_information(problem: RangeProblem, world_R_local: np.ndarray, world_t
     rotation = np.asarray(world_R_local, dtype=float)
     t_n = norm.translation_to_normalized(rotation, world_t_local)
     diff, dist = range_geometry(rotation, t_n, data.ref, data.local)
-    jac = calibration.jacobian(model.jacobian(rotation, data.local, diff, dist), dist, scale)
+    jac = measurement.jacobian(model.jacobian(rotation, data.local, diff, dist), dist, scale, calibration)
     jac = jac * np.sqrt(data.weights)[:, None]
     if mask is not None:
         jac = jac[np.asarray(mask, bool)]

@@ -19,7 +19,7 @@ geometry, with the pipeline's own stages:
 The Gaussian bound understates the uncertainty where the likelihood is not Gaussian (long curved
 valleys, a mirror), so the plan also predicts the honest 95 % region by the same method the solve
 uses: ``region_trials`` seeded noisy draws of the ranges at the assumed transform, each solved by
-the whole pipeline (:func:`fglocal.pipeline.solve.solve_agent`), give the distribution of the
+the whole pipeline (:func:`fglocal.pipeline.solve.solve_rigid`), give the distribution of the
 region's size (median and 90th percentile over draws of the median waypoint half-width per world
 axis), the fraction of draws whose region is not Gaussian, and the fraction that come out
 ambiguous.
@@ -36,13 +36,15 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from fglocal.core import measurement
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code, Finding
+from fglocal.core.measurement import range_geometry
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
 from fglocal.errors import InputError
 from fglocal.io.csv_files import Trajectories, read_trajectories_csv
 from fglocal.models import Model, Pose6, get_model
-from fglocal.models.base import range_geometry
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import AgentGraph
@@ -64,7 +66,9 @@ class PlanParams:
         yaw_deg, pitch_deg, roll_deg: assumed world_R_local = Rz(yaw) Ry(pitch) Rx(roll) [deg]
             (the model must be able to take it: 4 DOF needs pitch and roll 0).
         translation_m: assumed world_t_local [m].
-        estimate_bias: plan for a jointly estimated range bias (one more unknown).
+        estimate_bias: plan for a jointly estimated range bias b (one more unknown).
+        estimate_scale: plan for a jointly estimated range scale error k (one more unknown;
+            d = (1 + k) |p - x| + b, planned at k = 0).
         region_trials: noisy draws solved to predict the 95 % region (0: the Gaussian bound only).
         seed: of those draws.
     """
@@ -76,6 +80,7 @@ class PlanParams:
     roll_deg: float = 0.0
     translation_m: tuple = (0.0, 0.0, 0.0)
     estimate_bias: bool = False
+    estimate_scale: bool = False
     region_trials: int = 20
     seed: int = 0
 
@@ -95,21 +100,26 @@ class PlanParams:
     def world_R_local(self) -> np.ndarray:
         return rotation_from_yaw_pitch_roll_deg(self.yaw_deg, self.pitch_deg, self.roll_deg)
 
+    @property
+    def solve_params(self) -> SolveParams:
+        """The pipeline's settings for this plan's model and range calibration."""
+        return SolveParams(model=self.model, estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale)
+
 
 def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
     """The 95 % region's predicted size: ``params.region_trials`` noisy draws of the noise-free
     ``problem``'s ranges (its sigma), each solved by the whole pipeline (see the module docstring)."""
     from fglocal.errors import ProblemError, SolverError
-    from fglocal.pipeline.solve import solve_agent
+    from fglocal.pipeline.solve import solve_rigid
 
     rng = np.random.default_rng([params.seed, PREDICTION_STREAM])
-    solve_params = SolveParams(model=params.model, estimate_bias=params.estimate_bias)
+    solve_params = params.solve_params
     sigma = np.asarray(problem.sigma_m, dtype=float)  # a plan always has one
     widths, non_gaussian, ambiguous, solved = [], 0, 0, 0
     for _ in range(params.region_trials):
         noisy = np.abs(problem.range_m + sigma * rng.standard_normal(problem.num_measurements))
         try:
-            result = solve_agent(dataclasses.replace(problem, range_m=noisy), solve_params)
+            result = solve_rigid(dataclasses.replace(problem, range_m=noisy), solve_params)
         except (ProblemError, SolverError):
             continue
         solved += 1
@@ -124,19 +134,20 @@ def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
             "ambiguous_fraction": ambiguous / solved if solved else None}
 
 
-def waypoint_information(problem: RangeProblem, model: Model, world_R_local: np.ndarray, world_t_local: np.ndarray, estimate_bias: bool):
-    """Per waypoint: (leverage (N,), RMS predicted waypoint sigma with it dropped [m] (N,), RMS with all [m])."""
+def waypoint_information(problem: RangeProblem, model: Model, world_R_local: np.ndarray, world_t_local: np.ndarray,
+                         calibration: RangeCalibration | bool = False):
+    """Per waypoint: (leverage (N,), RMS predicted waypoint sigma with it dropped [m] (N,), RMS with all [m]);
+    ``calibration``: the range calibration estimated (a bool: the bias alone), planned at b = k = 0."""
+    calibration = RangeCalibration.of(calibration)
     norm = model.normalization(problem)
     ref, local = problem.ref_position_m - norm.world_centre_m, problem.local_position_m - norm.local_centre_m
     t_c = world_R_local @ norm.local_centre_m + np.asarray(world_t_local) - norm.world_centre_m
     diff, dist = range_geometry(world_R_local, t_c, ref, local)
-    jac = model.jacobian(world_R_local, local, diff, dist)
+    jac = measurement.jacobian(model.jacobian(world_R_local, local, diff, dist), dist, 0.0, calibration)
     basis = model.basis(world_R_local)
-    # Each world waypoint p = R l + T moves by dp = -R [l]x B_omega delta + B_t delta (centred l).
+    # Each world waypoint p = R l + T moves by dp = -R [l]x B_omega delta + B_t delta (centred l); not with b or k.
     g = -np.einsum("ij,njk->nik", world_R_local, skew(local)) @ basis[:3] + basis[3:]
-    if estimate_bias:
-        jac = np.hstack([jac, np.ones((len(jac), 1))])
-        g = np.concatenate([g, np.zeros((len(g), 3, 1))], axis=2)
+    g = np.concatenate([g, np.zeros((len(g), 3, calibration.count))], axis=2)
     sigma = np.ones(len(jac)) if problem.sigma_m is None else problem.sigma_m
     jac_w = jac / sigma[:, None]
     cov = np.linalg.inv(jac_w.T @ jac_w)
@@ -165,9 +176,10 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
         raise InputError(f"{source}: agent {traj.agent!r}: under the assumed transform the agent sits on the reference at row {k + 1} (range 0); "
                          "give the assumed transform with --yaw-deg and --translation")
     problem = RangeProblem(traj.ref_position_m, traj.local_position_m, ranges, sigma_m=sigma, time_s=traj.time_s, agent=traj.agent)
-    solve_params = SolveParams(model=model, estimate_bias=params.estimate_bias)
+    solve_params = params.solve_params
+    calibration = solve_params.calibration
     n, dof = problem.num_measurements, solve_params.dof
-    observability = assess(problem, rot, trans, model, params.estimate_bias)
+    observability = assess(problem, rot, trans, model, calibration)
     findings = list(observability.findings)
     if n < solve_params.min_solvable:
         findings.insert(0, Finding(Code.RANK_DEFICIENT, f"{n} waypoints cannot determine the {dof} unknowns; plan at least {solve_params.min_unique}"))
@@ -175,7 +187,7 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
     status, _ = decide_status(findings)
     if status != Status.UNOBSERVABLE:
         try:
-            covariances = AgentGraph(problem, model, sigma, with_bias=params.estimate_bias).covariances(rot, trans, 0.0)
+            covariances = AgentGraph(problem, model, sigma, calibration=calibration).covariances(rot, trans, 0.0)
         except RuntimeError as exc:
             detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
             findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail})"))
@@ -187,8 +199,8 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
             agent=traj.agent, status=status, status_reason=reason, world_R_local=None, world_t_local=None, covariance=None,
             sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
             num_measurements=n, fisher=observability.fisher, observability=observability, model=model.name, dof=dof,
-            findings=tuple(findings), estimate_bias=params.estimate_bias, prediction=prediction)
-    leverage, drop_rms, rms = waypoint_information(problem, model, rot, trans, params.estimate_bias)
+            findings=tuple(findings), estimate_bias=params.estimate_bias, estimate_scale=params.estimate_scale, prediction=prediction)
+    leverage, drop_rms, rms = waypoint_information(problem, model, rot, trans, calibration)
     information = tuple({"index": int(k), "t": None if traj.time_s is None else float(traj.time_s[k]), "leverage": float(leverage[k]),
                          "information_share": float(leverage[k] / dof), "rms_waypoint_sigma_if_dropped_m": float(drop_rms[k])} for k in range(n))
     prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=rms, waypoint_information=information,
@@ -201,6 +213,8 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
         fisher=observability.fisher, observability=observability, model=model.name, dof=dof, model_covariance=covariances.model,
         findings=tuple(findings), estimate_bias=params.estimate_bias, range_bias_m=0.0 if params.estimate_bias else None,
         range_bias_sigma_m=None if covariances.bias_var_m2 is None else float(np.sqrt(covariances.bias_var_m2)), prediction=prediction,
+        estimate_scale=params.estimate_scale, range_scale=0.0 if params.estimate_scale else None,
+        range_scale_sigma=None if covariances.scale_var is None else float(np.sqrt(covariances.scale_var)),
     )
 
 

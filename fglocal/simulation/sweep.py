@@ -209,7 +209,7 @@ def _method_record(result, truth, seconds: float, local_position_m: np.ndarray) 
 def run_trial(spec: TrialSpec) -> dict:
     """Draw the trial's scenario, run every method and the optional brute force; a JSON-ready dict."""
     from fglocal.initialization.sdp import InitialEstimate, sdp_initialize
-    from fglocal.pipeline.solve import SolveParams, solve_agent
+    from fglocal.pipeline.solve import SolveParams, solve_rigid
     from fglocal.simulation.crlb import problem_crlb
 
     entropy = trial_seed(spec.seed, spec.kind, spec.n, spec.trial)
@@ -241,14 +241,14 @@ def run_trial(spec: TrialSpec) -> dict:
             result = None
             try:
                 if method == "fglocal":
-                    result = solve_agent(problem)
+                    result = solve_rigid(problem)
                 elif method == "naive_lm":  # the comparison methods as published: the Gaussian marginal only
                     rot = np.eye(3)
                     naive = InitialEstimate(rot, problem.ref_position_m.mean(axis=0) - problem.local_position_m.mean(axis=0), "given")
-                    result = solve_agent(problem, SolveParams(refiner="lm", region=None), initial=naive)
+                    result = solve_rigid(problem, SolveParams(refiner="lm", region=None), initial=naive)
                 elif sdp_initial is not None:
                     refiner = "lm" if method == "sdp_lm" else "gradient_flow"
-                    result = solve_agent(problem, SolveParams(refiner=refiner, region=None), initial=sdp_initial)
+                    result = solve_rigid(problem, SolveParams(refiner=refiner, region=None), initial=sdp_initial)
             except (ProblemError, SolverError):
                 result = None
             seconds = time.perf_counter() - start + (sdp_seconds if method.startswith("sdp_") else 0.0)  # fglocal runs its own SDP
