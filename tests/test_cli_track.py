@@ -28,9 +28,13 @@ def test_track_a_file_writes_one_line_per_range_and_the_final_solve(tmp_path, ca
     assert len(records) == flight.num_measurements + 1
     assert all(KEYS <= set(r) for r in records)
     assert [r["row"] for r in records[:-1]] == list(range(flight.num_measurements))
-    assert records[0]["status"] == "unobservable" and records[0]["rotation"] is None and records[0]["buffering"]
+    assert records[0]["status"] == "buffering" and records[0]["rotation"] is None and records[0]["buffering"]
+    reasons = [r["status_reason"] for r in records[:-1]]
+    assert all(a != b for a, b in zip(reasons, reasons[1:]))  # every row its own reason, not the previous row's
     final = records[-1]
-    assert final["trigger"] == "final" and final["status"] == "ambiguous"
+    assert final["trigger"] == "final" and final["final"] and final["status"] == "ambiguous"
+    assert final["row"] == records[-2]["row"] and final["t"] == records[-2]["t"] == flight.time_s[-1]
+    assert not any(r["final"] for r in records[:-1])
     batch = fglocal.solve_agent(flight)
     angle = fglocal.core.so3.geodesic_angle_rad(np.array(final["rotation"]), batch.world_R_local)
     assert angle <= FINAL_ROTATION_RAD

@@ -33,7 +33,8 @@ def test_buffers_until_the_pipeline_can_solve_then_solves_fully():
     params = fglocal.SolveParams()
     for step in steps[:params.min_solvable - 1]:
         assert step.buffering and not step.full_solve and step.world_T_local is None and step.trigger == "buffering"
-        assert step.status == fglocal.Status.UNOBSERVABLE and "buffering" in step.status_reason
+        assert step.status == fglocal.Status.BUFFERING and "buffering" in step.status_reason
+        assert f"{step.num_measurements} measurements" in step.status_reason  # its own count, not an earlier row's
     first = steps[params.min_solvable - 1]
     assert first.full_solve and first.trigger == "first" and not first.buffering
     assert first.result is not None and first.result.num_measurements == params.min_solvable
@@ -118,7 +119,10 @@ def test_an_ambiguous_solve_stays_ambiguous_on_cheap_steps():
         if step.full_solve:
             last_full = step
         elif last_full is not None:
-            assert step.status == last_full.status and step.status_reason == last_full.status_reason
+            assert step.status == last_full.status
+            # each row's own reason: which full solve's verdict it carries, and its own N
+            assert f"row {last_full.row} (n = {last_full.num_measurements})" in step.status_reason
+            assert f"n = {step.num_measurements}" in step.status_reason and step.status_reason != last_full.status_reason
     assert steps[-1].status == fglocal.Status.AMBIGUOUS  # the mirror: cheap updates never turn it ok
     assert fglocal.solve_agent(flight).status == fglocal.Status.AMBIGUOUS
 
@@ -202,3 +206,21 @@ def test_the_library_page_tracker_snippet_runs(monkeypatch):
     scope: dict = {}
     exec(compile(snippet, "docs/library.md", "exec"), scope)
     assert scope["final"].status == fglocal.Status.AMBIGUOUS and scope["step"].status == fglocal.Status.AMBIGUOUS
+
+
+def test_the_final_step_is_the_batch_solve_at_the_last_row():
+    flight = fglocal.read_measurements_csv(FLIGHT).agents["uav2"]
+    tracker = fglocal.RangeTracker()
+    steps = _feed(tracker, flight)
+    final = tracker.final_step("agent")
+    assert final.final and final.trigger == "final" and final.full_solve and not any(s.final for s in steps)
+    assert final.row == steps[-1].row == flight.num_measurements - 1 and final.t == steps[-1].t == flight.time_s[-1]
+    assert final.result.status == final.status and final.num_measurements == flight.num_measurements
+    assert json.loads(json.dumps(final.as_dict()))["final"] is True
+    assert _buffering_final() is None  # still buffering: no final step
+
+
+def _buffering_final():
+    tracker = fglocal.RangeTracker()
+    _feed(tracker, _sequence(10), upto=3)
+    return tracker.final_step("agent")

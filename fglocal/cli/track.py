@@ -3,7 +3,8 @@
 A thin layer over :class:`fglocal.RangeTracker`: rows are read as they arrive
 (:func:`fglocal.io.csv_stream.iter_measurement_rows`, the same checks as ``fglocal solve``), each is
 added, and its step is written (and flushed) at once; after the last row every agent's final batch
-solve is written with ``"trigger": "final"``.
+solve is written with ``"final": true`` (``"trigger": "final"``, the row index and time of the
+agent's last range).
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import argparse
 import json
 import os
 import sys
-import time
 
 from fglocal.cli.common import check_output_file, positive_float
 
@@ -48,15 +48,6 @@ def _lines(path: str):
         yield from handle
 
 
-def _final_record(name: str, result, row: int, seconds: float) -> dict:
-    pose = result.world_T_local
-    return {"row": row, "t": None, "agent": name, "n": result.num_measurements, "status": result.status.value, "status_reason": result.status_reason,
-            "buffering": False, "rotation": None if pose is None else pose.rotation().matrix().tolist(),
-            "translation": None if pose is None else list(map(float, pose.translation())),
-            "covariance": None if result.covariance is None else result.covariance.tolist(), "cost": result.cost,
-            "full_solve": True, "trigger": "final", "innovation_sigma": None, "update_ms": 1e3 * seconds}
-
-
 def run(args: argparse.Namespace) -> int:
     from fglocal.errors import InputError
     from fglocal.io.csv_stream import iter_measurement_rows
@@ -81,11 +72,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"row {step.row} {step.agent} n={step.num_measurements} {step.status.value}"
                   + (f" full solve ({step.trigger})" if step.full_solve else f" {step.trigger}") + f" {1e3 * step.update_s:.1f} ms", file=progress, flush=True)
         for name in tracker.agents:
-            t0 = time.perf_counter()
-            final = tracker.finalize(name)
-            if name in final:
-                _emit(out, _final_record(name, final[name], tracker.rows, time.perf_counter() - t0))
-                print(f"final {name}: {final[name].status.value} (batch solve of {final[name].num_measurements} ranges)", file=progress, flush=True)
+            final = tracker.final_step(name)
+            if final is not None:
+                _emit(out, final.as_dict())
+                print(f"final {name}: {final.status.value} (batch solve of {final.num_measurements} ranges, last row {final.row})",
+                      file=progress, flush=True)
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit

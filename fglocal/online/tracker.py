@@ -3,7 +3,7 @@
 Each agent of a star (keyed by its name) moves through three phases:
 
 1. *buffering*: fewer ranges than the pipeline can solve (``check_solvable``: the model's
-   ``min_solvable``, trajectories that move); the step reports ``unobservable`` with that reason.
+   ``min_solvable``, trajectories that move); the step reports ``buffering`` with that reason.
 2. *full solve*: :func:`fglocal.pipeline.solve.solve_agent` (SDP or yaw search, multi-start search,
    gtsam LM, alternatives, status) on every range so far. It runs on the first solvable range, when
    a range is surprising, when the likelihood-ratio verdict on the tracked minima could change, and
@@ -17,9 +17,11 @@ A range k is *surprising* when its normalised innovation at the current estimate
 nu = (d_k - d_hat_k) / sqrt(J_k Sigma J_k^T + sigma_k^2) (J_k the range's row of the paper's MLE
 Jacobian, Sigma the pose marginal), exceeds ``surprise_sigma``. The status of a cheap update is
 the status of the last full solve: an ``ambiguous`` solve stays ambiguous until a full solve says
-otherwise (cheap updates never turn it ok), and an unobservable one reports no pose.
+otherwise (cheap updates never turn it ok), and an unobservable one reports no pose. Every step's
+``status_reason`` is its own: a step that ran no full solve names the full solve (row, N) whose
+verdict it carries and what it did itself (the likelihood-ratio p of its own cheap update).
 ``finalize`` runs the batch pipeline with the caller's parameters on all the data, so the final
-result is the batch result.
+result is the batch result; ``final_step`` gives it as the agent's last :class:`TrackStep`.
 """
 
 from __future__ import annotations
@@ -73,8 +75,9 @@ class TrackStep:
         row: 0-based index of this range among every range added to the tracker.
         t: the range's time [s], or None.
         num_measurements: ranges of this agent so far.
-        status: the verdict; that of the last full solve on a cheap update; ``unobservable`` while buffering.
-        status_reason: why, in one sentence ("" when ok).
+        status: the verdict; that of the last full solve on a cheap update; ``buffering`` (too few
+            ranges so far to attempt a solve) while buffering.
+        status_reason: why, in one sentence about this step ("" when ok).
         buffering: True while there are too few ranges to solve.
         world_T_local: the estimate (``gtsam.Pose3``, p_world = R p_local + T), or None when no pose is determined.
         covariance: gtsam's 6x6 marginal of ``world_T_local`` (right tangent, [omega rad, v m] in the
@@ -88,6 +91,8 @@ class TrackStep:
         update_s: wall time of this ``add`` [s].
         region: the 95 % likelihood-ratio region, on steps whose full solve computed one; else None.
         result: the full solve's :class:`fglocal.AgentResult` on full steps, else None.
+        final: True on :meth:`RangeTracker.final_step` (the batch solve; ``row`` and ``t`` are then
+            those of the agent's last range).
     """
 
     agent: str
@@ -106,6 +111,7 @@ class TrackStep:
     update_s: float
     region: object | None = None
     result: AgentResult | None = None
+    final: bool = False
 
     def as_dict(self) -> dict:
         """A JSON-ready record (rotation as 3x3 rows, translation [m], covariance 6x6 right tangent)."""
@@ -116,7 +122,7 @@ class TrackStep:
                 "translation": None if pose is None else np.asarray(pose.translation()).tolist(),
                 "covariance": None if self.covariance is None else np.asarray(self.covariance).tolist(),
                 "cost": self.cost, "full_solve": self.full_solve, "trigger": self.trigger,
-                "innovation_sigma": self.innovation_sigma, "update_ms": 1e3 * self.update_s}
+                "innovation_sigma": self.innovation_sigma, "update_ms": 1e3 * self.update_s, "final": self.final}
 
 
 class _Rows:
@@ -143,6 +149,8 @@ class _AgentTrack:
         self.rows = _Rows()
         self.last: AgentResult | None = None  # the last full solve
         self.solved_at = 0  # N of the last full solve
+        self.solved_row = -1  # its row
+        self.last_row = -1  # the row of this agent's last range
         self.norm: Normalization | None = None  # the coordinates of the cheap updates, set at each full solve
         self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
         self.covariance: np.ndarray | None = None
@@ -248,6 +256,7 @@ class RangeTracker:
         self.rows += 1
         innovation = self._innovation(track, ref, local, measured, sigma)
         track.rows.append(ref, local, measured, np.nan if sigma is None else sigma, when)
+        track.last_row = row
         return self._step(track, row, when, innovation, started)
 
     def finalize(self, agent: str | None = None) -> dict[str, AgentResult]:
@@ -266,6 +275,18 @@ class RangeTracker:
             out[name] = self._full(track, problem, self.params)
         return out
 
+    def final_step(self, agent: str = "agent") -> TrackStep | None:
+        """:meth:`finalize` of ``agent`` as its last step: ``final`` and ``trigger`` "final", ``row``
+        and ``t`` of its last range, the batch result under ``result``; None while still buffering."""
+        started = time.perf_counter()
+        track = self._track(agent)
+        done = self.finalize(agent).get(agent)
+        if done is None:
+            return None
+        when = track.rows.times[-1]
+        return TrackStep(agent, track.last_row, when, done.num_measurements, done.status, done.status_reason, False, done.world_T_local,
+                         done.covariance, done.cost, True, "final", None, time.perf_counter() - started, done.region, done, final=True)
+
     def problem(self, agent: str = "agent") -> RangeProblem:
         """Every range of ``agent`` so far, as a :class:`fglocal.RangeProblem`."""
         return self._track(agent).problem()
@@ -283,7 +304,7 @@ class RangeTracker:
             try:
                 check_solvable(track.problem(), self.params)
             except ProblemError as exc:
-                return TrackStep(track.agent, row, when, n, Status.UNOBSERVABLE, f"buffering: {exc}", True, None, None, None, False,
+                return TrackStep(track.agent, row, when, n, Status.BUFFERING, f"buffering: {exc}", True, None, None, None, False,
                                  "buffering", None, time.perf_counter() - started)
             trigger = "first"
         elif track.minima and innovation is not None and innovation > self.surprise_sigma:
@@ -292,24 +313,45 @@ class RangeTracker:
             trigger = "schedule"
         elif not track.minima:  # the last full solve gave no pose: hold its verdict until the next one
             held = track.last
-            return TrackStep(track.agent, row, when, n, held.status, held.status_reason, False, None, None, None, False, "held",
+            due = int(np.ceil(self.unresolved_growth * track.solved_at))
+            reason = (f"no full solve at n = {n} (the next at n = {due}); the last, at row {track.solved_row} "
+                      f"(n = {track.solved_at}), gave no pose: {held.status_reason}")
+            return TrackStep(track.agent, row, when, n, held.status, reason, False, None, None, None, False, "held",
                              innovation, time.perf_counter() - started)
         else:
             trigger = self._cheap(track)
         result = None
         if trigger != "cheap":
-            result = self._full(track, track.problem(), self.stream_params)
+            result = self._full(track, track.problem(), self.stream_params, row)
         last, best = track.last, (track.minima[0] if track.minima else None)
         assert last is not None  # a full solve ran on this or an earlier step
+        reason = last.status_reason if result is not None else self._cheap_reason(track)
         pose = None if best is None else gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
-        return TrackStep(track.agent, row, when, n, last.status, last.status_reason, False, pose, track.covariance, None if best is None else best.cost, result is not None, trigger, innovation,
+        return TrackStep(track.agent, row, when, n, last.status, reason, False, pose, track.covariance, None if best is None else best.cost, result is not None, trigger, innovation,
                          time.perf_counter() - started, None if result is None else result.region, result)
 
-    def _full(self, track: _AgentTrack, problem: RangeProblem, params: SolveParams) -> AgentResult:
+    def _cheap_reason(self, track: _AgentTrack) -> str:
+        """A cheap step's own reason: the verdict it carries, from which full solve, and (ambiguous)
+        the likelihood-ratio p of the alternatives at this step's minima."""
+        last = track.last
+        assert last is not None
+        if last.status == Status.OK:
+            return ""
+        origin = f"the full solve at row {track.solved_row} (n = {track.solved_at})"
+        best, others, n = track.minima[0], track.minima[1:], track.rows.n
+        if last.status == Status.AMBIGUOUS and others:
+            p = [likelihood_ratio_close(best.cost, m.cost, n, not track.sigma_known, self.params.search.confidence, self.params.dof)[1]
+                 for m in others]
+            return (f"{len(others)} other solution(s) still fit statistically as well at n = {n} (likelihood-ratio p = "
+                    f"{', '.join(f'{v:.2f}' for v in p)}, cheap update); ambiguous since {origin}")
+        return f"as found by {origin}: {last.status_reason}"
+
+    def _full(self, track: _AgentTrack, problem: RangeProblem, params: SolveParams, row: int | None = None) -> AgentResult:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
             result = solve_agent(problem, params)
         track.last, track.solved_at = result, problem.num_measurements
+        track.solved_row = track.last_row if row is None else row
         track.covariance = result.covariance
         track.norm = params.model.normalization(problem)
         if result.world_R_local is None:

@@ -32,6 +32,7 @@ class Status(str, enum.Enum):
     UNOBSERVABLE = "unobservable"  #: some degrees of freedom are not determined by the geometry
     INCONSISTENT = "inconsistent"  #: the data do not fit the model as stated (sigma too small, outliers, impossible ranges)
     FAILED = "failed"  #: no estimate could be computed (see ``status_reason``)
+    BUFFERING = "buffering"  #: (RangeTracker only) too few ranges so far to attempt a solve; no pose yet
 
 
 @dataclasses.dataclass(frozen=True)
