@@ -20,7 +20,7 @@ from fglocal.core.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREME
 from fglocal.core.so3 import project_to_so3
 from fglocal.drift import DriftSpec
 from fglocal.errors import FglocalError, InputError, ProblemError, SolverError
-from fglocal.factors.integration import add_link_ranges, add_reference_ranges, initial_pose
+from fglocal.factors.integration import PoseSeed, add_link_ranges, add_reference_ranges, initial_pose, seed_pose
 from fglocal.factors.links import batch_pose_pose_range_factor, pose_pose_range_factor, range_factor_with_point_variables
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.factors.range import batch_range_factor, range_factor, range_factor_to_point, range_factor_to_pose
@@ -59,7 +59,7 @@ __all__ = [
     # gtsam factors and drop-in helpers
     "range_factor", "range_factor_to_point", "range_factor_to_pose", "batch_range_factor", "model_range_factor", "model_range_factors", "pose_pose_range_factor",
     "batch_pose_pose_range_factor", "range_factor_with_point_variables", "add_reference_ranges", "add_link_ranges",
-    "initial_pose", "pose_key", "bias_key", "scale_key", "waypoint_key",
+    "initial_pose", "seed_pose", "PoseSeed", "pose_key", "bias_key", "scale_key", "waypoint_key",
     # files
     "read_measurements_csv", "write_measurements_csv", "read_links_csv", "write_links_csv", "detect_csv_format",
     # networks

@@ -149,3 +149,63 @@ def test_add_link_ranges_localizes_a_neighbour_in_a_callers_graph(rng):
     values.insert(B, gtsam.Pose3(gtsam.Rot3(rot_b), trans_b).compose(gtsam.Pose3.Expmap(np.r_[0.05, -0.03, 0.02, 5.0, -3.0, 2.0])))
     result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
     assert np.allclose(result.atPose3(B).translation(), trans_b, atol=1e-4)
+
+
+@pytest.mark.parametrize("build, per_range", [
+    (lambda noise, problem: fglocal.batch_range_factor(A, problem.range_m, noise, problem.local_position_m, problem.ref_position_m), "range_factor"),
+    (lambda noise, problem: fglocal.model_range_factor("6dof", A, problem.range_m, noise, problem.local_position_m, problem.ref_position_m),
+     "model_range_factors"),
+    (lambda noise, problem: fglocal.batch_pose_pose_range_factor(A, B, problem.range_m, noise, problem.local_position_m, problem.ref_position_m),
+     "pose_pose_range_factor"),
+])
+def test_a_robust_noise_on_a_batch_factor_is_refused_with_the_per_range_factor(rng, build, per_range):
+    problem, *_ = random_problem(rng, 8, sigma_m=1.0)
+    robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Isotropic.Sigma(8, 1.0))
+    with pytest.raises(fglocal.InputError, match=f"joint norm.*use {per_range} with a 1-dimensional Robust") as caught:
+        build(robust, problem)
+    assert "\n" not in str(caught.value)
+    build(gtsam.noiseModel.Isotropic.Sigma(8, 1.0), problem)  # a Gaussian one is still taken
+    one = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Isotropic.Sigma(1, 1.0))
+    fglocal.range_factor(A, problem.range_m[0], one, problem.local_position_m[0], problem.ref_position_m[0])  # per range: fine
+
+
+def test_add_reference_ranges_with_six_ranges_adds_the_factors_and_no_initial_value(rng):
+    problem, *_ = random_problem(rng, 6)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    with pytest.warns(UserWarning, match="6 ranges .* no initial value"):
+        assert fglocal.add_reference_ranges(graph, values, A, problem) is None
+    assert graph.size() == 1 and not values.exists(A)
+    pose = gtsam.Pose3(gtsam.Rot3(), np.ones(3))  # the caller's own value is inserted as before
+    assert fglocal.add_reference_ranges(gtsam.NonlinearFactorGraph(), values, A, problem, initial=pose) is pose and values.exists(A)
+
+
+def test_seed_pose_returns_the_pose_its_status_covariance_and_a_ready_prior():
+    problem = fglocal.simulate(30, snr_db=40.0, seed=3).problem()
+    seed = fglocal.seed_pose(problem, A)
+    assert seed.status == fglocal.Status.OK and seed.status_reason == "" and seed.pose_key == A
+    np.testing.assert_allclose(seed.covariance, seed.result.covariance)
+    assert isinstance(seed.prior, gtsam.PriorFactorPose3) and seed.prior.keys() == [A]
+    values = gtsam.Values()
+    values.insert(A, seed.world_T_local)
+    assert seed.prior.error(values) <= FACTOR_ERROR_M  # at its own estimate
+    shifted = gtsam.Values()
+    step = np.zeros(6)
+    step[3] = np.sqrt(seed.covariance[3, 3])  # one sigma along the first translation axis
+    shifted.insert(A, seed.world_T_local.retract(step))
+    np.testing.assert_allclose(2.0 * seed.prior.error(shifted), step @ np.linalg.solve(seed.covariance, step), rtol=1e-6)
+
+
+def test_seed_pose_of_an_ambiguous_or_unobservable_agent_gives_no_prior(rng):
+    flight = fglocal.read_measurements_csv("scenarios/dstg_flight.csv").agents["uav2"]
+    seed = fglocal.seed_pose(flight, A)
+    assert seed.status == fglocal.Status.AMBIGUOUS and seed.prior is None and seed.world_T_local is not None
+    assert isinstance(seed.prior_factor(), gtsam.PriorFactorPose3)  # asked for explicitly: built anyway
+    line = fglocal.RangeProblem(np.column_stack([np.linspace(0, 900, 12), np.zeros(12), np.zeros(12)]),
+                                np.column_stack([np.linspace(0, 500, 12), np.zeros(12), np.zeros(12)]),
+                                np.linspace(1000, 1200, 12), None, None, "line")
+    flat = fglocal.seed_pose(line, A)
+    assert flat.status == fglocal.Status.UNOBSERVABLE and flat.prior is None and flat.covariance is None
+    with pytest.raises(fglocal.ProblemError, match="no covariance"):
+        flat.prior_factor()
+    with pytest.raises(fglocal.InputError, match="6dof"):
+        fglocal.seed_pose(flight, A, fglocal.SolveParams(model="4dof"))

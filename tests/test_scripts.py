@@ -92,3 +92,14 @@ def test_bench_tracker_quick(capsys):
     assert row["final_equal"] == row["sequences"] == 1
     assert row["paper_ms"] > 0 and 0 < row["add_median_ms"] <= row["add_p95_ms"]
     assert all(v > 0 for v in figures["linearisation_us"].values())
+
+
+def test_bench_factors_quick(capsys):
+    figures = load_script("bench_factors").run(quick=True)
+    assert "serialize" in capsys.readouterr().out
+    rows = {row["family"]: row for row in figures["rows"]}
+    assert set(rows) == {"range_factor", "batch_range_factor", "model_range_factor", "range_factor_to_point"}
+    errors = [row["final_error"] for row in rows.values()]
+    assert max(errors) - min(errors) <= 1e-3 * max(errors)  # every family reaches the same minimum
+    assert rows["range_factor_to_point"]["serialize"] and rows["range_factor_to_point"]["pickle"]
+    assert not any(rows[f]["serialize"] or rows[f]["pickle"] for f in ("range_factor", "batch_range_factor", "model_range_factor"))

@@ -77,11 +77,23 @@ def as_ranges(value, where: str) -> np.ndarray:
     return ranges
 
 
+#: The one-factor-per-range constructor to use instead of each batch factor with a robust loss.
+PER_RANGE_FACTOR = {"batch_range_factor": "range_factor", "model_range_factor": "model_range_factors",
+                    "batch_pose_pose_range_factor": "pose_pose_range_factor"}
+
+
 def as_noise(value, n: int, where: str) -> gtsam.noiseModel.Base:
-    """A noise model of dimension ``n`` from a gtsam noise model, a sigma [m] (scalar or (n,)), or None (unit)."""
+    """A noise model of dimension ``n`` from a gtsam noise model, a sigma [m] (scalar or (n,)), or None (unit).
+
+    A ``noiseModel.Robust`` of dimension > 1 is refused: gtsam applies its loss to the norm of the
+    factor's whole whitened error, so one outlier would down-weight every range of the batch."""
     if isinstance(value, gtsam.noiseModel.Base):
         if value.dim() != n:
             raise InputError(f"{where}: noise_model has dimension {value.dim()}; give a {n}-dimensional one, or a sigma [m]")
+        if n > 1 and isinstance(value, gtsam.noiseModel.Robust):
+            per_range = PER_RANGE_FACTOR.get(where, "one factor per range")
+            raise InputError(f"{where}: a Robust noise model on {n} ranges applies its loss to their joint norm (one outlier "
+                             f"down-weights them all); use {per_range} with a 1-dimensional Robust noise per range")
         return value
     if value is None:
         return gtsam.noiseModel.Unit.Create(n)

@@ -22,13 +22,18 @@ Factors used (measured in ``scripts/bench_network.py`` and the tests):
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
+
 import gtsam
 import numpy as np
 
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.errors import InputError, ProblemError
+from fglocal.factors.arguments import as_key
 from fglocal.factors.links import batch_pose_pose_range_factor, range_factor_with_point_variables
 from fglocal.factors.range import batch_range_factor, range_factor_to_point
+from fglocal.pipeline.result import AgentResult, Status
 
 
 def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
@@ -50,6 +55,69 @@ def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
         refinement, _ = refine_lm(problem, estimate)
         return gtsam.Pose3(gtsam.Rot3(refinement.world_R_local), np.asarray(refinement.world_t_local, dtype=float))
     return gtsam.Pose3(gtsam.Rot3(estimate.world_R_local), np.asarray(estimate.world_t_local, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseSeed:
+    """A pose to seed a caller's graph with, and what fglocal's pipeline says about it.
+
+    Attributes:
+        pose_key: the caller's key the seed is for.
+        world_T_local: the estimate (``gtsam.Pose3``); for an ``unobservable`` result its least-cost
+            fit (a starting value, not an estimate the data determine); None when none was computed.
+        status, status_reason: the pipeline's verdict and its sentence ("" when ok).
+        covariance: gtsam's 6x6 marginal of ``world_T_local`` (right tangent, [omega rad, v m] in the
+            local frame: world_T_local * Exp(xi)), or None when the data do not determine it.
+        prior: a ``gtsam.PriorFactorPose3`` on ``pose_key`` at the estimate with ``covariance``,
+            ready to add, when the status is ``ok``; else None (an ambiguous pose's covariance
+            describes only one of the minima that fit: ``prior_factor()`` builds it anyway).
+        result: the full :class:`fglocal.AgentResult` (alternatives, findings, region).
+    """
+
+    pose_key: int
+    world_T_local: gtsam.Pose3 | None
+    status: Status
+    status_reason: str
+    covariance: np.ndarray | None
+    prior: gtsam.PriorFactorPose3 | None
+    result: AgentResult
+
+    def prior_factor(self, pose_key: int | None = None) -> gtsam.PriorFactorPose3:
+        """``PriorFactorPose3`` at the estimate with its marginal covariance, whatever the status."""
+        if self.world_T_local is None or self.covariance is None:
+            raise ProblemError(f"agent {self.result.agent!r} is {self.status.value}: no covariance to build a prior from "
+                               f"({self.status_reason}); seed the pose with world_T_local and no prior")
+        key = self.pose_key if pose_key is None else as_key(pose_key, "pose_key", "prior_factor")
+        return gtsam.PriorFactorPose3(key, self.world_T_local, gtsam.noiseModel.Gaussian.Covariance(np.asarray(self.covariance, dtype=float)))
+
+
+def seed_pose(problem: RangeProblem, pose_key: int, params=None) -> PoseSeed:
+    """Seed ``pose_key`` of a caller's graph from one agent's ranges: fglocal's whole pipeline
+    (:func:`fglocal.solve_agent`: SDP, multi-start search, LM, marginals, status), returned as the
+    pose, its status, its covariance and a ready prior factor (ok only).
+
+    Args:
+        problem: the agent's ranges (a :class:`fglocal.RangeProblem`).
+        pose_key: the caller's key of the agent's ``world_T_local`` (Pose3).
+        params: :class:`fglocal.SolveParams` (default: the pipeline's defaults, 6 DOF).
+    """
+    from fglocal.pipeline.params import SolveParams
+    from fglocal.pipeline.solve import solve_agent
+
+    key = as_key(pose_key, "pose_key", "seed_pose")
+    params = SolveParams() if params is None else params
+    if not isinstance(params, SolveParams):
+        raise InputError(f"seed_pose: params must be a fglocal.SolveParams, got {type(params).__name__}")
+    if params.model.name != "6dof":
+        raise InputError(f"seed_pose: params.model is {params.model.name!r}; a Pose3 seed needs the 6dof model "
+                         "(use solve_agent and model_range_factor for the others)")
+    result = solve_agent(problem, params)
+    pose = result.world_T_local if result.world_T_local is not None else result.best_fit_world_T_local
+    covariance = None if result.covariance is None else np.asarray(result.covariance, dtype=float)
+    seed = PoseSeed(key, pose, result.status, result.status_reason, covariance, None, result)
+    if result.status == Status.OK and pose is not None and covariance is not None:
+        seed = dataclasses.replace(seed, prior=seed.prior_factor())
+    return seed
 
 
 def _range_noise(sigma_m) -> gtsam.noiseModel.Base:
@@ -89,14 +157,17 @@ def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
         problem: the ranges (reference positions in world coordinates, INS points in the agent's
             frame, ranges, range sigmas [m]; unit weights when ``problem.sigma_m`` is None).
         initial: the pose to insert; default: :func:`initial_pose` (SDP + LM) of ``problem``.
-        insert_initial: insert a pose when ``pose_key`` is not yet in ``values``.
+        insert_initial: insert a pose when ``pose_key`` is not yet in ``values``. With fewer than 7
+            ranges and no ``initial``, none is inserted (their SDP answer is not unique) and a
+            warning says so: insert one yourself (e.g. from link ranges or :func:`seed_pose`).
         gps_sigma_m: 1-sigma per axis of each reference position [m] (scalar, 3 values or (N, 3);
             rows of zeros exact). Given, each reference position becomes a Point3 variable with a
             ``PriorFactorPoint3``; ``reference_point_keys`` names them (one per range).
         ins_sigma_m, local_point_keys: likewise for the agent's INS points (Point3 in its frame).
 
     Returns:
-        The pose inserted into ``values``, or None when none was.
+        The pose inserted into ``values``, or None when none was (already present, not asked for,
+        or too few ranges to compute one).
     """
     n = problem.num_measurements
     ref_sigma, ref_keys = _point_sigmas(gps_sigma_m, reference_point_keys, n, "gps_sigma_m", "reference_point_keys")
@@ -121,6 +192,10 @@ def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
         else:  # C++ factor: range from pose * body_T_sensor (the INS point) to the reference point
             graph.add(range_factor_to_point(pose_key, ref_keys[k], problem.range_m[k], noise, problem.local_position_m[k]))
     if insert_initial and not values.exists(pose_key):
+        if initial is None and n < MIN_UNIQUE_MEASUREMENTS:
+            warnings.warn(f"add_reference_ranges: agent {problem.agent!r} has {n} ranges (< {MIN_UNIQUE_MEASUREMENTS}): its factors were "
+                          f"added but no initial value for pose_key; insert one yourself (initial=, or from other factors)", stacklevel=2)
+            return None
         pose = initial if initial is not None else initial_pose(problem)
         values.insert(pose_key, pose)
         return pose
