@@ -42,3 +42,10 @@ IPM_KERNEL_OBJECTIVE_REL = 1e-9
 #: ... and X [-], absolute, where X is well determined: round-off amplified by the degenerate optimal face (measured
 #: <= 4.5e-8 on the seeded problems, median 1.3e-10; the numpy loop's own X moves by up to 1.1e-7 when P moves by 1e-16).
 IPM_KERNEL_X_ABS = 1e-6
+#: ``solve --truth`` on 40 seeded 60 dB problems (N = 30, sigma known): band of the median pose NEES (chi-square(6)
+#: median 5.35; measured 5.96) and the least mean share of true waypoints inside the 95 % region (measured 0.91;
+#: docs/uncertainty.md: 94.3 % over 300 problems, strongly correlated within a problem).
+TRUTH_NEES_MEDIAN_BAND = (3.5, 8.5)
+TRUTH_REGION_SHARE_MIN = 0.85
+#: Noise-free (sigma 1e-4 m) truth comparison: waypoint and translation errors [m].
+TRUTH_NOISELESS_M = 1e-2

@@ -45,6 +45,8 @@ def add_parser(commands) -> None:
                        help="the INS drifts: a chain of waypoint variables tied by the INS displacements, seeded by the rigid solve of the first "
                             "solvable window (needs the t column); SPEC = key=value,... with keys " + ", ".join(SPEC_KEYS) + " (docs/field.md)")
     solve.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
+    solve.add_argument("--truth", metavar="FILE", help="compare with the ground truth: simulate's SCENARIO.truth.json or a *_truth.csv (x, y[, z][, t][, agent]); "
+                       "waypoint errors, pose errors and NEES, the share of true waypoints inside the 95 %% region (summary and 'truth' in the JSON)")
     solve.set_defaults(run=run)
 
 
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.cli import network
     from fglocal.core.problem import StarProblem
     from fglocal.io.csv_files import detect_csv_format, read_measurements_csv, read_text
-    from fglocal.io.report import format_summary, report_dict
+    from fglocal.io.report import clean, format_summary, report_dict
     from fglocal.models import DEFAULT_MODEL
     from fglocal.pipeline.solve import check_solvable, solve
 
@@ -80,6 +82,11 @@ def run(args: argparse.Namespace) -> int:
         return network.run(args, csv_format, text)
     params = solve_params(args)
     star = read_measurements_csv(args.input, text)
+    truths = None
+    if args.truth is not None:
+        from fglocal.io.truth_files import read_truth_file
+
+        truths = read_truth_file(args.truth)
     if args.sigma is not None:
         star = StarProblem({name: p.with_sigma(args.sigma) for name, p in star.agents.items()}, star.source)
     for problem in star.agents.values():  # fail fast, before any solving
@@ -87,17 +94,32 @@ def run(args: argparse.Namespace) -> int:
             check_solvable(problem, params)
         except ProblemError as exc:
             raise ProblemError(f"{star.source}: {exc}") from None
+    if truths is not None:
+        from fglocal.simulation.truth import match_truths
+
+        truths = match_truths(truths, dict(star.agents))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the results' warnings
         result = solve(star, params)
     text_out = text_stream(args.json)
     print(f"{star.source}: {len(star)} agent(s)", file=text_out)
     print(format_summary(result), file=text_out)
+    compared = None
+    if truths is not None:
+        from fglocal.simulation.truth import compare_star
+
+        compared = compare_star(dict(result.agents), truths, dict(star.agents))
+        for name, comparison in compared.items():
+            print(f"agent {name} {comparison.summary().strip() if comparison else 'truth: not in the truth file'}", file=text_out)
     for name, agent in result.agents.items():
         if agent.status.value != "ok":
             print(f"fglocal: warning: agent {name!r} is {agent.status.value}: {agent.status_reason.split('; ')[0]}", file=sys.stderr)
     if args.json:
-        emit_json(args.json, report_dict(result, star), text_out)
+        document = report_dict(result, star)
+        if compared is not None:
+            for name, comparison in compared.items():
+                document["agents"][name]["truth"] = None if comparison is None else clean(comparison.as_dict())
+        emit_json(args.json, document, text_out)
     if args.plot:
         from fglocal.io.plotting import plot_flight_3d
 
