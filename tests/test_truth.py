@@ -112,3 +112,9 @@ def test_a_truth_of_another_file_stops_with_one_line(tmp_path, capsys):
     assert len(err) == 1 and "11 ranges but its truth 2 positions" in err[0]
     assert main(["solve", str(ROOT / "scenarios" / "dstg_flight.csv"), "--truth", str(tmp_path / "missing.json")]) == 1
     assert "cannot read it" in capsys.readouterr().err
+
+
+def test_truth_with_a_network_is_refused(tmp_path, capsys):
+    (tmp_path / "t.truth.json").write_text("{}")
+    assert main(["solve", str(ROOT / "scenarios" / "dstg_flight.csv"), "--network", "--truth", str(tmp_path / "t.truth.json")]) == 1
+    assert "--truth compares agent-by-agent solves" in capsys.readouterr().err

@@ -79,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
                 or args.no_search):
             raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale, --ins-drift and --no-search apply to agent-by-agent solves, "
                              "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
+        if args.truth is not None:
+            raise InputError(f"{args.input}: --truth compares agent-by-agent solves, not networks; drop --truth (or the network options)")
         return network.run(args, csv_format, text)
     params = solve_params(args)
     star = read_measurements_csv(args.input, text)
