@@ -87,7 +87,7 @@ def test_plan_json_single_file_has_the_solve_shape(capsys):
 
 
 @pytest.mark.parametrize("header, message", [
-    ("ref_x,ref_y,ref_z,local_x,local_y,local_z,range", "has no 'range' column"),
+    ("ref_x,ref_y,ref_z,local_x,local_y,local_z,bogus", "unknown column 'bogus'"),
     ("ref_x,ref_y,ref_z,local_x,local_y", "missing column 'local_z'"),
 ])
 def test_bad_plan_files_are_one_line(tmp_path, capsys, header, message):

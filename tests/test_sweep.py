@@ -174,7 +174,7 @@ def test_a_sweep_killed_by_ctrl_c_resumes_to_the_uninterrupted_numbers(tmp_path)
 
     # 2 x 100 trials: long enough (seconds) that the signal always lands mid-sweep, even on an idle
     # machine (2 x 30 was, until the pipeline became 4x faster: the sweep then ended first)
-    argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "100", "--seed", "2", "--workers", "1", "--no-progress"]
+    argv = ["sweep", "--snr", "30", "--n", "7,9", "--trials", "100", "--seed", "2", "--workers", "1", "--method", "sdp_lm", "--no-progress"]
     path = tmp_path / "interrupted.jsonl"
     process = subprocess.Popen([sys.executable, "-m", "fglocal.cli", *argv, "--out", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                preexec_fn=default_sigint)

@@ -9,7 +9,7 @@ import argparse
 import sys
 import warnings
 
-from fglocal.cli.common import emit_json, per_axis_sigma, text_stream, workers
+from fglocal.cli.common import emit_json, per_axis_sigma, text_stream
 
 
 def add_arguments(solve: argparse.ArgumentParser) -> None:
@@ -19,16 +19,13 @@ def add_arguments(solve: argparse.ArgumentParser) -> None:
     group.add_argument("--network", action="store_true", help="solve a measurement CSV as one network (one joint graph) instead of agent by agent")
     group.add_argument("--gps-sigma", type=per_axis_sigma, metavar="M[,M,M]", help="model each reference position as a variable with this GPS 1-sigma per axis [m]")
     group.add_argument("--ins-sigma", type=per_axis_sigma, metavar="M[,M,M]", help="model each INS point as a variable with this 1-sigma per axis [m]")
-    group.add_argument("--workers", type=workers, metavar="N", help="processes for the SDP initializations (default: all cores)")
-    group.add_argument("--dask", metavar="ADDRESS", help="run the SDP initializations on a Dask scheduler at ADDRESS, or 'local' for a local cluster")
 
 
 def wanted(args: argparse.Namespace, csv_format: str) -> bool:
     """True when the input is a links CSV or a network option was given."""
     from fglocal.io.csv_files import LINKS_FORMAT
 
-    return (csv_format == LINKS_FORMAT or args.network or args.gps_sigma is not None or args.ins_sigma is not None
-            or args.workers is not None or args.dask is not None)
+    return csv_format == LINKS_FORMAT or args.network or args.gps_sigma is not None or args.ins_sigma is not None
 
 
 def run(args: argparse.Namespace, csv_format: str, text: str) -> int:

@@ -6,24 +6,35 @@ import argparse
 
 from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, finite_float, int_option, positive_float, save_figure, text_stream, vector3
 
+EXAMPLES = """examples:
+  fglocal plan scenarios/plan_good.csv scenarios/plan_parallel_lines.csv --sigma 5 --plot plans.png
+  fglocal plan scenarios/dstg_flight.csv --sigma 30 --model 4dof --translation=-870,610,-70 --json plan.json   # a flown file: ranges ignored
+"""
+
 
 def add_parser(commands) -> None:
     from fglocal.models import MODEL_NAMES
 
-    plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories")
-    plan.add_argument("inputs", nargs="+", metavar="TRAJECTORIES.csv", help="CSV as for solve without the range column (optional sigma column); several files are compared")
-    plan.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (required unless the file has a sigma column)")
-    plan.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model to plan for (default 6dof)")
-    plan.add_argument("--yaw-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
-    plan.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
-    plan.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
-    plan.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
-    plan.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
-    plan.add_argument("--region-trials", default="20", metavar="K",
-                      help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
-    plan.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
-    plan.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
-    plan.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
+    plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories",
+                               epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    plan.add_argument("inputs", nargs="+", metavar="TRAJECTORIES.csv",
+                      help="CSV with columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma]; several files are compared. "
+                           "A measurement CSV of a flown flight is taken too: its range (and orientation) columns are ignored, with one line saying so")
+    prediction = plan.add_argument_group("prediction")
+    prediction.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (required unless the file has a sigma column)")
+    prediction.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model to plan for (default 6dof)")
+    prediction.add_argument("--estimate-bias", action="store_true", help="plan for a jointly estimated range bias")
+    prediction.add_argument("--region-trials", default="20", metavar="K",
+                            help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
+    prediction.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
+    assumed = plan.add_argument_group("the assumed transform (world_T_local the ranges are predicted with)")
+    assumed.add_argument("--yaw-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
+    assumed.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
+    assumed.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
+    assumed.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
+    output = plan.add_argument_group("output")
+    output.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
+    output.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
     plan.set_defaults(run=run)
 
 
@@ -39,6 +50,11 @@ def run(args: argparse.Namespace) -> int:
                         seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"))
     plans = plan_files(args.inputs, params)
     text_out = text_stream(args.json)
+    for plan in plans:
+        ignored = next(iter(plan.trajectories.values())).ignored_columns
+        if ignored:
+            print(f"{plan.source}: a measured file: its {', '.join(ignored)} column(s) are ignored (plan predicts the ranges from the assumed transform)",
+                  file=text_out)
     print(format_plan(plans), file=text_out)
     if args.json:
         emit_json(args.json, plan_report_json(plans), text_out)

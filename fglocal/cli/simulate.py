@@ -13,16 +13,25 @@ MAX_SIMULATED_MEASUREMENTS = 1_000_000
 MAX_SNR_DB = 300.0
 
 
+EXAMPLES = """examples:
+  fglocal simulate --n 30 --snr 30 --agents 2 --seed 1 -o two.csv        # two.csv + two.truth.json
+  fglocal solve two.csv --truth two.truth.json --json two.json
+"""
+
+
 def add_parser(commands) -> None:
-    simulate = commands.add_parser("simulate", help="draw a seeded scenario: the measurement CSV that 'solve' reads, plus its ground truth")
+    from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS
+
+    simulate = commands.add_parser("simulate", help="draw a seeded scenario: the measurement CSV that 'solve' reads, plus its ground truth",
+                                   epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     simulate.add_argument("--n", required=True, metavar="N", help="measurements per agent (>= 7)")
     noise = simulate.add_mutually_exclusive_group(required=True)
     noise.add_argument("--snr", metavar="DB", help="the paper's SNR: 20 log10(mean true distance / RMS noise) [dB]; 'inf' for noiseless")
     noise.add_argument("--sigma", metavar="M", help="range noise standard deviation [m] instead of an SNR")
     simulate.add_argument("--seed", default="0", help="random seed (integer, default 0)")
     simulate.add_argument("--agents", default="1", metavar="K", help="GPS-denied agents ranging to the reference (default 1)")
-    simulate.add_argument("--kind", default="random_walk", help="trajectory kind: smooth, random_walk, parallel_lines, coplanar, circle, figure_eight (default random_walk)")
-    simulate.add_argument("--frame", default="so3", help="local frame: so3 (uniform rotation) or yaw (gravity-aligned); default so3")
+    simulate.add_argument("--kind", default="random_walk", metavar="KIND", help="trajectory kind, one of " + ", ".join(TRAJECTORY_KINDS) + " (default random_walk)")
+    simulate.add_argument("--frame", default="so3", metavar="FRAME", help="local frame, one of " + ", ".join(FRAME_KINDS) + " (so3: uniform rotation; yaw: gravity-aligned); default so3")
     simulate.add_argument("-o", "--output", required=True, metavar="SCENARIO.csv", help="measurement CSV to write; the truth goes to SCENARIO.truth.json beside it")
     simulate.set_defaults(run=run)
 

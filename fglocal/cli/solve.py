@@ -20,33 +20,51 @@ def drift_spec(text: str):
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--ins-drift").strip(" :") + hint) from None
 
 
+INPUT_HELP = ("measurement CSV: columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range, and optionally sigma [m] and the "
+              "INS orientation (local_yaw_deg for planar/4dof, or local_qw, local_qx, local_qy, local_qz; only --ins-drift uses it); "
+              "or a links CSV (a network)")
+EXAMPLES = """examples:
+  fglocal solve scenarios/dstg_flight.csv --json report.json --plot flight.png
+  fglocal solve scenarios/plaza1.csv --model planar --ins-drift --estimate-bias --estimate-scale --truth scenarios/plaza1_truth.csv
+"""
+
+
 def add_parser(commands) -> None:
     from fglocal.cli import network
+    from fglocal.cli.common import workers
     from fglocal.drift.spec import SPEC_KEYS
     from fglocal.models import MODEL_NAMES
     from fglocal.pipeline.robust import ESTIMATORS
 
-    solve = commands.add_parser("solve", help="localize every GPS-denied agent in a measurement CSV (or a links CSV)")
-    solve.add_argument("input", help="CSV with columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]")
-    solve.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
-    solve.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
-    solve.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with their 95 %% regions (and the alternatives)")
-    solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
-    solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
-    solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
-    solve.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
-    network.add_arguments(solve)
-    solve.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T "
+    solve = commands.add_parser("solve", help="localize every GPS-denied agent in a measurement CSV (or a links CSV)",
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    solve.add_argument("input", help=INPUT_HELP)
+    output = solve.add_argument_group("output")
+    output.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
+    output.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with their 95 %% regions (and the alternatives)")
+    output.add_argument("--truth", metavar="FILE", help="compare with the ground truth: simulate's SCENARIO.truth.json or a *_truth.csv (x, y[, z][, t][, agent]): "
+                        "waypoint and pose errors, the pose NEES, the share of true waypoints inside the 95 %% region (summary and 'truth' in the JSON)")
+    model = solve.add_argument_group("measurement model")
+    model.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
+    model.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T "
                        "unknown; planar: heights known (z as given in both frames), only yaw, t_x and t_y unknown")
-    solve.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
-    solve.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
-    solve.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent (range = (1 + k) distance [+ bias])")
-    solve.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
+    model.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
+    model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
+    model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent (range = (1 + k) distance [+ bias])")
+    model.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
                        help="the INS drifts: a chain of waypoint variables tied by the INS displacements, seeded by the rigid solve of the first "
                             "solvable window (needs the t column); SPEC = key=value,... with keys " + ", ".join(SPEC_KEYS) + " (docs/field.md)")
-    solve.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
-    solve.add_argument("--truth", metavar="FILE", help="compare with the ground truth: simulate's SCENARIO.truth.json or a *_truth.csv (x, y[, z][, t][, agent]); "
-                       "waypoint errors, pose errors and NEES, the share of true waypoints inside the 95 %% region (summary and 'truth' in the JSON)")
+    solver = solve.add_argument_group("solver")
+    solver.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
+    solver.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
+    solver.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
+    solver.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
+    solver.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
+    computation = solve.add_argument_group("computation (every solve)")
+    computation.add_argument("--workers", type=workers, metavar="N", help="processes: a star's agents solved N at a time (default 1), "
+                             "a network's SDP initializations (default: all cores)")
+    computation.add_argument("--dask", metavar="ADDRESS", help="the same on a Dask scheduler at ADDRESS, or 'local' for a local cluster")
+    network.add_arguments(solve)
     solve.set_defaults(run=run)
 
 
@@ -78,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         if (args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.estimate_scale or args.ins_drift is not None
                 or args.no_search):
             raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale, --ins-drift and --no-search apply to agent-by-agent solves, "
-                             "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma/--workers/--dask); drop one of them")
+                             "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma); drop one of them")
         if args.truth is not None:
             raise InputError(f"{args.input}: --truth compares agent-by-agent solves, not networks; drop --truth (or the network options)")
         return network.run(args, csv_format, text)
@@ -102,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         truths = match_truths(truths, dict(star.agents))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the results' warnings
-        result = solve(star, params)
+        result = solve(star, params, workers=args.workers or 1, dask=args.dask)
     text_out = text_stream(args.json)
     print(f"{star.source}: {len(star)} agent(s)", file=text_out)
     print(format_summary(result), file=text_out)

@@ -11,25 +11,36 @@ import time
 from fglocal.cli.common import check_output_file, choice_list, emit_json, float_list, int_option, text_stream
 from fglocal.cli.simulate import MAX_SNR_DB
 
+EXAMPLES = """examples:
+  fglocal sweep --snr 10,20,30 --n 7,10,30 --trials 50 --seed 1 --out sweep.jsonl --json summary.json
+  fglocal sweep --snr 30 --n 10 --trials 20 --method fglocal,sdp_lm --kind circle,figure_eight --markdown
+"""
+
 
 def add_parser(commands) -> None:
-    sweep = commands.add_parser("sweep", help="Monte Carlo sweep over SNR, N, trajectory kind and method, against the Cramer-Rao bound")
-    sweep.add_argument("--snr", required=True, metavar="DB,...", help="SNR levels [dB], e.g. 10,20,30")
-    sweep.add_argument("--n", required=True, metavar="N,...", help="measurement counts (>= 7), e.g. 7,10,30")
-    sweep.add_argument("--trials", default="200", help="random scenarios per cell (default 200)")
-    sweep.add_argument("--seed", default="1", help="root seed (default 1)")
-    sweep.add_argument("--kind", default="random_walk", metavar="KIND,...", help="trajectory kinds (default random_walk)")
-    sweep.add_argument("--method", default="sdp_lm", metavar="M,...",
-                       help="methods: sdp_lm (default; the paper: one SDP rounding + LM), fglocal (SDP + multi-hypothesis search), "
-                            "sdp_gf (the paper's gradient flow), naive_lm")
-    sweep.add_argument("--frame", default="so3", help="local frame: so3 or yaw (default so3)")
-    sweep.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
-    sweep.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
-    sweep.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
-    sweep.add_argument("--markdown", action="store_true", help="print the summary as a Markdown table")
-    sweep.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
-    sweep.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
-    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS
+    from fglocal.simulation.sweep import METHODS
+
+    sweep = commands.add_parser("sweep", help="Monte Carlo sweep over SNR, N, trajectory kind and method, against the Cramer-Rao bound",
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    grid = sweep.add_argument_group("the grid")
+    grid.add_argument("--snr", required=True, metavar="DB,...", help="SNR levels [dB], e.g. 10,20,30")
+    grid.add_argument("--n", required=True, metavar="N,...", help="measurement counts (>= 7), e.g. 7,10,30")
+    grid.add_argument("--trials", default="200", help="random scenarios per cell (default 200)")
+    grid.add_argument("--seed", default="1", help="root seed (default 1)")
+    grid.add_argument("--kind", default="random_walk", metavar="KIND,...", help="trajectory kinds, any of " + ", ".join(TRAJECTORY_KINDS) + " (default random_walk)")
+    grid.add_argument("--method", default="fglocal", metavar="M,...",
+                      help="methods, any of: " + "; ".join(f"{name} ({what})" for name, what in METHODS.items()) + ". Default fglocal")
+    grid.add_argument("--frame", default="so3", metavar="FRAME", help="local frame, one of " + ", ".join(FRAME_KINDS) + " (default so3; yaw: gravity-aligned)")
+    grid.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    output = sweep.add_argument_group("output")
+    output.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
+    output.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
+    output.add_argument("--markdown", action="store_true", help="print the summary as a Markdown table")
+    output.add_argument("--no-progress", action="store_true", help="no progress bar")
+    computation = sweep.add_argument_group("computation")
+    computation.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
+    computation.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
     sweep.set_defaults(run=run)
 
 

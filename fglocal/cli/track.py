@@ -16,19 +16,29 @@ import sys
 
 from fglocal.cli.common import check_output_file, positive_float
 
+EXAMPLES = """examples:
+  fglocal track scenarios/dstg_flight.csv --jsonl steps.jsonl
+  cat scenarios/dstg_flight.csv | fglocal track - --jsonl - > steps.jsonl    # progress on stderr
+"""
+
 
 def add_parser(commands) -> None:
     from fglocal.models import MODEL_NAMES
 
-    track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range")
-    track.add_argument("input", help="measurement CSV (as for 'fglocal solve'), rows in time order, or '-' for standard input")
-    track.add_argument("--jsonl", metavar="OUT", help="write one JSON line per range to OUT ('-' for stdout; the progress lines then go to stderr)")
-    track.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
+    track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range",
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    track.add_argument("input", help="measurement CSV (as for 'fglocal solve': t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]), "
+                       "rows in time order, or '-' for standard input")
+    output = track.add_argument_group("output")
+    output.add_argument("--jsonl", metavar="OUT", help="write one JSON line per range to OUT ('-' for stdout; the progress lines then go to stderr)")
+    model = track.add_argument_group("measurement model")
+    model.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
                        "(default: the file's sigma column, else estimated from the residuals)")
-    track.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
-    track.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
-    track.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
-    track.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
+    model.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
+    model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
+    model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
+    solver = track.add_argument_group("solver")
+    solver.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
     track.set_defaults(run=run)
 
 

@@ -38,7 +38,7 @@ DEFAULT_AGENT = "agent"
 HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma][, local_yaw_deg | local_qw, local_qx, local_qy, local_qz]"
 
 PLAN_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z")
-_PLAN_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma]"
+_PLAN_HEADER_HINT = "t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z[, sigma] (a measurement CSV's range and orientation columns are ignored)"
 
 LINK_REQUIRED_COLUMNS = ("a", "b", "a_x", "a_y", "a_z", "b_x", "b_y", "b_z", "range")
 LINK_OPTIONAL_COLUMNS = ("t", "sigma", "a_sigma", "b_sigma")
@@ -308,22 +308,24 @@ def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Trajectories:
-    """One agent's planned trajectory pair: (N, 3) reference and INS positions, optional sigma and t."""
+    """One agent's planned trajectory pair: (N, 3) reference and INS positions, optional sigma and t;
+    ``ignored_columns``: the measured columns of a flown file that planning does not use (range, orientation)."""
 
     agent: str
     ref_position_m: np.ndarray
     local_position_m: np.ndarray
     sigma_m: np.ndarray | None
     time_s: np.ndarray | None
+    ignored_columns: tuple[str, ...] = ()
 
 
 def read_trajectories_csv(path: str | Path, text: str | None = None) -> dict[str, Trajectories]:
-    """Read a planning CSV (the measurement CSV without ``range``); one-line errors like the solver's."""
+    """Read a planning CSV: the measurement CSV, whose ``range`` and orientation columns (a flown
+    flight's) are read past and named in ``ignored_columns``; one-line errors like the solver's."""
     text = read_text(path) if text is None else text
-    first = next((line for _, line in _lines(text) if line.strip() and not line.lstrip().startswith("#")), None)
-    if first is not None and "range" in header_names(first):
-        raise InputError(f"{path}: a planning file has no 'range' column (ranges are predicted); drop it, or run 'fglocal solve'")
-    table = read_table(path, PLAN_COLUMNS, ("t", "agent", "sigma"), _PLAN_HEADER_HINT, "waypoints", "planned measurement", text=text)
+    table = read_table(path, PLAN_COLUMNS, ("t", "agent", "sigma", "range") + ORIENTATION_COLUMNS, _PLAN_HEADER_HINT, "waypoints",
+                       "planned measurement", text=text)
+    ignored = tuple(name for name in ("range",) + ORIENTATION_COLUMNS if name in table.column)
     extras = [name for name in ("sigma", "t") if name in table.column]
     columns = _Columns(PLAN_COLUMNS + tuple(extras))
     for number, cells in table.rows:
@@ -335,7 +337,7 @@ def read_trajectories_csv(path: str | Path, text: str | None = None) -> dict[str
     for agent in columns.store:
         c = columns.arrays(agent)
         out[agent] = Trajectories(agent, np.column_stack([c["ref_x"], c["ref_y"], c["ref_z"]]),
-                                  np.column_stack([c["local_x"], c["local_y"], c["local_z"]]), c.get("sigma"), c.get("t"))
+                                  np.column_stack([c["local_x"], c["local_y"], c["local_z"]]), c.get("sigma"), c.get("t"), ignored)
     return out
 
 

@@ -582,8 +582,23 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
     )
 
 
-def solve(star: StarProblem, params: SolveParams = SolveParams()) -> StarResult:
-    """Solve every agent of a star problem on its own (paper Remark, Sec. III)."""
+def solve(star: StarProblem, params: SolveParams = SolveParams(), workers: int = 1, dask: str | None = None) -> StarResult:
+    """Solve every agent of a star problem on its own (paper Remark, Sec. III): serially, or the
+    agents shared among ``workers`` local processes or a Dask scheduler (``dask``: an address or
+    "local"; :func:`fglocal.core.parallel.map_chunks`). The results do not depend on how."""
+    from fglocal.core.parallel import map_chunks, split
+
     if not isinstance(star, StarProblem):
         raise InputError(f"solve takes a StarProblem (several agents), got {type(star).__name__}; for one agent call solve_agent")
-    return StarResult({name: solve_agent(problem, params) for name, problem in star.agents.items()}, star.source)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"workers must be a whole number >= 1 (1: serial), got {workers!r}")
+    items = list(star.agents.items())
+    chunks = [(chunk, params) for chunk in split(items, workers if dask is None else max(workers, len(items)))]
+    solved = map_chunks(_solve_chunk, chunks, workers, dask) if (workers > 1 and len(items) > 1) or dask is not None else [_solve_chunk(c) for c in chunks]
+    return StarResult({name: result for chunk in solved for name, result in chunk}, star.source)
+
+
+def _solve_chunk(chunk) -> list[tuple[str, AgentResult]]:
+    """One worker's share of a star: [(name, result)] (top level: it is pickled to the workers)."""
+    items, params = chunk
+    return [(name, solve_agent(problem, params)) for name, problem in items]

@@ -70,7 +70,7 @@ class SweepGrid:
     trials: int
     seed: int = 1
     kinds: tuple[str, ...] = ("random_walk",)
-    methods: tuple[str, ...] = ("sdp_lm",)
+    methods: tuple[str, ...] = ("fglocal",)
     frame: str = "so3"
     brute_force_starts: int = 0
 
