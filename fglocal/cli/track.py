@@ -3,7 +3,8 @@
 A thin layer over :class:`fglocal.RangeTracker`: rows are read as they arrive
 (:func:`fglocal.io.csv_stream.iter_measurement_rows`, the same checks as ``fglocal solve``), each is
 added, and its step is written (and flushed) at once; after the last row every agent's final batch
-solve is written with ``"trigger": "final"``.
+solve is written with ``"final": true`` (``"trigger": "final"``, the row index and time of the
+agent's last range).
 """
 
 from __future__ import annotations
@@ -12,23 +13,32 @@ import argparse
 import json
 import os
 import sys
-import time
 
 from fglocal.cli.common import check_output_file, positive_float
+
+EXAMPLES = """examples:
+  fglocal track scenarios/dstg_flight.csv --jsonl steps.jsonl
+  cat scenarios/dstg_flight.csv | fglocal track - --jsonl - > steps.jsonl    # progress on stderr
+"""
 
 
 def add_parser(commands) -> None:
     from fglocal.models import MODEL_NAMES
 
-    track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range")
-    track.add_argument("input", help="measurement CSV (as for 'fglocal solve'), rows in time order, or '-' for standard input")
-    track.add_argument("--jsonl", metavar="OUT", help="write one JSON line per range to OUT ('-' for stdout; the progress lines then go to stderr)")
-    track.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
+    track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range",
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    track.add_argument("input", help="measurement CSV (as for 'fglocal solve': t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]), "
+                       "rows in time order, or '-' for standard input")
+    output = track.add_argument_group("output")
+    output.add_argument("--jsonl", metavar="OUT", help="write one JSON line per range to OUT ('-' for stdout; the progress lines then go to stderr)")
+    model = track.add_argument_group("measurement model")
+    model.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
                        "(default: the file's sigma column, else estimated from the residuals)")
-    track.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
-    track.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
-    track.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
-    track.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
+    model.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
+    model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
+    model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
+    solver = track.add_argument_group("solver")
+    solver.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
     track.set_defaults(run=run)
 
 
@@ -46,15 +56,6 @@ def _lines(path: str):
         raise
     with handle:
         yield from handle
-
-
-def _final_record(name: str, result, row: int, seconds: float) -> dict:
-    pose = result.world_T_local
-    return {"row": row, "t": None, "agent": name, "n": result.num_measurements, "status": result.status.value, "status_reason": result.status_reason,
-            "buffering": False, "rotation": None if pose is None else pose.rotation().matrix().tolist(),
-            "translation": None if pose is None else list(map(float, pose.translation())),
-            "covariance": None if result.covariance is None else result.covariance.tolist(), "cost": result.cost,
-            "full_solve": True, "trigger": "final", "innovation_sigma": None, "update_ms": 1e3 * seconds}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,11 +82,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"row {step.row} {step.agent} n={step.num_measurements} {step.status.value}"
                   + (f" full solve ({step.trigger})" if step.full_solve else f" {step.trigger}") + f" {1e3 * step.update_s:.1f} ms", file=progress, flush=True)
         for name in tracker.agents:
-            t0 = time.perf_counter()
-            final = tracker.finalize(name)
-            if name in final:
-                _emit(out, _final_record(name, final[name], tracker.rows, time.perf_counter() - t0))
-                print(f"final {name}: {final[name].status.value} (batch solve of {final[name].num_measurements} ranges)", file=progress, flush=True)
+            final = tracker.final_step(name)
+            if final is not None:
+                _emit(out, final.as_dict())
+                print(f"final {name}: {final.status.value} (batch solve of {final.num_measurements} ranges, last row {final.row})",
+                      file=progress, flush=True)
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
