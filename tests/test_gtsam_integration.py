@@ -1,5 +1,7 @@
 """The pose-to-pose and point-variable range factors, and the drop-in functions with a caller's keys."""
 
+from pathlib import Path
+
 import gtsam
 import numpy as np
 import pytest
@@ -17,6 +19,8 @@ import fglocal
 from fglocal.factors.links import pose_pose_range_errors_and_jacobians
 from tests.sampling import random_problem, random_rotation, rotation_near
 from tests.tolerances import FACTOR_ERROR_M, JACOBIAN_REL
+
+FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 
 seeds = st.integers(0, 2**32 - 1)
 A, B = gtsam.symbol("a", 1), gtsam.symbol("b", 2)  # a caller's own keys
@@ -196,7 +200,7 @@ def test_seed_pose_returns_the_pose_its_status_covariance_and_a_ready_prior():
 
 
 def test_seed_pose_of_an_ambiguous_or_unobservable_agent_gives_no_prior(rng):
-    flight = fglocal.read_measurements_csv("scenarios/dstg_flight.csv").agents["uav2"]
+    flight = fglocal.read_measurements_csv(FLIGHT).agents["uav2"]
     seed = fglocal.seed_pose(flight, A)
     assert seed.status == fglocal.Status.AMBIGUOUS and seed.prior is None and seed.world_T_local is not None
     assert isinstance(seed.prior_factor(), gtsam.PriorFactorPose3)  # asked for explicitly: built anyway
