@@ -10,8 +10,9 @@ from gtsam.utils.numerical_derivative import numericalDerivative11
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fglocal import GravityAligned, ProblemError, SolveParams, Status, read_measurements_csv, solve_agent
+from fglocal import GravityAligned, ProblemError, RangeProblem, SolveParams, Status, read_measurements_csv, solve_agent
 from fglocal.cli.main import main
+from fglocal.core.findings import Code
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import geodesic_angle_rad, rz, yaw_of, yaw_pitch_roll_deg
 from fglocal.factors.model import model_range_factor, model_range_factors
@@ -197,3 +198,50 @@ def test_small_sdp_is_exact_without_noise(rng):
     norm = Normalization.for_problem(problem)
     psi, ratio = sdp_yaw(norm.world(problem.ref_position_m), norm.local(problem.local_position_m), problem.range_m / norm.scale_m)
     assert abs(np.sin(psi - yaw_of(rot))) < 1e-3 and np.cos(psi - yaw_of(rot)) > 0 and ratio > 1e3  # interior-point accuracy
+
+
+# --- issue 23, item 7: level flights at different heights ---------------------------------------------
+
+
+def level_problem(rng, n=30, sigma_m=5.0, ref_height_m=300.0, agent_height_m=700.0):
+    """The reference level at ``ref_height_m``, the agent level at ``agent_height_m`` (400 m above),
+    its INS frame yawed at random with its own level 50 m below the world's offset: returns
+    (problem, yaw, T). The ranges fix T_z up to the mirror below the reference's plane."""
+    s = np.linspace(0, 1, n)
+    ref = np.c_[400 * np.cos(2 * np.pi * s), 250 * np.sin(2 * np.pi * s), np.full(n, ref_height_m)]
+    world = np.c_[300 * np.sin(3 * np.pi * s) + 100, 350 * np.cos(2 * np.pi * s) - 50, np.full(n, agent_height_m)]
+    yaw = rng.uniform(-np.pi, np.pi)
+    trans = np.array([rng.uniform(-200, 200), rng.uniform(-200, 200), agent_height_m - 50.0])
+    local = (world - trans) @ rz(yaw)
+    ranges = np.linalg.norm(world - ref, axis=1) + sigma_m * rng.normal(size=n)
+    return RangeProblem(ref, local, ranges, sigma_m=sigma_m), yaw, trans
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_level_flights_at_different_heights_find_the_truth_and_its_mirror(seed):
+    """Before: `unobservable`, "t_z is not determined", residual RMS ~70 m where the truth fits at
+    ~5 m (the lifted T_z column vanishes, so every start had T_z = 0: a saddle of the cost)."""
+    problem, yaw, trans = level_problem(np.random.default_rng(seed))
+    result = solve_agent(problem, FOUR)
+    assert result.status == Status.AMBIGUOUS, result.status_reason
+    assert result.residual_rms_m < 2.0 * 5.0
+    assert not any(f.code == Code.RANK_DEFICIENT for f in result.findings)
+    solutions = [(result.world_R_local, result.world_t_local)] + [(a.world_R_local, a.world_t_local) for a in result.alternatives]
+    truth_like = [t for r, t in solutions if np.degrees(geodesic_angle_rad(r, rz(yaw))) < 3.0 and np.linalg.norm(t - trans) < 25.0]
+    local_height = 700.0 - trans[2]
+    mirror_like = [t for r, t in solutions if abs(t[2] - (2 * 300.0 - 700.0 - local_height)) < 25.0]  # the agent at -100 m
+    assert truth_like and mirror_like, solutions
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_level_flights_in_one_plane_are_never_ok(seed):
+    """Both level at the same height: t_z has no gradient at the truth, so either it is named free
+    (`unobservable`, the rest under partial), or the noise puts the agent a little above or below
+    the plane and the mirror pair is `ambiguous` with the truth inside 3.3 sigma of t_z."""
+    problem, _, trans = level_problem(np.random.default_rng(seed), agent_height_m=300.0)
+    result = solve_agent(problem, FOUR)
+    if result.status == Status.UNOBSERVABLE:
+        assert result.partial is not None and result.partial.undetermined == ("t_z",)
+    else:
+        assert result.status == Status.AMBIGUOUS, result.status_reason
+        assert abs(result.world_t_local[2] - trans[2]) < 3.3 * result.world_sigmas.translation_sigma_m[2]

@@ -50,11 +50,14 @@ def test_an_agent_localized_through_an_ambiguous_one_is_not_ok():
     assert z.status == Status.AMBIGUOUS and any(f.code == fglocal.Code.AMBIGUOUS_VIA for f in z.findings), z.status_reason
 
 
-@pytest.mark.parametrize("ratio", [0.25, 0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("ratio", [0.25, 0.5, 1.0, 2.0, 4.0, 10.0])
 def test_goodness_of_fit_against_the_given_sigma(ratio):
     """Over 24 seeded problems (N = 20, 14 dof) with true sigma 10 m and a given sigma 10 m * ratio,
-    the rejections of the chi-square test (99.9 %) match its power: P(chi2_14 > 36.1 ratio^2), 1.000
-    at ratio 0.25, 0.83 at 0.5 (band: at least 15 of 24, 2.8 sd below the mean), 0.001 when right."""
+    the rejections of the two-sided chi-square test (99.9 %) match its power:
+    P(chi2_14 > q_hi ratio^2) + P(chi2_14 < q_lo ratio^2) with q_hi, q_lo its 99.95 % and 0.05 %
+    quantiles: 1.000 at ratio 0.25, 0.80 at 0.5 (band: at least 14 of 24, 2.8 sd below the mean),
+    0.001 when right, 0.30 at 2 (band: 1-13 of 24, 2.7 sd either side), 1.000 at 4 and 10 (a sigma far too large: before
+    the test was one-sided and 10x passed as ok with chi-square 0.19, p = 1.0)."""
     rejected, trials = 0, 24
     for seed in range(trials):
         problem, *_ = random_problem(np.random.default_rng(seed), 20, sigma_m=10.0)
@@ -63,16 +66,42 @@ def test_goodness_of_fit_against_the_given_sigma(ratio):
         assert result.fit.statistic == pytest.approx(np.sum((result.residuals_m / (10.0 * ratio)) ** 2))
         if result.fit.rejected:
             rejected += 1
-            assert result.status == Status.INCONSISTENT and "looks too small" in result.status_reason
+            assert result.status == Status.INCONSISTENT
+            assert ("looks too small" if ratio < 1.0 else "looks too large") in result.status_reason
             assert result.world_R_local is not None  # the pose stands; its covariance is flagged
-    power = stats.chi2.sf(stats.chi2.ppf(FIT_LEVEL, 14) * ratio**2, 14)
-    if ratio == 0.25:
+    alpha = (1.0 - FIT_LEVEL) / 2.0
+    power = stats.chi2.sf(stats.chi2.ppf(1.0 - alpha, 14) * ratio**2, 14) + stats.chi2.cdf(stats.chi2.ppf(alpha, 14) * ratio**2, 14)
+    if ratio in (0.25, 4.0, 10.0):
         assert power > 0.999 and rejected == trials
     elif ratio == 0.5:
-        assert 0.8 < power < 0.86 and rejected >= 15
+        assert 0.78 < power < 0.82 and rejected >= 14
+    elif ratio == 2.0:
+        assert 0.28 < power < 0.32 and 1 <= rejected <= 13
     else:
-        # P(reject) = 0.001 per trial when the sigma is right (less when it is too large)
-        assert power <= 0.001 + 1e-12 and rejected == 0
+        # P(reject) = 0.001 per trial when the sigma is right
+        assert power == pytest.approx(0.001) and rejected == 0
+
+
+def test_the_fit_tests_false_alarm_rate_stays_near_its_level():
+    """Statistical: 300 seeded problems (N = 20, 14 dof; 6-DOF, 4-DOF, planar alike) solved with
+    their true sigma: each side of the two-sided test rejects with probability 0.0005, so the
+    count of rejections is Binomial(300, 0.001), mean 0.3; band: at most 3 (P(X >= 4) = 2.6e-4).
+    A lower tail that fired on the nonlinear fit's slightly small residuals would exceed it."""
+    from tests.test_planar import ground_problem
+
+    rejected = 0
+    for seed in range(300):
+        rng = np.random.default_rng(1000 + seed)
+        if seed % 3 == 2:
+            problem, *_ = ground_problem(rng, n=17, sigma_m=0.3)  # 17 - 3 = 14 dof
+            params = SolveParams(model="planar", region=None)
+        else:
+            problem, *_ = random_problem(rng, 20, sigma_m=10.0)
+            params = SolveParams(region=None)
+        result = solve_agent(problem, params)
+        assert result.fit is not None and result.fit.dof == 14
+        rejected += result.fit.rejected
+    assert stats.binom.sf(3, 300, 1.0 - FIT_LEVEL) < 3e-4 and rejected <= 3
 
 
 def test_the_suggested_sigma_is_the_residual_sigma():
@@ -81,7 +110,8 @@ def test_the_suggested_sigma_is_the_residual_sigma():
     assert result.status == Status.INCONSISTENT
     assert result.fit.suggested_sigma_m == pytest.approx(np.sqrt(np.sum(result.residuals_m**2) / 24))
     assert 9.0 < result.fit.suggested_sigma_m < 20.0 and f"{result.fit.suggested_sigma_m:.3g} m" in result.status_reason
-    assert result.fit.p_value < 1e-6 and result.fit.p_value == pytest.approx(stats.chi2.sf(result.fit.statistic, 24), rel=1e-6, abs=1e-300)
+    assert result.fit.p_value < 1e-6 and result.fit.side == "too_small"
+    assert result.fit.p_value == pytest.approx(2.0 * stats.chi2.sf(result.fit.statistic, 24), rel=1e-6, abs=1e-300)  # two-sided
 
 
 def test_sigma_estimated_has_no_fit_test():

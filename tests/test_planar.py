@@ -144,3 +144,65 @@ def test_a_well_determined_planar_region_is_the_gaussian_ellipse(rng):
     ratios = result.region.volume_ratios()
     assert result.region.gaussian_consistent and np.all(ratios > 0.9) and np.all(ratios < 1.1)
     assert np.all([np.linalg.matrix_rank(e["shape_m2"], tol=1e-9 * np.trace(e["shape_m2"])) == 2 for part in result.region.waypoint_regions for e in part])
+
+
+# --- issue 23, item 7: short and still windows ---------------------------------------------------------
+
+
+def still_robot_problem(rng, n=16, sigma_m=0.05, jitter_m=0.002):
+    """A robot standing still (INS jitter ``jitter_m``) ranging in turn to 4 beacons: its world
+    position is fixed by the ranges, its yaw by nothing."""
+    beacons = np.array([[-30.0, -25.0, 0.0], [35.0, -20.0, 0.0], [25.0, 30.0, 0.0], [-20.0, 35.0, 0.0]])
+    ref = beacons[np.arange(n) % 4]
+    yaw, trans = rng.uniform(-np.pi, np.pi), np.array([rng.uniform(-10, 10), rng.uniform(-10, 10), 0.0])
+    local = np.c_[jitter_m * rng.normal(size=(n, 2)), np.zeros(n)]
+    world = local @ rz(yaw).T + trans
+    ranges = np.linalg.norm(world - ref, axis=1) + sigma_m * rng.normal(size=n)
+    return RangeProblem(ref, local, ranges, sigma_m=sigma_m)
+
+
+def test_the_planar_model_solves_the_first_rows_of_plaza_without_a_traceback(tmp_path, capsys):
+    """Three rows with two beacons and a robot that moved 1 mm: every lifted start lay far away,
+    and the search had nothing to screen (ValueError: need at least one array to stack)."""
+    lines = (ROOT / "scenarios" / "plaza1.csv").read_text().splitlines()
+    path = tmp_path / "p.csv"
+    path.write_text("\n".join(lines[:5]) + "\n")
+    report = tmp_path / "p.json"
+    assert main(["solve", str(path), "--model", "planar", "--json", str(report)]) == 0
+    agent = json.loads(report.read_text())["agents"]["plaza1"]
+    assert agent["status"] == "unobservable" and agent["rotation"] is None
+
+
+def test_a_still_plaza_window_says_the_yaw_is_not_determined():
+    """The first 14 rows of Plaza 1 (the robot still, 2 mm of spread): `ok` with a yaw 1-sigma of
+    17,310 deg before; now unobservable, naming the yaw."""
+    run = read_measurements_csv(ROOT / "scenarios" / "plaza1.csv").agents["plaza1"]
+    result = solve_agent(run.subset(np.arange(run.num_measurements) < 14), SolveParams(model="planar"))
+    assert result.status == Status.UNOBSERVABLE, result.status_reason
+    assert "yaw is not determined" in result.status_reason and result.world_R_local is None
+    assert any(f.code == Code.ROTATION_UNDETERMINED for f in result.findings)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_still_robot_ranging_to_four_beacons_is_never_ok(seed):
+    result = solve_agent(still_robot_problem(np.random.default_rng(seed)), SolveParams(model="planar"))
+    assert result.status == Status.UNOBSERVABLE, (result.status, result.status_reason)
+    assert result.covariance is None
+
+
+def test_a_moving_robot_keeps_its_yaw(rng):
+    """The check does not touch a determined yaw: the ground robot's yaw 1-sigma is a fraction of a degree."""
+    problem, *_ = ground_problem(rng)
+    result = solve_agent(problem, SolveParams(model="planar"))
+    assert result.status == Status.OK and not any(f.code == Code.ROTATION_UNDETERMINED for f in result.findings)
+
+
+def test_tracking_plaza_under_the_planar_model_survives_its_first_full_solve(tmp_path):
+    """`fglocal track plaza1.csv --model planar` died at its first full solve (3 rows)."""
+    lines = (ROOT / "scenarios" / "plaza1.csv").read_text().splitlines()
+    path = tmp_path / "p.csv"
+    path.write_text("\n".join(lines[:42]) + "\n")
+    out = tmp_path / "steps.jsonl"
+    assert main(["track", str(path), "--model", "planar", "--no-region", "--jsonl", str(out)]) == 0
+    steps = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(steps) >= 40 and all(s.get("status") != "ok" for s in steps[:12])

@@ -32,18 +32,21 @@ bench = load_script("bench_coverage")
 
 
 def _coverage(model: str, snr: float, known: bool, n: int = 12, seed: int = 7):
-    region_hits = gaussian_hits = count = 0
+    region_hits = gaussian_hits = count = free_yaw = 0
     for i in range(PROBLEMS):
         rng = np.random.default_rng([seed, i])
         problem, truth = bench.make_problem(rng, n, snr, model, known)
         result = solve_agent(problem, SolveParams(model=model))
+        if any(f.code == Code.ROTATION_UNDETERMINED for f in result.findings):
+            free_yaw += 1  # every yaw on the circle fits (4 DOF, 20 dB, N = 12: 10 of 60): unobservable, no pose claimed
+            continue
         if result.region is None:
             continue
         region, gaussian = waypoint_coverage(result, truth, problem.local_position_m)
         region_hits += region * n
         gaussian_hits += (gaussian or 0.0) * n
         count += n
-    assert count >= 0.9 * PROBLEMS * n, "too many problems without a region"
+    assert free_yaw <= 0.2 * PROBLEMS and count >= 0.9 * (PROBLEMS - free_yaw) * n, "too many problems without a region"
     return region_hits / count, gaussian_hits / count
 
 

@@ -34,6 +34,7 @@ class Code(str, enum.Enum):
     RANK_DEFICIENT = "rank_deficient"
     NO_SEED_WINDOW = "no_seed_window"
     SINGULAR_INFORMATION = "singular_information"
+    ROTATION_UNDETERMINED = "rotation_undetermined"
     NEARLY_COPLANAR = "nearly_coplanar"
     PLANAR_DATA = "planar_data"
     LIFTED_RANK_DEFICIENT = "lifted_rank_deficient"
@@ -67,6 +68,7 @@ _EFFECTS = {
     Code.RANK_DEFICIENT: Effect.UNOBSERVABLE,
     Code.NO_SEED_WINDOW: Effect.UNOBSERVABLE,
     Code.SINGULAR_INFORMATION: Effect.UNOBSERVABLE,
+    Code.ROTATION_UNDETERMINED: Effect.UNOBSERVABLE,
     Code.NEARLY_COPLANAR: Effect.GEOMETRY,
     Code.PLANAR_DATA: Effect.GEOMETRY,
     Code.LIFTED_RANK_DEFICIENT: Effect.GEOMETRY,
@@ -86,7 +88,7 @@ _EFFECTS = {
 #: Codes about the geometry: reported under ``observability.reasons``.
 GEOMETRY_CODES = frozenset({
     Code.TOO_FEW_FOR_UNIQUE, Code.PARALLEL_LINES, Code.BOTH_LINES, Code.AGENT_LINE, Code.REFERENCE_LINE,
-    Code.RANK_DEFICIENT, Code.NEARLY_COPLANAR, Code.PLANAR_DATA, Code.LIFTED_RANK_DEFICIENT,
+    Code.RANK_DEFICIENT, Code.ROTATION_UNDETERMINED, Code.NEARLY_COPLANAR, Code.PLANAR_DATA, Code.LIFTED_RANK_DEFICIENT,
 })
 
 

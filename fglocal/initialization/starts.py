@@ -146,3 +146,14 @@ def pose6_starts(estimate, random_starts: int, seed: int, norm: Normalization, d
     starts += [Start(f"random_{k}", randoms[k], resolved[first_random + k], primary=False) for k in range(len(randoms))]
     return starts
 
+
+
+def near_starts(starts: list[Start], limit: float) -> list[Start]:
+    """The starts whose t' lies within ``limit`` scene sizes (the cost is flat far away and LM
+    stalls there); when the lifted solve put every one far off (a degenerate lifted system: a
+    still agent, a reference on a line), each start's rotation with t' = 0 instead (the agent's
+    centroid on the reference's), so that the search always has starts to screen."""
+    kept = [s for s in starts if np.linalg.norm(s.translation_n) <= limit]
+    if kept or not starts:
+        return kept
+    return [Start(s.name + "+centred", s.rotation, np.zeros(3), s.bias_n, s.scale, s.primary) for s in starts]

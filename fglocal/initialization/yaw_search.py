@@ -51,7 +51,7 @@ class YawMinimum(NamedTuple):
 
 
 def lifted_given_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi: np.ndarray, weights: np.ndarray | None = None,
-                     calibration: RangeCalibration = RangeCalibration(), dims: int = 3):
+                     calibration: RangeCalibration = RangeCalibration(), dims: int = 3, with_norm: bool = False):
     """The lifted T-given-yaw solve with any range calibration, for a batch of yaws.
 
     Rows (q = Rz l - x; ``dims`` = 3 frees T, 2 frees only (T_x, T_y) with T_z = 0):
@@ -62,6 +62,7 @@ def lifted_given_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi
     ``ref``, ``local``, ``ranges`` are (N, 3), (N, 3), (N,) or batched (K, N, ...) alike; ``psi``
     (K,). Returns (T (K, 3), bias (K,), scale (K,), lifted cost (K,) = sum w r^2); a scale whose
     u is not positive, or whose 1 + k is not physical, comes back as 0 (the start carries no scale).
+    ``with_norm``: also |T|^2 (K,) as S implies it (S + b^2 with a bias, S + u b^2 with both).
     """
     psi = np.atleast_1d(np.asarray(psi, dtype=float))
     rot = rz_batch(psi)
@@ -99,7 +100,24 @@ def lifted_given_yaw(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi
         scale, bias = np.where(physical, scale, 0.0), np.where(physical, bias, 0.0)
     elif calibration.bias:
         bias = solution[:, column]
-    return translation, bias, scale, cost
+    if not with_norm:
+        return translation, bias, scale, cost
+    u_of = 1.0 / (1.0 + scale) ** 2 if calibration.scale else np.ones(len(psi))
+    return translation, bias, scale, cost, solution[:, dims] + u_of * bias**2
+
+
+def level_starts(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, psi: np.ndarray, weights: np.ndarray | None = None,
+                 calibration: RangeCalibration = RangeCalibration()):
+    """T with both signs of T_z for each yaw ``psi`` (K,), for both trajectories level (centred
+    heights 0): the rows' T_z column 2 q_z vanishes, so the 3-D solve has no T_z (it returns 0,
+    a stationary point of the range cost, not a minimum); T_z enters only through |T|^2, and the
+    horizontal solve's S gives T_z^2 = |T|^2 - T_x^2 - T_y^2, the agent above and below the
+    reference's plane (a mirror pair). Returns (T (2K, 3), bias (2K,), scale (2K,), psi (2K,))."""
+    t, b, k, _, norm2 = lifted_given_yaw(ref, local, ranges, psi, weights, calibration, dims=2, with_norm=True)
+    height = np.sqrt(np.maximum(norm2 - np.sum(t[:, :2] ** 2, axis=1), 0.0))
+    up, down = t.copy(), t.copy()
+    up[:, 2], down[:, 2] = height, -height
+    return np.concatenate([up, down]), np.concatenate([b, b]), np.concatenate([k, k]), np.concatenate([psi, psi])
 
 
 def yaw_minima(ref: np.ndarray, local: np.ndarray, ranges: np.ndarray, weights: np.ndarray | None = None,

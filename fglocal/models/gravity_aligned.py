@@ -14,8 +14,9 @@ unique one (for each psi, 4 of the ranges fix T up to finitely many choices, and
 range is one more condition on the single psi).
 
 Starts (:mod:`fglocal.initialization.yaw_search`): every minimum of the exact lifted yaw search,
-the small 9x9 SDP (not with a bias), a ring of ``yaw_ring`` yaws with T given yaw, and the mirror
-of each lifted minimum projected onto a yaw.
+the small 9x9 SDP (not with a bias), a ring of ``yaw_ring`` yaws with T given yaw, the mirror
+of each lifted minimum projected onto a yaw, and, when both trajectories are level, each lifted
+yaw with T_z from |T|^2 above and below the reference's plane (the lifted T_z column vanishes there).
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ import numpy as np
 
 from fglocal.core.findings import Code, Finding
 from fglocal.core.so3 import E_Z, rz, rz_batch, wrap_angle, yaw_of
-from fglocal.initialization.starts import Initialization, Start, mirror_starts
-from fglocal.initialization.yaw_search import lifted_given_yaw, lifted_yaw_minima, sdp_yaw, translation_given_yaw, yaw_minima
+from fglocal.initialization.starts import Initialization, Start, mirror_starts, near_starts
+from fglocal.initialization.yaw_search import level_starts, lifted_given_yaw, lifted_yaw_minima, sdp_yaw, translation_given_yaw, yaw_minima
 from fglocal.models.base import Model, unit_directions
 
 #: Lifted minima kept as starts (best first).
@@ -37,6 +38,15 @@ LIFTED_MINIMA = 6
 #: A start whose lifted T lies more than this many scene sizes away is dropped: the cost is flat
 #: there and LM stalls (the real flight went from 21 starts / 14 "minima" to 7 / 4).
 MAX_START_DISTANCE = 10.0
+
+
+#: Both trajectories count as level when their centred heights spread less than this (normalised
+#: units, scene size 1): the lifted T_z column is then too weak to fix T_z, and level starts are added.
+LEVEL_SPREAD = 0.02
+
+
+def _level(data) -> bool:
+    return bool(np.std(data.ref[:, 2]) < LEVEL_SPREAD and np.std(data.local[:, 2]) < LEVEL_SPREAD)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +124,11 @@ class GravityAligned(Model):
         t_ring, b_ring, k_ring, _ = lifted_given_yaw(data.ref, data.local, data.ranges, ring, weights, calibration)
         starts += [Start(f"yaw_ring_{k}", rz(p), t, b, scale) for k, (p, t, b, scale) in enumerate(zip(ring, t_ring, b_ring, k_ring))]
         starts += mirror_starts(lifted, data, self.project)
-        starts = [s for s in starts if np.linalg.norm(s.translation_n) <= MAX_START_DISTANCE]
+        if _level(data):  # T_z from |T|^2, above and below the reference's plane
+            t_lvl, b_lvl, k_lvl, psi_lvl = level_starts(data.ref, data.local, data.ranges, np.array([psi for psi, *_ in minima] or ring),
+                                                        weights, calibration)
+            starts += [Start(f"level_{k}", rz(p), t, b, s) for k, (p, t, b, s) in enumerate(zip(psi_lvl, t_lvl, b_lvl, k_lvl))]
+        starts = near_starts(starts, MAX_START_DISTANCE)
         return Initialization(tuple(starts), "yaw_search", None, (), {"yaw_search": time.perf_counter() - start_time})
 
     def subset_solutions(self, ref, local, ranges, settings, with_bias):

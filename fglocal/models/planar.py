@@ -32,7 +32,7 @@ import numpy as np
 
 from fglocal.core.normalization import Normalization
 from fglocal.core.so3 import E_Z, rz, rz_batch, wrap_angle, yaw_of
-from fglocal.initialization.starts import Initialization, Start
+from fglocal.initialization.starts import Initialization, Start, near_starts
 from fglocal.initialization.yaw_search import lifted_given_yaw, yaw_minima
 from fglocal.models.base import Model, unit_directions
 
@@ -121,7 +121,7 @@ class Planar(Model):
         ring = np.linspace(-np.pi, np.pi, self.yaw_ring, endpoint=False)
         t_ring, b_ring, k_ring, _ = lifted_given_yaw(data.ref, data.local, data.ranges, ring, weights, calibration, dims=2)
         starts += [Start(f"yaw_ring_{k}", rz(p), t, b, s) for k, (p, t, b, s) in enumerate(zip(ring, t_ring, b_ring, k_ring))]
-        starts = [s for s in starts if np.linalg.norm(s.translation_n) <= MAX_START_DISTANCE]
+        starts = near_starts(starts, MAX_START_DISTANCE)
         return Initialization(tuple(starts), "yaw_search", None, (), {"yaw_search": time.perf_counter() - start_time})
 
     def subset_solutions(self, ref, local, ranges, settings, with_bias):

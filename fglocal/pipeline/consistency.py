@@ -7,8 +7,12 @@
   bookkeeping error, and the rows are named. Each range is tested against ``ANCHORS`` evenly spaced
   others (O(N), so a million-row agent costs no more than its data).
 * **Goodness of fit** (after the fit, sigma given): 2 cost = sum((r / sigma)^2) is chi-square with
-  N - dof degrees of freedom when sigma is right and the model holds; rejected at ``FIT_LEVEL``,
-  the given sigma is too small or the data hold outliers, and the residuals' own sigma is suggested.
+  N - dof degrees of freedom when sigma is right and the model holds. The test is two-sided at
+  ``FIT_LEVEL``: above the chi-square's upper (1 + FIT_LEVEL) / 2 quantile the given sigma is too
+  small or the data hold outliers; below its lower (1 - FIT_LEVEL) / 2 quantile the given sigma is
+  too large (the region and covariance then overstate the uncertainty as badly). Either way the
+  residuals' own sigma is suggested. After a robust refit the inliers are truncated at the outlier
+  threshold, which shrinks the statistic, so only the upper side is tested there.
 """
 
 from __future__ import annotations
@@ -41,9 +45,12 @@ class FitTest:
     Attributes:
         statistic: sum((residual / sigma)^2) over the ranges fitted.
         dof: those ranges minus the unknowns.
-        p_value: P(chi-square(dof) >= statistic); small = the residuals are too large for sigma.
+        p_value: two-sided, 2 min(P(chi-square(dof) >= statistic), P(chi-square(dof) <= statistic)),
+            at most 1 (one-sided upper after a robust refit); small = the residuals do not fit sigma.
         rejected: p_value < 1 - FIT_LEVEL.
         suggested_sigma_m: sqrt(SSR / dof), the sigma the residuals themselves suggest [m].
+        side: "too_small" (the residuals too large for the given sigma), "too_large" (too small for
+            it) or "" when not rejected.
     """
 
     statistic: float
@@ -51,6 +58,7 @@ class FitTest:
     p_value: float
     rejected: bool
     suggested_sigma_m: float
+    side: str = ""
 
 
 #: Rows processed at once (bounds the memory of a million-row agent).
@@ -97,21 +105,31 @@ def consistency_findings(problem: RangeProblem, robust: bool) -> list[Finding]:
                     f"transform can explain them; {fix}")]
 
 
-def fit_test(residuals_m: np.ndarray, sigma_m: np.ndarray, dof: int) -> FitTest | None:
-    """The chi-square test of ``residuals_m`` against ``sigma_m`` with N - ``dof`` degrees of freedom (None without redundancy)."""
-    from scipy import special  # scipy.stats.chi2.sf's own function, without its per-call overhead
+def fit_test(residuals_m: np.ndarray, sigma_m: np.ndarray, dof: int, two_sided: bool = True) -> FitTest | None:
+    """The chi-square test of ``residuals_m`` against ``sigma_m`` with N - ``dof`` degrees of freedom
+    (None without redundancy); ``two_sided`` False tests only the upper side (a robust refit)."""
+    from scipy import special  # scipy.stats.chi2's own functions, without their per-call overhead
 
     redundancy = len(residuals_m) - dof
     if redundancy <= 0:
         return None
     statistic = float(np.sum((residuals_m / sigma_m) ** 2))
-    p_value = float(special.chdtrc(redundancy, statistic))
-    return FitTest(statistic, redundancy, p_value, p_value < 1.0 - FIT_LEVEL, float(np.sqrt(np.sum(residuals_m**2) / redundancy)))
+    upper = float(special.chdtrc(redundancy, statistic))
+    lower = float(special.chdtr(redundancy, statistic)) if two_sided else 1.0
+    p_value = min(1.0, 2.0 * min(upper, lower)) if two_sided else upper
+    rejected = p_value < 1.0 - FIT_LEVEL
+    side = "" if not rejected else ("too_small" if upper <= lower else "too_large")
+    return FitTest(statistic, redundancy, p_value, rejected, float(np.sqrt(np.sum(residuals_m**2) / redundancy)), side)
 
 
 def fit_finding(test: FitTest, sigma_m: float, robust: bool) -> Finding:
+    level = f"rejected at {FIT_LEVEL:.1%}, two-sided" if test.side else f"rejected at {FIT_LEVEL:.1%}"
+    head = f"chi-square {test.statistic:.4g} on {test.dof} dof (p = {test.p_value:.2g}, {level})"
+    if test.side == "too_large":
+        return Finding(Code.FIT_REJECTED,
+                       f"the residuals are far smaller than the given sigma: {head}; the given sigma ({sigma_m:.3g} m) looks too large, "
+                       f"so the covariance and the region overstate the uncertainty; the residuals suggest sigma = {test.suggested_sigma_m:.3g} m")
     hint = "" if robust else " (try --robust)"
     return Finding(Code.FIT_REJECTED,
-                   f"the residuals do not fit the given sigma: chi-square {test.statistic:.4g} on {test.dof} dof (p = {test.p_value:.2g}, "
-                   f"rejected at {FIT_LEVEL:.1%}); the given sigma ({sigma_m:.3g} m) looks too small, or the data contain outliers{hint}; "
+                   f"the residuals do not fit the given sigma: {head}; the given sigma ({sigma_m:.3g} m) looks too small, or the data contain outliers{hint}; "
                    f"the residuals suggest sigma = {test.suggested_sigma_m:.3g} m, so the covariance understates the uncertainty")

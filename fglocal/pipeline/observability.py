@@ -213,3 +213,50 @@ def assess(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.n
     spreads = {"reference": shapes.ref_spreads_m.tolist(), "agent": shapes.agent_spreads_m.tolist(), "joint": joint_s.tolist()}
     return Observability(fisher, p_rank, a_rank, n, unique, shapes.ref_shape, shapes.agent_shape, spreads, bool(nearly_coplanar),
                          bool(observable), tuple(findings), determined, undetermined, bool(exactly_planar))
+
+
+def yaw_profile_rise(problem: RangeProblem, world_R_local: np.ndarray, world_t_local: np.ndarray, model: Model, sigma_m,
+                     bias_m: float = 0.0, scale: float = 0.0, grid: int = 72, iterations: int = 30, rows: int = 2048) -> float:
+    """How far the yaw's profile cost rises over the whole circle, in chi-square units: the largest
+    over ``grid`` yaws psi of min_T sum(r / sigma)^2 minus its value at the estimate, T (horizontal
+    only for a model with heights known) re-fitted for each psi by damped Gauss-Newton from the
+    estimate's T moved so that the agent's centroid stays put (the range calibration held at the
+    estimate's). An inexact inner fit only raises the profile, so a small rise is conclusive: no
+    yaw on the circle fits worse than the likelihood-ratio threshold, the yaw is not determined.
+    At most ``rows`` evenly spaced ranges are used (a bound on the work of a huge agent)."""
+    from fglocal.core.so3 import rz, rz_batch, yaw_of
+
+    n = problem.num_measurements
+    keep = np.unique(np.linspace(0, n - 1, min(rows, n)).round().astype(int))
+    ref, local, d = problem.ref_position_m[keep], problem.local_position_m[keep], problem.range_m[keep]
+    sigma = np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))[keep]
+    centre = ref.mean(axis=0)
+    ref = ref - centre
+    dims = 2 if model.heights_known else 3
+    psi0 = float(yaw_of(world_R_local))
+    psi = psi0 + np.linspace(0.0, 2.0 * np.pi, grid, endpoint=False)
+    rot = rz_batch(psi)
+    c_l = local.mean(axis=0)
+    t = (np.asarray(world_t_local, float) - centre + rz(psi0) @ c_l)[None] - np.einsum("kij,j->ki", rot, c_l)
+    rotated = np.einsum("kij,nj->kni", rot, local)
+
+    def cost_and_jacobian(t):
+        diff = rotated + (t[:, None, :] - ref[None])
+        dist = np.sqrt(np.sum(diff**2, axis=2))
+        r = ((1.0 + scale) * dist + bias_m - d[None]) / sigma[None]
+        jac = (1.0 + scale) * diff[..., :dims] / np.maximum(dist, 1e-12)[..., None] / sigma[None, :, None]
+        return np.sum(r**2, axis=1), r, jac
+
+    cost, r, jac = cost_and_jacobian(t)
+    damping = np.full(grid, 1e-3)
+    for _ in range(iterations):
+        normal = np.einsum("kni,knj->kij", jac, jac)
+        lifted = normal + damping[:, None, None] * np.diagonal(normal, axis1=1, axis2=2)[:, None, :] * np.eye(dims)[None]
+        step = np.zeros_like(t)
+        step[:, :dims] = -np.linalg.solve(lifted + 1e-12 * np.eye(dims)[None], np.einsum("kni,kn->ki", jac, r)[..., None])[..., 0]
+        new_cost, new_r, new_jac = cost_and_jacobian(t + step)
+        better = new_cost < cost
+        t = np.where(better[:, None], t + step, t)
+        cost, r, jac = np.where(better, new_cost, cost), np.where(better[:, None], new_r, r), np.where(better[:, None, None], new_jac, jac)
+        damping = np.where(better, damping / 10.0, damping * 10.0)
+    return float(np.max(cost) - cost[0])

@@ -32,7 +32,7 @@ from fglocal.pipeline.ambiguity import Alternative, describe_alternatives, likel
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.lm import converged_reason
-from fglocal.pipeline.observability import Observability, assess
+from fglocal.pipeline.observability import Observability, assess, yaw_profile_rise
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.polish import polish
 from fglocal.pipeline.refine import AgentGraph, CentredFrame, Covariances, Refinement, residuals_m, whitened_cost
@@ -59,6 +59,9 @@ POLISH_LEVEL = 0.999
 #: gtsam runs of the polish at most, per ``SearchSettings.polish`` distinct minima wanted (runs
 #: that meet an already polished minimum do not count towards those).
 POLISH_RUNS_PER_MINIMUM = 2
+#: Two-sided level of the rotation's interval: a rotation whose interval at this level spans the
+#: whole circle (z sigma >= 180 deg about some axis) is not determined by the data.
+ROTATION_LEVEL = 0.999
 
 
 # --- checks before any work --------------------------------------------------------------------------
@@ -382,7 +385,7 @@ def _consistency(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -> 
     sigma = run.problem.sigma_m
     if sigma is None or (robust and not fit.refit) or noise.sigma_m is None:
         return None
-    test = fit_test(residuals[fit.mask], sigma[fit.mask], run.params.dof)
+    test = fit_test(residuals[fit.mask], sigma[fit.mask], run.params.dof, two_sided=not fit.refit)
     if test is not None and test.rejected:
         run.findings.append(fit_finding(test, noise.sigma_m, robust))
     return test
@@ -449,8 +452,35 @@ def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observabili
             detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
             run.findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail}); "
                                         f"the geometry barely determines the {run.params.dof} unknowns"))
+    if covariances is not None and run.model.ins_attitude == "yaw":
+        run.findings.extend(_yaw_findings(run, fit, noise, covariances.pose))
     run.timings["marginals"] = time.perf_counter() - t0
     return covariances
+
+
+def _yaw_findings(run: _Run, fit: _Fit, noise: _Noise, pose_covariance: np.ndarray) -> list[Finding]:
+    """ROTATION_UNDETERMINED when a yaw model's yaw is not determined although the information is
+    not singular to round-off (an agent that moves a few millimetres: a still robot's yaw 1-sigma
+    17,310 deg): its linearised ROTATION_LEVEL interval spans the whole circle, and so does its
+    likelihood-ratio one (the profile cost over the circle rises by less than chi2_1(ROTATION_LEVEL);
+    a weak but bounded yaw, 1-sigma 60-140 deg at 20 dB and N = 12, is the region's to describe).
+    (6 DOF: its three angles' weakness is the region's to describe; not checked here.)"""
+    from scipy import stats
+    from scipy.special import ndtri
+
+    sigma_deg = float(np.degrees(np.sqrt(max(float(pose_covariance[2, 2]), 0.0))))  # rotation about the shared vertical
+    if float(ndtri(0.5 + ROTATION_LEVEL / 2.0)) * sigma_deg < 180.0 or noise.sigma_m is None:
+        return []
+    best, problem = fit.best, fit.problem
+    sigma = problem.sigma_m if problem.sigma_m is not None else noise.sigma_m
+    rise = yaw_profile_rise(problem, best.world_R_local, best.world_t_local, run.model, sigma, best.bias_m, best.scale)
+    threshold = float(stats.chi2.ppf(ROTATION_LEVEL, 1))
+    if rise >= threshold:
+        return []
+    spread = float(np.sqrt(np.mean(np.sum((problem.local_position_m - problem.local_position_m.mean(axis=0)) ** 2, axis=1))))
+    return [Finding(Code.ROTATION_UNDETERMINED, f"the yaw is not determined: every yaw on the circle fits within chi-square {rise:.3g} of the best "
+                    f"(the {ROTATION_LEVEL:.1%} threshold is {threshold:.3g}; linearised 1-sigma {sigma_deg:.3g} deg): the INS track spreads "
+                    f"{spread:.3g} m against ranges of {float(np.mean(problem.range_m)):.3g} m; move the agent further, or turn, while ranging")]
 
 
 def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None:
@@ -458,7 +488,7 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
     every minimum the search and the refinement found (:mod:`fglocal.pipeline.regions`); a finding
     when it is not the Gaussian ellipsoid."""
     settings, params = run.params.region, run.params
-    if settings is None or not observability.observable or has(run.findings, Code.INCONSISTENT_RANGES):
+    if settings is None or not observability.observable or has(run.findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     if params.robust is not None and not fit.refit:
         return None  # a robust cost has no likelihood-ratio threshold; the refit on the inliers has
