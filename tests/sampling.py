@@ -58,3 +58,28 @@ def random_network(rng: np.random.Generator, reference_ranges: dict, links: dict
     from fglocal.network.simulation import simulate_network
 
     return simulate_network(rng, reference_ranges, links, **kwargs)
+
+
+def near_straight_problem(rng: np.random.Generator, n: int = 25, sigma_m: float = 1.0, jitter_m: float = 1.0):
+    """Both trajectories straight (1000 m and 800 m legs in random directions) with ``jitter_m`` of
+    jitter, the agent's frame at a random rotation about 600 m up: returns (problem, R, T)."""
+    s = np.linspace(0, 1, n)
+    d_ref, d_agent = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+    ref = np.outer(1000.0 * s, d_ref) + jitter_m * rng.normal(size=(n, 3))
+    local = np.outer(800.0 * s, d_agent) + jitter_m * rng.normal(size=(n, 3))
+    rot = random_rotation(rng)
+    trans = 500.0 * rng.normal(size=3) + np.array([0.0, 0.0, 600.0])
+    ranges = np.linalg.norm(local @ rot.T + trans - ref, axis=1) + sigma_m * rng.normal(size=n)
+    return RangeProblem(ref, local, ranges, sigma_m=sigma_m), rot, trans
+
+
+def coplanar_problem(rng: np.random.Generator, n: int = 20, sigma_m: float = 1.0):
+    """Both trajectories exactly in a plane (z = 0 in each frame), the agent's frame at a random
+    rotation: reflecting it about the reference's plane keeps every range (a mirror): (problem, R, T)."""
+    s = np.linspace(0, 1, n)
+    ref = np.c_[500 * np.cos(2 * np.pi * s), 400 * np.sin(4 * np.pi * s), np.zeros(n)]
+    local = np.c_[300 * np.sin(2 * np.pi * s), 350 * np.cos(3 * np.pi * s), np.zeros(n)]
+    rot = random_rotation(rng)
+    trans = np.array([200.0, -300.0, 500.0]) + 100.0 * rng.normal(size=3)
+    ranges = np.linalg.norm(local @ rot.T + trans - ref, axis=1) + sigma_m * rng.normal(size=n)
+    return RangeProblem(ref, local, ranges, sigma_m=sigma_m), rot, trans

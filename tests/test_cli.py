@@ -94,7 +94,8 @@ def test_too_few_measurements_exit_1_naming_the_agent(tmp_path, capsys, rng):
 def test_no_search_gives_the_papers_single_rounding(capsys):
     assert main(["solve", str(FLIGHT), "--no-search", "--json", "-"]) == 0
     agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
-    assert agent["search"] == {"starts": 1, "distinct_minima": 1} and agent["alternatives"] == []
+    # one start; its mirror refined as the ambiguity check (issue 23): uav2's mirror fits, as the full search finds
+    assert agent["search"] == {"starts": 1, "distinct_minima": 2} and len(agent["alternatives"]) == 1 and agent["status"] == "ambiguous"
     assert agent["residual_rms_m"] == pytest.approx(4.65, abs=0.01)
 
 

@@ -151,6 +151,23 @@ def test_ranges_breaking_the_triangle_inequality_are_inconsistent():
     assert not clean_flags.any()
 
 
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("sigma_m", [2.0, None])  # sigma given: the fit test (the pose kept); estimated: the pair named
+def test_one_pair_breaking_the_triangle_inequality_by_500_m_is_inconsistent(seed, sigma_m):
+    """Range 0 made 500 m longer than range 1 plus everything their displacements allow: no
+    transform explains both. Before, with sigma estimated: `ambiguous` (seeds 0, 4) or `ok` (2, 5),
+    the one violated pair being fewer than half of range 0's anchors."""
+    problem, *_ = random_problem(np.random.default_rng(seed), 12, sigma_m=2.0)
+    ranges = problem.range_m.copy()
+    slack = np.linalg.norm(problem.ref_position_m[0] - problem.ref_position_m[1]) + np.linalg.norm(problem.local_position_m[0] - problem.local_position_m[1])
+    ranges[0] = ranges[1] + slack + 500.0
+    result = solve_agent(RangeProblem(problem.ref_position_m, problem.local_position_m, ranges, sigma_m=sigma_m))
+    assert result.status == Status.INCONSISTENT, result.status_reason
+    if sigma_m is None:
+        assert any(f.code == fglocal.Code.INCONSISTENT_RANGES for f in result.findings) and "row" in result.status_reason
+        assert result.world_R_local is None
+
+
 @pytest.mark.parametrize("value", [1e20, 1e156, -1e10])
 def test_huge_numbers_are_refused_with_the_field(value):
     problem, *_ = random_problem(np.random.default_rng(1), 10, sigma_m=1.0)

@@ -150,7 +150,8 @@ def test_pose3_in_and_out():
     # the same minimum, to what LM's cost tolerance fixes: a fraction of each direction's own 1-sigma (the flight's height is 1.7 km)
     xi = result.world_T_local.localCoordinates(again.world_T_local)
     assert np.all(np.abs(xi) <= OFFSET_ROTATION_SIGMA * np.sqrt(np.diagonal(result.covariance)))
-    assert again.status == fglocal.Status.OK and any(f.code == fglocal.Code.SEARCH_OFF for f in again.findings)  # uniqueness not checked
+    # uniqueness not checked by a search, but the mirror is: uav2's mirror fits (p = 1.00), as the search finds too
+    assert again.status == result.status == fglocal.Status.AMBIGUOUS and any(f.code == fglocal.Code.SEARCH_OFF for f in again.findings)
     assert result.best_fit_world_T_local.equals(result.world_T_local, 1e-12)
     with pytest.raises(fglocal.InputError, match="initial"):
         fglocal.solve_agent(flight, initial="identity")

@@ -167,3 +167,48 @@ def test_a_failed_sdp_falls_back_to_the_multi_start_search(rng, monkeypatch):
     assert geodesic_angle_rad(result.world_R_local, rot) < NOISE_FREE_ROTATION_RAD
     paper = solve_agent(problem, SolveParams(init="sdp", search=SearchSettings(enabled=False)))
     assert paper.status == Status.FAILED and paper.world_R_local is None and "SDP relaxation failed" in paper.status_reason
+
+
+# --- issue 23, item 6: `ok` never far outside its own region ----------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_near_straight_flights_are_never_ok(seed):
+    """1 m of jitter on straight 1000 m and 800 m legs, sigma 1 m, N = 25: before, `ok` in 7 of
+    these 12 seeds at 1-31 deg and 32-183 m off, the region holding none of the true waypoints in
+    5 of the 7."""
+    from tests.sampling import near_straight_problem
+
+    problem, *_ = near_straight_problem(np.random.default_rng(seed))
+    result = solve_agent(problem)
+    assert result.status != Status.OK
+    if result.status == Status.AMBIGUOUS and not result.alternatives:
+        assert "nearly straight" in result.status_reason
+
+
+def test_a_near_straight_flight_whose_rotation_is_determined_stays_ok():
+    """The same legs at sigma 1 cm: the 1 m of jitter fixes the rotation (1-sigma well under a degree)."""
+    from tests.sampling import near_straight_problem
+
+    problem, rot, _ = near_straight_problem(np.random.default_rng(3), sigma_m=0.01)
+    result = solve_agent(problem)
+    assert result.status == Status.OK, result.status_reason
+    assert np.degrees(geodesic_angle_rad(result.world_R_local, rot)) < 1.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_no_search_and_a_given_start_check_the_mirror_on_coplanar_flights(seed):
+    """Exactly coplanar flights: `--no-search` and `solve_agent(initial=...)` (here the truth itself)
+    said `ok` (the search_off warning did not change the status); the mirror is now refined as well
+    and the likelihood-ratio test names it, as the search does."""
+    import gtsam
+
+    from fglocal import SearchSettings
+    from tests.sampling import coplanar_problem
+
+    problem, rot, trans = coplanar_problem(np.random.default_rng(seed))
+    for result in (solve_agent(problem, SolveParams(search=SearchSettings(enabled=False))),
+                   solve_agent(problem, initial=gtsam.Pose3(gtsam.Rot3(rot), trans))):
+        assert result.status != Status.OK, result.status_reason
+        if result.status == Status.AMBIGUOUS:
+            assert result.alternatives and "mirror" in " ".join(f.message for f in result.findings)

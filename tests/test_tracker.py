@@ -202,3 +202,19 @@ def test_the_library_page_tracker_snippet_runs(monkeypatch):
     scope: dict = {}
     exec(compile(snippet, "docs/library.md", "exec"), scope)
     assert scope["final"].status == fglocal.Status.AMBIGUOUS and scope["step"].status == fglocal.Status.AMBIGUOUS
+
+
+def test_no_ok_step_is_far_outside_its_covariance_on_near_straight_flights():
+    """Near-straight flights (1 m jitter, sigma 1 m, N = 25), 6 seeds: before, `ok` steps with NEES
+    up to 5.6e5 (seed 2) where chi-square(6) stays under 22.5 at 99.9 %; now no `ok` step has a NEES
+    beyond 100 against the truth."""
+    from fglocal.simulation.crlb import nees
+    from tests.sampling import near_straight_problem
+
+    for seed in range(6):
+        problem, rot, trans = near_straight_problem(np.random.default_rng(seed))
+        truth = gtsam.Pose3(gtsam.Rot3(rot), trans)
+        steps = _feed(fglocal.RangeTracker(), problem)
+        for step in steps:
+            if step.status == fglocal.Status.OK and step.covariance is not None:
+                assert nees(gtsam.Pose3.Logmap(step.world_T_local.between(truth)), step.covariance) < 100.0, (seed, step.row)

@@ -40,6 +40,7 @@ class Code(str, enum.Enum):
     LIFTED_RANK_DEFICIENT = "lifted_rank_deficient"
     # solutions
     OTHER_MINIMA = "other_minima"
+    NEAR_LINE = "near_line"
     AMBIGUOUS_VIA = "ambiguous_via"
     # data against the model
     FIT_REJECTED = "fit_rejected"
@@ -73,6 +74,7 @@ _EFFECTS = {
     Code.PLANAR_DATA: Effect.GEOMETRY,
     Code.LIFTED_RANK_DEFICIENT: Effect.GEOMETRY,
     Code.OTHER_MINIMA: Effect.AMBIGUOUS,
+    Code.NEAR_LINE: Effect.AMBIGUOUS,
     Code.AMBIGUOUS_VIA: Effect.AMBIGUOUS,
     Code.FIT_REJECTED: Effect.SUSPECT,
     Code.INCONSISTENT_RANGES: Effect.SUSPECT,

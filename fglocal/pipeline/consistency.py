@@ -32,6 +32,9 @@ TRIANGLE_SIGMAS = 6.0
 TRIANGLE_RELATIVE = 0.05
 #: A range is inconsistent when it violates the inequality against more than this share of the anchors.
 TRIANGLE_SHARE = 0.5
+#: With sigma estimated, one pair whose excess is beyond this many times its allowance
+#: (TRIANGLE_RELATIVE of the mean range) is inconsistent on its own.
+LONE_PAIR_FACTOR = 3.0
 #: The goodness-of-fit test rejects at this level (issue: 99.9 %).
 FIT_LEVEL = 0.999
 #: Rows named in a message at most.
@@ -67,12 +70,19 @@ CHUNK_ROWS = 32768
 
 def triangle_violations(problem: RangeProblem, sigma_m: float | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per range: (violates against more than TRIANGLE_SHARE of the anchors, its largest excess [m])."""
+    bad, worst, _, _ = _triangle_scan(problem, sigma_m)
+    return bad, worst
+
+
+def _triangle_scan(problem: RangeProblem, sigma_m: float | np.ndarray | None):
+    """Per range: (violates against more than TRIANGLE_SHARE of the anchors, its largest excess
+    over the violated pairs [m], its largest excess / allowed over every anchor, that anchor's row)."""
     n = problem.num_measurements
     anchors = np.unique(np.linspace(0, n - 1, min(ANCHORS, n)).round().astype(int))
     ref, local, d = problem.ref_position_m, problem.local_position_m, problem.range_m
     sigma = None if sigma_m is None else np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))
     others = max(len(anchors) - 1, 1)
-    bad, worst = np.zeros(n, bool), np.zeros(n)
+    bad, worst, ratio, partner = np.zeros(n, bool), np.zeros(n), np.zeros(n), np.zeros(n, int)
     for lo in range(0, n, CHUNK_ROWS):
         rows = slice(lo, min(lo + CHUNK_ROWS, n))
         slack = (np.linalg.norm(ref[rows, None, :] - ref[None, anchors, :], axis=2)
@@ -85,14 +95,32 @@ def triangle_violations(problem: RangeProblem, sigma_m: float | np.ndarray | Non
         broken = (excess > allowed) & (np.arange(lo, rows.stop)[:, None] != anchors[None, :])  # not a range against itself
         bad[rows] = broken.sum(axis=1) > TRIANGLE_SHARE * others
         worst[rows] = np.max(np.where(broken, excess, 0.0), axis=1)
-    return bad, worst
+        share = np.where(np.arange(lo, rows.stop)[:, None] != anchors[None, :], excess / allowed, -np.inf)
+        partner[rows] = anchors[np.argmax(share, axis=1)]
+        ratio[rows] = np.max(share, axis=1)
+    return bad, worst, ratio, partner
 
 
 def consistency_findings(problem: RangeProblem, robust: bool) -> list[Finding]:
-    """An INCONSISTENT_RANGES finding naming the worst rows, or nothing."""
+    """An INCONSISTENT_RANGES finding naming the worst rows, or nothing. Besides ranges that break
+    the inequality against most anchors, one pair that breaks it by more than LONE_PAIR_FACTOR
+    times its allowance is impossible too when sigma is estimated, where no fit test follows (one
+    of the two is wrong, or the INS drifts; which, the ranges cannot say). Not with ``robust``,
+    whose ranges may hold outliers by design. (With sigma given the chi-square test names such
+    data inconsistent and keeps the pose.)"""
     if problem.num_measurements < 3:
         return []
-    bad, excess = triangle_violations(problem, problem.sigma_m)
+    bad, excess, ratio, partner = _triangle_scan(problem, problem.sigma_m)
+    if not bad.any() and not robust and problem.sigma_m is None and float(np.max(ratio)) > LONE_PAIR_FACTOR:
+        k = int(np.argmax(ratio))
+        j = int(partner[k])
+        slack = float(np.linalg.norm(problem.ref_position_m[k] - problem.ref_position_m[j]) + np.linalg.norm(problem.local_position_m[k] - problem.local_position_m[j]))
+        gap = abs(float(problem.range_m[k] - problem.range_m[j]))
+        return [Finding(Code.INCONSISTENT_RANGES,
+                        f"the ranges at measurement rows {min(j, k)} and {max(j, k)} (from 0) differ by {gap:.4g} m, but the reference and INS "
+                        f"displacements between them allow at most {slack:.4g} m ({float(ratio[k]):.3g} times the noise allowance beyond it): "
+                        "|d_i - d_j| > |x_i - x_j| + |l_i - l_j|, so no rigid transform can explain both; repair or drop one of them, or solve with --robust "
+                        "(or, if the INS drifts over the run, with --ins-drift)")]
     if not bad.any():
         return []
     rows = np.flatnonzero(bad)
@@ -133,3 +161,4 @@ def fit_finding(test: FitTest, sigma_m: float, robust: bool) -> Finding:
     return Finding(Code.FIT_REJECTED,
                    f"the residuals do not fit the given sigma: {head}; the given sigma ({sigma_m:.3g} m) looks too small, or the data contain outliers{hint}; "
                    f"the residuals suggest sigma = {test.suggested_sigma_m:.3g} m, so the covariance understates the uncertainty")
+

@@ -26,7 +26,7 @@ from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.problem import RangeProblem, StarProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
-from fglocal.initialization.starts import Initialization, Start
+from fglocal.initialization.starts import Initialization, Start, mirror_starts
 from fglocal.models import Model
 from fglocal.pipeline.ambiguity import Alternative, describe_alternatives, likelihood_ratio_close
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
@@ -62,6 +62,8 @@ POLISH_RUNS_PER_MINIMUM = 2
 #: Two-sided level of the rotation's interval: a rotation whose interval at this level spans the
 #: whole circle (z sigma >= 180 deg about some axis) is not determined by the data.
 ROTATION_LEVEL = 0.999
+#: A nearly straight trajectory with a rotation 1-sigma beyond this [deg] is not claimed unique.
+NEAR_LINE_ANGLE_DEG = 5.0
 
 
 # --- checks before any work --------------------------------------------------------------------------
@@ -309,6 +311,26 @@ def _compiled_polish(run: _Run, graph: AgentGraph, candidates) -> list[Refinemen
     return refinements
 
 
+def _check_mirror(run: _Run, fit: _Fit) -> None:
+    """Without the search: the mirror of the solution about the trajectories' best-fit planes (the
+    ambiguity of nearly coplanar flight, paper Sec. IV) refined too, and added to the minima after
+    the best if it is another minimum, so that the likelihood-ratio test can call it an alternative;
+    the estimate itself stays the refinement of the caller's start (or the SDP's)."""
+    if run.model.heights_known:
+        return  # no mirror about a plane when the heights are known
+    best = fit.best
+    start = Start("given", best.world_R_local, run.norm.translation_to_normalized(best.world_R_local, best.world_t_local),
+                  best.bias_m / run.norm.scale_m, best.scale)
+    mirror = run.candidate(mirror_starts([start], run.data, run.model.project)[0])
+    refined = fit.graph.optimize(mirror.world_R_local, mirror.world_t_local, mirror.bias_m, run.params.refine, scale=mirror.scale)
+    if not np.isfinite(refined.final_cost) or not run.calibration.is_physical(refined.scale):
+        return
+    t_n = run.norm.translation_to_normalized(refined.world_R_local, refined.world_t_local)
+    if not any(same_minimum(m.world_R_local, run.norm.translation_to_normalized(m.world_R_local, m.world_t_local), refined.world_R_local, t_n,
+                            1.0, run.params.search) for m in fit.minima):
+        fit.minima.append(refined)
+
+
 def _as_candidates(minima: list[Refinement]) -> list[Candidate]:
     return [Candidate("refit", m.world_R_local, m.world_t_local, m.bias_m, m.final_cost, 1, m.scale) for m in minima]
 
@@ -454,6 +476,8 @@ def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observabili
                                         f"the geometry barely determines the {run.params.dof} unknowns"))
     if covariances is not None and run.model.ins_attitude == "yaw":
         run.findings.extend(_yaw_findings(run, fit, noise, covariances.pose))
+    if covariances is not None:
+        run.findings.extend(_near_line_findings(run, observability, covariances.pose))
     run.timings["marginals"] = time.perf_counter() - t0
     return covariances
 
@@ -481,6 +505,25 @@ def _yaw_findings(run: _Run, fit: _Fit, noise: _Noise, pose_covariance: np.ndarr
     return [Finding(Code.ROTATION_UNDETERMINED, f"the yaw is not determined: every yaw on the circle fits within chi-square {rise:.3g} of the best "
                     f"(the {ROTATION_LEVEL:.1%} threshold is {threshold:.3g}; linearised 1-sigma {sigma_deg:.3g} deg): the INS track spreads "
                     f"{spread:.3g} m against ranges of {float(np.mean(problem.range_m)):.3g} m; move the agent further, or turn, while ranging")]
+
+
+def _near_line_findings(run: _Run, observability: Observability, pose_covariance: np.ndarray) -> list[Finding]:
+    """NEAR_LINE when a trajectory is nearly straight (its second principal spread below
+    NEAR_SHAPE_TOL of its first, but not exactly a line) and the rotation is weak (linearised
+    1-sigma about its weakest axis beyond NEAR_LINE_ANGLE_DEG): the likelihood along the rotation
+    about the line is then far from Gaussian with near-equal minima that neither the search nor the
+    region's walks are sure to find (1 m of jitter on 800 m at sigma 1 m, N = 25: `ok` 12-30 deg and
+    76-270 m off, the region holding none of the true waypoints), so the pose is not claimed unique."""
+    shapes = {"reference": observability.ref_shape, "agent": observability.agent_shape}
+    lines = [name for name, shape in shapes.items() if shape == "line"]
+    if not lines:  # (exact lines are unobservable: no covariance, not reached)
+        return []
+    sigma_deg = float(np.degrees(np.sqrt(max(float(np.linalg.eigvalsh(pose_covariance[:3, :3])[-1]), 0.0))))
+    if sigma_deg <= NEAR_LINE_ANGLE_DEG:
+        return []
+    return [Finding(Code.NEAR_LINE, f"the {' and the '.join(lines)} trajector{'ies are' if len(lines) > 1 else 'y is'} nearly straight and the "
+                    f"rotation is weakly determined (1-sigma {sigma_deg:.3g} deg about its weakest axis): the likelihood about the line has "
+                    "near-equal minima far apart, so neither this solution nor its region can be taken as unique; fly a turn")]
 
 
 def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None:
@@ -546,8 +589,9 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     searching = initial is None and params.robust is None and params.search.enabled
     if not searching and params.robust is None:  # the robust path's consensus is a search of its own
         why, fix = (("a caller's initial value", "solve without one") if initial is not None else ("--no-search", "drop --no-search"))
-        run.findings.append(Finding(Code.SEARCH_OFF, f"no multi-hypothesis search ({why}): other minima were not looked for, so the status "
-                                    f"does not say that the solution is unique; {fix} to check"))
+        checked = "" if run.model.heights_known else "; only the mirror of the solution was checked"
+        run.findings.append(Finding(Code.SEARCH_OFF, f"no multi-hypothesis search ({why}): other minima were not looked for{checked}, so an "
+                                    f"`ok` does not say that the solution is unique; {fix} to check"))
     candidates, num_starts = _search(run, init, searching)
     if params.robust is None:
         graph = _least_squares_graph(run, problem)
@@ -559,6 +603,8 @@ def solve_agent(problem: RangeProblem, params: SolveParams = SolveParams(), init
     if params.robust is not None:
         fit = _reject_outliers(run, fit)
         num_starts = params.consensus.num_subsets(run.model)
+    elif not searching:
+        _check_mirror(run, fit)
     if not fit.best.converged:
         run.findings.append(Finding(Code.REFINEMENT_CAP, f"refinement {fit.best.stop_reason}"))
     noise = _noise_level(run, fit)
