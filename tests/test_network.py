@@ -202,3 +202,68 @@ def test_the_reference_is_always_end_a():
     np.testing.assert_array_equal(problem.b_point_m[0], [1, 2, 3])
     np.testing.assert_array_equal(problem.a_sigma_m[0], [2.0] * 3)
     assert problem.reference_counts().tolist() == [1, 0]
+
+
+# --- issue 23, item 5: networks test their fit as single agents do ---------------------------------------
+
+
+def _with(problem: NetworkProblem, **changes) -> NetworkProblem:
+    import dataclasses
+
+    return dataclasses.replace(problem, **changes)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_star_whose_sigma_is_10x_too_small_is_inconsistent_as_a_network(seed):
+    """Before: `inconsistent` agent by agent, `ok` with --network (the joint graph had no fit test)."""
+    import fglocal
+
+    star = fglocal.simulate(12, sigma_m=5.0, seed=seed, agents=3).star
+    small = fglocal.StarProblem({name: p.with_sigma(0.5) for name, p in star.agents.items()}, star.source)
+    result = solve_network(NetworkProblem.from_star(small), NetworkParams(workers=1))
+    for name, agent in result.agents.items():
+        assert agent.status == Status.INCONSISTENT, (name, agent.status, agent.status_reason)
+        assert "looks too small" in agent.status_reason and "--robust" in agent.status_reason
+        assert agent.fit is not None and agent.fit.rejected and agent.world_R_local is not None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_links_10x_noisier_than_their_sigma_are_not_ok(seed):
+    problem, _ = random_network(np.random.default_rng(seed), {"A": 10, "B": 10}, {("A", "B"): 10}, sigma_m=10.0)
+    stated = _with(problem, sigma_m=np.ones(len(problem.range_m)))
+    result = solve_network(stated, NetworkParams(workers=1))
+    assert all(a.status == Status.INCONSISTENT for a in result.agents.values()), {n: a.status for n, a in result.agents.items()}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_cycle_with_one_link_50_m_too_long_names_the_link(seed):
+    """ref-A-B with every A-B range 50 m too long at sigma 1 m: before `ok` for both A and B.
+    (With sigma estimated the same data fit at sigma ~5 m, residuals 5-10 m: nothing to detect.)"""
+    problem, _ = random_network(np.random.default_rng(seed), {"A": 10, "B": 10}, {("A", "B"): 6}, sigma_m=1.0)
+    link = (problem.a_index >= 0) & (problem.b_index >= 0)
+    bad = _with(problem, range_m=problem.range_m + 50.0 * link)
+    result = solve_network(bad, NetworkParams(workers=1))
+    for name in ("A", "B"):
+        agent = result.agents[name]
+        assert agent.status == Status.INCONSISTENT, (name, agent.status, agent.status_reason)
+        assert any(f"row {int(k)} to " in agent.status_reason for k in np.flatnonzero(link)), agent.status_reason
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_one_wrong_link_with_sigma_estimated_is_named(seed):
+    """Sigma estimated: one A-B range 300 m too long stands out of the residuals' robust sigma."""
+    problem, _ = random_network(np.random.default_rng(seed), {"A": 12, "B": 12}, {("A", "B"): 8}, sigma_m=1.0, give_sigma=False)
+    k = int(np.flatnonzero((problem.a_index >= 0) & (problem.b_index >= 0))[3])
+    ranges = problem.range_m.copy()
+    ranges[k] += 300.0
+    result = solve_network(_with(problem, range_m=ranges), NetworkParams(workers=1))
+    flagged = [a for a in result.agents.values() if a.status == Status.INCONSISTENT]
+    assert flagged and all(f"row {k} to " in a.status_reason for a in flagged), {n: a.status_reason for n, a in result.agents.items()}
+
+
+def test_a_network_that_fits_stays_ok():
+    """The fit test leaves a correct network alone (sigma given and estimated)."""
+    for give_sigma in (True, False):
+        problem, _ = random_network(np.random.default_rng(5), {"A": 12, "B": 12}, {("A", "B"): 8}, sigma_m=1.0, give_sigma=give_sigma)
+        result = solve_network(problem, NetworkParams(workers=1))
+        assert all(a.status == Status.OK for a in result.agents.values()), {n: a.status_reason for n, a in result.agents.items()}

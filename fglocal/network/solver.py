@@ -43,6 +43,7 @@ from fglocal.factors.integration import add_link_ranges, add_reference_ranges
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.network.problem import NetworkProblem
 from fglocal.pipeline.ambiguity import Alternative
+from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
@@ -378,6 +379,8 @@ class _Joint:
     sigma_m: float | None = None
     sigma_estimated: bool = False
     covariances: dict = dataclasses.field(default_factory=dict)
+    fit: FitTest | None = None  # the two-sided chi-square test over every range of the graph (sigma given)
+    robust_sigma_m: float | None = None  # 1.4826 MAD of those residuals (sigma estimated)
 
 
 def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, params: NetworkParams, timings: dict, notes: list) -> _Joint:
@@ -403,6 +406,11 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
     joint.refinement = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason,
                                   timings["joint_lm"])
     variance_scale: float | None = 1.0
+    if not problem.models_position_noise:  # the range residuals at the measured positions: the fit test's input
+        all_rows = np.flatnonzero(used)
+        r_all = network_residuals_m(problem, poses, all_rows)
+        joint.robust_sigma_m = 1.4826 * float(np.median(np.abs(r_all)))
+        joint.fit = None if problem.sigma_m is None else fit_test(r_all, problem.sigma_m[all_rows], POSE_DOF * len(localized))
     if problem.sigma_m is None:
         used_rows = np.flatnonzero(used)
         redundancy = len(used_rows) - POSE_DOF * len(localized)
@@ -438,6 +446,8 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     if ambiguous_via:
         findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
                                 "its pose holds for the solution reported there"))
+    fit = _agent_fit(problem, i, poses, joint, rows_used)
+    findings += fit.findings
     status, reason = decide_status(findings)
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
@@ -456,7 +466,17 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
         refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
-        findings=tuple(findings))
+        findings=tuple(findings), fit=fit.test)
+
+
+def _agent_fit(problem: NetworkProblem, i: int, poses: dict, joint: _Joint, rows_used: np.ndarray) -> LinkFit:
+    """The agent's fit test at the joint estimate (:func:`fglocal.pipeline.consistency.link_fit`); none with position noise modelled."""
+    if problem.models_position_noise or (joint.fit is None and joint.robust_sigma_m is None):
+        return LinkFit(None, ())
+    other = _other_end(problem, i, rows_used)
+    labels = [problem.reference if n == REFERENCE_INDEX else problem.agents[n] for n in other]
+    sigma = None if problem.sigma_m is None else problem.sigma_m[rows_used]
+    return link_fit(network_residuals_m(problem, poses, rows_used), sigma, labels, rows_used, joint.fit, joint.robust_sigma_m, POSE_DOF)
 
 
 def _agent_timings(outcome: InitOutcome | None) -> dict:

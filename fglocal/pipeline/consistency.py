@@ -162,3 +162,58 @@ def fit_finding(test: FitTest, sigma_m: float, robust: bool) -> Finding:
                    f"the residuals do not fit the given sigma: {head}; the given sigma ({sigma_m:.3g} m) looks too small, or the data contain outliers{hint}; "
                    f"the residuals suggest sigma = {test.suggested_sigma_m:.3g} m, so the covariance understates the uncertainty")
 
+
+#: With sigma estimated, a network range whose residual is beyond this many robust sigmas of all
+#: the joint residuals (1.4826 MAD) is inconsistent with the others.
+LINK_SIGMAS = 6.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkFit:
+    """A network agent's fit: its own test and the findings it gives.
+
+    Attributes:
+        test: the chi-square test of the agent's ranges at the joint estimate (sigma given), or None.
+        findings: FIT_REJECTED naming the worst ranges, or nothing.
+    """
+
+    test: FitTest | None
+    findings: tuple[Finding, ...]
+
+
+def link_fit(residuals_m: np.ndarray, sigma_m: np.ndarray | None, labels: list[str], rows: np.ndarray, joint: FitTest | None,
+             robust_sigma_m: float | None, dof: int = 6) -> LinkFit:
+    """The fit test of one network agent, as a single agent's (:func:`fit_test`), at the joint estimate.
+
+    Sigma given: the chi-square of the agent's own ranges (``residuals_m`` over ``sigma_m``) with
+    ``dof`` unknowns, upper side only (a link's residual is shared with the pose at its other end,
+    so N - 6 overstates the degrees of freedom and the lower side would false-alarm), and the
+    ``joint`` two-sided test over every range of the graph (N - 6 K exactly), whose lower side
+    (sigma too large) applies to every agent. Sigma estimated: the ranges whose residual exceeds
+    LINK_SIGMAS times ``robust_sigma_m``. ``labels`` name each range's other end, ``rows`` its row
+    of the links table."""
+    if len(residuals_m) == 0:
+        return LinkFit(None, ())
+    hint = "repair or drop those ranges, or solve the agents' own reference ranges alone with --robust (agent by agent, without --network)"
+    if sigma_m is not None:
+        z = np.abs(residuals_m) / sigma_m
+        own = fit_test(residuals_m, sigma_m, dof, two_sided=False)
+        if joint is not None and joint.rejected and joint.side == "too_large":
+            return LinkFit(own, (fit_finding(joint, float(np.mean(sigma_m)), True),))
+        if own is None or not own.rejected:
+            return LinkFit(own, ())
+        head = (f"the residuals do not fit the given sigma: chi-square {own.statistic:.4g} on {own.dof} dof (p = {own.p_value:.2g}, rejected at "
+                f"{FIT_LEVEL:.1%}); the given sigma ({float(np.mean(sigma_m)):.3g} m) looks too small, or ranges are wrong; the residuals suggest "
+                f"sigma = {own.suggested_sigma_m:.3g} m")
+    else:
+        own = None
+        if robust_sigma_m is None or robust_sigma_m <= 0.0:
+            return LinkFit(None, ())
+        z = np.abs(residuals_m) / robust_sigma_m
+        if not np.any(z > LINK_SIGMAS):
+            return LinkFit(None, ())
+        head = (f"{int(np.sum(z > LINK_SIGMAS))} range(s) do not fit the others: residuals beyond {LINK_SIGMAS:g} times the residuals' own "
+                f"robust sigma ({robust_sigma_m:.3g} m, 1.4826 MAD of every range in the graph)")
+    worst = np.argsort(-z)[:NAMED_ROWS]
+    named = ", ".join(f"row {int(rows[k])} to {labels[k]} ({float(residuals_m[k]):+.3g} m)" for k in worst if z[k] > 3.0)
+    return LinkFit(own, (Finding(Code.FIT_REJECTED, f"{head}; worst: {named or 'none beyond 3 sigma, the excess is spread'}; {hint}"),))
