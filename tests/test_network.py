@@ -267,3 +267,15 @@ def test_a_network_that_fits_stays_ok():
         problem, _ = random_network(np.random.default_rng(5), {"A": 12, "B": 12}, {("A", "B"): 8}, sigma_m=1.0, give_sigma=give_sigma)
         result = solve_network(problem, NetworkParams(workers=1))
         assert all(a.status == Status.OK for a in result.agents.values()), {n: a.status_reason for n, a in result.agents.items()}
+
+
+def test_a_swarm_with_ten_percent_nlos_ranges_is_not_ok():
+    """12 agents in a ring (12 reference ranges each, 6 to each neighbour), sigma 2 m given, 10 % of
+    the ranges 20-150 m long (NLOS): before most agents came out `ok` at tens of metres of error."""
+    rng = np.random.default_rng(3)
+    problem, _ = random_network(rng, {f"u{i}": 12 for i in range(12)}, {(f"u{i}", f"u{(i + 1) % 12}"): 6 for i in range(12)}, sigma_m=2.0)
+    ranges = problem.range_m.copy()
+    nlos = rng.choice(len(ranges), size=len(ranges) // 10, replace=False)
+    ranges[nlos] += rng.uniform(20.0, 150.0, size=len(nlos))
+    result = solve_network(_with(problem, range_m=ranges), NetworkParams(workers=1))
+    assert not any(a.status == Status.OK for a in result.agents.values())
