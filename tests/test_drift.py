@@ -91,10 +91,7 @@ def test_the_chain_follows_a_drifting_ins_that_a_rigid_transform_cannot(model, d
     rigid = solve_agent(problem, SolveParams(model=model))
     chain = solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec()))
     assert chain.status == Status.OK, chain.status_reason
-    # The drift breaks the triangle inequality for some pairs, so the rigid fit may be `inconsistent`
-    # (issue 23: then no pose is reported); its best fit is still the refinement's.
-    best = rigid.refinement
-    assert rms(problem.local_position_m @ best.world_R_local.T + best.world_t_local, world) > RIGID_AT_LEAST_M
+    assert rms(rigid.waypoints_world_m, world) > RIGID_AT_LEAST_M
     assert rms(chain.waypoints_world_m, world) < CHAIN_AT_MOST_M
     error = chain.waypoints_world_m - world  # the chain's own covariance is honest: mean squared Mahalanobis distance near 2 (3)
     cov = chain.world_sigmas.waypoint_covariance_m2[:, :dims, :dims]

@@ -35,6 +35,10 @@ TRIANGLE_SHARE = 0.5
 #: With sigma estimated, one pair whose excess is beyond this many times its allowance
 #: (TRIANGLE_RELATIVE of the mean range) is inconsistent on its own.
 LONE_PAIR_FACTOR = 3.0
+#: ... on problems of at most this many ranges: there one wild range moves the fit (12 ranges, one
+#: 500 m long: `ok` or `ambiguous` before); on larger ones (a 120 s Plaza window of 500 ranges with
+#: one NLOS pair 15-22 m beyond) the fit stands and the share rule above names what most anchors break.
+LONE_PAIR_MAX_ROWS = 64
 #: The goodness-of-fit test rejects at this level (issue: 99.9 %).
 FIT_LEVEL = 0.999
 #: Rows named in a message at most.
@@ -105,13 +109,15 @@ def consistency_findings(problem: RangeProblem, robust: bool) -> list[Finding]:
     """An INCONSISTENT_RANGES finding naming the worst rows, or nothing. Besides ranges that break
     the inequality against most anchors, one pair that breaks it by more than LONE_PAIR_FACTOR
     times its allowance is impossible too when sigma is estimated, where no fit test follows (one
-    of the two is wrong, or the INS drifts; which, the ranges cannot say). Not with ``robust``,
+    of the two is wrong, or the INS drifts; which, the ranges cannot say), on problems of at most
+    LONE_PAIR_MAX_ROWS ranges, where one wild range moves the fit. Not with ``robust``,
     whose ranges may hold outliers by design. (With sigma given the chi-square test names such
     data inconsistent and keeps the pose.)"""
     if problem.num_measurements < 3:
         return []
     bad, excess, ratio, partner = _triangle_scan(problem, problem.sigma_m)
-    if not bad.any() and not robust and problem.sigma_m is None and float(np.max(ratio)) > LONE_PAIR_FACTOR:
+    lone_pair = not robust and problem.sigma_m is None and problem.num_measurements <= LONE_PAIR_MAX_ROWS
+    if not bad.any() and lone_pair and float(np.max(ratio)) > LONE_PAIR_FACTOR:
         k = int(np.argmax(ratio))
         j = int(partner[k])
         slack = float(np.linalg.norm(problem.ref_position_m[k] - problem.ref_position_m[j]) + np.linalg.norm(problem.local_position_m[k] - problem.local_position_m[j]))
