@@ -58,7 +58,7 @@ def add_parser(commands) -> None:
     solver.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solver.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solver.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
-    solver.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (no alternatives are found)")
+    solver.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (only its mirror is checked)")
     solver.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
     computation = solve.add_argument_group("computation (every solve)")
     computation.add_argument("--workers", type=workers, metavar="N", help="processes: a star's agents solved N at a time (default 1), "

@@ -26,13 +26,13 @@ from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
-from fglocal.initialization.starts import Initialization, Start
+from fglocal.initialization.starts import Initialization, Start, mirror_starts
 from fglocal.models import Model
 from fglocal.pipeline.ambiguity import Alternative, describe_alternatives, likelihood_ratio_close
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.lm import converged_reason
-from fglocal.pipeline.observability import Observability, assess
+from fglocal.pipeline.observability import Observability, assess, yaw_profile_rise
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.polish import polish
 from fglocal.pipeline.refine import AgentGraph, CentredFrame, Covariances, Refinement, residuals_m, whitened_cost
@@ -59,6 +59,11 @@ POLISH_LEVEL = 0.999
 #: gtsam runs of the polish at most, per ``SearchSettings.polish`` distinct minima wanted (runs
 #: that meet an already polished minimum do not count towards those).
 POLISH_RUNS_PER_MINIMUM = 2
+#: Two-sided level of the rotation's interval: a rotation whose interval at this level spans the
+#: whole circle (z sigma >= 180 deg about some axis) is not determined by the data.
+ROTATION_LEVEL = 0.999
+#: A nearly straight trajectory with a rotation 1-sigma beyond this [deg] is not claimed unique.
+NEAR_LINE_ANGLE_DEG = 5.0
 
 
 # --- checks before any work --------------------------------------------------------------------------
@@ -302,6 +307,26 @@ def _compiled_polish(run: _Run, graph: AgentGraph, candidates) -> list[Refinemen
     return refinements
 
 
+def _check_mirror(run: _Run, fit: _Fit) -> None:
+    """Without the search: the mirror of the solution about the trajectories' best-fit planes (the
+    ambiguity of nearly coplanar flight, paper Sec. IV) refined too, and added to the minima after
+    the best if it is another minimum, so that the likelihood-ratio test can call it an alternative;
+    the estimate itself stays the refinement of the caller's start (or the SDP's)."""
+    if run.model.heights_known:
+        return  # no mirror about a plane when the heights are known
+    best = fit.best
+    start = Start("given", best.world_R_local, run.norm.translation_to_normalized(best.world_R_local, best.world_t_local),
+                  best.bias_m / run.norm.scale_m, best.scale)
+    mirror = run.candidate(mirror_starts([start], run.data, run.model.project)[0])
+    refined = fit.graph.optimize(mirror.world_R_local, mirror.world_t_local, mirror.bias_m, run.params.refine, scale=mirror.scale)
+    if not np.isfinite(refined.final_cost) or not run.calibration.is_physical(refined.scale):
+        return
+    t_n = run.norm.translation_to_normalized(refined.world_R_local, refined.world_t_local)
+    if not any(same_minimum(m.world_R_local, run.norm.translation_to_normalized(m.world_R_local, m.world_t_local), refined.world_R_local, t_n,
+                            1.0, run.params.search) for m in fit.minima):
+        fit.minima.append(refined)
+
+
 def _as_candidates(minima: list[Refinement]) -> list[Candidate]:
     return [Candidate("refit", m.world_R_local, m.world_t_local, m.bias_m, m.final_cost, 1, m.scale) for m in minima]
 
@@ -378,7 +403,7 @@ def _consistency(run: _Run, fit: _Fit, noise: _Noise, residuals: np.ndarray) -> 
     sigma = run.problem.sigma_m
     if sigma is None or (robust and not fit.refit) or noise.sigma_m is None:
         return None
-    test = fit_test(residuals[fit.mask], sigma[fit.mask], run.params.dof)
+    test = fit_test(residuals[fit.mask], sigma[fit.mask], run.params.dof, two_sided=not fit.refit)
     if test is not None and test.rejected:
         run.findings.append(fit_finding(test, noise.sigma_m, robust))
     return test
@@ -445,8 +470,56 @@ def _uncertainty(run: _Run, fit: _Fit, noise: _Noise, observability: Observabili
             detail = (str(exc).strip().splitlines() or ["gtsam: indeterminant linear system"])[0]
             run.findings.append(Finding(Code.SINGULAR_INFORMATION, f"the information matrix is numerically singular ({detail}); "
                                         f"the geometry barely determines the {run.params.dof} unknowns"))
+    if covariances is not None and run.model.ins_attitude == "yaw":
+        run.findings.extend(_yaw_findings(run, fit, noise, covariances.pose))
+    if covariances is not None:
+        run.findings.extend(_near_line_findings(run, observability, covariances.pose))
     run.timings["marginals"] = time.perf_counter() - t0
     return covariances
+
+
+def _yaw_findings(run: _Run, fit: _Fit, noise: _Noise, pose_covariance: np.ndarray) -> list[Finding]:
+    """ROTATION_UNDETERMINED when a yaw model's yaw is not determined although the information is
+    not singular to round-off (an agent that moves a few millimetres: a still robot's yaw 1-sigma
+    17,310 deg): its linearised ROTATION_LEVEL interval spans the whole circle, and so does its
+    likelihood-ratio one (the profile cost over the circle rises by less than chi2_1(ROTATION_LEVEL);
+    a weak but bounded yaw, 1-sigma 60-140 deg at 20 dB and N = 12, is the region's to describe).
+    (6 DOF: its three angles' weakness is the region's to describe; not checked here.)"""
+    from scipy import stats
+    from scipy.special import ndtri
+
+    sigma_deg = float(np.degrees(np.sqrt(max(float(pose_covariance[2, 2]), 0.0))))  # rotation about the shared vertical
+    if float(ndtri(0.5 + ROTATION_LEVEL / 2.0)) * sigma_deg < 180.0 or noise.sigma_m is None:
+        return []
+    best, problem = fit.best, fit.problem
+    sigma = problem.sigma_m if problem.sigma_m is not None else noise.sigma_m
+    rise = yaw_profile_rise(problem, best.world_R_local, best.world_t_local, run.model, sigma, best.bias_m, best.scale)
+    threshold = float(stats.chi2.ppf(ROTATION_LEVEL, 1))
+    if rise >= threshold:
+        return []
+    spread = float(np.sqrt(np.mean(np.sum((problem.local_position_m - problem.local_position_m.mean(axis=0)) ** 2, axis=1))))
+    return [Finding(Code.ROTATION_UNDETERMINED, f"the yaw is not determined: every yaw on the circle fits within chi-square {rise:.3g} of the best "
+                    f"(the {ROTATION_LEVEL:.1%} threshold is {threshold:.3g}; linearised 1-sigma {sigma_deg:.3g} deg): the INS track spreads "
+                    f"{spread:.3g} m against ranges of {float(np.mean(problem.range_m)):.3g} m; move the agent further, or turn, while ranging")]
+
+
+def _near_line_findings(run: _Run, observability: Observability, pose_covariance: np.ndarray) -> list[Finding]:
+    """NEAR_LINE when a trajectory is nearly straight (its second principal spread below
+    NEAR_SHAPE_TOL of its first, but not exactly a line) and the rotation is weak (linearised
+    1-sigma about its weakest axis beyond NEAR_LINE_ANGLE_DEG): the likelihood along the rotation
+    about the line is then far from Gaussian with near-equal minima that neither the search nor the
+    region's walks are sure to find (1 m of jitter on 800 m at sigma 1 m, N = 25: `ok` 12-30 deg and
+    76-270 m off, the region holding none of the true waypoints), so the pose is not claimed unique."""
+    shapes = {"reference": observability.ref_shape, "agent": observability.agent_shape}
+    lines = [name for name, shape in shapes.items() if shape == "line"]
+    if not lines:  # (exact lines are unobservable: no covariance, not reached)
+        return []
+    sigma_deg = float(np.degrees(np.sqrt(max(float(np.linalg.eigvalsh(pose_covariance[:3, :3])[-1]), 0.0))))
+    if sigma_deg <= NEAR_LINE_ANGLE_DEG:
+        return []
+    return [Finding(Code.NEAR_LINE, f"the {' and the '.join(lines)} trajector{'ies are' if len(lines) > 1 else 'y is'} nearly straight and the "
+                    f"rotation is weakly determined (1-sigma {sigma_deg:.3g} deg about its weakest axis): the likelihood about the line has "
+                    "near-equal minima far apart, so neither this solution nor its region can be taken as unique; fly a turn")]
 
 
 def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None:
@@ -454,7 +527,7 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
     every minimum the search and the refinement found (:mod:`fglocal.pipeline.regions`); a finding
     when it is not the Gaussian ellipsoid."""
     settings, params = run.params.region, run.params
-    if settings is None or not observability.observable or has(run.findings, Code.INCONSISTENT_RANGES):
+    if settings is None or not observability.observable or has(run.findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     if params.robust is not None and not fit.refit:
         return None  # a robust cost has no likelihood-ratio threshold; the refit on the inliers has
@@ -513,8 +586,9 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
     searching = initial is None and params.robust is None and params.search.enabled
     if not searching and params.robust is None:  # the robust path's consensus is a search of its own
         why, fix = (("a caller's initial value", "solve without one") if initial is not None else ("--no-search", "drop --no-search"))
-        run.findings.append(Finding(Code.SEARCH_OFF, f"no multi-hypothesis search ({why}): other minima were not looked for, so the status "
-                                    f"does not say that the solution is unique; {fix} to check"))
+        checked = "" if run.model.heights_known else "; only the mirror of the solution was checked"
+        run.findings.append(Finding(Code.SEARCH_OFF, f"no multi-hypothesis search ({why}): other minima were not looked for{checked}, so an "
+                                    f"`ok` does not say that the solution is unique; {fix} to check"))
     candidates, num_starts = _search(run, init, searching)
     if params.robust is None:
         graph = _least_squares_graph(run, problem)
@@ -526,6 +600,8 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
     if params.robust is not None:
         fit = _reject_outliers(run, fit)
         num_starts = params.consensus.num_subsets(run.model)
+    elif not searching:
+        _check_mirror(run, fit)
     if not fit.best.converged:
         run.findings.append(Finding(Code.REFINEMENT_CAP, f"refinement {fit.best.stop_reason}"))
     noise = _noise_level(run, fit)
