@@ -183,7 +183,7 @@ def test_a_signal_to_sweep_leaves_no_worker_behind(sig, code, tmp_path):
     _, err = process.communicate(timeout=60)
     assert process.returncode == code, err
     if sig != signal.SIGKILL:
-        assert "Traceback" not in err and "interrupted" in err
+        assert "Traceback" not in err and ("terminated" if sig == signal.SIGTERM else "interrupted") in err
     deadline = time.time() + 20
     while time.time() < deadline and any(_alive(c) for c in children):
         time.sleep(0.2)

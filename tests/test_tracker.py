@@ -202,3 +202,71 @@ def test_the_library_page_tracker_snippet_runs(monkeypatch):
     scope: dict = {}
     exec(compile(snippet, "docs/library.md", "exec"), scope)
     assert scope["final"].status == fglocal.Status.AMBIGUOUS and scope["step"].status == fglocal.Status.AMBIGUOUS
+
+
+# --- transactions (issue 23, item 3): a refused add changes nothing ------------------------------------
+
+
+def _same_steps(a, b):
+    assert (a.row, a.num_measurements, a.status, a.trigger, a.cost) == (b.row, b.num_measurements, b.status, b.trigger, b.cost)
+
+
+@pytest.mark.parametrize("at", [3, 12])  # while buffering, and after the first full solve
+@pytest.mark.parametrize("bad, field", [
+    (dict(range_m=1e12), "range_m"),
+    (dict(ref_position=[1e12, 0.0, 0.0]), "ref_position"),
+    (dict(sigma_m=1e-12), "sigma_m"),
+])
+def test_a_refused_add_changes_nothing_and_the_tracker_goes_on(at, bad, field):
+    """On the old code the bad row stayed in: every later add and finalize failed."""
+    problem = _sequence(20, 30.0, 4)
+    clean, hit = fglocal.RangeTracker(params=BATCH), fglocal.RangeTracker(params=BATCH)
+    expected = _feed(clean, problem)
+    steps = _feed(hit, problem, upto=at)
+    args = dict(ref_position=problem.ref_position_m[at], local_position=problem.local_position_m[at], range_m=problem.range_m[at],
+                sigma_m=problem.sigma_m[at]) | bad
+    with pytest.raises(fglocal.InputError, match=field) as info:
+        hit.add(**args)
+    assert "\n" not in str(info.value)
+    assert hit.rows == at and hit.problem().num_measurements == at
+    for k in range(at, problem.num_measurements):
+        steps.append(hit.add(problem.ref_position_m[k], problem.local_position_m[k], problem.range_m[k], sigma_m=problem.sigma_m[k]))
+    for a, b in zip(steps, expected):
+        _same_steps(a, b)
+    final, batch = hit.finalize()["agent"], clean.finalize()["agent"]
+    assert final.cost == batch.cost and final.status == batch.status
+
+
+def test_the_first_range_of_a_new_agent_refused_leaves_no_agent():
+    tracker = fglocal.RangeTracker()
+    with pytest.raises(fglocal.InputError, match="range_m"):
+        tracker.add([0, 0, 0], [1, 2, 3], 1e12, agent="b")
+    assert "b" not in tracker.agents and tracker.rows == 0
+
+
+def test_a_full_solve_that_fails_or_is_interrupted_rolls_the_add_back(monkeypatch):
+    import fglocal.online.tracker as tracker_module
+
+    problem = _sequence(12, 30.0, 5)
+    tracker = fglocal.RangeTracker(params=BATCH)
+    first = fglocal.SolveParams().min_solvable - 1  # the row whose add runs the first full solve
+    _feed(tracker, problem, upto=first)
+    real = tracker_module.solve_agent
+    for error in (fglocal.SolverError("no fallback"), KeyboardInterrupt()):
+        def refuse(*args, error=error, **kwargs):
+            raise error
+
+        monkeypatch.setattr(tracker_module, "solve_agent", refuse)
+        with pytest.raises(type(error)):
+            tracker.add(problem.ref_position_m[first], problem.local_position_m[first], problem.range_m[first], sigma_m=problem.sigma_m[first])
+        assert tracker.rows == first and tracker.problem().num_measurements == first and tracker.agents["agent"].last is None
+    monkeypatch.setattr(tracker_module, "solve_agent", real)
+    step = tracker.add(problem.ref_position_m[first], problem.local_position_m[first], problem.range_m[first], sigma_m=problem.sigma_m[first])
+    assert step.row == first and step.trigger == "first"
+
+
+@pytest.mark.parametrize("t", ["abc", True, [1.0], float("nan")])
+def test_a_time_that_is_not_a_number_is_refused(t):
+    with pytest.raises(fglocal.InputError, match="t must be a finite time") as info:
+        fglocal.RangeTracker().add([0, 0, 0], [1, 2, 3], 10.0, t=t)
+    assert "\n" not in str(info.value)

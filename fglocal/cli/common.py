@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from fglocal.errors import InputError
+from fglocal.io.atomic import atomic_output, check_output_path
 
 #: Figure formats matplotlib writes without extra dependencies.
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg")
@@ -118,27 +119,22 @@ def check_output_file(path: str | None, option: str, suffixes: tuple[str, ...] |
         return
     if path.strip() == "":
         raise InputError(f"{option} is empty; give a file name" + (" or '-' for stdout" if allow_stdout else ""))
-    target = Path(path)
-    if target.is_dir() or path.endswith(("/", "\\")):
-        raise InputError(f"{option} {path}: is a directory; give a file name inside it")
+    target = check_output_path(path, option)
     if suffixes is not None and target.suffix.lower() not in suffixes:
         raise InputError(f"{option} {path}: unknown figure format {target.suffix or '(none)'!r}; end the name with one of {', '.join(suffixes)}")
 
 
 def emit_json(target: str, document: str | dict, text_out) -> None:
-    """Write a JSON document to ``target`` ('-' for stdout) and say where it went. A dict is
-    streamed (``json.dump``, indent 2) instead of built as one string: the text of a 1e5-row
-    agent's report is 100 MB, and building it whole held about 1 GB (scripts/bench_memory.py)."""
+    """Write a JSON document to ``target`` ('-' for stdout), whole or not at all
+    (:mod:`fglocal.io.atomic`), and say where it went. A dict is streamed (``json.dump``, indent 2)
+    instead of built as one string: the text of a 1e5-row agent's report is 100 MB, and building it
+    whole held about 1 GB (scripts/bench_memory.py)."""
     if target == "-":
         _write_document(sys.stdout, document)
         sys.stdout.flush()
         return
-    prepare_output(target)
-    try:
-        with open(target, "w") as handle:
-            _write_document(handle, document)
-    except OSError as exc:
-        raise InputError(f"{target}: cannot write ({exc.strerror}); check the folder exists") from None
+    with atomic_output(target) as handle:
+        _write_document(handle, document)
     print(f"wrote {target}", file=text_out)
 
 
@@ -151,21 +147,10 @@ def _write_document(handle, document: str | dict) -> None:
 
 
 def save_figure(figure, path: str, text_out) -> None:
-    """Save a matplotlib Figure as ``path`` (folder created), one-line error if it cannot."""
-    prepare_output(path)
-    try:
-        figure.savefig(path, dpi=120)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write the plot ({exc.strerror}); check the folder exists") from None
+    """Save a matplotlib Figure as ``path`` (folder created), whole or not at all."""
+    with atomic_output(path, "wb") as handle:
+        figure.savefig(handle, format=Path(path).suffix.lower().lstrip("."), dpi=120)
     print(f"wrote {path}", file=text_out)
-
-
-def prepare_output(path: str) -> None:
-    """Create the output's folder if needed."""
-    try:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot create its folder ({exc.strerror})") from None
 
 
 def text_stream(json_target: str | None):

@@ -32,6 +32,7 @@ def wanted(args: argparse.Namespace, csv_format: str) -> bool:
 
 
 def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
+    from fglocal.core.parallel import check_dask_address
     from fglocal.errors import InputError
     from fglocal.initialization.sdp import SdpSettings
     from fglocal.io.csv_files import LINKS_FORMAT, read_links_csv, read_measurements_csv
@@ -51,6 +52,8 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
         problem = problem.with_sigma(args.sigma)
     if args.gps_sigma is not None or args.ins_sigma is not None:
         problem = problem.with_position_noise(args.gps_sigma, args.ins_sigma)
+    if args.dask is not None:
+        check_dask_address(args.dask)  # before reading or solving anything
     params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings

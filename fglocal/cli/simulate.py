@@ -6,11 +6,10 @@ import argparse
 
 from fglocal.cli.common import check_output_file, choice_list, float_list, int_option
 from fglocal.errors import InputError
+from fglocal.simulation.scenario import MAX_SNR_DB
 
 #: Largest simulated count per agent (a 1e6-range agent is already a memory benchmark).
 MAX_SIMULATED_MEASUREMENTS = 1_000_000
-#: SNRs beyond this [dB] make sigma underflow; use inf for noiseless.
-MAX_SNR_DB = 300.0
 
 
 def add_parser(commands) -> None:
@@ -35,7 +34,7 @@ def _single(values: list, option: str, text: str):
 
 def run(args: argparse.Namespace) -> int:
     from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS
-    from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS, simulate, write_scenario
+    from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS, simulate, truth_path_for, write_scenario
 
     n = int_option(args.n, "--n", MIN_UNIQUE_MEASUREMENTS,
                    f"give {MIN_UNIQUE_MEASUREMENTS} to {MAX_SIMULATED_MEASUREMENTS} measurements (fewer do not determine R and T)", MAX_SIMULATED_MEASUREMENTS)
@@ -44,9 +43,10 @@ def run(args: argparse.Namespace) -> int:
     kind = _single(choice_list(args.kind, "--kind", TRAJECTORY_KINDS), "--kind", args.kind)
     frame = _single(choice_list(args.frame, "--frame", FRAME_KINDS), "--frame", args.frame)
     check_output_file(args.output, "-o/--output")
+    check_output_file(str(truth_path_for(args.output)), "-o/--output's truth file")  # both checked before either is written
     snr = sigma = None
     if args.snr is not None:
-        snr = _single(float_list(args.snr, "--snr", f"give the SNR in dB up to {MAX_SNR_DB:g}, e.g. --snr 30 (inf for noiseless)",
+        snr = _single(float_list(args.snr, "--snr", f"give the SNR in dB from {-MAX_SNR_DB:g} to {MAX_SNR_DB:g} (a smaller noise is not physical), e.g. --snr 30, or inf for noiseless",
                                  allow_inf=True, maximum=MAX_SNR_DB), "--snr", args.snr)
     else:
         sigma = _single(float_list(args.sigma, "--sigma", "give the noise standard deviation in metres, e.g. --sigma 5", maximum=1e9), "--sigma", args.sigma)

@@ -9,7 +9,7 @@ import sys
 import time
 
 from fglocal.cli.common import check_output_file, choice_list, emit_json, float_list, int_option, text_stream
-from fglocal.cli.simulate import MAX_SNR_DB
+from fglocal.simulation.scenario import MAX_SNR_DB
 
 
 def add_parser(commands) -> None:
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS
     from fglocal.simulation.sweep import METHODS, SweepGrid, format_table, run_sweep, summarize
 
-    snr = float_list(args.snr, "--snr", f"give finite SNR levels in dB up to {MAX_SNR_DB:g}, e.g. --snr 10,20,30", maximum=MAX_SNR_DB)
+    snr = float_list(args.snr, "--snr", f"give finite SNR levels in dB from {-MAX_SNR_DB:g} to {MAX_SNR_DB:g} (a smaller noise is not physical), e.g. --snr 10,20,30", maximum=MAX_SNR_DB)
     n_hint = "every measurement count must be 7 to 100000, e.g. --n 7,10,30"
     n = [int_option(v, "--n", 7, n_hint, 100_000) for v in args.n.split(",")]
     if len(set(n)) != len(n):
@@ -61,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         records = run_sweep(grid, args.out, workers=workers, dask=args.dask, progress=not args.no_progress)
     except KeyboardInterrupt as exc:
-        print(f"fglocal: interrupted; the finished trials are kept in {args.out}: rerun the same command to resume", file=sys.stderr)
-        return 143 if type(exc).__name__ == "Terminated" else 130
+        terminated = type(exc).__name__ == "Terminated"
+        print(f"fglocal: {'terminated' if terminated else 'interrupted'}; the finished trials are kept in {args.out}: rerun the same command to resume",
+              file=sys.stderr)
+        return 143 if terminated else 130
     elapsed = time.perf_counter() - start
     cells = summarize(grid, records)
     print(format_table(cells, markdown=args.markdown), file=text_out)

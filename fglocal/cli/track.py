@@ -3,7 +3,9 @@
 A thin layer over :class:`fglocal.RangeTracker`: rows are read as they arrive
 (:func:`fglocal.io.csv_stream.iter_measurement_rows`, the same checks as ``fglocal solve``), each is
 added, and its step is written (and flushed) at once; after the last row every agent's final batch
-solve is written with ``"trigger": "final"``.
+solve is written with ``"trigger": "final"``. ``--jsonl OUT`` streams into a temporary file beside
+OUT (:mod:`fglocal.io.atomic`) that replaces OUT when the run completes: a failed or interrupted
+run leaves OUT as it was; ``--jsonl -`` streams to stdout.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import sys
 import time
 
 from fglocal.cli.common import check_output_file, positive_float
+from fglocal.io.atomic import AtomicFile
 
 
 def add_parser(commands) -> None:
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
                          region=None if args.no_region else RegionSettings())
     tracker = RangeTracker(sigma_m=args.sigma, params=params)
     progress = sys.stderr if args.jsonl == "-" else sys.stdout
-    out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else open(args.jsonl, "w"))
+    out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else AtomicFile(args.jsonl))
     source = "stdin" if args.input == "-" else args.input
     try:
         for record in iter_measurement_rows(source, _lines(args.input)):
@@ -86,14 +89,16 @@ def run(args: argparse.Namespace) -> int:
             if name in final:
                 _emit(out, _final_record(name, final[name], tracker.rows, time.perf_counter() - t0))
                 print(f"final {name}: {final[name].status.value} (batch solve of {final[name].num_measurements} ranges)", file=progress, flush=True)
+        if isinstance(out, AtomicFile):
+            out.commit()  # OUT is replaced only now, complete
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
         print("fglocal: output closed (broken pipe); stopped", file=sys.stderr)
         return 1
     finally:
-        if out is not None and out is not sys.stdout:
-            out.close()
+        if isinstance(out, AtomicFile):
+            out.discard()  # a failed or interrupted run leaves OUT as it was
     return 0
 
 

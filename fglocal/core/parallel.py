@@ -19,6 +19,7 @@ map (Ctrl-C, SIGTERM) terminates its workers instead of waiting for their curren
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import sys
@@ -107,17 +108,95 @@ def map_chunks(func: Callable, chunks: Sequence, workers: int = 1, dask: str | N
         return list(pool.map(func, chunks))
 
 
-def _map_dask(func: Callable, chunks: Sequence, workers: int, address: str) -> list:
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise InputError("--dask needs the 'distributed' package; pip install distributed") from None
+def check_dask_address(address) -> str:
+    """``address`` when it is 'local' or reads as a Dask scheduler address (``tcp://host:8786``,
+    ``host:8786``), else one line naming ``--dask``; nothing is contacted."""
     if address == "local":
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, Client(cluster) as client:
-            return client.gather(client.map(func, list(chunks), pure=False))
+        return address
+    if not isinstance(address, str) or not address.strip():
+        raise InputError(f"--dask {address!r}: give a scheduler address such as tcp://host:8786, or 'local' for a local cluster")
     try:
-        client = Client(address, timeout="20s")
-    except (OSError, TimeoutError) as exc:
-        raise InputError(f"--dask {address}: cannot reach the Dask scheduler ({exc}); check the address or use --dask local") from None
-    with client:
+        from distributed.comm.addressing import parse_address, parse_host_port
+    except ImportError:
+        raise InputError("--dask needs the 'distributed' package; pip install 'fglocal[dask]'") from None
+    try:
+        scheme, location = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"--dask {address[:60]!r} is not a scheduler address ({exc}); give tcp://host:8786, or 'local' for a local cluster") from None
+    return address
+
+
+def _map_dask(func: Callable, chunks: Sequence, workers: int, address: str) -> list:
+    with dask_client(address, workers) as client:
         return client.gather(client.map(func, list(chunks), pure=False))
+
+
+@contextmanager
+def dask_client(address: str, workers: int, timeout_s: float = 20.0) -> Iterator:
+    """A ``distributed.Client`` of the scheduler at ``address``, or of a LocalCluster of
+    ``workers`` single-threaded processes started for this block ("local"), closed on leaving it.
+
+    Interrupted (Ctrl-C, SIGTERM), the cluster is shut down without Dask's log lines and
+    tracebacks (a LocalCluster interrupted while starting would otherwise fail its atexit close
+    with ``AssertionError: Status.init``), so the command prints its one line."""
+    check_dask_address(address)
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("--dask needs the 'distributed' package; pip install 'fglocal[dask]'") from None
+    cluster = client = None
+    interrupted = False
+    try:
+        if address == "local":
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
+            client = Client(cluster)
+        else:
+            try:
+                client = Client(address, timeout=f"{timeout_s:g}s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise InputError(f"--dask {address}: cannot reach the Dask scheduler ({exc}); check the address or use --dask local") from None
+        yield client
+    except BaseException as exc:
+        interrupted = not isinstance(exc, Exception)
+        if interrupted:
+            _silence_dask()
+        raise
+    finally:
+        for part in (client, cluster):
+            if part is None:
+                continue
+            try:
+                part.close()
+            except Exception:  # noqa: BLE001 - a shutdown error must not replace the interrupt or the result
+                if not interrupted:
+                    raise
+        if interrupted:
+            _forget_unstarted_clusters()
+
+
+def _silence_dask() -> None:
+    """Mute Dask's and asyncio's loggers for the rest of the run (it is ending on an interrupt)."""
+    import logging
+
+    names = [name for name in logging.root.manager.loggerDict if name.split(".")[0] in ("distributed", "asyncio", "tornado")]
+    for name in names + ["distributed", "asyncio", "tornado"]:
+        logging.getLogger(name).disabled = True
+
+
+def _forget_unstarted_clusters() -> None:
+    """Clusters whose start was interrupted (status init): close them now, quietly, and keep
+    Dask's atexit hook from closing them again (it asserts on that status)."""
+    try:
+        from distributed.core import Status
+        from distributed.deploy.spec import SpecCluster
+    except ImportError:
+        return
+    for cluster in list(SpecCluster._instances):
+        if getattr(cluster, "status", Status.closed) != Status.closed:
+            try:
+                cluster.close(timeout=10)
+            except BaseException:  # noqa: BLE001 - best effort: the workers die with this process anyway
+                pass
+            cluster.shutdown_on_close = False

@@ -20,7 +20,10 @@ def project_to_so3(matrix: np.ndarray) -> np.ndarray:
     ``U diag(1, 1, d) V^T`` with d = sign(det(U V^T)) (and d = 1 when the determinant is 0): the
     determinant fix flips the weakest singular direction when ``U V^T`` is a reflection.
     """
-    u, _, vt = np.linalg.svd(np.asarray(matrix, dtype=float))
+    from fglocal.core.checks import as_array
+
+
+    u, _, vt = np.linalg.svd(as_array(matrix, "matrix", (..., 3, 3), "3x3 matrices"))
     det = np.linalg.det(u @ vt)
     fix = np.where(det < 0.0, -1.0, 1.0)
     u = u.copy()

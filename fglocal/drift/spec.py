@@ -37,6 +37,11 @@ SPEC_KEYS = {
     "segment": ("segment_s", "s", "growth step of the chain (default: the window)"),
 }
 _EXAMPLE = "e.g. --ins-drift time=0.05,heading=0.01,window=120"
+#: Largest value of a noise key (their squares times a run's seconds or metres must stay finite;
+#: 1e6 m/sqrt(s) is already no constraint at all) and of a time key [s] (30 years).
+MAX_NOISE_VALUE = 1e6
+MAX_TIME_S = 1e9
+_TIME_FIELDS = ("waypoint_s", "window_s", "segment_s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +86,9 @@ class DriftSpec:
             zero_ok = field in ("time_m_per_sqrt_s", "distance_m_per_sqrt_m", "heading_rad_per_sqrt_s")
             if value < 0 or (value == 0 and not zero_ok):
                 raise InputError(f"--ins-drift {key}={value:g}: must be {'>= 0' if zero_ok else '> 0'} [{unit}] ({what}); {_EXAMPLE}")
+            limit = MAX_TIME_S if field in _TIME_FIELDS else MAX_NOISE_VALUE
+            if value > limit:
+                raise InputError(f"--ins-drift {key}={value:g}: give at most {limit:g} [{unit}] ({what}); {_EXAMPLE}")
         if self.waypoint_s > self.window_s:
             raise InputError(f"--ins-drift waypoint={self.waypoint_s:g} s is longer than window={self.window_s:g} s; "
                              "a seed window must hold several waypoints")

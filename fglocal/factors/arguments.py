@@ -51,7 +51,10 @@ def as_points(value, n: int, name: str, where: str) -> np.ndarray:
 
 
 def positive_number(value, name: str, what: str, type_hint: str = "") -> float:
-    """``value`` as a finite float > 0, else one line: "{name} must be {what}, got ..."."""
+    """``value`` as a finite float > 0, else one line: "{name} must be {what}, got ..."; booleans and
+    strings are refused (``True`` is not a range of 1 m)."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise InputError(f"{name} must be {what}{type_hint}, got {value!r}"[:200])
     try:
         number = float(value)
     except (TypeError, ValueError):

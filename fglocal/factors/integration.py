@@ -25,10 +25,25 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.checks import as_array, require, require_problem
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.errors import InputError, ProblemError
+from fglocal.factors.arguments import as_key, as_points, as_ranges
 from fglocal.factors.links import batch_pose_pose_range_factor, range_factor_with_point_variables
 from fglocal.factors.range import batch_range_factor, range_factor_to_point
+
+
+def _range_sigmas(value, n: int, where: str) -> np.ndarray:
+    sigma = as_array(value, f"{where}: sigma_m", (None,) if np.ndim(value) else (), "range sigmas [m]")
+    sigma = np.broadcast_to(sigma, (n,)) if sigma.ndim == 0 else sigma
+    if sigma.shape != (n,) or np.any(sigma <= 0):
+        raise InputError(f"{where}: sigma_m must be one positive range sigma [m] or one per range ({n}), got shape {sigma.shape}")
+    return sigma
+
+
+def _require_graph(graph, values, where: str) -> None:
+    require(graph, gtsam.NonlinearFactorGraph, f"{where}: graph", "the caller's gtsam.NonlinearFactorGraph")
+    require(values, gtsam.Values, f"{where}: values", "the caller's gtsam.Values")
 
 
 def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
@@ -38,10 +53,12 @@ def initial_pose(problem: RangeProblem, refine: bool = True) -> gtsam.Pose3:
     Raises:
         ProblemError: fewer than 7 ranges (the SDP's answer would not be unique, paper Sec. II-B).
         SolverError: the SDP failed.
+        InputError: ``problem`` is not a RangeProblem.
     """
     from fglocal.initialization.sdp import sdp_initialize
     from fglocal.pipeline.refine import refine_lm
 
+    require_problem(problem, "initial_pose")
     if problem.num_measurements < MIN_UNIQUE_MEASUREMENTS:
         raise ProblemError(f"agent {problem.agent!r}: {problem.num_measurements} ranges cannot give a unique initial pose; "
                            f"give {MIN_UNIQUE_MEASUREMENTS} or more, or pass initial=")
@@ -98,6 +115,11 @@ def add_reference_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     Returns:
         The pose inserted into ``values``, or None when none was.
     """
+    _require_graph(graph, values, "add_reference_ranges")
+    pose_key = as_key(pose_key, "pose_key", "add_reference_ranges")
+    require_problem(problem, "add_reference_ranges")
+    if initial is not None:
+        require(initial, gtsam.Pose3, "add_reference_ranges: initial", "a gtsam.Pose3 (world_T_local) or None")
     n = problem.num_measurements
     ref_sigma, ref_keys = _point_sigmas(gps_sigma_m, reference_point_keys, n, "gps_sigma_m", "reference_point_keys")
     ins_sigma, ins_keys = _point_sigmas(ins_sigma_m, local_point_keys, n, "ins_sigma_m", "local_point_keys")
@@ -140,11 +162,13 @@ def add_link_ranges(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, a_k
         a_ins_sigma_m, a_point_keys, b_ins_sigma_m, b_point_keys: the INS-noise option per end
             (see :func:`add_reference_ranges`).
     """
-    a_local = np.atleast_2d(np.asarray(a_local_m, dtype=float))
-    b_local = np.atleast_2d(np.asarray(b_local_m, dtype=float))
-    ranges = np.atleast_1d(np.asarray(range_m, dtype=float))
+    where = "add_link_ranges"
+    _require_graph(graph, values, where)
+    a_key, b_key = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
+    ranges = as_ranges(range_m, where)
     n = len(ranges)
-    sigmas = None if sigma_m is None else np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))
+    a_local, b_local = as_points(a_local_m, n, "a_local_m", where), as_points(b_local_m, n, "b_local_m", where)
+    sigmas = None if sigma_m is None else _range_sigmas(sigma_m, n, where)
     a_sigma, a_keys = _point_sigmas(a_ins_sigma_m, a_point_keys, n, "a_ins_sigma_m", "a_point_keys")
     b_sigma, b_keys = _point_sigmas(b_ins_sigma_m, b_point_keys, n, "b_ins_sigma_m", "b_point_keys")
     a_var, b_var = a_sigma[:, 0] > 0, b_sigma[:, 0] > 0

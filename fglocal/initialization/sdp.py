@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from fglocal.core.checks import require_problem
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import project_to_so3
@@ -331,7 +332,9 @@ def sdp_initialize(problem: RangeProblem, settings: SdpSettings = SdpSettings(),
 
     Raises:
         SolverError: Clarabel failed or reported the problem infeasible.
+        InputError: ``problem`` is not a RangeProblem.
     """
+    require_problem(problem, "sdp_initialize")
     norm = norm or Normalization.for_problem(problem)
     cost = lifted_cost(problem, norm)
     x, status, solve_s, compile_s, solver = solve_relaxation_matrix(cost, settings)
@@ -366,7 +369,9 @@ def linear_initialize(problem: RangeProblem, norm: Normalization | None = None) 
 
     Raises:
         ProblemError: fewer than 16 measurements, or A is rank deficient.
+        InputError: ``problem`` is not a RangeProblem.
     """
+    require_problem(problem, "linear_initialize")
     if problem.num_measurements < 16:
         raise ProblemError(f"agent {problem.agent!r}: the linear initializer needs >= 16 measurements, got {problem.num_measurements}; use the SDP initializer")
     norm = norm or Normalization.for_problem(problem)

@@ -29,6 +29,7 @@ import numpy as np
 
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem
 from fglocal.errors import InputError
+from fglocal.io.atomic import atomic_output
 
 REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
 QUATERNION_COLUMNS = ("local_qw", "local_qx", "local_qy", "local_qz")
@@ -285,25 +286,30 @@ def _unit_quaternion(table: Table, number: int, values: dict) -> None:
 
 
 def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
-    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip)."""
-    with open(path, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        has_sigma = all(p.sigma_known for p in star.agents.values())
-        has_time = all(p.time_s is not None for p in star.agents.values())
-        has_yaw = all(p.local_yaw_deg is not None for p in star.agents.values())
-        has_quaternion = all(p.local_quaternion_wxyz is not None for p in star.agents.values())
-        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else [])
-                        + (["local_yaw_deg"] if has_yaw else []) + (list(QUATERNION_COLUMNS) if has_quaternion else []))
-        for problem in star.agents.values():
-            time_s, sigma_m = problem.time_s, problem.sigma_m
-            for k in range(problem.num_measurements):
-                row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
-                row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
-                row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
-                row += [repr(float(problem.local_yaw_deg[k]))] if has_yaw and problem.local_yaw_deg is not None else []
-                if has_quaternion and problem.local_quaternion_wxyz is not None:
-                    row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
-                writer.writerow(row)
+    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip), whole or not at all."""
+    with atomic_output(path, newline="") as handle:
+        write_measurements(handle, star)
+
+
+def write_measurements(handle, star: StarProblem) -> None:
+    """Write ``star`` as a measurement CSV to the open text ``handle`` (opened with ``newline=""``)."""
+    writer = csv.writer(handle)
+    has_sigma = all(p.sigma_known for p in star.agents.values())
+    has_time = all(p.time_s is not None for p in star.agents.values())
+    has_yaw = all(p.local_yaw_deg is not None for p in star.agents.values())
+    has_quaternion = all(p.local_quaternion_wxyz is not None for p in star.agents.values())
+    writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else [])
+                    + (["local_yaw_deg"] if has_yaw else []) + (list(QUATERNION_COLUMNS) if has_quaternion else []))
+    for problem in star.agents.values():
+        time_s, sigma_m = problem.time_s, problem.sigma_m
+        for k in range(problem.num_measurements):
+            row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
+            row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
+            row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
+            row += [repr(float(problem.local_yaw_deg[k]))] if has_yaw and problem.local_yaw_deg is not None else []
+            if has_quaternion and problem.local_quaternion_wxyz is not None:
+                row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
+            writer.writerow(row)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -403,9 +409,10 @@ def read_links_csv(path: str | Path, reference: str = "ref", text: str | None = 
 def write_links_csv(path: str | Path, problem) -> None:
     """Write a :class:`fglocal.network.problem.NetworkProblem` in the format :func:`read_links_csv` reads.
 
-    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero.
+    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero;
+    the file is written whole or not at all.
     """
-    with open(path, "w", newline="") as handle:
+    with atomic_output(path, newline="") as handle:
         writer = csv.writer(handle)
         has_time, has_sigma, has_pos = problem.time_s is not None, problem.sigma_m is not None, problem.models_position_noise
         writer.writerow((["t"] if has_time else []) + list(LINK_REQUIRED_COLUMNS) + (["sigma"] if has_sigma else [])

@@ -29,7 +29,8 @@ def get_model(model: str | Model) -> Model:
         return model
     if isinstance(model, str) and model in MODELS:
         return MODELS[model]
-    raise InputError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+    shown = repr(model) if isinstance(model, str) else type(model).__name__
+    raise InputError(f"model must be one of {', '.join(MODELS)} (or a fglocal.Model), got {shown[:60]}")
 
 
 __all__ = ["DEFAULT_MODEL", "MODELS", "MODEL_NAMES", "GravityAligned", "Model", "Planar", "Pose6", "get_model"]

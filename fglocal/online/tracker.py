@@ -32,7 +32,7 @@ import gtsam
 import numpy as np
 
 from fglocal.core.normalization import Normalization
-from fglocal.core.problem import RangeProblem
+from fglocal.core.problem import MAX_ABS_COORDINATE_M, MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.arguments import positive_number
 from fglocal.factors.range import MIN_DISTANCE_M
@@ -147,6 +147,15 @@ class _AgentTrack:
         self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
         self.covariance: np.ndarray | None = None
 
+    def snapshot(self) -> tuple:
+        """What an ``add`` may change (every field is replaced, never mutated, by the steps)."""
+        return self.rows.n, self.last, self.solved_at, self.norm, self.minima, self.covariance
+
+    def restore(self, saved: tuple) -> None:
+        n, self.last, self.solved_at, self.norm, self.minima, self.covariance = saved
+        self.rows.n = n
+        del self.rows.times[n:]
+
     def problem(self) -> RangeProblem:
         rows, n = self.rows, self.rows.n
         times = None if any(t is None for t in rows.times) else np.array(rows.times, dtype=float)
@@ -168,6 +177,34 @@ def _point(value, name: str) -> np.ndarray:
     if point.shape != (3,) or not np.all(np.isfinite(point)):
         raise InputError(f"{name} must be 3 finite numbers [m], got {value!r}")
     return point
+
+
+def _time(t) -> float | None:
+    if t is None:
+        return None
+    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) or not np.isfinite(t):
+        raise InputError(f"t must be a finite time [s] (a number) or None, got {t!r}"[:160])
+    return float(t)
+
+
+def _check_row(track: _AgentTrack | None, agent: str, ref: np.ndarray, local: np.ndarray, range_m: float, sigma: float | None) -> None:
+    """The checks :class:`RangeProblem` makes, for one new row: magnitudes, and a sigma that is a
+    physical noise level for the agent's mean range with this row (so the rows kept always form a
+    valid problem)."""
+    for name, value in (("ref_position", ref), ("local_position", local), ("range_m", np.array([range_m]))):
+        if np.max(np.abs(value)) > MAX_ABS_COORDINATE_M:
+            raise InputError(f"agent {agent!r}: {name} is {np.max(np.abs(value)):.3g} m, beyond {MAX_ABS_COORDINATE_M:.0e} m; "
+                             "give positions and ranges in metres in a local or UTM frame (the range was not added)")
+    if sigma is None:
+        return
+    n = 0 if track is None else track.rows.n
+    ranges = np.append(track.rows.ranges[:n], range_m) if track is not None else np.array([range_m])
+    sigmas = np.append(track.rows.sigma[:n], sigma) if track is not None else np.array([sigma])
+    floor = MIN_RELATIVE_SIGMA * float(np.mean(ranges))
+    if float(np.min(sigmas)) < floor:
+        raise InputError(f"agent {agent!r}: sigma_m = {float(np.min(sigmas)):.3g} m is below {MIN_RELATIVE_SIGMA:g} of the mean range "
+                         f"({float(np.mean(ranges)):.3g} m), not a physical range noise; give the sensor's standard deviation in metres "
+                         "(the range was not added)")
 
 
 class RangeTracker:
@@ -235,20 +272,29 @@ class RangeTracker:
         ref, local = _point(ref_position, "ref_position"), _point(local_position, "local_position")
         measured = positive_number(range_m, "range_m", "a positive distance [m]")
         sigma = self.sigma_m if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m]")
-        when = None if t is None else float(t)
-        if when is not None and not np.isfinite(when):
-            raise InputError(f"t must be a finite time [s] or None, got {t!r}")
+        when = _time(t)
         track = self.agents.get(agent)
-        if track is None:
-            track = self.agents[agent] = _AgentTrack(agent, sigma is not None)
-        if (sigma is not None) != track.sigma_known:
+        if track is not None and (sigma is not None) != track.sigma_known:
             raise InputError(f"agent {agent!r}: give sigma_m for every range or for none (the earlier ranges had "
                              f"{'a' if track.sigma_known else 'no'} sigma); or set RangeTracker(sigma_m=...)")
-        row = self.rows
+        _check_row(track, agent, ref, local, measured, sigma)
+        # One transaction: a range refused anywhere below (or an interrupt) leaves the tracker as it was.
+        created = track is None
+        if track is None:
+            track = self.agents[agent] = _AgentTrack(agent, sigma is not None)
+        saved = track.snapshot()
+        try:
+            innovation = self._innovation(track, ref, local, measured, sigma)
+            track.rows.append(ref, local, measured, np.nan if sigma is None else sigma, when)
+            step = self._step(track, self.rows, when, innovation, started)
+        except BaseException:
+            if created:
+                del self.agents[agent]
+            else:
+                track.restore(saved)
+            raise
         self.rows += 1
-        innovation = self._innovation(track, ref, local, measured, sigma)
-        track.rows.append(ref, local, measured, np.nan if sigma is None else sigma, when)
-        return self._step(track, row, when, innovation, started)
+        return step
 
     def finalize(self, agent: str | None = None) -> dict[str, AgentResult]:
         """The batch pipeline (``solve_agent`` with the tracker's ``params``) on every range of each

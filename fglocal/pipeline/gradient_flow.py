@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from fglocal.core.checks import require_initial, require_problem
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import project_to_so3, rotate_rows
@@ -26,6 +27,7 @@ def refine_gradient_flow(problem: RangeProblem, initial, settings: RefineSetting
     Coordinates are normalised (:class:`fglocal.core.normalization.Normalization`) so that one
     step size suits R and T alike.
     """
+    require_problem(problem, "refine_gradient_flow"), require_initial(initial, "refine_gradient_flow")
     start = time.perf_counter()
     norm = Normalization.for_problem(problem)
     scale = norm.scale_m

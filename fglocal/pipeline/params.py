@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.checks import as_flag, as_real, require
 from fglocal.drift.spec import DriftSpec
 from fglocal.errors import InputError
 from fglocal.initialization.consensus import ConsensusSettings
@@ -72,6 +73,15 @@ class SolveParams:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", get_model(self.model))
+        for name in ("estimate_bias", "estimate_scale", "one_sided", "refit_inliers"):  # 'yes' and 'False' are not flags
+            object.__setattr__(self, name, as_flag(getattr(self, name), name))
+        for name, kind in (("consensus", ConsensusSettings), ("sdp", SdpSettings), ("search", SearchSettings), ("refine", RefineSettings)):
+            require(getattr(self, name), kind, name, f"a fglocal {kind.__name__}")
+        if self.region is not None:
+            require(self.region, RegionSettings, "region", "a fglocal RegionSettings or None")
+        object.__setattr__(self, "outlier_sigma", as_real(self.outlier_sigma, "outlier_sigma", "a positive number of sigmas"))
+        if self.robust_k is not None:
+            object.__setattr__(self, "robust_k", as_real(self.robust_k, "robust_k", "a positive number of sigmas"))
         if self.init not in INITIALIZERS:
             raise InputError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
         if self.refiner not in REFINERS:

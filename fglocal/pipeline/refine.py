@@ -221,6 +221,9 @@ def refine_lm(problem: RangeProblem, initial, settings: RefineSettings = RefineS
     """gtsam Levenberg-Marquardt from ``initial`` (anything with ``world_R_local`` and
     ``world_t_local``, or a ``gtsam.Pose3``) on ``problem``'s 6-DOF graph; returns the refinement
     and the graph it used."""
+    from fglocal.core.checks import require_initial, require_problem
+
+    require_initial(initial, "refine_lm"), require_problem(problem, "refine_lm")
     agent_graph = agent_graph or AgentGraph(problem, "6dof", problem.sigma_m)
     if isinstance(initial, gtsam.Pose3):
         rotation, translation = initial.rotation().matrix(), initial.translation()

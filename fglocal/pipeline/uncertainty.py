@@ -16,6 +16,7 @@ import gtsam
 import numpy as np
 
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.checks import as_array, require
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import skew
@@ -38,13 +39,20 @@ def estimate_sigma_m(residuals_m: np.ndarray, dof: int = 6) -> float | None:
     return float(np.sqrt(np.sum(np.asarray(residuals_m) ** 2) / redundancy))
 
 
+def _pose_points_covariance(world_T_local, local_points_m, covariance, where: str):
+    """The arguments of the world-axis maps, checked: a Pose3, (N, 3) points [m], gtsam's 6x6 covariance."""
+    require(world_T_local, gtsam.Pose3, f"{where}: world_T_local", "a gtsam.Pose3")
+    points = as_array(local_points_m, f"{where}: local_points_m", (None, 3), "points in the local frame [m]")
+    return world_T_local, points, as_array(covariance, f"{where}: covariance", (6, 6), "gtsam's right-tangent covariance [omega, v]")
+
+
 def point_covariances_world(world_T_local: gtsam.Pose3, local_points_m: np.ndarray, covariance: np.ndarray) -> np.ndarray:
     """(N, 3, 3) world-axis covariance of each ``world_T_local.transformFrom(local_point)``.
 
     First order: p = R l + T, dp/dxi = R [-[l]_x, I] (gtsam's transformFrom Jacobian).
     """
+    world_T_local, points, covariance = _pose_points_covariance(world_T_local, local_points_m, covariance, "point_covariances_world")
     rot = world_T_local.rotation().matrix()
-    points = np.asarray(local_points_m, dtype=float)
     out = np.empty((len(points), 3, 3))
     for lo in range(0, len(points), 65536):  # bounded memory on huge problems
         chunk = points[lo:lo + 65536]
@@ -74,6 +82,7 @@ class WorldSigmas:
 
 def world_sigmas(world_T_local: gtsam.Pose3, covariance: np.ndarray, local_points_m: np.ndarray) -> WorldSigmas:
     """World-axis sigmas from the right-tangent covariance of ``world_T_local``."""
+    world_T_local, local_points_m, covariance = _pose_points_covariance(world_T_local, local_points_m, covariance, "world_sigmas")
     rot = world_T_local.rotation().matrix()
     # T + R v: translation covariance R C_vv R^T; the rotation perturbation R omega likewise.
     cov_t = rot @ covariance[3:, 3:] @ rot.T

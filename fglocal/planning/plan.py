@@ -36,8 +36,9 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from fglocal.core.checks import as_array, as_flag, as_real
 from fglocal.core.findings import Code, Finding
-from fglocal.core.problem import RangeProblem
+from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem
 from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
 from fglocal.errors import InputError
 from fglocal.io.csv_files import Trajectories, read_trajectories_csv
@@ -82,6 +83,14 @@ class PlanParams:
     def __post_init__(self) -> None:
         model = get_model(self.model)
         object.__setattr__(self, "model", model)
+        for name in ("yaw_deg", "pitch_deg", "roll_deg"):
+            object.__setattr__(self, name, as_real(getattr(self, name), name, "an angle in degrees"))
+        translation = as_array(self.translation_m, "translation_m", (3,), "metres (x, y, z)")
+        if np.max(np.abs(translation)) > MAX_ABS_COORDINATE_M:
+            raise InputError(f"--translation {','.join(f'{v:g}' for v in translation)}: beyond {MAX_ABS_COORDINATE_M:.0e} m; "
+                             "give the assumed world_t_local in metres in a local or UTM frame")
+        object.__setattr__(self, "translation_m", tuple(float(v) for v in translation))
+        object.__setattr__(self, "estimate_bias", as_flag(self.estimate_bias, "estimate_bias"))
         projected, _ = model.project(self.world_R_local, np.asarray(self.translation_m, dtype=float))
         if geodesic_angle_rad(projected, self.world_R_local) > 1e-9:
             raise InputError(f"--model {model.name} ({model.title}: {model.unknowns}) cannot take the assumed rotation (pitch {self.pitch_deg:g}, roll {self.roll_deg:g} deg): "

@@ -24,6 +24,7 @@ import dataclasses
 
 import numpy as np
 
+from fglocal.core.checks import as_array, require_problem
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
@@ -90,9 +91,23 @@ class CramerRaoBound:
 
 
 def cramer_rao_bound(world_R_local, world_t_local, ref_position_m, local_position_m, sigma_m) -> CramerRaoBound:
-    """The CRLB of (R, T) at the true transform for this geometry and noise (see module doc)."""
-    rot = np.asarray(world_R_local, dtype=float)
-    t = np.asarray(world_t_local, dtype=float)
+    """The CRLB of (R, T) at the true transform for this geometry and noise (see module doc).
+
+    Args:
+        world_R_local: (3, 3) rotation; world_t_local: (3,) translation [m].
+        ref_position_m, local_position_m: (N, 3) positions [m]; sigma_m: one positive range sigma [m] or (N,).
+
+    Raises:
+        InputError: an argument of the wrong type or shape (named).
+    """
+    rot = as_array(world_R_local, "world_R_local", (3, 3), "a rotation matrix")
+    t = as_array(world_t_local, "world_t_local", (3,), "a translation [m]")
+    ref_position_m = as_array(ref_position_m, "ref_position_m", (None, 3), "positions [m]")
+    local_position_m = as_array(local_position_m, "local_position_m", (len(ref_position_m), 3), "positions [m], one per reference position")
+    sigma = as_array(sigma_m, "sigma_m", (None,) if np.ndim(sigma_m) else (), "range sigmas [m]")
+    if np.any(sigma <= 0) or (sigma.ndim == 1 and sigma.shape != (len(ref_position_m),)):
+        raise InputError(f"sigma_m must be one positive range sigma [m] or one per range ({len(ref_position_m)}), got {sigma_m!r}"[:200])
+    sigma_m = sigma
     info = fisher_information_m(rot, t, ref_position_m, local_position_m, sigma_m)
     # Scale rotation and translation to comparable units before judging singularity: lever arms
     # of 1e3 m make the raw blocks differ by 1e6.
@@ -125,6 +140,7 @@ def cramer_rao_bound(world_R_local, world_t_local, ref_position_m, local_positio
 
 def problem_crlb(problem: RangeProblem, world_R_local, world_t_local) -> CramerRaoBound:
     """:func:`cramer_rao_bound` for a problem's geometry and its ``sigma_m``."""
+    require_problem(problem, "problem_crlb")
     if problem.sigma_m is None:
         raise InputError(f"agent {problem.agent!r}: the Cramer-Rao bound needs the range noise; set sigma_m")
     return cramer_rao_bound(world_R_local, world_t_local, problem.ref_position_m, problem.local_position_m, problem.sigma_m)
@@ -140,9 +156,13 @@ def pose_error_xi(true_R, true_t, estimate_R, estimate_t) -> np.ndarray:
 
 
 def nees(err_xi: np.ndarray, covariance: np.ndarray) -> float:
-    """Normalised estimation error squared err^T C^-1 err (chi-square with 6 dof when C is honest)."""
-    err = np.asarray(err_xi, dtype=float)
-    cov = np.asarray(covariance, dtype=float)
+    """Normalised estimation error squared err^T C^-1 err (chi-square with 6 dof when C is honest).
+
+    Args:
+        err_xi: (6,) error in the right tangent [rad, m]; covariance: (6, 6), same order.
+    """
+    err = as_array(err_xi, "err_xi", (6,), "a tangent error [omega rad, v m]")
+    cov = as_array(covariance, "covariance", (6, 6), "a covariance in the same tangent")
     # Solve in scaled units (see cramer_rao_bound): rotation [rad] and translation [m] blocks differ by 1e6.
     d = 1.0 / np.sqrt(np.maximum(np.diagonal(cov), 1e-300))
     scaled_err = err * d

@@ -31,6 +31,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from fglocal.core.checks import as_real
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
 from fglocal.core.so3 import axis_angle, random_rotation, rz
 from fglocal.errors import InputError
@@ -64,6 +65,12 @@ SMOOTH_ALTITUDE_FRACTION = 0.5
 LOOP_TURNS = (0.6, 1.4)
 
 
+#: The largest finite SNR [dB] simulated: sigma = mean(d) / 10^(SNR / 20) is then 1e-8 of the mean
+#: distance, ten times the floor a RangeProblem accepts as a physical noise (MIN_RELATIVE_SIGMA,
+#: 1e-9: 180 dB); ``inf`` simulates noiseless ranges.
+MAX_SNR_DB = 160.0
+
+
 def sigma_from_snr(true_range_m: np.ndarray, snr_db: float) -> float:
     """Range noise standard deviation [m] for the paper's SNR: mean(d) / 10^(SNR_dB / 20).
 
@@ -74,6 +81,9 @@ def sigma_from_snr(true_range_m: np.ndarray, snr_db: float) -> float:
         raise InputError("snr_db is NaN; give the signal-to-noise ratio in dB, e.g. 30")
     if snr == math.inf:
         return 0.0
+    if snr > MAX_SNR_DB:
+        raise InputError(f"snr_db = {snr:g} dB is above {MAX_SNR_DB:g} dB, where the noise falls below the physical floor; "
+                         f"give an SNR up to {MAX_SNR_DB:g} dB, or inf for noiseless")
     return float(np.mean(true_range_m)) / 10.0 ** (snr / 20.0)
 
 
@@ -248,8 +258,12 @@ def simulate(n: int, snr_db: float | None = None, sigma_m: float | None = None, 
     _check_choice(frame, FRAME_KINDS, "frame")
     if (snr_db is None) == (sigma_m is None):
         raise InputError("give exactly one of snr_db (the paper's SNR in dB) and sigma_m (noise in metres)")
-    if snr_db is not None and (math.isnan(float(snr_db)) or float(snr_db) == -math.inf):
-        raise InputError(f"snr_db = {snr_db!r} is not a usable SNR; give a number of dB such as 30 (inf for noiseless)")
+    if snr_db is not None:
+        snr_db = as_real(snr_db, "snr_db", "the SNR in dB, e.g. 30") if snr_db != math.inf else math.inf
+        if not -MAX_SNR_DB <= snr_db <= MAX_SNR_DB and snr_db != math.inf:
+            raise InputError(f"snr_db = {snr_db:g}: give an SNR from {-MAX_SNR_DB:g} to {MAX_SNR_DB:g} dB, or inf for noiseless")
+    if sigma_m is not None:
+        sigma_m = as_real(sigma_m, "sigma_m", "a noise standard deviation in metres")
     if sigma_m is not None and not (math.isfinite(float(sigma_m)) and float(sigma_m) >= 0):
         raise InputError(f"sigma_m = {sigma_m!r}: give a finite, non-negative noise standard deviation in metres")
 
@@ -322,16 +336,17 @@ def truth_path_for(csv_path: str | Path) -> Path:
 
 
 def write_scenario(csv_path: str | Path, scenario: Scenario) -> tuple[Path, Path]:
-    """Write the measurements (the CSV ``fglocal solve`` reads) and the truth JSON beside them."""
-    from fglocal.io.csv_files import write_measurements_csv
+    """Write the measurements (the CSV ``fglocal solve`` reads) and the truth JSON beside them:
+    both paths are checked before either is written, and both are replaced together or not at
+    all (:func:`fglocal.io.atomic.atomic_outputs`)."""
+    from fglocal.io.atomic import atomic_outputs, check_output_path
+    from fglocal.io.csv_files import write_measurements
 
-    csv_path = Path(csv_path)
-    truth = truth_path_for(csv_path)
-    try:
-        write_measurements_csv(csv_path, scenario.star)
-        truth.write_text(json.dumps(truth_document(scenario), indent=1) + "\n")
-    except OSError as exc:
-        raise InputError(f"{csv_path}: cannot write ({exc.strerror}); check the folder exists") from None
+    csv_path = check_output_path(csv_path, "the scenario CSV")
+    truth = check_output_path(truth_path_for(csv_path), "the truth file")
+    with atomic_outputs([csv_path, truth], newline="") as (csv_handle, truth_handle):
+        write_measurements(csv_handle, scenario.star)
+        truth_handle.write(json.dumps(truth_document(scenario), indent=1) + "\n")
     return csv_path, truth
 
 

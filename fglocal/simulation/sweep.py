@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fglocal.core.parallel import check_dask_address
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import random_rotation
 from fglocal.errors import InputError, ProblemError, SolverError
-from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS, simulate
+from fglocal.simulation.scenario import FRAME_KINDS, MAX_SNR_DB, TRAJECTORY_KINDS, simulate
 
 #: Methods a sweep can compare.
 METHODS = {
@@ -81,6 +82,8 @@ class SweepGrid:
         object.__setattr__(self, "methods", tuple(self.methods))
         if not self.snr_db or not all(math.isfinite(s) for s in self.snr_db):
             raise InputError(f"--snr {','.join(map(str, self.snr_db)) or '(empty)'}: give finite SNR levels in dB, e.g. --snr 10,20,30")
+        if max(abs(s) for s in self.snr_db) > MAX_SNR_DB:
+            raise InputError(f"--snr {','.join(f'{s:g}' for s in self.snr_db)}: give SNR levels from {-MAX_SNR_DB:g} to {MAX_SNR_DB:g} dB (a smaller noise is not physical)")
         if not self.n or min(self.n) < MIN_UNIQUE_MEASUREMENTS:
             raise InputError(f"--n {','.join(map(str, self.n)) or '(empty)'}: every measurement count must be >= {MIN_UNIQUE_MEASUREMENTS}, e.g. --n 7,10,30")
         if self.trials < 1:
@@ -291,39 +294,47 @@ def _header(grid: SweepGrid) -> dict:
 
 def load_results(path: str | Path, grid: SweepGrid | None = None) -> dict[str, dict]:
     """Trials already in a results file, by id. A truncated last line (an interrupted write) is
-    dropped and the file rewritten without it.
+    dropped and the file rewritten without it (whole, :mod:`fglocal.io.atomic`).
 
     Raises:
-        InputError: the file was written for a different grid.
+        InputError: the file is not a sweep results file, holds a line that is not a trial
+            record (named by its number), or was written for a different grid.
     """
+    from fglocal.io.atomic import write_text_atomic
+
     path = Path(path)
     if not path.exists():
         return {}
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read the results file ({getattr(exc, 'strerror', None) or exc}); pass another --out") from None
     records: dict[str, dict] = {}
     kept: list[str] = []
     header = None
     for number, line in enumerate(lines):
         try:
             item = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # torn write of an interrupted run
-        if number == 0 and "fglocal_sweep" in item:
+        except (json.JSONDecodeError, RecursionError):
+            if number == len(lines) - 1 and number > 0:
+                continue  # torn write of an interrupted run
+            item = None
+        if number == 0:
+            if not isinstance(item, dict) or "fglocal_sweep" not in item or not isinstance(item.get("config"), dict):
+                raise InputError(f"{path} is not a fglocal sweep results file (line 1 is not its header); pass another --out")
             header = item
-            kept.append(line)
-            continue
-        if "id" in item:
+        elif not (isinstance(item, dict) and isinstance(item.get("id"), str) and isinstance(item.get("methods"), dict)):
+            raise InputError(f"{path}: line {number + 1} is not a sweep trial record; delete that line, or pass another --out")
+        else:
             records[item["id"]] = item
-            kept.append(line)
+        kept.append(line)
     if header is not None and header.get("fglocal_sweep") != FORMAT_VERSION:
         raise InputError(f"{path} was written in sweep format {header.get('fglocal_sweep')} (this fglocal writes {FORMAT_VERSION}: the trials record more); "
                          "pass another --out or delete the file to start over")
     if grid is not None and header is not None and header["config"] != grid.config():
         raise InputError(f"{path} holds a sweep with a different grid ({header['config']}); pass another --out or delete the file to start over")
-    if header is None and lines:
-        raise InputError(f"{path} is not a fglocal sweep results file; pass another --out")
     if len(kept) != len(lines):
-        path.write_text("".join(line + "\n" for line in kept))
+        write_text_atomic(path, "".join(line + "\n" for line in kept))
     return records
 
 
@@ -341,6 +352,8 @@ def import_trials(source: str | Path, grid: SweepGrid, results_path: str | Path)
     Raises:
         InputError: ``source`` is not a sweep file or its trials are computed differently.
     """
+    from fglocal.io.atomic import write_text_atomic
+
     target = Path(results_path)
     if target.exists():
         return 0
@@ -355,7 +368,7 @@ def import_trials(source: str | Path, grid: SweepGrid, results_path: str | Path)
     wanted = {spec.id for spec in grid.trials_specs()}
     records = load_results(source)
     kept = [records[i] for i in sorted(wanted & set(records))]
-    target.write_text(json.dumps(_header(grid)) + "\n" + "".join(json.dumps(r) + "\n" for r in kept))
+    write_text_atomic(target, json.dumps(_header(grid)) + "\n" + "".join(json.dumps(r) + "\n" for r in kept))
     return len(kept)
 
 
@@ -380,30 +393,17 @@ def _run_pool(specs: Sequence[TrialSpec], workers: int) -> Iterable[dict]:
 
 
 def _run_dask(specs: Sequence[TrialSpec], address: str, workers: int) -> Iterable[dict]:
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise InputError("--dask needs the 'distributed' package; pip install 'fglocal[dask]'") from None
-    cluster = None
-    if address == "local":
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(address, timeout="5s")
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--dask {address}: cannot reach the scheduler ({exc}); start one or use --dask local") from None
-    try:
+    from fglocal.core.parallel import dask_client
+
+    with dask_client(address, workers, timeout_s=5.0) as client:
+        from distributed import as_completed
+
         futures = client.map(run_trial, list(specs), pure=False)
         try:
             for future in as_completed(futures):
                 yield future.result()
         finally:
             client.cancel(futures)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def run_sweep(grid: SweepGrid, results_path: str | Path, workers: int | None = None, dask: str | None = None,
@@ -424,17 +424,18 @@ def run_sweep(grid: SweepGrid, results_path: str | Path, workers: int | None = N
     """
     from tqdm import tqdm
 
+    from fglocal.io.atomic import write_text_atomic
+
     path = Path(results_path)
+    if dask is not None:
+        check_dask_address(dask)
     done = load_results(path, grid)
     specs = [spec for spec in grid.trials_specs() if spec.id not in done]
     if max_new_trials is not None:
         specs = specs[:max_new_trials]
     workers = workers or os.cpu_count() or 1
     if not path.exists() or path.stat().st_size == 0:
-        try:
-            path.write_text(json.dumps(_header(grid)) + "\n")
-        except OSError as exc:
-            raise InputError(f"{path}: cannot write the results file ({exc.strerror}); check the folder exists") from None
+        write_text_atomic(path, json.dumps(_header(grid)) + "\n")
     if not specs:
         stream: Iterable[dict] = iter(())
     elif dask is not None:
@@ -444,13 +445,60 @@ def run_sweep(grid: SweepGrid, results_path: str | Path, workers: int | None = N
     else:
         stream = _run_pool(specs, workers)
     total = len(grid.trials_specs())
-    with open(path, "a") as handle, tqdm(total=total, initial=len(done), disable=not progress or None, unit="trial", file=sys.stderr, desc="sweep") as bar:
+    with TrialLog(path) as log, tqdm(total=total, initial=len(done), disable=not progress or None, unit="trial", file=sys.stderr, desc="sweep") as bar:
         for record in stream:
-            handle.write(json.dumps(record) + "\n")
-            handle.flush()
+            log.append(json.dumps(record) + "\n")
             done[record["id"]] = record
             bar.update(1)
     return done
+
+
+class TrialLog:
+    """The results file opened for appending whole trial lines.
+
+    Resumable, so appended to rather than replaced: the lines already there are never rewritten;
+    each new trial is one line written and flushed at once; a write that fails (a full disk) is cut
+    back to the last whole line before its one-line error. An exclusive lock (``flock``) refuses a
+    second sweep on the same file while this one runs (their lines would interleave)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __enter__(self) -> TrialLog:
+        from fglocal.io.atomic import write_error
+
+        try:
+            self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        except OSError as exc:
+            raise write_error(self.path, exc) from None
+        try:
+            import fcntl
+
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ImportError:  # not on a POSIX system: no lock
+            pass
+        except OSError:
+            os.close(self.fd)
+            raise InputError(f"{self.path}: another sweep is writing this results file; wait for it, or pass another --out") from None
+        return self
+
+    def append(self, line: str) -> None:
+        from fglocal.io.atomic import write_error
+
+        data = line.encode("utf-8")
+        size = os.fstat(self.fd).st_size
+        try:
+            while data:
+                data = data[os.write(self.fd, data):]
+        except OSError as exc:
+            try:
+                os.ftruncate(self.fd, size)  # no torn line is left behind
+            except OSError:
+                pass
+            raise write_error(self.path, exc) from None
+
+    def __exit__(self, *exc_info) -> None:
+        os.close(self.fd)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,83 @@
+"""Argument checks of the library's entry points: wrong types and shapes become one-line
+:class:`fglocal.errors.InputError`s naming the argument and what to pass (never a raw numpy,
+gtsam or attribute error from deep inside)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fglocal.errors import InputError
+
+
+def _shown(value) -> str:
+    """A short one-line description of a bad value."""
+    if isinstance(value, (str, bool, int, float, type(None))):
+        text = repr(value)
+        return text if len(text) <= 40 else text[:37] + "..."
+    return type(value).__name__
+
+
+def as_flag(value, name: str) -> bool:
+    """A boolean option (True/False, or numpy's bool); strings such as 'yes' or 'False' are refused."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise InputError(f"{name} must be True or False, got {_shown(value)}")
+
+
+def as_real(value, name: str, what: str = "a number") -> float:
+    """A finite real number; booleans and strings are refused."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(f"{name} must be {what}, got {_shown(value)}")
+    number = float(value)
+    if not np.isfinite(number):
+        raise InputError(f"{name} must be {what} (finite), got {value!r}")
+    return number
+
+
+def as_array(value, name: str, shape: tuple, what: str = "numbers") -> np.ndarray:
+    """``value`` as a finite float array of ``shape`` (None: any length on that axis; a leading
+    ``...``: any number of leading axes, a stack)."""
+    from fglocal.core.problem import as_real_array
+
+    stack = bool(shape) and shape[0] is Ellipsis
+    tail = shape[1:] if stack else shape
+    expected = "(" + ("..., " if stack else "") + ", ".join("N" if s is None else str(s) for s in tail) + ("," if len(shape) == 1 else "") + ")"
+    try:
+        array = as_real_array(value, name, "")
+    except InputError:
+        raise
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be an array of shape {expected} of {what}, got {_shown(value)}") from None
+    fits = array.ndim >= len(tail) if stack else array.ndim == len(tail)
+    if not fits or any(s is not None and s != a for s, a in zip(tail, array.shape[array.ndim - len(tail):])):
+        raise InputError(f"{name} must be an array of shape {expected} of {what}, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InputError(f"{name} holds a NaN or infinite value; pass finite {what}")
+    return array
+
+
+def require(value, kind: type | tuple[type, ...], name: str, what: str):
+    """``value`` itself when it is a ``kind``, else one line naming ``name`` and ``what`` to pass."""
+    if not isinstance(value, kind):
+        raise InputError(f"{name} must be {what}, got {_shown(value)}")
+    return value
+
+
+def require_problem(problem, where: str):
+    """``problem`` when it is a :class:`fglocal.RangeProblem`, else one line naming ``where``."""
+    from fglocal.core.problem import RangeProblem
+
+    if not isinstance(problem, RangeProblem):
+        raise InputError(f"{where}: problem must be a fglocal.RangeProblem (one agent's measurements), got {_shown(problem)}; "
+                         "build one with fglocal.RangeProblem(ref_position_m, local_position_m, range_m) or read a CSV")
+    return problem
+
+
+def require_initial(initial, where: str):
+    """A start: a ``gtsam.Pose3`` or anything with ``world_R_local`` and ``world_t_local``."""
+    import gtsam
+
+    if not isinstance(initial, gtsam.Pose3) and not (hasattr(initial, "world_R_local") and hasattr(initial, "world_t_local")):
+        raise InputError(f"{where}: initial must be a gtsam.Pose3 or an estimate with world_R_local and world_t_local "
+                         f"(an InitialEstimate), got {_shown(initial)}")
+    return initial
