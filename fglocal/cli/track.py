@@ -36,9 +36,12 @@ def add_parser(commands) -> None:
 
 
 def _lines(path: str):
-    """The input's lines as bytes, as they arrive (standard input for '-')."""
+    """The input's lines as bytes, as they arrive (standard input for '-'), each read with a bound
+    (:func:`fglocal.io.csv_stream.bounded_lines`)."""
+    from fglocal.io.csv_stream import bounded_lines
+
     if path == "-":
-        yield from iter(sys.stdin.buffer.readline, b"")
+        yield from bounded_lines(sys.stdin.buffer, "stdin")
         return
     from fglocal.io.csv_files import read_text
 
@@ -48,7 +51,7 @@ def _lines(path: str):
         read_text(path)  # the solver's one-line message for a missing file, a directory, permissions
         raise
     with handle:
-        yield from handle
+        yield from bounded_lines(handle, path)
 
 
 def _final_record(name: str, result, row: int, seconds: float) -> dict:

@@ -51,6 +51,38 @@ LINKS_FORMAT = "links"
 
 #: The longest cell a measurement file can sensibly hold (the csv module's own limit).
 MAX_CELL_CHARS = 131072
+#: The longest line read [bytes] (1 MiB: a row of the widest table, 15 cells, is under 1 KB): a
+#: longer line is refused as it is read, so a newline-free stream costs at most this much memory.
+MAX_LINE_BYTES = 1 << 20
+#: Files are read in chunks of this size [bytes].
+_CHUNK_BYTES = 1 << 20
+
+
+def binary_data_error(path, line: int) -> InputError:
+    return InputError(f"{path}: line {line} holds binary data (a NUL byte), not CSV text; give a CSV with header {HEADER_HINT}")
+
+
+def long_line_error(path, line: int) -> InputError:
+    return InputError(f"{path}: line {line} is longer than {MAX_LINE_BYTES} bytes (1 MiB) without a line end; this is not a measurement table")
+
+
+def _read_bounded(handle, path) -> bytes:
+    """Every byte of ``handle``, read in chunks; refuses, as soon as it is read, a NUL byte or a
+    line longer than :data:`MAX_LINE_BYTES`, naming the line."""
+    chunks: list[bytes] = []
+    lines_before, run = 0, 0  # complete lines so far; bytes of the current line so far
+    while chunk := handle.read(_CHUNK_BYTES):
+        nul = chunk.find(b"\x00")
+        if nul >= 0:
+            raise binary_data_error(path, lines_before + chunk.count(b"\n", 0, nul) + 1)
+        pieces = chunk.split(b"\n")  # the first continues the current line, the last starts the next
+        lengths = [run + len(pieces[0])] + [len(p) for p in pieces[1:]]
+        if max(lengths) > MAX_LINE_BYTES:
+            raise long_line_error(path, lines_before + next(k for k, n in enumerate(lengths) if n > MAX_LINE_BYTES) + 1)
+        lines_before += len(pieces) - 1
+        run = lengths[-1]
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def read_text(path: str | Path) -> str:
@@ -59,16 +91,14 @@ def read_text(path: str | Path) -> str:
         raise InputError(f"the input path is {'empty' if isinstance(path, (str, Path)) else type(path).__name__}; give a CSV file")
     path = Path(path)
     try:
-        with open(path, "rb") as handle:  # one read: works for pipes and /dev/stdin too
-            data = handle.read()
+        with open(path, "rb") as handle:  # one pass: works for pipes and /dev/stdin too
+            data = _read_bounded(handle, path)
     except FileNotFoundError:
         raise InputError(f"{path}: no such file; check the path") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a directory; give a CSV file") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror}); check the permissions") from None
-    if b"\x00" in data:
-        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {HEADER_HINT}")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

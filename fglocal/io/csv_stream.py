@@ -13,7 +13,21 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from fglocal.errors import InputError
-from fglocal.io.csv_files import HEADER_HINT, OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Table, agent_name, check_header, check_orientation_columns, header_names, positive_value, split_row
+from fglocal.io.csv_files import (
+    HEADER_HINT,
+    MAX_LINE_BYTES,
+    OPTIONAL_COLUMNS,
+    REQUIRED_COLUMNS,
+    Table,
+    agent_name,
+    binary_data_error,
+    check_header,
+    check_orientation_columns,
+    header_names,
+    long_line_error,
+    positive_value,
+    split_row,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,9 +43,21 @@ class MeasurementRow:
     sigma_m: float | None
 
 
+def bounded_lines(handle, path) -> Iterator[bytes]:
+    """The lines of a binary ``handle`` (a file or a pipe) as they arrive, each read with a bound:
+    a line longer than :data:`fglocal.io.csv_files.MAX_LINE_BYTES` is refused as soon as that much
+    of it has arrived, so memory stays bounded however the input is framed."""
+    number = 0
+    while line := handle.readline(MAX_LINE_BYTES + 1):
+        number += 1
+        if len(line) > MAX_LINE_BYTES and not line.endswith(b"\n"):
+            raise long_line_error(path, number)
+        yield line
+
+
 def _decode(path, number: int, raw: bytes) -> str:
     if b"\x00" in raw:
-        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {HEADER_HINT}")
+        raise binary_data_error(path, number)
     try:
         text = raw.decode("utf-8-sig" if number == 1 else "utf-8")
     except UnicodeDecodeError as exc:
