@@ -9,11 +9,15 @@ import numpy as np
 from fglocal.errors import InputError
 
 
-def _shown(value) -> str:
-    """A short one-line description of a bad value."""
-    if isinstance(value, (str, bool, int, float, type(None))):
+def shown(value) -> str:
+    """A short one-line description of a bad value (for error messages)."""
+    if isinstance(value, (str, bytes, bool, int, float, type(None), np.generic)):
         text = repr(value)
         return text if len(text) <= 40 else text[:37] + "..."
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape}"
+    if isinstance(value, (list, tuple)) and len(repr(value)) <= 40:
+        return repr(value)
     return type(value).__name__
 
 
@@ -21,13 +25,13 @@ def as_flag(value, name: str) -> bool:
     """A boolean option (True/False, or numpy's bool); strings such as 'yes' or 'False' are refused."""
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
-    raise InputError(f"{name} must be True or False, got {_shown(value)}")
+    raise InputError(f"{name} must be True or False, got {shown(value)}")
 
 
 def as_real(value, name: str, what: str = "a number") -> float:
     """A finite real number; booleans and strings are refused."""
     if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise InputError(f"{name} must be {what}, got {_shown(value)}")
+        raise InputError(f"{name} must be {what}, got {shown(value)}")
     number = float(value)
     if not np.isfinite(number):
         raise InputError(f"{name} must be {what} (finite), got {value!r}")
@@ -47,7 +51,7 @@ def as_array(value, name: str, shape: tuple, what: str = "numbers") -> np.ndarra
     except InputError:
         raise
     except (TypeError, ValueError):
-        raise InputError(f"{name} must be an array of shape {expected} of {what}, got {_shown(value)}") from None
+        raise InputError(f"{name} must be an array of shape {expected} of {what}, got {shown(value)}") from None
     fits = array.ndim >= len(tail) if stack else array.ndim == len(tail)
     if not fits or any(s is not None and s != a for s, a in zip(tail, array.shape[array.ndim - len(tail):])):
         raise InputError(f"{name} must be an array of shape {expected} of {what}, got shape {array.shape}")
@@ -59,7 +63,7 @@ def as_array(value, name: str, shape: tuple, what: str = "numbers") -> np.ndarra
 def require(value, kind: type | tuple[type, ...], name: str, what: str):
     """``value`` itself when it is a ``kind``, else one line naming ``name`` and ``what`` to pass."""
     if not isinstance(value, kind):
-        raise InputError(f"{name} must be {what}, got {_shown(value)}")
+        raise InputError(f"{name} must be {what}, got {shown(value)}")
     return value
 
 
@@ -68,7 +72,7 @@ def require_problem(problem, where: str):
     from fglocal.core.problem import RangeProblem
 
     if not isinstance(problem, RangeProblem):
-        raise InputError(f"{where}: problem must be a fglocal.RangeProblem (one agent's measurements), got {_shown(problem)}; "
+        raise InputError(f"{where}: problem must be a fglocal.RangeProblem (one agent's measurements), got {shown(problem)}; "
                          "build one with fglocal.RangeProblem(ref_position_m, local_position_m, range_m) or read a CSV")
     return problem
 
@@ -79,5 +83,5 @@ def require_initial(initial, where: str):
 
     if not isinstance(initial, gtsam.Pose3) and not (hasattr(initial, "world_R_local") and hasattr(initial, "world_t_local")):
         raise InputError(f"{where}: initial must be a gtsam.Pose3 or an estimate with world_R_local and world_t_local "
-                         f"(an InitialEstimate), got {_shown(initial)}")
+                         f"(an InitialEstimate), got {shown(initial)}")
     return initial

@@ -195,6 +195,8 @@ class StarProblem:
     source: str = ""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.agents, Mapping):
+            raise InputError(f"agents must be a mapping of agent name -> RangeProblem, got {type(self.agents).__name__}")
         if not self.agents:
             raise InputError(f"{self.source or 'problem'}: no agents; give at least one agent's measurements")
         for name, problem in self.agents.items():

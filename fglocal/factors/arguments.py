@@ -13,13 +13,14 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fglocal.core.checks import shown
 from fglocal.errors import InputError
 
 
 def as_key(value, name: str, where: str) -> int:
     """A gtsam key (an int such as ``gtsam.symbol('a', 0)``)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise InputError(f"{where}: {name} must be a gtsam key (an int such as gtsam.symbol('a', 0)), got {value!r}")
+        raise InputError(f"{where}: {name} must be a gtsam key (an int such as gtsam.symbol('a', 0)), got {shown(value)}")
     return int(value)
 
 
@@ -33,7 +34,7 @@ def as_point(value, name: str, where: str = "") -> np.ndarray:
         point = np.zeros(0)
     if point.shape != (3,) or not np.all(np.isfinite(point)):
         prefix = f"{where}: " if where else ""
-        raise InputError(f"{prefix}{name} must be 3 finite numbers [m] (a gtsam.Point3, or a gtsam.Pose3 whose translation is taken), got {value!r}")
+        raise InputError(f"{prefix}{name} must be 3 finite numbers [m] (a gtsam.Point3, or a gtsam.Pose3 whose translation is taken), got {shown(value)}")
     return point
 
 
@@ -54,13 +55,13 @@ def positive_number(value, name: str, what: str, type_hint: str = "") -> float:
     """``value`` as a finite float > 0, else one line: "{name} must be {what}, got ..."; booleans and
     strings are refused (``True`` is not a range of 1 m)."""
     if isinstance(value, (bool, np.bool_, str, bytes)):
-        raise InputError(f"{name} must be {what}{type_hint}, got {value!r}"[:200])
+        raise InputError(f"{name} must be {what}{type_hint}, got {shown(value)}")
     try:
         number = float(value)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be {what}{type_hint}, got {type(value).__name__}") from None
     if not np.isfinite(number) or number <= 0:
-        raise InputError(f"{name} must be {what}, got {value!r}")
+        raise InputError(f"{name} must be {what}, got {shown(value)}")
     return number
 
 

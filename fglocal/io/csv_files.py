@@ -162,6 +162,8 @@ def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint:
                text: str | None = None) -> Table:
     """Read ``path`` (or the given ``text`` read from it) as a table with a header naming every
     required column once and nothing unknown, and at least one data row."""
+    if not isinstance(path, (str, Path)):
+        raise InputError(f"the input path must be a file name (str or Path), got {type(path).__name__}")
     path = str(path)
     text = read_text(path) if text is None else text
     header = None
@@ -317,6 +319,8 @@ def _unit_quaternion(table: Table, number: int, values: dict) -> None:
 
 def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
     """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip), whole or not at all."""
+    if not isinstance(star, StarProblem):
+        raise InputError(f"write_measurements_csv writes a fglocal.StarProblem, got {type(star).__name__}")
     with atomic_output(path, newline="") as handle:
         write_measurements(handle, star)
 
@@ -442,14 +446,19 @@ def write_links_csv(path: str | Path, problem) -> None:
     Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero;
     the file is written whole or not at all.
     """
+    from fglocal.network.problem import NetworkProblem
+
+    if not isinstance(problem, NetworkProblem):
+        raise InputError(f"write_links_csv writes a fglocal.NetworkProblem, got {type(problem).__name__}")
     with atomic_output(path, newline="") as handle:
         writer = csv.writer(handle)
-        has_time, has_sigma, has_pos = problem.time_s is not None, problem.sigma_m is not None, problem.models_position_noise
+        time_s, sigma_m = problem.time_s, problem.sigma_m
+        has_time, has_sigma, has_pos = time_s is not None, sigma_m is not None, problem.models_position_noise
         writer.writerow((["t"] if has_time else []) + list(LINK_REQUIRED_COLUMNS) + (["sigma"] if has_sigma else [])
                         + (["a_sigma", "b_sigma"] if has_pos else []))
         for k in range(problem.num_ranges):
-            row = ([repr(float(problem.time_s[k]))] if has_time else []) + [problem.a[k], problem.b[k]]
+            row = ([repr(float(time_s[k]))] if time_s is not None else []) + [problem.a[k], problem.b[k]]
             row += [repr(float(v)) for v in (*problem.a_point_m[k], *problem.b_point_m[k], problem.range_m[k])]
-            row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
+            row += [repr(float(sigma_m[k]))] if sigma_m is not None else []
             row += [repr(float(problem.a_sigma_m[k].max())), repr(float(problem.b_sigma_m[k].max()))] if has_pos else []
             writer.writerow(row)

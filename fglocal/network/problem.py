@@ -149,6 +149,8 @@ class NetworkProblem:
     @classmethod
     def from_star(cls, star: StarProblem, reference: str = DEFAULT_REFERENCE) -> NetworkProblem:
         """The star of the simple CSV as a network (every range between the reference and one agent)."""
+        if not isinstance(star, StarProblem):
+            raise InputError(f"NetworkProblem.from_star takes a fglocal.StarProblem (read_measurements_csv, simulate(...).star), got {type(star).__name__}")
         if reference in star.agents:
             raise InputError(f"{star.source}: an agent is named {reference!r} like the reference; rename it or pass another --reference")
         problems = list(star.agents.values())

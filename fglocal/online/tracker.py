@@ -31,6 +31,7 @@ import warnings
 import gtsam
 import numpy as np
 
+from fglocal.core.checks import shown
 from fglocal.core.normalization import Normalization
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.errors import InputError, ProblemError
@@ -175,7 +176,7 @@ def _point(value, name: str) -> np.ndarray:
     except (TypeError, ValueError):
         raise InputError(f"{name} must be 3 numbers [m] (a gtsam.Point3 or a sequence), got {type(value).__name__}") from None
     if point.shape != (3,) or not np.all(np.isfinite(point)):
-        raise InputError(f"{name} must be 3 finite numbers [m], got {value!r}")
+        raise InputError(f"{name} must be 3 finite numbers [m], got {shown(value)}")
     return point
 
 
@@ -183,7 +184,7 @@ def _time(t) -> float | None:
     if t is None:
         return None
     if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) or not np.isfinite(t):
-        raise InputError(f"t must be a finite time [s] (a number) or None, got {t!r}"[:160])
+        raise InputError(f"t must be a finite time [s] (a number) or None, got {shown(t)}")
     return float(t)
 
 
@@ -268,7 +269,7 @@ class RangeTracker:
         """
         started = time.perf_counter()
         if not isinstance(agent, str) or not agent:
-            raise InputError(f"agent must be a non-empty name (str), got {agent!r}")
+            raise InputError(f"agent must be a non-empty name (str), got {shown(agent)}")
         ref, local = _point(ref_position, "ref_position"), _point(local_position, "local_position")
         measured = positive_number(range_m, "range_m", "a positive distance [m]")
         sigma = self.sigma_m if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m]")

@@ -31,7 +31,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from fglocal.core.checks import as_real
+from fglocal.core.checks import as_real, shown
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem, StarProblem
 from fglocal.core.so3 import axis_angle, random_rotation, rz
 from fglocal.errors import InputError
@@ -227,7 +227,7 @@ class Scenario:
 
 def _check_choice(value: str, choices: tuple[str, ...], option: str) -> None:
     if value not in choices:
-        raise InputError(f"{option} {value!r} is not a known kind; use one of {', '.join(choices)}")
+        raise InputError(f"{option} {shown(value)} is not a known kind; use one of {', '.join(choices)}")
 
 
 def simulate(n: int, snr_db: float | None = None, sigma_m: float | None = None, seed=0, agents: int = 1,
@@ -251,9 +251,9 @@ def simulate(n: int, snr_db: float | None = None, sigma_m: float | None = None, 
         InputError: a bad size, noise level or kind (the message names the option and the fix).
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < MIN_UNIQUE_MEASUREMENTS:
-        raise InputError(f"n = {n!r}: give at least {MIN_UNIQUE_MEASUREMENTS} measurements per agent (fewer do not determine R and T uniquely)")
+        raise InputError(f"n = {shown(n)}: give at least {MIN_UNIQUE_MEASUREMENTS} measurements per agent (fewer do not determine R and T uniquely)")
     if not isinstance(agents, (int, np.integer)) or agents < 1:
-        raise InputError(f"agents = {agents!r}: give a positive number of GPS-denied agents")
+        raise InputError(f"agents = {shown(agents)}: give a positive number of GPS-denied agents")
     _check_choice(kind, TRAJECTORY_KINDS, "kind")
     _check_choice(frame, FRAME_KINDS, "frame")
     if (snr_db is None) == (sigma_m is None):
@@ -265,7 +265,7 @@ def simulate(n: int, snr_db: float | None = None, sigma_m: float | None = None, 
     if sigma_m is not None:
         sigma_m = as_real(sigma_m, "sigma_m", "a noise standard deviation in metres")
     if sigma_m is not None and not (math.isfinite(float(sigma_m)) and float(sigma_m) >= 0):
-        raise InputError(f"sigma_m = {sigma_m!r}: give a finite, non-negative noise standard deviation in metres")
+        raise InputError(f"sigma_m = {shown(sigma_m)}: give a finite, non-negative noise standard deviation in metres")
 
     rng = np.random.default_rng(seed)
     n = int(n)
