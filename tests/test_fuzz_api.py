@@ -51,6 +51,7 @@ CALLS = {
     "read_links_csv": (fglocal.read_links_csv, 1),
     "write_measurements_csv": (fglocal.write_measurements_csv, 2),
     "write_links_csv": (fglocal.write_links_csv, 2),
+    "write_scenario": (lambda path: fglocal.write_scenario(path, fglocal.simulate(8, snr_db=30)), 1),
     "NetworkProblem.from_star": (fglocal.NetworkProblem.from_star, 1),
 }
 

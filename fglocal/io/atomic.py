@@ -31,9 +31,9 @@ def check_output_path(path: str | os.PathLike, option: str = "output") -> Path:
 
     The nearest existing ancestor folder must be a writable folder (missing folders are created
     when writing)."""
-    text = os.fspath(path)
+    text = os.fspath(path) if isinstance(path, (str, os.PathLike)) else None
     if not isinstance(text, str) or text.strip() == "":
-        raise InputError(f"{option} is empty; give a file name")
+        raise InputError(f"{option} is {'empty' if isinstance(text, str) else type(path).__name__}; give a file name")
     target = Path(text)
     if target.is_dir() or text.endswith(("/", "\\")):
         raise InputError(f"{option} {text}: is a directory; give a file name inside it")
