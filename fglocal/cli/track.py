@@ -4,7 +4,9 @@ A thin layer over :class:`fglocal.RangeTracker`: rows are read as they arrive
 (:func:`fglocal.io.csv_stream.iter_measurement_rows`, the same checks as ``fglocal solve``), each is
 added, and its step is written (and flushed) at once; after the last row every agent's final batch
 solve is written with ``"final": true`` (``"trigger": "final"``, the row index and time of the
-agent's last range).
+agent's last range). ``--jsonl OUT`` streams into a temporary file beside OUT
+(:mod:`fglocal.io.atomic`) that replaces OUT when the run completes: a failed or interrupted run
+leaves OUT as it was; ``--jsonl -`` streams to stdout.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import os
 import sys
 
 from fglocal.cli.common import check_output_file, positive_float
+from fglocal.io.atomic import AtomicFile
 
 EXAMPLES = """examples:
   fglocal track scenarios/dstg_flight.csv --jsonl steps.jsonl
@@ -43,9 +46,12 @@ def add_parser(commands) -> None:
 
 
 def _lines(path: str):
-    """The input's lines as bytes, as they arrive (standard input for '-')."""
+    """The input's lines as bytes, as they arrive (standard input for '-'), each read with a bound
+    (:func:`fglocal.io.csv_stream.bounded_lines`)."""
+    from fglocal.io.csv_stream import bounded_lines
+
     if path == "-":
-        yield from iter(sys.stdin.buffer.readline, b"")
+        yield from bounded_lines(sys.stdin.buffer, "stdin")
         return
     from fglocal.io.csv_files import read_text
 
@@ -55,7 +61,7 @@ def _lines(path: str):
         read_text(path)  # the solver's one-line message for a missing file, a directory, permissions
         raise
     with handle:
-        yield from handle
+        yield from bounded_lines(handle, path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                          region=None if args.no_region else RegionSettings())
     tracker = RangeTracker(sigma_m=args.sigma, params=params)
     progress = sys.stderr if args.jsonl == "-" else sys.stdout
-    out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else open(args.jsonl, "w"))
+    out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else AtomicFile(args.jsonl))
     source = "stdin" if args.input == "-" else args.input
     try:
         for record in iter_measurement_rows(source, _lines(args.input)):
@@ -87,14 +93,16 @@ def run(args: argparse.Namespace) -> int:
                 _emit(out, final.as_dict())
                 print(f"final {name}: {final.status.value} (batch solve of {final.num_measurements} ranges, last row {final.row})",
                       file=progress, flush=True)
+        if isinstance(out, AtomicFile):
+            out.commit()  # OUT is replaced only now, complete
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout at exit
         print("fglocal: output closed (broken pipe); stopped", file=sys.stderr)
         return 1
     finally:
-        if out is not None and out is not sys.stdout:
-            out.close()
+        if isinstance(out, AtomicFile):
+            out.discard()  # a failed or interrupted run leaves OUT as it was
     return 0
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem
 from fglocal.errors import InputError
+from fglocal.io.atomic import atomic_output
 
 REQUIRED_COLUMNS = ("ref_x", "ref_y", "ref_z", "local_x", "local_y", "local_z", "range")
 QUATERNION_COLUMNS = ("local_qw", "local_qx", "local_qy", "local_qz")
@@ -50,6 +51,38 @@ LINKS_FORMAT = "links"
 
 #: The longest cell a measurement file can sensibly hold (the csv module's own limit).
 MAX_CELL_CHARS = 131072
+#: The longest line read [bytes] (1 MiB: a row of the widest table, 15 cells, is under 1 KB): a
+#: longer line is refused as it is read, so a newline-free stream costs at most this much memory.
+MAX_LINE_BYTES = 1 << 20
+#: Files are read in chunks of this size [bytes].
+_CHUNK_BYTES = 1 << 20
+
+
+def binary_data_error(path, line: int) -> InputError:
+    return InputError(f"{path}: line {line} holds binary data (a NUL byte), not CSV text; give a CSV with header {HEADER_HINT}")
+
+
+def long_line_error(path, line: int) -> InputError:
+    return InputError(f"{path}: line {line} is longer than {MAX_LINE_BYTES} bytes (1 MiB) without a line end; this is not a measurement table")
+
+
+def _read_bounded(handle, path) -> bytes:
+    """Every byte of ``handle``, read in chunks; refuses, as soon as it is read, a NUL byte or a
+    line longer than :data:`MAX_LINE_BYTES`, naming the line."""
+    chunks: list[bytes] = []
+    lines_before, run = 0, 0  # complete lines so far; bytes of the current line so far
+    while chunk := handle.read(_CHUNK_BYTES):
+        nul = chunk.find(b"\x00")
+        if nul >= 0:
+            raise binary_data_error(path, lines_before + chunk.count(b"\n", 0, nul) + 1)
+        pieces = chunk.split(b"\n")  # the first continues the current line, the last starts the next
+        lengths = [run + len(pieces[0])] + [len(p) for p in pieces[1:]]
+        if max(lengths) > MAX_LINE_BYTES:
+            raise long_line_error(path, lines_before + next(k for k, n in enumerate(lengths) if n > MAX_LINE_BYTES) + 1)
+        lines_before += len(pieces) - 1
+        run = lengths[-1]
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def read_text(path: str | Path) -> str:
@@ -58,16 +91,14 @@ def read_text(path: str | Path) -> str:
         raise InputError(f"the input path is {'empty' if isinstance(path, (str, Path)) else type(path).__name__}; give a CSV file")
     path = Path(path)
     try:
-        with open(path, "rb") as handle:  # one read: works for pipes and /dev/stdin too
-            data = handle.read()
+        with open(path, "rb") as handle:  # one pass: works for pipes and /dev/stdin too
+            data = _read_bounded(handle, path)
     except FileNotFoundError:
         raise InputError(f"{path}: no such file; check the path") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a directory; give a CSV file") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror}); check the permissions") from None
-    if b"\x00" in data:
-        raise InputError(f"{path}: binary data, not a CSV text file; give a CSV with header {HEADER_HINT}")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -131,6 +162,8 @@ def read_table(path, required: tuple[str, ...], optional: tuple[str, ...], hint:
                text: str | None = None) -> Table:
     """Read ``path`` (or the given ``text`` read from it) as a table with a header naming every
     required column once and nothing unknown, and at least one data row."""
+    if not isinstance(path, (str, Path)):
+        raise InputError(f"the input path must be a file name (str or Path), got {type(path).__name__}")
     path = str(path)
     text = read_text(path) if text is None else text
     header = None
@@ -285,25 +318,32 @@ def _unit_quaternion(table: Table, number: int, values: dict) -> None:
 
 
 def write_measurements_csv(path: str | Path, star: StarProblem) -> None:
-    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip)."""
-    with open(path, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        has_sigma = all(p.sigma_known for p in star.agents.values())
-        has_time = all(p.time_s is not None for p in star.agents.values())
-        has_yaw = all(p.local_yaw_deg is not None for p in star.agents.values())
-        has_quaternion = all(p.local_quaternion_wxyz is not None for p in star.agents.values())
-        writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else [])
-                        + (["local_yaw_deg"] if has_yaw else []) + (list(QUATERNION_COLUMNS) if has_quaternion else []))
-        for problem in star.agents.values():
-            time_s, sigma_m = problem.time_s, problem.sigma_m
-            for k in range(problem.num_measurements):
-                row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
-                row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
-                row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
-                row += [repr(float(problem.local_yaw_deg[k]))] if has_yaw and problem.local_yaw_deg is not None else []
-                if has_quaternion and problem.local_quaternion_wxyz is not None:
-                    row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
-                writer.writerow(row)
+    """Write ``star`` in the format :func:`read_measurements_csv` reads (round trip), whole or not at all."""
+    if not isinstance(star, StarProblem):
+        raise InputError(f"write_measurements_csv writes a fglocal.StarProblem, got {type(star).__name__}")
+    with atomic_output(path, newline="") as handle:
+        write_measurements(handle, star)
+
+
+def write_measurements(handle, star: StarProblem) -> None:
+    """Write ``star`` as a measurement CSV to the open text ``handle`` (opened with ``newline=""``)."""
+    writer = csv.writer(handle)
+    has_sigma = all(p.sigma_known for p in star.agents.values())
+    has_time = all(p.time_s is not None for p in star.agents.values())
+    has_yaw = all(p.local_yaw_deg is not None for p in star.agents.values())
+    has_quaternion = all(p.local_quaternion_wxyz is not None for p in star.agents.values())
+    writer.writerow((["t"] if has_time else []) + ["agent", *REQUIRED_COLUMNS] + (["sigma"] if has_sigma else [])
+                    + (["local_yaw_deg"] if has_yaw else []) + (list(QUATERNION_COLUMNS) if has_quaternion else []))
+    for problem in star.agents.values():
+        time_s, sigma_m = problem.time_s, problem.sigma_m
+        for k in range(problem.num_measurements):
+            row = ([repr(float(time_s[k]))] if has_time and time_s is not None else []) + [problem.agent]
+            row += [repr(float(v)) for v in (*problem.ref_position_m[k], *problem.local_position_m[k], problem.range_m[k])]
+            row += [repr(float(sigma_m[k]))] if has_sigma and sigma_m is not None else []
+            row += [repr(float(problem.local_yaw_deg[k]))] if has_yaw and problem.local_yaw_deg is not None else []
+            if has_quaternion and problem.local_quaternion_wxyz is not None:
+                row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
+            writer.writerow(row)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -405,16 +445,22 @@ def read_links_csv(path: str | Path, reference: str = "ref", text: str | None = 
 def write_links_csv(path: str | Path, problem) -> None:
     """Write a :class:`fglocal.network.problem.NetworkProblem` in the format :func:`read_links_csv` reads.
 
-    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero.
+    Position sigmas are written as one value per end (their per-axis maximum) when any is nonzero;
+    the file is written whole or not at all.
     """
-    with open(path, "w", newline="") as handle:
+    from fglocal.network.problem import NetworkProblem
+
+    if not isinstance(problem, NetworkProblem):
+        raise InputError(f"write_links_csv writes a fglocal.NetworkProblem, got {type(problem).__name__}")
+    with atomic_output(path, newline="") as handle:
         writer = csv.writer(handle)
-        has_time, has_sigma, has_pos = problem.time_s is not None, problem.sigma_m is not None, problem.models_position_noise
+        time_s, sigma_m = problem.time_s, problem.sigma_m
+        has_time, has_sigma, has_pos = time_s is not None, sigma_m is not None, problem.models_position_noise
         writer.writerow((["t"] if has_time else []) + list(LINK_REQUIRED_COLUMNS) + (["sigma"] if has_sigma else [])
                         + (["a_sigma", "b_sigma"] if has_pos else []))
         for k in range(problem.num_ranges):
-            row = ([repr(float(problem.time_s[k]))] if has_time else []) + [problem.a[k], problem.b[k]]
+            row = ([repr(float(time_s[k]))] if time_s is not None else []) + [problem.a[k], problem.b[k]]
             row += [repr(float(v)) for v in (*problem.a_point_m[k], *problem.b_point_m[k], problem.range_m[k])]
-            row += [repr(float(problem.sigma_m[k]))] if has_sigma else []
+            row += [repr(float(sigma_m[k]))] if sigma_m is not None else []
             row += [repr(float(problem.a_sigma_m[k].max())), repr(float(problem.b_sigma_m[k].max()))] if has_pos else []
             writer.writerow(row)
