@@ -30,6 +30,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from fglocal.core import compiled
 from fglocal.core.so3 import random_rotation_qr
 from fglocal.network.simulation import random_pair
 
@@ -176,6 +177,7 @@ def main(argv=None) -> None:
     parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores; quick 1)")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
+    compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
     run(quick=args.quick, trials=args.trials, workers=args.workers, seed=args.seed)
 
 

@@ -19,11 +19,13 @@ Ranges carry 1 m Gaussian noise.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gtsam
 import numpy as np
 
+from fglocal.core import compiled
 from fglocal.core.parallel import available_cores
 from fglocal.network.simulation import simulate_network
 from fglocal.network.solver import NetworkParams, solve_network
@@ -183,4 +185,5 @@ if __name__ == "__main__":
     parser.add_argument("--quick", action="store_true", help="small sizes, serial (what the tests run)")
     parser.add_argument("--workers", type=int, default=None, help="SDP worker processes (default: all cores; quick: 1)")
     args = parser.parse_args()
+    compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
     run(quick=args.quick, workers=args.workers)

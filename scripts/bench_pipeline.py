@@ -100,6 +100,7 @@ import numpy as np
 
 import fglocal
 from fglocal import RangeProblem, SdpSettings, SolveParams, solve_agent
+from fglocal.core import compiled
 from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.initialization import sdp as initialization
 from fglocal.initialization.sdp import sdp_initialize
@@ -574,6 +575,7 @@ def main(argv=None) -> None:
     parser.add_argument("--problems", type=int, default=None, help="random problems per N (default 3 quick / 8 full)")
     parser.add_argument("--seed", type=int, default=20261213, help="problem generator seed")
     args = parser.parse_args(argv)
+    compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
     run(quick=args.quick, repeats=args.repeats, problems=args.problems, seed=args.seed)
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import time
 import warnings
 
@@ -111,6 +112,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int)
     parser.add_argument("--rlt", action="store_true", help="with the RLT inequalities")
     args = parser.parse_args()
+    from fglocal.core import compiled
+
+    compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
     run(quick=args.quick, seeds=args.seeds, repeat=args.repeat, rlt=args.rlt)
 
 

@@ -40,6 +40,7 @@ import gtsam
 import numpy as np
 
 import fglocal
+from fglocal.core import compiled
 from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.initialization.sdp import SdpSettings
 from fglocal.pipeline.refine import AgentGraph
@@ -207,6 +208,7 @@ def main(argv=None) -> None:
     parser.add_argument("--length", type=int, default=None, help="ranges per sequence (default 24 quick / 100 full)")
     parser.add_argument("--seed", type=int, default=13, help="sequence seed")
     args = parser.parse_args(argv)
+    compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
     run(quick=args.quick, sequences=args.sequences, length=args.length, seed=args.seed)
 
 

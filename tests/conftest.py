@@ -2,10 +2,14 @@
 
 import os
 
-import matplotlib
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, settings
+# every kernel compiled from its first call (not only once it pays, fglocal.core.compiled), so that the
+# tests of the compiled forms against their numpy references compare the two; subprocesses inherit it
+os.environ["FGLOCAL_COMPILED"] = "always"
+
+import matplotlib  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 matplotlib.use("Agg")
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -66,3 +67,113 @@ def test_ctrl_c_during_solves_is_a_keyboard_interrupt():
         out, err = child.communicate(timeout=60)
         outcomes.append((out.strip(), err.strip().splitlines()[-1:] if err.strip() else []))
     assert all(o == ("interrupted", []) for o in outcomes), outcomes
+
+
+# --------------------------------------------------------------------------- when kernels run compiled (issue 22)
+
+
+class _FakeDispatcher:
+    """A numba dispatcher's surface as :class:`Kernel` uses it: ``overloads`` and a call."""
+
+    def __init__(self):
+        self.overloads: dict = {}
+
+    def __call__(self, *args):
+        return "compiled"
+
+
+def _policy(monkeypatch, cached: bool, mode: str = "auto"):
+    from fglocal.core import compiled
+
+    monkeypatch.setattr(compiled, "_MODE", mode)
+    monkeypatch.setattr(compiled, "in_numba_cache", lambda dispatcher: cached)
+    return compiled.Kernel(_FakeDispatcher(), cached_calls=3, compile_calls=10, reference=lambda *args: "numpy")
+
+
+def test_auto_runs_numpy_until_a_cached_kernel_pays(monkeypatch):
+    kern = _policy(monkeypatch, cached=True)
+    assert [kern() for _ in range(5)] == ["numpy", "numpy", "compiled", "compiled", "compiled"]
+
+
+def test_auto_compiles_an_uncached_kernel_only_once_the_compile_pays(monkeypatch):
+    kern = _policy(monkeypatch, cached=False)
+    assert [kern() for _ in range(11)] == ["numpy"] * 9 + ["compiled"] * 2
+
+
+def test_a_kernel_compiled_in_this_process_runs_compiled_at_once(monkeypatch):
+    kern = _policy(monkeypatch, cached=False)
+    kern.dispatcher.overloads["sig"] = object()
+    assert kern() == "compiled"
+
+
+@pytest.mark.parametrize("mode, expected", [("always", "compiled"), ("never", "numpy")])
+def test_the_mode_overrides_the_policy(monkeypatch, mode, expected):
+    kern = _policy(monkeypatch, cached=True, mode=mode)
+    assert {kern() for _ in range(20)} == {expected}
+
+
+def test_a_bad_mode_is_one_line_naming_the_variable(monkeypatch):
+    from fglocal.core import compiled
+    from fglocal.errors import InputError
+
+    monkeypatch.setattr(compiled, "_MODE", None)
+    monkeypatch.setenv("FGLOCAL_COMPILED", "sometimes")
+    with pytest.raises(InputError, match="FGLOCAL_COMPILED='sometimes': set it to one of auto, always, never"):
+        compiled.get_mode()
+    with pytest.raises(InputError, match="expected one of"):
+        compiled.set_mode("fast")
+
+
+def test_the_range_terms_reference_is_the_kernel(rng):
+    """The numpy form the factors run until the kernel pays: the kernel's distances and columns,
+    a zero range (row 0) included, with and without the Jacobian."""
+    import numpy as np
+
+    from fglocal.core.so3 import random_rotation
+    from fglocal.factors.range_kernel import range_terms, range_terms_numpy
+
+    rot, trans = random_rotation(rng), rng.normal(scale=300.0, size=3)
+    ref, local = rng.normal(scale=500.0, size=(9, 3)), rng.normal(scale=500.0, size=(9, 3))
+    ref[4] = rot @ local[4] + trans
+    for columns in (np.arange(6), np.array([2, 6, 7, 8]), np.array([2, 6, 7])):
+        for want in (True, False):
+            numpy_dist, numpy_jac = range_terms_numpy(rot, trans, ref, local, columns, 1.25, want)
+            dist, jac = range_terms(rot, trans, ref, local, columns, 1.25, want)  # compiled (conftest: always)
+            np.testing.assert_allclose(numpy_dist, dist, rtol=1e-14, atol=1e-9)
+            np.testing.assert_allclose(numpy_jac, jac, rtol=1e-12, atol=1e-12)
+            assert numpy_jac.shape == jac.shape
+
+
+def test_every_kernel_has_one_specialisation(rng):
+    """Fortran-order and read-only arrays (gtsam's matrices, frozen problems) reach each kernel as
+    C-contiguous ones: the pipeline's solves with every model and calibration compile each once
+    (the range factor had two, the region's poses two, before issue 22)."""
+    import numpy as np
+
+    from fglocal.factors.range_kernel import range_terms
+    from fglocal.pipeline.compile import compile_kernels
+
+    report = compile_kernels()
+    rot = np.asfortranarray(np.eye(3))
+    trans = np.zeros(3)
+    trans.flags.writeable = False
+    range_terms(rot, trans, rng.normal(size=(7, 3)), rng.normal(size=(7, 3)), np.arange(6), 1.0, True)
+    assert report.specialisations == {name: 1 for name in report.specialisations}
+    assert len(range_terms.dispatcher.overloads) == 1
+
+
+def test_a_first_solve_compiles_nothing(tmp_path):
+    """`fglocal solve` on the real flight with an empty numba cache, as after a fresh install: it
+    answers on the numpy references and leaves the cache empty (before issue 22 it compiled every
+    kernel, about a minute)."""
+    import os
+
+    cache = tmp_path / "numba_cache"
+    cache.mkdir()
+    env = dict(os.environ, FGLOCAL_COMPILED="auto", NUMBA_CACHE_DIR=str(cache))
+    flight = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
+    out = subprocess.run([sys.executable, "-m", "fglocal", "solve", str(flight), "--json", str(tmp_path / "x.json")],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "agent uav2: ambiguous" in out.stdout
+    assert not [p for p in cache.rglob("*") if p.is_file()]

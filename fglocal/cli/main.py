@@ -1,5 +1,5 @@
 """The ``fglocal`` command: a thin layer that turns arguments into library calls, one module per
-command (:mod:`fglocal.cli.solve`, ``track``, ``simulate``, ``sweep``, ``plan``).
+command (:mod:`fglocal.cli.solve`, ``track``, ``simulate``, ``sweep``, ``plan``, ``compiling``).
 
 Known errors (:class:`fglocal.errors.FglocalError`) print one line on stderr and exit 1; bad
 arguments one line and exit 2; Ctrl-C one line and exit 130; anything else is a bug and shows its
@@ -11,11 +11,11 @@ from __future__ import annotations
 import signal
 import sys
 
-from fglocal.cli import plan, simulate, solve, sweep, track
+from fglocal.cli import compiling, plan, simulate, solve, sweep, track
 from fglocal.cli.common import Parser
 from fglocal.errors import FglocalError
 
-COMMANDS = (solve, track, simulate, sweep, plan)
+COMMANDS = (solve, track, simulate, sweep, plan, compiling)
 
 
 def build_parser() -> Parser:

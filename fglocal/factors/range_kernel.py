@@ -17,12 +17,25 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fglocal.core.compiled import interruptible
+from fglocal.core.compiled import kernel
 
 _MIN_DISTANCE = 1e-12  # as fglocal.models.base.MIN_DISTANCE: below it the direction is 0
 
 
-@interruptible
+def range_terms_numpy(rotation, translation, ref, local, columns, factor, want_jacobian):
+    """:func:`range_terms` in numpy: the reference, and the form run until the kernel pays."""
+    p = local @ rotation.T + translation - ref
+    dist = np.sqrt(np.einsum("ki,ki->k", p, p))
+    if not want_jacobian:
+        return dist, np.zeros((0, len(columns)))
+    u = np.where((dist >= _MIN_DISTANCE)[:, None], p / np.maximum(dist, _MIN_DISTANCE)[:, None], 0.0)
+    v = u @ rotation  # R^T u, row by row
+    terms = np.hstack([np.cross(local, v), v, u])
+    return dist, factor * terms[:, columns]
+
+
+# pays: 50 us saved per call; cache load 4-9 ms, compile about 0.6 s of CPU
+@kernel(cached_calls=150, compile_calls=12000, reference=range_terms_numpy)
 @njit(cache=True)
 def range_terms(rotation, translation, ref, local, columns, factor, want_jacobian):
     """(dist (N,), jacobian (N, len(columns)) or (0, len(columns))) of one pose: the chosen

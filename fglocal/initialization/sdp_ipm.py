@@ -243,7 +243,7 @@ def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float =
     tol_feas = tol if tol_feas is None else tol_feas
     with np.errstate(all="ignore"):
         try:
-            if st.u is None and compiled and history is None:
+            if st.u is None and compiled and history is None and sdp_kernel.plain_loop.ready():
                 out = _loop_compiled(c, st, int(max_iter), float(tol), float(tol_feas), float(tol_infeas), float(step_fraction),
                                      float(inaccurate_tol), bool(project))
             else:

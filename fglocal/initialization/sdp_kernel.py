@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fglocal.core.compiled import interruptible
+from fglocal.core.compiled import kernel
 
 #: status codes (as sdp_ipm's strings: sdp_ipm._KERNEL_STATUS)
 OPTIMAL, MAX_ITERATIONS, INFEASIBLE, UNBOUNDED, NUMERICAL_ERROR, STALLED = range(6)
@@ -328,7 +328,8 @@ def _smallest_eigenvalue(l, d_mat, ceiling, w, d, e2, v, p):
     return min(0.5 * (lo + hi) / scale, ceiling)
 
 
-@interruptible
+# pays: 3 ms saved per solve; cache load 0.3-0.6 s, compile about 25 s of CPU
+@kernel(cached_calls=150, compile_calls=8000)
 @njit(cache=True, error_model="numpy")
 def plain_loop(c, index, value, b, aat_inv, x0, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project):
     """sdp_ipm._loop_plain (see the module docstring) for the symmetric cost c, the structure's

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fglocal.core.compiled import interruptible
+from fglocal.core.compiled import kernel
 
 _MIN_DISTANCE = 1e-12  # as fglocal.pipeline.regions (np.maximum(dist, 1e-12))
 
@@ -109,7 +109,8 @@ def _evaluate_one(c, delta, centred, a_omega, pivots, b_t, ref, ranges, weights,
     return total
 
 
-@interruptible
+# pays: about 0.2 ms saved per call; cache load 15-25 ms, compile about 2 s of CPU
+@kernel(cached_calls=100, compile_calls=10000)
 @njit(cache=True)
 def walk_evaluate(delta, rows, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0, bias_col, scale_col, want_jacobian):
     """(f (M,), r (M, N), jac (M, N, d)) of every walk (see the module docstring); ``bias_col`` /
@@ -173,7 +174,8 @@ def _rotation_translation_norms(a_omega, b_t, c, vec):
     return np.sqrt(rot2), np.sqrt(tr2)
 
 
-@interruptible
+# pays: about 3.5 ms saved per call; cache load about 70 ms, compile about 11 s of CPU
+@kernel(cached_calls=20, compile_calls=3000)
 @njit(cache=True)
 def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0,
                   bias_col, scale_col, corrector, corrector_steps, restart_on_better, f_global, max_step_rad, max_step_m, max_whitened,
@@ -319,7 +321,8 @@ def _volume_det(shape, q):
     return out
 
 
-@interruptible
+# pays: about 0.5 ms saved per call; cache load 25-30 ms, compile about 4 s of CPU
+@kernel(cached_calls=60, compile_calls=8000)
 @njit(cache=True)
 def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centres, shape0, thr, floor, q):
     """The region's waypoint ellipsoids from one chart's samples (the compiled form of
@@ -386,7 +389,8 @@ def _max_quadratic(dev, inv):
     return best
 
 
-@interruptible
+# pays: about 0.5 ms saved per call; cache load about 10 ms, compile about 2 s of CPU
+@kernel(cached_calls=20, compile_calls=4000)
 @njit(cache=True)
 def chart_pose_samples(deltas, a_omega, b_t, rot, t, pivot):
     """The poses of one chart's samples (the compiled form of :meth:`Chart.poses` and the rotation

@@ -57,7 +57,7 @@ import math
 import time
 
 import numpy as np
-from scipy import stats
+from scipy import special  # chi2 / F quantiles (scipy.stats costs 0.6 s of import)
 
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization
@@ -310,11 +310,11 @@ def _volume_det(shapes: np.ndarray, q: int) -> np.ndarray:
 @functools.lru_cache(maxsize=256)
 def _quantiles(n: int, dof: int, q: int, level: float, sigma_estimated: bool):
     if not sigma_estimated:
-        return float(stats.chi2.ppf(level, dof)), float(stats.chi2.ppf(level, q))
+        return float(special.chdtri(dof, 1.0 - level)), float(special.chdtri(q, 1.0 - level))
     nu = n - dof
     if nu <= 0:
         return np.inf, np.inf
-    return float(dof * stats.f.ppf(level, dof, nu)), float(q * stats.f.ppf(level, q, nu))
+    return float(dof * special.fdtri(dof, nu, level)), float(q * special.fdtri(q, nu, level))
 
 
 def thresholds(n: int, dof: int, q: int, level: float, sigma_estimated: bool, ssr_min: float):
@@ -446,7 +446,7 @@ class MultiChart:
         """f = sum w r^2 of each walk (step delta (M, d) on chart rows (M,)); with the residuals
         (M, N) and the Jacobian (M, N, d). Compiled (:mod:`fglocal.pipeline.region_kernel`)
         unless ``compiled`` is off; :meth:`evaluate_numpy` is the reference."""
-        if not self.compiled:
+        if not (self.compiled and walk_evaluate.ready()):
             return self.evaluate_numpy(delta, rows, weights, jacobian)
         f, r, jac = walk_evaluate(np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(rows, dtype=np.int64), self.centred, self.a_omega,
                                   self.pivots, self.b_t, self.problem.ref, self.problem.ranges, np.ascontiguousarray(weights, dtype=float),
@@ -530,7 +530,7 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     hstack = np.stack(hess)
     max_lev = np.concatenate(lev_l)
     f0, thr = np.asarray(f0s, float)[rows], np.asarray(thrs, float)[rows]
-    if settings.compiled and not (settings.method == "profile_rays" and settings.lazy_corrector < np.inf):
+    if settings.compiled and not (settings.method == "profile_rays" and settings.lazy_corrector < np.inf) and profile_walks.ready():
         walked = _walks_compiled(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
     else:
         walked = _walks_numpy(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
@@ -739,7 +739,7 @@ class _Pass:
             self.gaussian_shapes = shape0 * self.thr_wp
         if self.settings.method == "gaussian":
             shapes, k0 = shape0 * self.thr_wp, np.full(len(centre), self.thr_wp)
-        elif self.settings.compiled:
+        elif self.settings.compiled and fit_waypoint_ellipsoids.ready():
             shapes, k0, _ = fit_waypoint_ellipsoids(np.ascontiguousarray(deltas, dtype=float), chart.reported_centred, np.ascontiguousarray(chart.a_omega),
                                                     chart.pivot, np.ascontiguousarray(chart.b_t), centre, np.ascontiguousarray(shape0),
                                                     float(self.thr_wp - self.stat_min[i]), bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims))
@@ -846,7 +846,7 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
     if explored.absorbed:
         how = "explored along the axes only" if settings.contained_directions >= 0 else "not explored"
         notes.append(f"{explored.absorbed} minimum(s) already inside the best minimum's region were {how}")
-    if settings.compiled:
+    if settings.compiled and chart_pose_samples.ready():
         rotvec_s, t_s = zip(*(chart_pose_samples(np.ascontiguousarray(delta, dtype=float), np.ascontiguousarray(chart.a_omega), np.ascontiguousarray(chart.b_t),
                                                  chart.rot, chart.t, chart.pivot) for chart, delta in zip(explored.charts, explored.deltas)))
     else:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fglocal.core.compiled import interruptible
+from fglocal.core.compiled import kernel
 
 #: Below this distance a range direction is undefined (as fglocal.models.base.MIN_DISTANCE).
 _MIN_DISTANCE = 1e-12
@@ -148,7 +148,8 @@ def _damped_step(hessian, gradient, damping, d, step) -> bool:
     return True
 
 
-@interruptible
+# pays: about 30 ms saved per call (70 starts); cache load 20-50 ms, compile about 11 s of CPU
+@kernel(cached_calls=2, compile_calls=300)
 @njit(cache=True)
 def screen_kernel(rotations, translations, calibration, ref, local, ranges, weights, b_omega, b_t, free_bias, free_scale, iterations, rel_tol):
     """Every start's LM to its basin (see the module docstring); returns (rotations, translations,

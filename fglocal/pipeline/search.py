@@ -29,6 +29,7 @@ from fglocal.core.so3 import cross, exp_map, geodesic_angle_rad, project_to_so3
 from fglocal.initialization.starts import Start
 from fglocal.models import Model
 from fglocal.models.base import MIN_DISTANCE, range_geometry
+from fglocal.pipeline.screen_kernel import screen_kernel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,9 +156,7 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
         calib[:, :values.shape[1] if values.ndim == 2 else 1] = values.reshape(len(rot), -1)
     free_columns = [j for j, on in enumerate((free.bias, free.scale)) if on]
     per_start = np.ndim(ranges) == 2
-    if compiled and pivoted and nielsen and len(rot):
-        from fglocal.pipeline.screen_kernel import screen_kernel
-
+    if compiled and pivoted and nielsen and len(rot) and screen_kernel.ready():  # ready: once compiling pays (fglocal.core.compiled)
         basis = model.basis(np.eye(3))
         shared = (lambda a: np.ascontiguousarray(a, dtype=float)) if per_start else (lambda a: np.ascontiguousarray(np.asarray(a, dtype=float)[None]))
         rot, t, calib, cost, taken = screen_kernel(rot, t, np.ascontiguousarray(calib), shared(ref), shared(local), shared(ranges), shared(weights),

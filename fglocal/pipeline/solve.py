@@ -203,9 +203,9 @@ def _search(run: _Run, init: Initialization, searching: bool) -> tuple[list[Cand
 @functools.lru_cache(maxsize=512)
 def _polish_quantile(dof: int, residual_dof: int) -> float:
     """chi2_dof(POLISH_LEVEL) (residual_dof 0), else F(dof, residual_dof)(POLISH_LEVEL)."""
-    from scipy import stats
+    from scipy import special  # stats.chi2.ppf / stats.f.ppf without importing scipy.stats
 
-    return float(stats.chi2.ppf(POLISH_LEVEL, dof) if residual_dof == 0 else stats.f.ppf(POLISH_LEVEL, dof, residual_dof))
+    return float(special.chdtri(dof, 1.0 - POLISH_LEVEL) if residual_dof == 0 else special.fdtri(dof, residual_dof, POLISH_LEVEL))
 
 
 def _worth_polishing(run: _Run, candidates: list[Candidate]) -> list[Candidate]:
