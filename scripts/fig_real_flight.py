@@ -24,7 +24,7 @@ def run(out_dir, quick: bool = True) -> list[Path]:
     """Solve the flight with both refiners and draw the 3D figure; returns the written paths."""
     from fglocal.core.so3 import geodesic_angle_rad
     from fglocal.io.csv_files import read_measurements_csv
-    from fglocal.io.plotting import plot_flight_3d
+    from fglocal.io.plotting import plot_solve
     from fglocal.pipeline.solve import SolveParams, solve
 
     out = Path(out_dir)
@@ -34,7 +34,7 @@ def run(out_dir, quick: bool = True) -> list[Path]:
         warnings.simplefilter("ignore")
         lm = solve(star, SolveParams(refiner="lm"))
         flow = solve(star, SolveParams(refiner="gradient_flow"))
-    figure = plot_flight_3d(dict(star.agents), dict(lm.agents), title="DSTG flight: UAV1 (GPS) and UAV2 recovered (SDP + LM, 1-sigma)")
+    figure = plot_solve(dict(star.agents), dict(lm.agents), title="DSTG flight: UAV1 (GPS) and UAV2 recovered (SDP + LM, 95 % regions)")
     axes = figure.axes[0]
     for name, result in flow.agents.items():
         way = result.waypoints_world_m

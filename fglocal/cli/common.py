@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -153,9 +154,13 @@ def _write_document(handle, document: str | dict) -> None:
 def save_figure(figure, path: str, text_out) -> None:
     """Save a matplotlib Figure as ``path`` (folder created), one-line error if it cannot."""
     prepare_output(path)
+    target = Path(path)
+    partial = target.with_name(f".{target.name}.partial{target.suffix}")  # written whole or not at all
     try:
-        figure.savefig(path, dpi=120)
+        figure.savefig(partial, dpi=120)
+        os.replace(partial, target)
     except OSError as exc:
+        partial.unlink(missing_ok=True)
         raise InputError(f"{path}: cannot write the plot ({exc.strerror}); check the folder exists") from None
     print(f"wrote {path}", file=text_out)
 

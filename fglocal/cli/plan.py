@@ -23,7 +23,7 @@ def add_parser(commands) -> None:
                       help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
     plan.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
     plan.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
-    plan.add_argument("--plot", metavar="OUT.png", help="write predicted 1-sigma ellipsoids along the trajectories")
+    plan.add_argument("--plot", metavar="OUT.png", help="write one panel per file: predicted 95 %% ellipsoids, verdict and reason, most informative waypoints")
     plan.set_defaults(run=run)
 
 

@@ -30,7 +30,7 @@ def add_parser(commands) -> None:
     solve.add_argument("input", help="CSV with columns t, agent, ref_x, ref_y, ref_z, local_x, local_y, local_z, range[, sigma]")
     solve.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
     solve.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
-    solve.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with their 95 %% regions (and the alternatives)")
+    solve.add_argument("--plot", metavar="OUT.png", help="write the figure: 3-D view, top view and altitude (planar: top view) with the 95 %% regions and the alternatives")
     solve.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
     solve.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solve.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(args.json, report_dict(result, star), text_out)
     if args.plot:
-        from fglocal.io.plotting import plot_flight_3d
+        from fglocal.io.plotting import plot_solve
 
-        figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
+        figure = plot_solve(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
         save_figure(figure, args.plot, text_out)
     return 0

@@ -8,7 +8,7 @@ import os
 import sys
 import time
 
-from fglocal.cli.common import check_output_file, choice_list, emit_json, float_list, int_option, text_stream
+from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, choice_list, emit_json, float_list, int_option, save_figure, text_stream
 from fglocal.cli.simulate import MAX_SNR_DB
 
 
@@ -26,6 +26,7 @@ def add_parser(commands) -> None:
     sweep.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
     sweep.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
     sweep.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
+    sweep.add_argument("--plot", metavar="OUT.png", help="write coverage, efficiency and NEES against SNR, one line per N")
     sweep.add_argument("--markdown", action="store_true", help="print the summary as a Markdown table")
     sweep.add_argument("--workers", default=None, metavar="K", help="local processes (default: every core); 1 runs serially")
     sweep.add_argument("--dask", metavar="ADDRESS", help="run on Dask: a scheduler address (tcp://host:8786) or 'local' for a local cluster")
@@ -56,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     workers = None if args.workers is None else int_option(args.workers, "--workers", 1, "give 1 to 1024 workers", 1024)
     check_output_file(args.out, "--out")
     check_output_file(args.json, "--json", allow_stdout=True)
+    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     text_out = text_stream(args.json)
     start = time.perf_counter()
     try:
@@ -70,4 +72,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(records)} trial(s) in {args.out}; this run took {elapsed:.1f} s on {where}", file=text_out)
     if args.json:
         emit_json(args.json, json.dumps({"config": grid.config(), "cells": cells}, indent=1), text_out)
+    if args.plot:
+        from fglocal.io.plotting import plot_sweep
+
+        save_figure(plot_sweep(cells, title=f"sweep: {', '.join(grid.methods)}, {', '.join(grid.kinds)}, {grid.trials} trials per cell"), args.plot, text_out)
     return 0

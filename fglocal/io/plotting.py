@@ -21,50 +21,236 @@ def ellipsoid_wire(centre: np.ndarray, covariance: np.ndarray, scale: float, res
     return points[..., 0], points[..., 1], points[..., 2]
 
 
-def plot_flight_3d(problems: dict[str, RangeProblem], results: dict[str, AgentResult], sigma_scale: float = 1.0, title: str = ""):
-    """Paper Fig. "3D plot of the UAV positions": reference positions (circles), each agent's
-    recovered world positions (triangles) with their 95 % regions (every part of each union; the
-    ``sigma_scale``-sigma covariance ellipsoids when no region was computed) and the waypoints of
-    each alternative (grey)."""
-    import matplotlib
+#: chi-square 95 % quantiles by dimension: a covariance C's 95 % ellipsoid is x^T C^-1 x <= q
+CHI2_95 = {1: 3.841, 2: 5.991, 3: 7.815}
+#: marker per agent (colours follow matplotlib's cycle from C1; the reference is black)
+AGENT_MARKERS = ("^", "s", "D", "v", "P", "X", "<", ">", "h", "*")
 
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(8, 6.5))
-    axes = figure.add_subplot(projection="3d")
-    shown_ref = False
-    for name, result in results.items():
+def _agent_style(index: int) -> tuple[str, str]:
+    return f"C{(index + 1) % 10}", AGENT_MARKERS[index % len(AGENT_MARKERS)]
+
+
+def _drawn(count: int) -> np.ndarray:
+    """At most MAX_DRAWN_REGIONS waypoint indices, evenly spaced."""
+    return np.unique(np.linspace(0, count - 1, min(MAX_DRAWN_REGIONS, count)).round().astype(int))
+
+
+def _short(note: str) -> str:
+    """An alternative's note up to its first colon ("mirror solution")."""
+    return note.split(":")[0].strip() if note else "another minimum"
+
+
+def _alternative_waypoints(problem: RangeProblem, alt) -> np.ndarray:
+    return problem.local_position_m @ np.asarray(alt.world_R_local).T + np.asarray(alt.world_t_local)
+
+
+def _region_parts(problem: RangeProblem, result: AgentResult) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The 95 % region's parts as (name, centres (N, 3), shapes (N, 3, 3)): each named by the
+    solution it surrounds (the estimate, or the nearest alternative); without a region the
+    Gaussian 95 % ellipsoids of the marginal."""
+    way = result.waypoints_world_m
+    if way is None:
+        return []
+    if result.region is None:
+        if result.world_sigmas is None:
+            return []
+        dims = 2 if result.model == "planar" else 3
+        return [("Gaussian 95 % (marginal)", way, result.world_sigmas.waypoint_covariance_m2 * CHI2_95[dims])]
+    solutions = [("the estimate", way)] + [(f"alternative {i + 1}", _alternative_waypoints(problem, a)) for i, a in enumerate(result.alternatives)]
+    parts = []
+    for centres, shapes in zip(result.region.waypoint_centres, result.region.waypoint_shapes):
+        name = min(solutions, key=lambda s: float(np.mean(np.linalg.norm(s[1] - centres, axis=1))))[0]
+        parts.append((f"about {name}", centres, shapes))
+    return parts
+
+
+def _ellipse(centre: np.ndarray, shape: np.ndarray, magnify: float = 1.0, points: int = 40) -> np.ndarray:
+    """Outline (points, 2) of {x : (x - c)^T S^-1 (x - c) <= magnify^2} for a 2x2 S."""
+    values, vectors = np.linalg.eigh(shape)
+    angle = np.linspace(0, 2 * np.pi, points)
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=1) * np.sqrt(np.maximum(values, 0.0)) * magnify
+    return centre + circle @ vectors.T
+
+
+def _magnification(extent_m: float, parts) -> float:
+    """1, 2 or 5 times a power of ten that makes the median drawn region (its largest semi-axis)
+    about 4 % of the plot's extent, when it is smaller than that (1: drawn to scale)."""
+    if not parts:
+        return 1.0
+    semi_axes = np.concatenate([np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :2, :2])[:, -1], 0.0)) for _, _, shapes in parts])
+    typical = float(np.median(semi_axes))
+    if typical <= 0.0 or typical >= 0.04 * extent_m:
+        return 1.0
+    wanted = 0.04 * extent_m / typical
+    decade = 10 ** np.floor(np.log10(wanted))
+    return float(max(step * decade for step in (1, 2, 5) if step * decade <= wanted))
+
+
+def _beacons(ref: np.ndarray) -> np.ndarray | None:
+    """The distinct reference points when the reference is a few fixed beacons (None: it moves)."""
+    distinct = np.unique(np.round(ref, 6), axis=0)
+    return distinct if len(distinct) <= max(8, len(ref) // 10) else None
+
+
+def _axis_time(problem: RangeProblem) -> tuple[np.ndarray, str]:
+    if problem.time_s is not None:
+        return np.asarray(problem.time_s) - problem.time_s[0], "t [s] from the first range"
+    return np.arange(len(problem.range_m)), "waypoint index"
+
+
+def _equal_3d(axes, points: np.ndarray) -> None:
+    """Axes limits from ``points`` with one metre the same length along x, y and z."""
+    low, high = points.min(axis=0), points.max(axis=0)
+    span = np.maximum(high - low, 1e-3 * max(float(np.max(high - low)), 1.0))
+    centre = (low + high) / 2
+    axes.set_xlim(centre[0] - span[0] / 2, centre[0] + span[0] / 2)
+    axes.set_ylim(centre[1] - span[1] / 2, centre[1] + span[1] / 2)
+    axes.set_zlim(centre[2] - span[2] / 2, centre[2] + span[2] / 2)
+    axes.set_box_aspect(tuple(span / span.max()))
+    from matplotlib.ticker import MaxNLocator
+
+    for axis, share in zip((axes.xaxis, axes.yaxis, axes.zaxis), span / span.max()):
+        axis.set_major_locator(MaxNLocator(max(2, int(round(6 * share)))))
+
+
+def plot_solve(problems: dict[str, RangeProblem], results: dict[str, AgentResult], truth: dict[str, np.ndarray] | None = None, title: str = ""):
+    """The solve's figure (``fglocal solve --plot``): for 3-D models a 3-D view, a top view and
+    altitude against time (or waypoint index), all to scale; for the planar model a top view with
+    the beacons as points. Each agent has its own colour; the 95 % region's parts are named by the
+    solution they surround (magnified, with the factor in the legend, when too small to see) and
+    each alternative by its note. ``truth``: per agent the true world positions at its ranges
+    (N, 3) [m], drawn in black, and then a panel of the error |estimate - truth| against time."""
+    planar = bool(results) and all(r.model == "planar" for r in results.values())
+    truth = {name: np.asarray(t, dtype=float) for name, t in (truth or {}).items()}
+    figure = _new_figure((13.0, 8.5) if not planar else (11.0, 6.5))
+    if planar:
+        grid = figure.add_gridspec(2, 2, width_ratios=[1.6, 1.0])
+        top = figure.add_subplot(grid[:, 0])
+        size = figure.add_subplot(grid[0, 1] if truth else grid[:, 1])
+        error = figure.add_subplot(grid[1, 1]) if truth else None
+        view3d = altitude = None
+    else:
+        grid = figure.add_gridspec(2, 2, width_ratios=[1.25, 1.0])
+        view3d = figure.add_subplot(grid[0, 0], projection="3d")
+        top = figure.add_subplot(grid[0, 1])
+        altitude = figure.add_subplot(grid[1, 0] if truth else grid[1, :])
+        error = figure.add_subplot(grid[1, 1]) if truth else None
+        size = None
+    problem0 = next(iter(problems.values()))
+    ref = problem0.ref_position_m
+    beacons = _beacons(ref)
+    every = [ref] + [r.waypoints_world_m for r in results.values() if r.waypoints_world_m is not None] + list(truth.values())
+    every += [_alternative_waypoints(problems[name], alt) for name, r in results.items() for alt in r.alternatives]
+    extent = float(np.max(np.ptp(np.vstack([p[:, :2] for p in every]), axis=0)))
+    if beacons is not None:
+        top.plot(beacons[:, 0], beacons[:, 1], "o", color="k", ms=7, mfc="none", mew=1.5, ls="none", label=f"beacons ({len(beacons)})")
+        if view3d is not None:
+            view3d.scatter(beacons[:, 0], beacons[:, 1], beacons[:, 2], marker="o", color="k", s=40, label=f"beacons ({len(beacons)})")
+    else:
+        top.plot(ref[:, 0], ref[:, 1], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
+        if view3d is not None:
+            view3d.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
+    if altitude is not None:
+        t_ref, _ = _axis_time(problem0)
+        altitude.plot(t_ref, ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)" if beacons is None else "beacons")
+    part_styles = ("-", "--", ":", "-.")
+    for index, (name, result) in enumerate(results.items()):
         problem = problems[name]
-        if not shown_ref:
-            ref = problem.ref_position_m
-            axes.scatter(ref[:, 0], ref[:, 1], ref[:, 2], marker="o", s=30, facecolors="none", edgecolors="tab:blue", label="reference (GPS)")
-            axes.plot(ref[:, 0], ref[:, 1], ref[:, 2], color="tab:blue", lw=0.8)
-            shown_ref = True
+        colour, marker = _agent_style(index)
+        t, t_label = _axis_time(problem)
+        if name in truth:
+            true = truth[name]
+            top.plot(true[:, 0], true[:, 1], "-", color="k", lw=1.6, alpha=0.7, label=f"{name} truth")
+            if view3d is not None:
+                view3d.plot(true[:, 0], true[:, 1], true[:, 2], "-", color="k", lw=1.2, alpha=0.7)
+            if altitude is not None:
+                altitude.plot(t, true[:, 2], "-", color="k", lw=1.2, alpha=0.7, label=f"{name} truth")
         if result.waypoints_world_m is None:
+            top.plot([], [], " ", label=f"{name}: {result.status.value}, no pose")
             continue
         way = result.waypoints_world_m
-        axes.scatter(way[:, 0], way[:, 1], way[:, 2], marker="^", s=36, color="tab:red", label=f"{name} recovered ({result.status.value})")
-        axes.plot(way[:, 0], way[:, 1], way[:, 2], color="tab:red", lw=0.8, ls="--")
-        drawn = np.unique(np.linspace(0, len(way) - 1, min(MAX_DRAWN_REGIONS, len(way))).round().astype(int))
-        if result.region is not None:
-            for k in drawn:
-                for part in result.region.waypoint_regions[k]:
-                    x, y, z = ellipsoid_wire(part["center_m"], part["shape_m2"], 1.0)
-                    axes.plot_wireframe(x, y, z, color="tab:red", alpha=0.15, lw=0.5)
-        elif result.world_sigmas is not None:
-            for k in drawn:
-                x, y, z = ellipsoid_wire(way[k], result.world_sigmas.waypoint_covariance_m2[k], sigma_scale)
-                axes.plot_wireframe(x, y, z, color="tab:red", alpha=0.15, lw=0.5)
+        few = len(way) <= 200
+        label = f"{name} estimate ({result.status.value})"
+        top.plot(way[:, 0], way[:, 1], marker + "-" if few else "-", color=colour, ms=4, lw=0.9 if few else 0.6, label=label)
+        if view3d is not None:
+            view3d.plot(way[:, 0], way[:, 1], way[:, 2], marker + "-" if few else "-", color=colour, ms=4, lw=0.9, label=label)
+        if altitude is not None:
+            altitude.plot(t, way[:, 2], marker + "-" if few else "-", color=colour, ms=4, lw=0.9, label=label)
+        parts = _region_parts(problem, result)
+        magnify = 1.0 if not planar else _magnification(extent, parts)
+        drawn = _drawn(len(way))
+        for j, (part_name, centres, shapes) in enumerate(parts):
+            style = part_styles[j % len(part_styles)]
+            factor = f", drawn x{magnify:g}" if magnify != 1.0 else ""
+            part_label = f"{name} 95 % region{factor}, part {j + 1}: {part_name}" if result.region is not None else f"{name} {part_name}{factor}"
+            for n, k in enumerate(drawn):
+                outline = _ellipse(centres[k, :2], shapes[k, :2, :2], magnify)
+                if planar:
+                    top.fill(outline[:, 0], outline[:, 1], color=colour, alpha=0.35 if j == 0 else 0.15, lw=0, label=part_label if n == 0 else None)
+                else:
+                    top.plot(outline[:, 0], outline[:, 1], style, color=colour, lw=0.7, alpha=0.8, label=part_label if n == 0 else None)
+            if view3d is not None:
+                for k in drawn[::3]:
+                    x, y, z = ellipsoid_wire(centres[k], shapes[k], 1.0, resolution=10)
+                    view3d.plot_wireframe(x, y, z, color=colour, alpha=0.12, lw=0.4, linestyles=style)
+            if altitude is not None:
+                half = np.sqrt(np.maximum(shapes[:, 2, 2], 0.0))
+                altitude.fill_between(t, centres[:, 2] - half, centres[:, 2] + half, color=colour, alpha=0.12 if j == 0 else 0.06,
+                                      hatch=None if j == 0 else "//", lw=0.0, label=f"{name} 95 % region in z, part {j + 1}: {part_name}")
+            if size is not None:
+                radius = np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :2, :2])[:, -1], 0.0))
+                size.plot(t, radius, style, color=colour, lw=0.9, label=f"{name}, part {j + 1}: {part_name}" if result.region is not None else name)
         for i, alt in enumerate(result.alternatives):
-            alt_way = problem.local_position_m @ np.asarray(alt.world_R_local).T + alt.world_t_local
-            axes.plot(alt_way[:, 0], alt_way[:, 1], alt_way[:, 2], color="0.5", lw=0.8, ls=":",
-                      label=f"{name} alternative {i + 1} (p = {alt.p_value:.2f})")
-    axes.set_xlabel("x [m]")
-    axes.set_ylabel("y [m]")
-    axes.set_zlabel("z [m]")
-    axes.set_title(title or f"Recovered positions with {sigma_scale:g}-sigma ellipsoids")
-    axes.legend(loc="upper left", fontsize=8)
+            alt_way = _alternative_waypoints(problem, alt)
+            alt_label = f"{name} alternative {i + 1} (p = {alt.p_value:.2f}): {_short(alt.note)}"
+            top.plot(alt_way[:, 0], alt_way[:, 1], ":", color=colour, lw=1.2, alpha=0.7, label=alt_label)
+            if view3d is not None:
+                view3d.plot(alt_way[:, 0], alt_way[:, 1], alt_way[:, 2], ":", color=colour, lw=1.2, alpha=0.7, label=alt_label)
+            if altitude is not None:
+                altitude.plot(t, alt_way[:, 2], ":", color=colour, lw=1.2, alpha=0.8, label=alt_label)
+        if error is not None and name in truth:
+            dims = 2 if planar else 3
+            true = truth[name]
+            error.plot(t, np.linalg.norm(way[:, :dims] - true[:, :dims], axis=1), "-", color=colour, lw=0.9, label=f"{name} |estimate - truth|")
+            if parts:
+                _, _, shapes = parts[0]
+                bound = np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :dims, :dims])[:, -1], 0.0))
+                error.plot(t, bound, "--", color=colour, lw=0.8, label=f"{name} 95 % region's largest semi-axis")
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_title("top view (to scale)" if not planar else "positions and 95 % regions (to scale)")
+    top.legend(fontsize=7, loc="best")
+    top.grid(True, alpha=0.3)
+    if view3d is not None:
+        _equal_3d(view3d, np.vstack([p[:, :3] for p in every]))
+        view3d.set_xlabel("x [m]")
+        view3d.set_ylabel("y [m]")
+        view3d.set_zlabel("z [m]")
+        view3d.set_title("3-D view (to scale)")
+    if altitude is not None:
+        altitude.set_xlabel(_axis_time(problem0)[1])
+        altitude.set_ylabel("z [m]")
+        altitude.set_title("altitude")
+        altitude.legend(fontsize=7, loc="best")
+        altitude.grid(True, alpha=0.3)
+    if size is not None:
+        size.set_xlabel(_axis_time(problem0)[1])
+        size.set_ylabel("largest semi-axis [m]")
+        size.set_title("95 % region size along the run (not magnified)")
+        size.set_ylim(bottom=0.0)
+        size.legend(fontsize=7)
+        size.grid(True, alpha=0.3)
+    if error is not None:
+        error.set_xlabel(_axis_time(problem0)[1])
+        error.set_ylabel("position error [m]")
+        error.set_title("error against the truth")
+        error.set_yscale("log")
+        error.legend(fontsize=7)
+        error.grid(True, which="both", alpha=0.3)
+    if title:
+        figure.suptitle(title, fontsize=10)
     return figure
 
 
@@ -152,38 +338,101 @@ def plot_error_vs_measurements(cells: list[dict], metric: str = "direction_error
     return figure
 
 
+def _wrap(text: str, width: int = 70, lines: int = 4) -> str:
+    import textwrap
+
+    wrapped = textwrap.wrap(text, width)
+    return "\n".join(wrapped[:lines]) + (" ..." if len(wrapped) > lines else "")
+
+
 def plot_plans(plans):
-    """Predicted 1-sigma ellipsoids along each planned trajectory, one panel per file (a Figure)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(7 * len(plans), 6.5))
-    for j, plan in enumerate(plans, start=1):
-        axes = figure.add_subplot(1, len(plans), j, projection="3d")
-        title = plan.source
-        for name, r in plan.results.items():
+    """``fglocal plan --plot``: one panel per plan in a grid (two columns), each a 3-D view to scale
+    of the planned reference and agents with the predicted 95 % ellipsoids (the Gaussian region of
+    the predicted covariance, the level ``solve`` draws; magnified when too small to see, the factor
+    in the legend), the most informative waypoints starred, and the verdict and its reason."""
+    columns = 1 if len(plans) == 1 else 2
+    rows = -(-len(plans) // columns)
+    figure = _new_figure((7.0 * columns, 6.2 * rows))
+    for j, plan in enumerate(plans):
+        axes = figure.add_subplot(rows, columns, j + 1, projection="3d")
+        lines = [plan.source]
+        points = []
+        for index, (name, r) in enumerate(plan.results.items()):
+            colour, marker = _agent_style(index)
             ref = plan.trajectories[name].ref_position_m
-            axes.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="tab:blue", ms=3, lw=0.8, mfc="none", label="reference (planned)" if name == next(iter(plan.results)) else None)
-            if r.waypoints_world_m is None:  # draw the planned path anyway, without ellipsoids
-                way = plan.trajectories[name].local_position_m @ r.prediction.assumed_R_local.T + r.prediction.assumed_t_local
-                axes.plot(way[:, 0], way[:, 1], way[:, 2], "^--", color="tab:gray", ms=4, lw=0.8, label=f"{name} (assumed transform, no covariance)")
-                title += f"\n{name}: {r.status.value}"
-                continue
+            points.append(ref)
+            if index == 0:
+                axes.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (planned)")
             way = r.waypoints_world_m
-            axes.plot(way[:, 0], way[:, 1], way[:, 2], "^--", color="tab:red", ms=4, lw=0.8, label=f"{name} (assumed transform)")
-            covs = r.world_sigmas.waypoint_covariance_m2
-            extent = float(np.ptp(np.vstack([ref, way]), axis=0).max())
-            largest = float(np.sqrt(max(np.linalg.eigvalsh(c).max() for c in covs)))
-            magnify = max(1.0, 10 ** np.floor(np.log10(max(0.05 * extent / max(largest, 1e-12), 1.0))))
-            for centre, cov in zip(way, covs):
-                x, y, z = ellipsoid_wire(centre, cov, magnify)
-                axes.plot_wireframe(x, y, z, color="tab:red", alpha=0.2, lw=0.5)
-            title += f"\n{name}: {r.status.value}, RMS 1-sigma {r.prediction.rms_waypoint_sigma_m:.1f} m (ellipsoids x{magnify:g})"
-        axes.set_title(title, fontsize=9)
+            if way is None:  # the planned path at the assumed transform, without a covariance
+                way = plan.trajectories[name].local_position_m @ r.prediction.assumed_R_local.T + r.prediction.assumed_t_local
+            points.append(way)
+            axes.plot(way[:, 0], way[:, 1], way[:, 2], marker + "--", color=colour, ms=4, lw=0.8, label=f"{name} (assumed transform)")
+            lines.append(f"{name}: {r.status.value}" + (f" - {_wrap(r.status_reason, 80, 2)}" if r.status_reason else ""))
+            if r.world_sigmas is None:
+                continue
+            dims = 2 if r.model == "planar" else 3
+            shapes = r.world_sigmas.waypoint_covariance_m2 * CHI2_95[dims]
+            extent = float(np.max(np.ptp(np.vstack([ref, way]), axis=0)))
+            largest = float(np.sqrt(max(np.linalg.eigvalsh(c).max() for c in shapes)))
+            magnify = 1.0 if largest >= 0.03 * extent else float(10 ** np.floor(np.log10(0.03 * extent / max(largest, 1e-12))))
+            for k in _drawn(len(way)):
+                x, y, z = ellipsoid_wire(way[k], shapes[k], magnify, resolution=10)
+                axes.plot_wireframe(x, y, z, color=colour, alpha=0.2, lw=0.5)
+            axes.plot([], [], "-", color=colour, alpha=0.5, label=f"{name} predicted 95 % ellipsoids" + (f", drawn x{magnify:g}" if magnify != 1 else ""))
+            best = [k for k in r.prediction.most_informative_waypoints if k < len(way)]
+            if best:
+                axes.scatter(way[best, 0], way[best, 1], way[best, 2], marker="*", s=140, color="gold", edgecolors="k", zorder=5,
+                             label=f"{name} most informative waypoints ({', '.join(str(k) for k in best)})")
+            if r.prediction.rms_waypoint_sigma_m is not None:
+                lines[-1] += f"\n  RMS predicted waypoint 1-sigma {r.prediction.rms_waypoint_sigma_m:.1f} m"
+            region = r.prediction.region_95
+            if region is not None and region["with_region"]:
+                width = ", ".join(f"{v:.0f}" for v in region["waypoint_half_width_m"]["median"])
+                lines[-1] += f"; predicted 95 % region half-width (x, y, z) [{width}] m"
+        _equal_3d(axes, np.vstack(points))
+        axes.set_title("\n".join(lines), fontsize=8, loc="left")
         axes.set_xlabel("x [m]")
         axes.set_ylabel("y [m]")
         axes.set_zlabel("z [m]")
-        axes.legend(loc="upper left", fontsize=7)
+        axes.legend(loc="lower left", fontsize=7)
+    return figure
+
+
+def plot_sweep(cells: list[dict], title: str = ""):
+    """``fglocal sweep --plot``: the 95 % region's coverage, the efficiency (RMS error in units of
+    each trial's Cramer-Rao bound) and the mean NEES against SNR, one line per N (and per method and
+    trajectory kind when the sweep has several), with their targets (0.95, 1, the unknowns' count)."""
+    figure = _new_figure((14.0, 4.4))
+    coverage, efficiency, nees = figure.subplots(1, 3)
+    groups = sorted({(c["method"], c["kind"], c["n"]) for c in cells})
+    several = len({(m, k) for m, k, _ in groups}) > 1
+    for index, (method, kind, n) in enumerate(groups):
+        rows = sorted((c for c in cells if (c["method"], c["kind"], c["n"]) == (method, kind, n)), key=lambda c: c["snr_db"])
+        snr = [c["snr_db"] for c in rows]
+        label = f"N = {n}" + (f", {method}, {kind}" if several else "")
+        style = dict(color=f"C{index % 10}", marker=AGENT_MARKERS[index % len(AGENT_MARKERS)], ms=5, lw=1.0)
+
+        def values(key, rows=rows):
+            return [np.nan if c.get(key) is None else c[key] for c in rows]
+
+        coverage.plot(snr, values("region_coverage"), "-", label=f"{label}: 95 % region", **style)
+        coverage.plot(snr, values("gaussian_coverage"), ":", label=f"{label}: Gaussian ellipsoid", **{**style, "ms": 3})
+        efficiency.plot(snr, values("efficiency_translation"), "-", label=f"{label}: translation", **style)
+        efficiency.plot(snr, values("efficiency_rotation"), "--", label=f"{label}: rotation", **{**style, "ms": 3})
+        nees.plot(snr, values("nees_mean"), "-", label=label, **style)
+    coverage.axhline(0.95, color="k", lw=0.8, ls="--", label="target 0.95")
+    efficiency.axhline(1.0, color="k", lw=0.8, ls="--", label="the bound (1)")
+    nees.axhline(6.0, color="k", lw=0.8, ls="--", label="expected: 6 (the pose's 6x6 covariance)")
+    for ax, ylabel, name in ((coverage, "share of true waypoints inside", "coverage"),
+                             (efficiency, "RMS error / Cramer-Rao bound", "efficiency"), (nees, "mean NEES", "NEES")):
+        ax.set_xlabel("SNR [dB]")
+        ax.set_ylabel(ylabel)
+        ax.set_title(name)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    efficiency.set_yscale("log")  # a few trials far off the bound would flatten the rest
+    nees.set_yscale("log")
+    if title:
+        figure.suptitle(title, fontsize=10)
     return figure
