@@ -177,3 +177,15 @@ def test_a_first_solve_compiles_nothing(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "agent uav2: ambiguous" in out.stdout
     assert not [p for p in cache.rglob("*") if p.is_file()]
+
+
+def test_the_cache_lookup_sees_every_compiled_kernel(capsys):
+    """`fglocal compile` fills numba's cache and :func:`in_numba_cache` finds each kernel there
+    (numba's internals it reads: if they moved, auto mode would compile instead of loading)."""
+    from fglocal.cli.main import main
+    from fglocal.core.compiled import in_numba_cache
+    from fglocal.pipeline.compile import KERNELS
+
+    assert main(["compile"]) == 0
+    assert capsys.readouterr().out.startswith("compiled or loaded in ")
+    assert {name: in_numba_cache(k.dispatcher) for name, k in KERNELS.items()} == {name: True for name in KERNELS}

@@ -136,3 +136,18 @@ def test_sweep_writes_its_plot(tmp_path):
     assert main(["sweep", "--snr", "20,40", "--n", "8", "--trials", "2", "--method", "fglocal", "--out", str(tmp_path / "s.jsonl"),
                  "--no-progress", "--plot", str(plot)]) == 0
     assert plot.stat().st_size > 10_000
+
+
+def test_a_figure_that_fails_to_save_leaves_no_file(tmp_path):
+    from fglocal.cli.common import save_figure
+    from fglocal.errors import InputError
+
+    class Failing:
+        def savefig(self, path, dpi):
+            Path(path).write_bytes(b"half a png")
+            raise OSError(28, "No space left on device")
+
+    target = tmp_path / "plot.png"
+    with pytest.raises(InputError, match="cannot write the plot"):
+        save_figure(Failing(), str(target), None)
+    assert list(tmp_path.iterdir()) == []
