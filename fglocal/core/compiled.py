@@ -126,16 +126,18 @@ class Kernel:
     def __call__(self, *args):
         if self.reference is not None and not self.ready():
             return self.reference(*args)
-        return self._call(*map(_one_layout, args))
+        return self._call(*_one_layout(args))
 
 
-def _one_layout(a):
-    """A C-contiguous, writeable array (a copy when ``a`` is not): numba compiles a specialisation
-    per layout and read-only flag, so gtsam's Fortran-order matrices or a read-only view would each
-    cost another compile of the same kernel."""
-    if isinstance(a, np.ndarray) and not (a.flags.c_contiguous and a.flags.writeable):
-        return np.array(a, order="C")
-    return a
+def _one_layout(args: tuple) -> list:
+    """Every array C-contiguous, aligned and writeable (a copy where it is not: ``flags.carray``):
+    numba compiles a specialisation per layout and read-only flag, so gtsam's Fortran-order
+    matrices or a read-only view would each cost another compile of the same kernel (2 us per
+    call for 7 arguments)."""
+    return [a if type(a) is not _NDARRAY or a.flags.carray else np.array(a, order="C") for a in args]
+
+
+_NDARRAY = np.ndarray
 
 
 def kernel(cached_calls: int, compile_calls: int, reference: Callable | None = None):
