@@ -120,7 +120,7 @@ def plot_solve(problems: dict[str, RangeProblem], results: dict[str, AgentResult
     the beacons as points. Each agent has its own colour; the 95 % region's parts are named by the
     solution they surround (magnified, with the factor in the legend, when too small to see) and
     each alternative by its note. ``truth``: per agent the true world positions at its ranges
-    (N, 3) [m], drawn in black, and then a panel of the error |estimate - truth| against time."""
+    (N, 3) [m], drawn dashed black, and then a panel of the error |estimate - truth| against time."""
     planar = bool(results) and all(r.model == "planar" for r in results.values())
     truth = {name: np.asarray(t, dtype=float) for name, t in (truth or {}).items()}
     figure = _new_figure((13.0, 8.5) if not planar else (11.0, 6.5))
@@ -161,11 +161,11 @@ def plot_solve(problems: dict[str, RangeProblem], results: dict[str, AgentResult
         t, t_label = _axis_time(problem)
         if name in truth:
             true = truth[name]
-            top.plot(true[:, 0], true[:, 1], "-", color="k", lw=1.6, alpha=0.7, label=f"{name} truth")
+            top.plot(true[:, 0], true[:, 1], "--", color="k", lw=1.4, alpha=0.8, label=f"{name} truth")
             if view3d is not None:
-                view3d.plot(true[:, 0], true[:, 1], true[:, 2], "-", color="k", lw=1.2, alpha=0.7)
+                view3d.plot(true[:, 0], true[:, 1], true[:, 2], "--", color="k", lw=1.2, alpha=0.8)
             if altitude is not None:
-                altitude.plot(t, true[:, 2], "-", color="k", lw=1.2, alpha=0.7, label=f"{name} truth")
+                altitude.plot(t, true[:, 2], "--", color="k", lw=1.2, alpha=0.8, label=f"{name} truth")
         if result.waypoints_world_m is None:
             top.plot([], [], " ", label=f"{name}: {result.status.value}, no pose")
             continue
