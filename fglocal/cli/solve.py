@@ -41,7 +41,7 @@ def add_parser(commands) -> None:
     solve.add_argument("input", help=INPUT_HELP)
     output = solve.add_argument_group("output")
     output.add_argument("--json", metavar="OUT", help="write the JSON report to OUT ('-' for stdout; the summary then goes to stderr)")
-    output.add_argument("--plot", metavar="OUT.png", help="write the 3D plot of reference and recovered positions with their 95 %% regions (and the alternatives)")
+    output.add_argument("--plot", metavar="OUT.png", help="write the figure: 3-D view, top view and altitude (planar: top view) with the 95 %% regions and the alternatives")
     output.add_argument("--truth", metavar="FILE", help="compare with the ground truth: simulate's SCENARIO.truth.json or a *_truth.csv (x, y[, z][, t][, agent]): "
                         "waypoint and pose errors, the pose NEES, the share of true waypoints inside the 95 %% region (summary and 'truth' in the JSON)")
     model = solve.add_argument_group("measurement model")
@@ -141,8 +141,8 @@ def run(args: argparse.Namespace) -> int:
                 document["agents"][name]["truth"] = None if comparison is None else clean(comparison.as_dict())
         emit_json(args.json, document, text_out)
     if args.plot:
-        from fglocal.io.plotting import plot_flight_3d
+        from fglocal.io.plotting import plot_solve
 
-        figure = plot_flight_3d(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
+        figure = plot_solve(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
         save_figure(figure, args.plot, text_out)
     return 0

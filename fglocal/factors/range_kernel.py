@@ -18,7 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fglocal.core.compiled import interruptible
+from fglocal.core import measurement
+from fglocal.core.calibration import RangeCalibration
+from fglocal.core.compiled import kernel
 from fglocal.core.measurement_kernel import range_row
 
 
@@ -40,7 +42,19 @@ def _factor_chart(rotation, columns, a, b_t):
                 b_t[i, j] = 1.0 if i == c - 6 else 0.0
 
 
-@interruptible
+def range_terms_numpy(rotation, translation, ref, local, columns, scale, want_jacobian):
+    """:func:`range_terms` in numpy (the measurement model's numpy form): the reference, and the
+    form run until the kernel pays."""
+    diff, dist = measurement.range_geometry(rotation, translation, ref, local)
+    if not want_jacobian:
+        return dist, np.zeros((0, len(columns)))
+    unit = measurement.unit_vectors(diff, dist)
+    terms = np.hstack([measurement.pose3_rows(rotation, local, unit), unit])  # [l x R^T u, R^T u, u]
+    return dist, measurement.jacobian(terms[:, columns], dist, scale, RangeCalibration())
+
+
+# pays: 50 us saved per call; cache load 4-9 ms, compile about 0.6 s of CPU
+@kernel(cached_calls=150, compile_calls=12000, reference=range_terms_numpy)
 @njit(cache=True)
 def range_terms(rotation, translation, ref, local, columns, scale, want_jacobian):
     """(dist (N,), jacobian (N, len(columns)) or (0, len(columns))) of one pose: the chosen
