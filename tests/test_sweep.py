@@ -207,3 +207,71 @@ def test_a_results_file_of_an_older_format_is_refused(tmp_path):
     path.write_text(json.dumps({"fglocal_sweep": 1, "config": SweepGrid(**SMALL).config()}) + "\n")
     with pytest.raises(InputError, match="format 1"):
         load_results(path, SweepGrid(**SMALL))
+
+
+def test_a_model_and_a_range_calibration_sweep_recovers_the_noise_free_truth():
+    """Every model with the bias and scale estimated, at 160 dB (sigma 1e-8 of the range, some
+    1e-5 m): the truth is the model's pose (the frame projected, the world trajectories kept) and
+    comes back with the true calibration, within 5 of its Cramer-Rao sigmas (a few mm and 1e-4 deg
+    here); the NEES is the model's own (its dof)."""
+    from fglocal.simulation.sweep import MeasurementSpec
+
+    for model, frame, dof in (("6dof", "so3", 6), ("4dof", "yaw", 4), ("planar", "yaw", 3)):
+        m = MeasurementSpec(model=model, estimate_bias=True, estimate_scale=True, true_bias_m=4.0, true_scale=0.02)
+        record = run_trial(TrialSpec("random_walk", 160.0, 14, 0, 3, ("fglocal",), frame, 0, m))
+        solved = record["methods"]["fglocal"]
+        assert solved["status"] == "ok", (model, solved)
+        bound_t, bound_r = math.sqrt(record["crlb"]["translation_var_m2"]), math.degrees(math.sqrt(record["crlb"]["rotation_var_rad2"]))
+        assert solved["translation_error_m"] < min(5 * bound_t, 1e-2) and solved["rotation_error_deg"] < min(5 * bound_r, 1e-3), (model, solved, bound_t, bound_r)
+        assert solved["range_bias_m"] == pytest.approx(4.0, abs=1e-2) and solved["range_scale"] == pytest.approx(0.02, abs=1e-6), model
+        assert solved["nees_dof"] == dof and not record["crlb"]["singular"]
+
+
+def test_the_4dof_sweep_nees_is_honest_on_a_seeded_set():
+    """40 seeded 4-DOF trials with the range bias estimated (60 dB, N = 12): the mean NEES of the
+    model's parameters [yaw, T] lies within [0.7, 1.5] x its 4 dof (the NEES of an honest
+    covariance is chi-square(4): the mean of 40 has a 95 % band of about [3.1, 4.9]; measured 4.2).
+    At 40 dB the same set's mean is 16.6, from four `ok` trials at NEES 15-287 whose 95 % regions
+    hold every true waypoint: the Gaussian's failure where the geometry is weak (issue 21)."""
+    from fglocal.simulation.sweep import MeasurementSpec
+
+    grid = SweepGrid(snr_db=(60.0,), n=(12,), trials=40, seed=5, frame="yaw", measurement=MeasurementSpec(model="4dof", estimate_bias=True, true_bias_m=2.0))
+    records = [run_trial(spec) for spec in grid.trials_specs()]
+    (cell,) = summarize(grid, {r["id"]: r for r in records})
+    assert cell["nees_dof"] == 4 and cell["failed"] == 0
+    assert 0.7 * 4 <= cell["nees_mean"] <= 1.5 * 4, cell["nees_mean"]
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"methods": ("sdp_lm",), "frame": "yaw", "model": "4dof"}, ["--method sdp_lm", "16 unknowns", "--method fglocal"]),
+    ({"methods": ("fglocal", "naive_lm"), "estimate_bias": True}, ["--method naive_lm", "range bias"]),
+    ({"methods": ("fglocal",), "model": "planar"}, ["--model planar", "--frame yaw"]),
+    ({"methods": ("fglocal",), "robust": "huber", "brute_force_starts": 5}, ["--brute-force", "least-squares", "--robust"]),
+    ({"methods": ("fglocal",), "true_scale": 1.5}, ["--range-scale", "1 + k"]),
+])
+def test_cells_that_cannot_work_are_refused_with_the_reason(kwargs, words):
+    from fglocal.simulation.sweep import MeasurementSpec
+
+    grid_keys = {"methods", "frame", "brute_force_starts"}
+    with pytest.raises(InputError) as info:
+        SweepGrid(snr_db=(30.0,), n=(10,), trials=1, **{k: v for k, v in kwargs.items() if k in grid_keys},
+                  measurement=MeasurementSpec(**{k: v for k, v in kwargs.items() if k not in grid_keys}))
+    assert all(w in str(info.value) for w in words) and "\n" not in str(info.value)
+
+
+def test_a_default_sweeps_header_is_unchanged_so_older_files_resume():
+    from fglocal.simulation.sweep import MeasurementSpec
+
+    assert "measurement" not in SweepGrid(snr_db=(30.0,), n=(10,), trials=1).config()
+    config = SweepGrid(snr_db=(30.0,), n=(10,), trials=1, frame="yaw", measurement=MeasurementSpec(model="4dof")).config()
+    assert config["measurement"]["model"] == "4dof"
+
+
+def test_sweep_command_takes_the_model_and_the_calibration(tmp_path, capsys):
+    out = tmp_path / "s.jsonl"
+    assert main(["sweep", "--snr", "80", "--n", "10", "--trials", "2", "--model", "4dof", "--frame", "yaw", "--estimate-scale", "--range-scale", "0.01",
+                 "--out", str(out), "--workers", "1", "--no-progress", "--json", "-"]) == 0
+    cells = json.loads(capsys.readouterr().out)["cells"]
+    assert cells[0]["nees_dof"] == 4 and cells[0]["trials"] == 2
+    trials = load_results(out)
+    assert all(abs(t["methods"]["fglocal"]["range_scale"] - 0.01) < 1e-3 for t in trials.values())

@@ -8,12 +8,13 @@ import os
 import sys
 import time
 
-from fglocal.cli.common import check_output_file, choice_list, emit_json, float_list, int_option, text_stream
+from fglocal.cli.common import check_output_file, choice_list, emit_json, finite_float, float_list, int_option, text_stream
 from fglocal.cli.simulate import MAX_SNR_DB
 
 EXAMPLES = """examples:
   fglocal sweep --snr 10,20,30 --n 7,10,30 --trials 50 --seed 1 --out sweep.jsonl --json summary.json
   fglocal sweep --snr 30 --n 10 --trials 20 --method fglocal,sdp_lm --kind circle,figure_eight --markdown
+  fglocal sweep --snr 30,40 --n 12 --trials 20 --model 4dof --frame yaw --estimate-bias --range-bias 3 --out sweep_4dof.jsonl
 """
 
 
@@ -33,6 +34,17 @@ def add_parser(commands) -> None:
                       help="methods, any of: " + "; ".join(f"{name} ({what})" for name, what in METHODS.items()) + ". Default fglocal")
     grid.add_argument("--frame", default="so3", metavar="FRAME", help="local frame, one of " + ", ".join(FRAME_KINDS) + " (default so3; yaw: gravity-aligned)")
     grid.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    from fglocal.models import MODEL_NAMES
+    from fglocal.pipeline.robust import ESTIMATORS
+
+    measurement = sweep.add_argument_group("measurement model (the method fglocal; the paper's methods are 6-DOF least squares)")
+    measurement.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model solved for; each scenario's frame is projected onto it "
+                             "(4dof and planar need --frame yaw; default 6dof)")
+    measurement.add_argument("--estimate-bias", action="store_true", help="estimate one range bias per trial")
+    measurement.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per trial (range = (1 + k) distance [+ bias])")
+    measurement.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator (consensus initialization, outlier rejection)")
+    measurement.add_argument("--range-bias", type=finite_float, default=0.0, metavar="M", help="the ranges' true bias b [m] (default 0)")
+    measurement.add_argument("--range-scale", type=finite_float, default=0.0, metavar="K", help="the ranges' true scale error k [-] (default 0)")
     output = sweep.add_argument_group("output")
     output.add_argument("--out", default="sweep.jsonl", metavar="RESULTS.jsonl", help="results streamed here, one line per trial; rerun to resume (default sweep.jsonl)")
     output.add_argument("--json", metavar="OUT", help="write the per-cell summary {\"cells\": [...]} to OUT ('-' for stdout)")
@@ -46,7 +58,7 @@ def add_parser(commands) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fglocal.simulation.scenario import FRAME_KINDS, TRAJECTORY_KINDS
-    from fglocal.simulation.sweep import METHODS, SweepGrid, format_table, run_sweep, summarize
+    from fglocal.simulation.sweep import METHODS, MeasurementSpec, SweepGrid, format_table, run_sweep, summarize
 
     snr = float_list(args.snr, "--snr", f"give finite SNR levels in dB up to {MAX_SNR_DB:g}, e.g. --snr 10,20,30", maximum=MAX_SNR_DB)
     n_hint = "every measurement count must be 7 to 100000, e.g. --n 7,10,30"
@@ -63,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         methods=tuple(choice_list(args.method, "--method", tuple(METHODS))),
         frame=choice_list(args.frame, "--frame", FRAME_KINDS)[0],
         brute_force_starts=int_option(args.brute_force, "--brute-force", 0, "give 0 (off) or up to 100000 random starts", 100_000),
+        measurement=MeasurementSpec(model=args.model, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale, robust=args.robust,
+                                    true_bias_m=args.range_bias, true_scale=args.range_scale),
     )
     workers = None if args.workers is None else int_option(args.workers, "--workers", 1, "give 1 to 1024 workers", 1024)
     check_output_file(args.out, "--out")

@@ -98,9 +98,23 @@ def cramer_rao_bound(world_R_local, world_t_local, ref_position_m, local_positio
     scaled = info * d[:, None] * d[None, :]
     eig = np.linalg.eigvalsh(scaled)
     if eig[0] <= SINGULAR_RELATIVE_TOL * eig[-1]:
-        inf = np.full((6, 6), np.inf)
-        return CramerRaoBound(inf, np.full((3, 3), np.inf), np.inf, np.inf, np.inf, np.inf, True)
+        return singular_bound()
     cov = d[:, None] * np.linalg.inv(scaled) * d[None, :]
+    return bound_from_covariance(rot, t, cov)
+
+
+def singular_bound() -> CramerRaoBound:
+    """The bound of a geometry that leaves some direction undetermined: infinite."""
+    inf = np.full((6, 6), np.inf)
+    return CramerRaoBound(inf, np.full((3, 3), np.inf), np.inf, np.inf, np.inf, np.inf, True)
+
+
+def bound_from_covariance(world_R_local, world_t_local, covariance) -> CramerRaoBound:
+    """The derived bounds (see the module docstring) of a 6x6 bound ``covariance`` on xi = [omega, v]
+    at the true transform; a model with fewer unknowns gives a singular 6x6 (its pose covariance in
+    gtsam's shape, :meth:`fglocal.models.base.Model.pose_covariance`), which is fine here."""
+    rot, t = np.asarray(world_R_local, dtype=float), np.asarray(world_t_local, dtype=float)
+    cov = np.asarray(covariance, dtype=float)
     cov = (cov + cov.T) / 2.0
     cov_t = rot @ cov[3:, 3:] @ rot.T
     norm_t = float(np.linalg.norm(t))
@@ -119,6 +133,21 @@ def cramer_rao_bound(world_R_local, world_t_local, ref_position_m, local_positio
         translation_rms_m=float(np.sqrt(np.trace(cov[3:, 3:]))), rotation_rms_rad=float(np.sqrt(np.trace(cov[:3, :3]))),
         direction_rms_rad=direction_rms, direction_mean_rad=direction_mean, singular=False,
     )
+
+
+def model_crlb(problem: RangeProblem, world_R_local, world_t_local, model, calibration, bias_m: float = 0.0, scale: float = 0.0) -> CramerRaoBound:
+    """The bound for ``model``'s unknowns and the free ``calibration`` (the range bias / scale, at
+    their true values): sigma^2 (J^T J)^-1 of the measurement model by gtsam marginals on the
+    noise-free graph (as planning predicts), its pose block in gtsam's 6x6 shape."""
+    from fglocal.pipeline.refine import AgentGraph
+
+    if problem.sigma_m is None:
+        raise InputError(f"agent {problem.agent!r}: the Cramer-Rao bound needs the range noise; set sigma_m")
+    try:
+        pose = AgentGraph(problem, model, problem.sigma_m, calibration=calibration).covariances(world_R_local, world_t_local, bias_m, scale=scale).pose
+    except RuntimeError:  # gtsam: an indeterminant system, the geometry leaves a direction free
+        return singular_bound()
+    return bound_from_covariance(world_R_local, world_t_local, pose)
 
 
 def problem_crlb(problem: RangeProblem, world_R_local, world_t_local) -> CramerRaoBound:

@@ -48,6 +48,59 @@ BEST_COST_ABSOLUTE_TOL = 1e-3
 #: The level of the waypoint regions and of the Gaussian ellipsoids whose coverage a sweep reports.
 COVERAGE_LEVEL = 0.95
 FORMAT_VERSION = 2
+#: The methods that are the paper's pipeline (or its naive-start baseline): 6-DOF R and T, no range
+#: calibration, least squares. Only ``fglocal`` takes another model, the calibration or a robust loss.
+PAPER_METHODS = ("sdp_lm", "sdp_gf", "naive_lm")
+
+
+@dataclasses.dataclass(frozen=True)
+class MeasurementSpec:
+    """What the trials' ranges are and what the solver estimates (issue 20: every model and range
+    calibration in a sweep).
+
+    Attributes:
+        model: the pose model solved for (:data:`fglocal.models.MODEL_NAMES`); each scenario's true
+            frame is projected onto it (the world trajectories kept), so the truth is one of its poses.
+        estimate_bias, estimate_scale: the range calibration estimated (``--estimate-bias``/``--estimate-scale``).
+        robust: a robust estimator name (:data:`fglocal.pipeline.robust.ESTIMATORS`) or None.
+        true_bias_m, true_scale: the ranges' true calibration, d = (1 + k) |p - x| + b + noise.
+    """
+
+    model: str = "6dof"
+    estimate_bias: bool = False
+    estimate_scale: bool = False
+    robust: str | None = None
+    true_bias_m: float = 0.0
+    true_scale: float = 0.0
+
+    def __post_init__(self) -> None:
+        from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR
+        from fglocal.models import MODEL_NAMES
+        from fglocal.pipeline.robust import ESTIMATORS
+
+        if self.model not in MODEL_NAMES:
+            raise InputError(f"--model {self.model!r} is unknown; use one of {', '.join(MODEL_NAMES)}")
+        for name in ("estimate_bias", "estimate_scale"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.robust is not None and self.robust not in ESTIMATORS:
+            raise InputError(f"--robust {self.robust!r} is unknown; use one of {', '.join(ESTIMATORS)}")
+        low, high = PHYSICAL_SCALE_FACTOR
+        if not (math.isfinite(self.true_bias_m) and abs(self.true_bias_m) <= 1e5):
+            raise InputError(f"--range-bias {self.true_bias_m!r}: give a finite bias of at most 1e5 m")
+        if not (math.isfinite(self.true_scale) and low < 1.0 + self.true_scale < high):
+            raise InputError(f"--range-scale {self.true_scale!r}: 1 + k must lie in ({low:g}, {high:g}) for a ranging sensor")
+
+    @property
+    def is_paper(self) -> bool:
+        """The paper's measurement model and estimator: 6 DOF, no calibration, least squares."""
+        return self.model == "6dof" and not self.estimate_bias and not self.estimate_scale and self.robust is None
+
+    def solve_params(self, **overrides):
+        from fglocal.models import get_model
+        from fglocal.pipeline.params import SolveParams
+
+        return SolveParams(model=get_model(self.model), estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, robust=self.robust, **overrides)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +116,7 @@ class SweepGrid:
         methods: methods to compare (:data:`METHODS`).
         frame: local-frame kind, "so3" or "yaw".
         brute_force_starts: random-start LM runs per trial to find the best cost (0: off).
+        measurement: the model, range calibration and loss (:class:`MeasurementSpec`; the paper's by default).
     """
 
     snr_db: tuple[float, ...]
@@ -73,6 +127,7 @@ class SweepGrid:
     methods: tuple[str, ...] = ("fglocal",)
     frame: str = "so3"
     brute_force_starts: int = 0
+    measurement: MeasurementSpec = MeasurementSpec()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "snr_db", tuple(float(s) for s in self.snr_db))
@@ -97,13 +152,30 @@ class SweepGrid:
             raise InputError(f"--frame {self.frame!r} is unknown; use one of {', '.join(FRAME_KINDS)}")
         if self.brute_force_starts < 0:
             raise InputError(f"--brute-force {self.brute_force_starts}: give 0 (off) or a positive number of random starts")
+        if not isinstance(self.measurement, MeasurementSpec):
+            raise InputError(f"measurement must be a fglocal MeasurementSpec, got {type(self.measurement).__name__}")
+        paper = [m for m in self.methods if m in PAPER_METHODS]
+        if paper and not self.measurement.is_paper:
+            raise InputError(f"--method {','.join(paper)}: the paper's pipeline lifts only R and T of a 6-DOF frame (16 unknowns) and fits least "
+                             "squares, so it has no yaw-only parameters, range bias or scale unknowns, or robust loss; use --method fglocal with "
+                             "--model, --estimate-bias, --estimate-scale or --robust")
+        if self.measurement.robust is not None and self.brute_force_starts:
+            raise InputError("--brute-force finds the least-squares minimum, which a --robust estimate does not minimise; drop one of them")
+        if self.measurement.model != "6dof" and self.frame == "so3":
+            raise InputError(f"--model {self.measurement.model} takes the local frame's roll and pitch as known (gravity-aligned): "
+                             "draw such frames with --frame yaw")
 
     def config(self) -> dict:
-        """The grid as JSON (written as the results file's header; resuming requires a match)."""
-        return dataclasses.asdict(self) | {"snr_db": list(self.snr_db), "n": list(self.n), "kinds": list(self.kinds), "methods": list(self.methods)}
+        """The grid as JSON (written as the results file's header; resuming requires a match). The
+        measurement spec appears only when it is not the paper's default, so that older results
+        files of default sweeps still resume."""
+        config = dataclasses.asdict(self) | {"snr_db": list(self.snr_db), "n": list(self.n), "kinds": list(self.kinds), "methods": list(self.methods)}
+        if self.measurement == MeasurementSpec():
+            del config["measurement"]
+        return config
 
     def trials_specs(self) -> list[TrialSpec]:
-        return [TrialSpec(kind, snr, n, trial, self.seed, self.methods, self.frame, self.brute_force_starts)
+        return [TrialSpec(kind, snr, n, trial, self.seed, self.methods, self.frame, self.brute_force_starts, self.measurement)
                 for kind in self.kinds for snr in self.snr_db for n in self.n for trial in range(self.trials)]
 
 
@@ -119,6 +191,7 @@ class TrialSpec:
     methods: tuple[str, ...]
     frame: str = "so3"
     brute_force_starts: int = 0
+    measurement: MeasurementSpec = MeasurementSpec()
 
     @property
     def id(self) -> str:
@@ -136,14 +209,15 @@ def _cost(problem: RangeProblem, world_R_local, world_t_local) -> float:
     return whitened_cost(problem, world_R_local, world_t_local, sigma_m=problem.sigma_m if problem.sigma_known else None)
 
 
-def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Generator) -> float:
-    """The lowest cost 0.5 sum(((|R l + T - x| - d) / sigma)^2) found by LM from ``starts`` random
-    starts: R uniform on SO(3), the agent's centroid uniform in a ball of twice the mean range
-    around the reference's centroid."""
-    from fglocal.initialization.sdp import InitialEstimate
-    from fglocal.pipeline.refine import AgentGraph, refine_lm
+def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Generator, measurement: MeasurementSpec = MeasurementSpec()) -> float:
+    """The lowest cost 0.5 sum(((r / sigma)^2) of the measurement model found by LM from ``starts``
+    random starts: R uniform on SO(3) projected onto the model, the agent's centroid uniform in a
+    ball of twice the mean range around the reference's centroid, the range calibration at 0 and
+    free where estimated (least squares: the robust loss's minimum is not comparable)."""
+    from fglocal.pipeline.refine import AgentGraph
 
-    graph = AgentGraph(problem, "6dof", problem.sigma_m)
+    params = measurement.solve_params()
+    graph = AgentGraph(problem, params.model, problem.sigma_m, calibration=params.calibration)
     ref_c = problem.ref_position_m.mean(axis=0)
     local_c = problem.local_position_m.mean(axis=0)
     radius = 2.0 * float(np.mean(problem.range_m))
@@ -152,8 +226,8 @@ def brute_force_best_cost(problem: RangeProblem, starts: int, rng: np.random.Gen
         rot = random_rotation(rng)
         direction = rng.standard_normal(3)
         centre = ref_c + radius * rng.uniform() ** (1 / 3) * direction / np.linalg.norm(direction)
-        refinement, _ = refine_lm(problem, InitialEstimate(rot, centre - rot @ local_c, "given"), agent_graph=graph)
-        best = min(best, _cost(problem, refinement.world_R_local, refinement.world_t_local))
+        refinement = graph.optimize(rot, centre - rot @ local_c)
+        best = min(best, refinement.final_cost if not measurement.is_paper else _cost(problem, refinement.world_R_local, refinement.world_t_local))
     return best
 
 
@@ -182,7 +256,8 @@ def waypoint_coverage(result, truth_waypoints_m: np.ndarray, local_position_m: n
 
 
 def _method_record(result, truth, seconds: float, local_position_m: np.ndarray) -> dict:
-    from fglocal.core.so3 import geodesic_angle_rad
+    from fglocal.core.so3 import geodesic_angle_rad, wrap_angle
+    from fglocal.models import get_model
     from fglocal.simulation.crlb import direction_error_rad, nees, pose_error_xi
 
     if result is not None and result.status.value == "unobservable":  # no pose is reported for these
@@ -198,9 +273,19 @@ def _method_record(result, truth, seconds: float, local_position_m: np.ndarray) 
         "nees": None,
         "seconds": seconds,
     }
-    if result.covariance is not None:
+    if result.estimate_bias:
+        record["range_bias_m"] = result.range_bias_m
+    if result.estimate_scale:
+        record["range_scale"] = result.range_scale
+    model = get_model(result.model)
+    truth_values = model.parameter_values(truth.world_R_local, truth.world_t_local)
+    if truth_values is not None and result.model_covariance is not None:  # the model's own parameters ([yaw, T]): its covariance is full rank there
+        err = model.parameter_values(result.world_R_local, result.world_t_local) - truth_values
+        err[0] = wrap_angle(err[0])
+        record["nees"], record["nees_dof"] = nees(err, result.model_covariance), len(err)
+    elif truth_values is None and result.covariance is not None:
         err = pose_error_xi(truth.world_R_local, truth.world_t_local, result.world_R_local, result.world_t_local)
-        record["nees"] = nees(err, result.covariance)
+        record["nees"], record["nees_dof"] = nees(err, result.covariance), len(err)
     truth_waypoints = local_position_m @ np.asarray(truth.world_R_local).T + truth.world_t_local
     record["region_coverage"], record["gaussian_coverage"] = waypoint_coverage(result, truth_waypoints, local_position_m)
     return record
@@ -210,12 +295,18 @@ def run_trial(spec: TrialSpec) -> dict:
     """Draw the trial's scenario, run every method and the optional brute force; a JSON-ready dict."""
     from fglocal.initialization.sdp import InitialEstimate, sdp_initialize
     from fglocal.pipeline.solve import SolveParams, solve_rigid
-    from fglocal.simulation.crlb import problem_crlb
+    from fglocal.simulation.crlb import model_crlb, problem_crlb
 
     entropy = trial_seed(spec.seed, spec.kind, spec.n, spec.trial)
     scenario = simulate(spec.n, snr_db=spec.snr_db, seed=entropy, kind=spec.kind, frame=spec.frame)
-    problem, truth = scenario.problem(), scenario.truth_of()
-    bound = problem_crlb(problem, truth.world_R_local, truth.world_t_local)
+    problem, truth = trial_problem(scenario, spec.measurement)
+    m = spec.measurement
+    if m.is_paper:
+        bound = problem_crlb(problem, truth.world_R_local, truth.world_t_local)
+    else:
+        params = m.solve_params()
+        bound = model_crlb(problem, truth.world_R_local, truth.world_t_local, params.model, params.calibration,
+                           m.true_bias_m if m.estimate_bias else 0.0, m.true_scale if m.estimate_scale else 0.0)
     record: dict = {
         "id": spec.id, "kind": spec.kind, "snr_db": spec.snr_db, "n": spec.n, "trial": spec.trial,
         "sigma_m": scenario.sigma_m[problem.agent],
@@ -241,7 +332,7 @@ def run_trial(spec: TrialSpec) -> dict:
             result = None
             try:
                 if method == "fglocal":
-                    result = solve_rigid(problem)
+                    result = solve_rigid(problem, m.solve_params())
                 elif method == "naive_lm":  # the comparison methods as published: the Gaussian marginal only
                     rot = np.eye(3)
                     naive = InitialEstimate(rot, problem.ref_position_m.mean(axis=0) - problem.local_position_m.mean(axis=0), "given")
@@ -257,7 +348,7 @@ def run_trial(spec: TrialSpec) -> dict:
         brute = math.inf
         if spec.brute_force_starts > 0:
             rng = np.random.default_rng(entropy + [1])
-            brute = brute_force_best_cost(problem, spec.brute_force_starts, rng)
+            brute = brute_force_best_cost(problem, spec.brute_force_starts, rng, m)
         record["brute_force_cost"] = brute if math.isfinite(brute) else None
         best = min(costs + [brute])
         record["best_cost"] = best if math.isfinite(best) else None
@@ -265,6 +356,22 @@ def run_trial(spec: TrialSpec) -> dict:
             if m.get("cost") is not None and record["best_cost"] is not None:
                 m["reached_best"] = bool(m["cost"] <= best * (1 + BEST_COST_RELATIVE_TOL) + BEST_COST_ABSOLUTE_TOL)
     return _json_ready(record)
+
+
+def trial_problem(scenario, measurement: MeasurementSpec):
+    """(problem, truth) of a trial: the scenario's first agent, its true frame projected onto the
+    measurement's model with the world trajectories kept (the INS points re-expressed), and the
+    true range calibration applied, d = (1 + k) |p - x| + b + noise (the scenario's noise draw)."""
+    problem, truth = scenario.problem(), scenario.truth_of()
+    if measurement.model == "6dof" and measurement.true_bias_m == 0.0 and measurement.true_scale == 0.0:
+        return problem, truth
+    from fglocal.models import get_model
+
+    rot, trans = get_model(measurement.model).project(truth.world_R_local, truth.world_t_local)
+    local = (truth.world_position_m - trans) @ rot  # R^T (p_world - T), row-wise
+    measured = np.abs((1.0 + measurement.true_scale) * truth.true_range_m + measurement.true_bias_m + truth.noise_m)
+    problem = RangeProblem(problem.ref_position_m, local, measured, problem.sigma_m, problem.time_s, problem.agent)
+    return problem, dataclasses.replace(truth, world_R_local=rot, world_t_local=trans, noise_m=measured - truth.true_range_m)
 
 
 def _json_ready(value):
@@ -329,7 +436,7 @@ def load_results(path: str | Path, grid: SweepGrid | None = None) -> dict[str, d
 
 #: Grid fields that fix what a trial computes; two sweeps that agree on them compute identical
 #: trials for the ids they share.
-TRIAL_FIELDS = ("seed", "methods", "frame", "brute_force_starts")
+TRIAL_FIELDS = ("seed", "methods", "frame", "brute_force_starts", "measurement")
 
 
 def import_trials(source: str | Path, grid: SweepGrid, results_path: str | Path) -> int:
@@ -519,6 +626,8 @@ def _summarize_cell(kind: str, snr: float, n: int, method: str, trials: list[dic
         "rmse_direction_deg": rmse_d, "crlb_direction_deg": deg(crlb_d),
         "crlb_direction_deg_mean": _stat([math.degrees(t["crlb"]["direction_mean_rad"]) for t, _ in bounded], np.mean),
         "nees_mean": _stat(nees_values, np.mean), "nees_median": _stat(nees_values, np.median),
+        # the NEES's degrees of freedom (its mean when the covariance is honest): the model's unknowns
+        "nees_dof": max((m["nees_dof"] for _, m in ok if m.get("nees_dof") is not None), default=None),
         "region_coverage": _stat(region_cov, np.mean), "gaussian_coverage": _stat(gaussian_cov, np.mean),
         "best_cost_rate": (sum(reached) / len(reached) if reached else None) if brute_force else None,
         "seconds_per_solve": _stat([m["seconds"] for _, m in rows], np.mean),
