@@ -77,6 +77,31 @@ def test_solve_truth_json_in_the_summary_and_the_json(tmp_path, capsys):
         assert 0.0 <= record["region_share"] <= 1.0
 
 
+def test_solve_plot_draws_the_truth_it_was_given(tmp_path, capsys, monkeypatch):
+    """--truth with --plot hands each agent's true positions to the figure (its truth lines and the
+    error panel), a truth CSV without heights as NaN z."""
+    import fglocal.io.plotting as plotting
+
+    drawn = {}
+    real = plotting.plot_solve
+
+    def recording(problems, results, truth=None, title=""):
+        drawn.update(truth or {})
+        return real(problems, results, truth=truth, title=title)
+
+    monkeypatch.setattr(plotting, "plot_solve", recording)
+    csv = tmp_path / "two.csv"
+    assert main(["simulate", "--n", "12", "--snr", "40", "--agents", "2", "--seed", "3", "-o", str(csv)]) == 0
+    assert main(["solve", str(csv), "--truth", str(tmp_path / "two.truth.json"), "--plot", str(tmp_path / "two.png"), "--no-region"]) == 0
+    truth = json.loads((tmp_path / "two.truth.json").read_text())
+    assert set(drawn) == {"uav2", "uav3"} and (tmp_path / "two.png").stat().st_size > 0
+    for name, positions in drawn.items():
+        np.testing.assert_allclose(positions, truth["agents"][name]["world_position_m"])
+    from fglocal.cli.solve import _positions3
+
+    assert np.isnan(_positions3(np.ones((4, 2)))[:, 2]).all()
+
+
 def test_a_truth_csv_of_the_planar_model_compares_horizontal_positions(tmp_path, capsys):
     rows = 400
     measurements = (ROOT / "scenarios" / "plaza1.csv").read_text().splitlines()

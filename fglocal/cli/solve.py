@@ -143,6 +143,15 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from fglocal.io.plotting import plot_solve
 
-        figure = plot_solve(dict(star.agents), dict(result.agents), title=f"{star.source}: reference, recovered positions and their 95 % regions")
+        drawn = None if truths is None else {name: _positions3(t.world_position_m) for name, t in truths.items() if t.world_position_m is not None}
+        figure = plot_solve(dict(star.agents), dict(result.agents), truth=drawn, title=f"{star.source}: reference, recovered positions and their 95 % regions")
         save_figure(figure, args.plot, text_out)
     return 0
+
+
+def _positions3(positions):
+    """(N, 3) true positions for the figure: a truth without heights gets NaN z (not drawn)."""
+    import numpy as np
+
+    positions = np.asarray(positions, dtype=float)
+    return positions if positions.shape[1] == 3 else np.column_stack([positions, np.full(len(positions), np.nan)])
