@@ -20,7 +20,6 @@ from fglocal.core.problem import MIN_SOLVABLE_MEASUREMENTS, MIN_UNIQUE_MEASUREME
 from fglocal.core.so3 import project_to_so3
 from fglocal.drift import DriftSpec
 from fglocal.errors import FglocalError, InputError, ProblemError, SolverError
-from fglocal.factors.integration import PoseSeed, add_link_ranges, add_reference_ranges, initial_pose, seed_pose
 from fglocal.factors.links import batch_pose_pose_range_factor, pose_pose_range_factor, range_factor_with_point_variables
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.factors.range import batch_range_factor, range_factor, range_factor_to_point, range_factor_to_pose
@@ -33,6 +32,7 @@ from fglocal.network.solver import NetworkParams, NetworkResult, solve_network
 from fglocal.online.tracker import RangeTracker, TrackStep
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
+from fglocal.pipeline.integration import PoseSeed, add_link_ranges, add_reference_ranges, initial_pose, seed_pose
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import refine_lm

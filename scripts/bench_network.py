@@ -96,7 +96,7 @@ def factor_costs(num_agents: int = 50) -> dict:
 def joint_lm_costs(sizes) -> list[tuple[int, int, float]]:
     """The joint LM with work to do: every pose of a star perturbed (0.02 rad, 10 m), then
     fglocal's Python-driven LM; seconds per iteration should grow linearly with the agents."""
-    from fglocal.factors.integration import add_reference_ranges
+    from fglocal.pipeline.integration import add_reference_ranges
     from fglocal.pipeline.lm import optimize_lm
 
     rows = []

@@ -99,7 +99,8 @@ def test_the_planar_figure_is_a_2d_view_with_beacons_as_points_and_magnified_reg
 
 
 def test_plans_are_a_grid_with_95_percent_ellipsoids_verdicts_and_the_informative_waypoints():
-    from fglocal.planning.plan import PlanParams, plan_files
+    from fglocal.io.plan_report import plan_files
+    from fglocal.planning.plan import PlanParams
 
     plans = plan_files(PLANS + PLANS[:1], PlanParams(sigma_m=5.0, region_trials=0))
     figure = plot_plans(plans)

@@ -40,8 +40,8 @@ def add_parser(commands) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fglocal.io.plan_report import format_plan, plan_report_json
-    from fglocal.planning.plan import PlanParams, plan_files
+    from fglocal.io.plan_report import format_plan, plan_files, plan_report_json
+    from fglocal.planning.plan import PlanParams
 
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)

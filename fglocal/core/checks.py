@@ -85,3 +85,40 @@ def require_initial(initial, where: str):
         raise InputError(f"{where}: initial must be a gtsam.Pose3 or an estimate with world_R_local and world_t_local "
                          f"(an InitialEstimate), got {shown(initial)}")
     return initial
+
+
+def measured_array(value, name: str, shape_tail: tuple[int, ...], n: int | None, source: str) -> np.ndarray:
+    """``value`` as a read-only float array of shape (n, *shape_tail) (n None: any length), finite;
+    one-line errors naming ``source``'s ``name`` and the bad range."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{source}: {name} must be numeric; pass an array of floats") from None
+    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail or (n is not None and len(array) != n):
+        want = f"({'M' if n is None else n}{', 3' if shape_tail else ''})"
+        raise InputError(f"{source}: {name} has shape {array.shape}, expected {want}: one entry per range")
+    bad = ~np.isfinite(array)
+    if bad.any():
+        raise InputError(f"{source}: {name} has a NaN or infinite value at range {int(np.argwhere(bad)[0][0])}; repair or drop that range")
+    array.setflags(write=False)
+    return array
+
+
+def per_axis_sigmas(value, name: str, n: int, source: str) -> np.ndarray:
+    """None / scalar / (3,) / (M,) / (M, 3) -> (M, 3) per-axis sigmas [m], each row all zero or all positive."""
+    if value is None:
+        sigma = np.zeros((n, 3))
+    else:
+        raw = np.asarray(value, dtype=float)
+        if raw.ndim == 1 and len(raw) == n and n != 3:
+            raw = raw[:, None]
+        try:
+            sigma = np.array(np.broadcast_to(raw, (n, 3)), dtype=float)
+        except ValueError:
+            raise InputError(f"{source}: {name} has shape {raw.shape}; give a scalar, 3 per-axis values, or one row per range [m]") from None
+    sigma = measured_array(sigma, name, (3,), n, source)
+    partial = (sigma < 0).any(axis=1) | ((sigma == 0).any(axis=1) & (sigma > 0).any(axis=1))
+    if partial.any():
+        k = int(np.argmax(partial))
+        raise InputError(f"{source}: {name}[{k}] = {sigma[k].tolist()}: give three positive per-axis sigmas [m], or zeros for an exact position")
+    return sigma

@@ -206,3 +206,16 @@ class StarProblem:
 
     def __len__(self) -> int:
         return len(self.agents)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    """One agent's planned trajectory pair: (N, 3) reference and INS positions, optional sigma and t;
+    ``ignored_columns``: the measured columns of a flown file that planning does not use (range, orientation)."""
+
+    agent: str
+    ref_position_m: np.ndarray
+    local_position_m: np.ndarray
+    sigma_m: np.ndarray | None
+    time_s: np.ndarray | None
+    ignored_columns: tuple[str, ...] = ()

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem
+from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, StarProblem, Trajectories
 from fglocal.errors import InputError
 from fglocal.io.atomic import atomic_output
 
@@ -344,19 +344,6 @@ def write_measurements(handle, star: StarProblem) -> None:
             if has_quaternion and problem.local_quaternion_wxyz is not None:
                 row += [repr(float(v)) for v in problem.local_quaternion_wxyz[k]]
             writer.writerow(row)
-
-
-@dataclasses.dataclass(frozen=True)
-class Trajectories:
-    """One agent's planned trajectory pair: (N, 3) reference and INS positions, optional sigma and t;
-    ``ignored_columns``: the measured columns of a flown file that planning does not use (range, orientation)."""
-
-    agent: str
-    ref_position_m: np.ndarray
-    local_position_m: np.ndarray
-    sigma_m: np.ndarray | None
-    time_s: np.ndarray | None
-    ignored_columns: tuple[str, ...] = ()
 
 
 def read_trajectories_csv(path: str | Path, text: str | None = None) -> dict[str, Trajectories]:

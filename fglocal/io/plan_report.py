@@ -8,9 +8,18 @@ import json
 import numpy as np
 from scipy import stats
 
+from fglocal.io.csv_files import read_trajectories_csv
 from fglocal.io.report import CONVENTIONS, agent_report, clean
-from fglocal.planning.plan import Plan, plan_score
+from fglocal.planning.plan import Plan, PlanParams, plan_agent, plan_score
 
+
+def plan_files(paths, params: PlanParams) -> list[Plan]:
+    """Read each planning CSV (:func:`fglocal.io.csv_files.read_trajectories_csv`) and plan every agent of it."""
+    plans = []
+    for path in paths:
+        trajectories = read_trajectories_csv(path)
+        plans.append(Plan(str(path), trajectories, {name: plan_agent(t, params, str(path)) for name, t in trajectories.items()}))
+    return plans
 
 def _vec(values, fmt="{:.2f}") -> str:
     return "[" + ", ".join(fmt.format(v) for v in values) + "]"

@@ -19,46 +19,12 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from fglocal.core.checks import measured_array, per_axis_sigmas
 from fglocal.core.problem import RangeProblem, StarProblem
 from fglocal.errors import InputError
 
 #: Default name of the reference (GPS-equipped) agent.
 DEFAULT_REFERENCE = "ref"
-
-
-def _array(value, name: str, shape_tail: tuple[int, ...], n: int | None, source: str) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{source}: {name} must be numeric; pass an array of floats") from None
-    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail or (n is not None and len(array) != n):
-        want = f"({'M' if n is None else n}{', 3' if shape_tail else ''})"
-        raise InputError(f"{source}: {name} has shape {array.shape}, expected {want}: one entry per range")
-    bad = ~np.isfinite(array)
-    if bad.any():
-        raise InputError(f"{source}: {name} has a NaN or infinite value at range {int(np.argwhere(bad)[0][0])}; repair or drop that range")
-    array.setflags(write=False)
-    return array
-
-
-def per_axis_sigmas(value, name: str, n: int, source: str) -> np.ndarray:
-    """None / scalar / (3,) / (M,) / (M, 3) -> (M, 3) per-axis sigmas [m], each row all zero or all positive."""
-    if value is None:
-        sigma = np.zeros((n, 3))
-    else:
-        raw = np.asarray(value, dtype=float)
-        if raw.ndim == 1 and len(raw) == n and n != 3:
-            raw = raw[:, None]
-        try:
-            sigma = np.array(np.broadcast_to(raw, (n, 3)), dtype=float)
-        except ValueError:
-            raise InputError(f"{source}: {name} has shape {raw.shape}; give a scalar, 3 per-axis values, or one row per range [m]") from None
-    sigma = _array(sigma, name, (3,), n, source)
-    partial = (sigma < 0).any(axis=1) | ((sigma == 0).any(axis=1) & (sigma > 0).any(axis=1))
-    if partial.any():
-        k = int(np.argmax(partial))
-        raise InputError(f"{source}: {name}[{k}] = {sigma[k].tolist()}: give three positive per-axis sigmas [m], or zeros for an exact position")
-    return sigma
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,15 +68,15 @@ class NetworkProblem:
         src, reference = self.source, str(self.reference)
         if not reference:
             raise InputError(f"{src}: the reference name is empty; name it (--reference NAME)")
-        ranges = _array(self.range_m, "range_m", (), None, src)
+        ranges = measured_array(self.range_m, "range_m", (), None, src)
         n = len(ranges)
         if n == 0:
             raise InputError(f"{src}: no ranges; give one row per range")
         a, b = [str(x) for x in self.a], [str(x) for x in self.b]
         if len(a) != n or len(b) != n:
             raise InputError(f"{src}: a has {len(a)} names and b {len(b)} for {n} ranges; give both ends of every range")
-        a_point = _array(self.a_point_m, "a_point_m", (3,), n, src).copy()
-        b_point = _array(self.b_point_m, "b_point_m", (3,), n, src).copy()
+        a_point = measured_array(self.a_point_m, "a_point_m", (3,), n, src).copy()
+        b_point = measured_array(self.b_point_m, "b_point_m", (3,), n, src).copy()
         a_sigma = per_axis_sigmas(self.a_sigma_m, "a_sigma_m", n, src).copy()
         b_sigma = per_axis_sigmas(self.b_sigma_m, "b_sigma_m", n, src).copy()
         if (ranges <= 0).any():
@@ -118,10 +84,10 @@ class NetworkProblem:
             raise InputError(f"{src}: range_m[{k}] = {ranges[k]:g} is not a positive distance [m]; repair or drop that range")
         sigma = None
         if self.sigma_m is not None:
-            sigma = _array(np.broadcast_to(np.asarray(self.sigma_m, dtype=float), (n,)) if np.ndim(self.sigma_m) == 0 else self.sigma_m, "sigma_m", (), n, src)
+            sigma = measured_array(np.broadcast_to(np.asarray(self.sigma_m, dtype=float), (n,)) if np.ndim(self.sigma_m) == 0 else self.sigma_m, "sigma_m", (), n, src)
             if (sigma <= 0).any():
                 raise InputError(f"{src}: sigma_m[{int(np.argmax(sigma <= 0))}] must be a positive range standard deviation [m]; omit sigma to estimate it")
-        time = None if self.time_s is None else _array(self.time_s, "time_s", (), n, src)
+        time = None if self.time_s is None else measured_array(self.time_s, "time_s", (), n, src)
         agents: dict[str, int] = {}
         a_index, b_index = np.empty(n, dtype=int), np.empty(n, dtype=int)
         for k in range(n):

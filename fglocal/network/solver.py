@@ -40,11 +40,11 @@ from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError
-from fglocal.factors.integration import add_link_ranges, add_reference_ranges
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.network.problem import NetworkProblem
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
+from fglocal.pipeline.integration import add_link_ranges, add_reference_ranges
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement

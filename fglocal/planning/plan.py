@@ -41,10 +41,9 @@ from fglocal.core.calibration import RangeCalibration
 from fglocal.core.checks import as_array, as_flag, as_real
 from fglocal.core.findings import Code, Finding
 from fglocal.core.measurement import range_geometry
-from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem
+from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, Trajectories
 from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
 from fglocal.errors import InputError
-from fglocal.io.csv_files import Trajectories, read_trajectories_csv
 from fglocal.models import Model, Pose6, get_model
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.params import SolveParams
@@ -234,14 +233,6 @@ class Plan:
     source: str
     trajectories: dict
     results: dict
-
-
-def plan_files(paths, params: PlanParams) -> list[Plan]:
-    plans = []
-    for path in paths:
-        trajectories = read_trajectories_csv(path)
-        plans.append(Plan(str(path), trajectories, {name: plan_agent(t, params, str(path)) for name, t in trajectories.items()}))
-    return plans
 
 
 def plan_score(plan: Plan) -> float:

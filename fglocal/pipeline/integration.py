@@ -1,5 +1,8 @@
 """Drop-in use in a caller's gtsam pipeline: fglocal's factors and initial values, the caller's keys.
 
+The factors themselves (:mod:`fglocal.factors`) need no pipeline; these helpers seed and check
+them with it (initial values, status, covariance), so they sit in the pipeline's package.
+
 fglocal never owns the graph (docs/design.md, "gtsam integration"): every function here appends factors
 to the caller's ``gtsam.NonlinearFactorGraph`` and inserts initial values into the caller's
 ``gtsam.Values`` under keys the caller chooses; nothing is optimised here.
@@ -28,7 +31,7 @@ import warnings
 import gtsam
 import numpy as np
 
-from fglocal.core.checks import as_array, require, require_problem
+from fglocal.core.checks import as_array, per_axis_sigmas, require, require_problem
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.arguments import as_key, as_points, as_ranges
@@ -144,9 +147,7 @@ def _point_sigmas(value, keys, n: int, name: str, keys_name: str) -> tuple[np.nd
     """Per-row (n, 3) sigmas and keys; rows of zeros are exact (no variable)."""
     if value is None:
         return np.zeros((n, 3)), [None] * n
-    from fglocal.network.problem import per_axis_sigmas
-
-    sigma = per_axis_sigmas(value, name, n, "fglocal.factors.integration")
+    sigma = per_axis_sigmas(value, name, n, "fglocal.pipeline.integration")
     keys = list(keys) if keys is not None else None
     if keys is None or len(keys) != n:
         raise InputError(f"{name} needs {keys_name}: one key per range (the caller's gtsam keys; repeat a key to share a position)")
