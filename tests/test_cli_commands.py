@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 
 import fglocal
-from fglocal.cli.main import COMMANDS, build_parser, main
+from fglocal.cli.main import build_parser, main
 from fglocal.simulation.scenario import TRAJECTORY_KINDS
 from fglocal.simulation.sweep import METHODS, SweepGrid
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = [command.__name__.rsplit(".", 1)[1] for command in COMMANDS]
+NAMES = sorted(next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices)  # the commands as typed
 
 
 def _subparser(name: str) -> argparse.ArgumentParser:

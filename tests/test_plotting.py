@@ -144,11 +144,11 @@ def test_a_figure_that_fails_to_save_leaves_no_file(tmp_path):
     from fglocal.errors import InputError
 
     class Failing:
-        def savefig(self, path, dpi):
-            Path(path).write_bytes(b"half a png")
+        def savefig(self, handle, **kwargs):
+            handle.write(b"half a png")
             raise OSError(28, "No space left on device")
 
     target = tmp_path / "plot.png"
-    with pytest.raises(InputError, match="cannot write the plot"):
+    with pytest.raises(InputError, match="cannot write"):
         save_figure(Failing(), str(target), None)
     assert list(tmp_path.iterdir()) == []

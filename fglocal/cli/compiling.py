@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+EXAMPLES = """example:
+  fglocal compile
+"""
+
 
 def add_parser(commands) -> None:
     compile_ = commands.add_parser(
         "compile", help="compile the numba kernels ahead of use (about a minute once; sweeps, networks and benchmarks then run compiled from the start)",
         description="Compile every numba kernel into numba's on-disk cache. Not needed for a first solve: kernels run as numpy until "
-                    "compiling pays for itself (FGLOCAL_COMPILED=auto|always|never sets the policy).")
+                    "compiling pays for itself (FGLOCAL_COMPILED=auto|always|never sets the policy).",
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     compile_.set_defaults(run=run)
 
 

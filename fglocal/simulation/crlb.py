@@ -183,13 +183,14 @@ def pose_error_xi(true_R, true_t, estimate_R, estimate_t) -> np.ndarray:
 
 
 def nees(err_xi: np.ndarray, covariance: np.ndarray) -> float:
-    """Normalised estimation error squared err^T C^-1 err (chi-square with 6 dof when C is honest).
+    """Normalised estimation error squared err^T C^-1 err (chi-square with d dof when C is honest).
 
     Args:
-        err_xi: (6,) error in the right tangent [rad, m]; covariance: (6, 6), same order.
+        err_xi: (d,) error in the right tangent [rad, m] (d = 6), or in a model's own parameters
+            ([yaw, T] of the 4-DOF model: d = 4); covariance: (d, d), same order.
     """
-    err = as_array(err_xi, "err_xi", (6,), "a tangent error [omega rad, v m]")
-    cov = as_array(covariance, "covariance", (6, 6), "a covariance in the same tangent")
+    err = as_array(err_xi, "err_xi", (None,), "an error vector (the 6-DOF tangent [omega rad, v m], or a model's parameters)")
+    cov = as_array(covariance, "covariance", (len(err), len(err)), "a covariance in the same coordinates")
     # Solve in scaled units (see cramer_rao_bound): rotation [rad] and translation [m] blocks differ by 1e6.
     d = 1.0 / np.sqrt(np.maximum(np.diagonal(cov), 1e-300))
     scaled_err = err * d
