@@ -41,6 +41,34 @@ def test_track_a_file_writes_one_line_per_range_and_the_final_solve(tmp_path, ca
     assert "final uav2: ambiguous" in capsys.readouterr().out
 
 
+def test_the_final_line_carries_the_batch_report_and_steps_their_calibration(tmp_path):
+    """The final line holds the batch solve's report in solve --json's per-agent shape (its 95 %
+    region per waypoint among it), and with --estimate-bias / --estimate-scale every step with a
+    pose reports the range calibration at its estimate (None without them)."""
+    csv = tmp_path / "biased.csv"
+    assert main(["simulate", "--n", "14", "--snr", "60", "--frame", "yaw", "--seed", "4", "-o", str(csv)]) == 0
+    star = fglocal.read_measurements_csv(csv)
+    problem = star.agents["uav2"]
+    biased = fglocal.RangeProblem(problem.ref_position_m, problem.local_position_m, 1.01 * problem.range_m + 3.0, problem.sigma_m, problem.time_s, "uav2")
+    fglocal.write_measurements_csv(csv, fglocal.StarProblem({"uav2": biased}))
+    out = tmp_path / "steps.jsonl"
+    assert main(["track", str(csv), "--model", "4dof", "--estimate-bias", "--estimate-scale", "--jsonl", str(out)]) == 0
+    records = _records(out.read_text())
+    final = records[-1]
+    report = final["report"]
+    assert report["status"] == final["status"] and report["region_95"] is not None
+    assert len(report["waypoints"]) == biased.num_measurements and all(w["region_95"] is not None for w in report["waypoints"])
+    assert final["range_bias_m"] == pytest.approx(report["range_bias_m"]) and final["range_scale"] == pytest.approx(report["range_scale"])
+    # the truth (b = 3 m, k = 0.01) within 5 of their 1-sigma (b and k trade off over ranges of similar length)
+    assert abs(final["range_bias_m"] - 3.0) <= 5 * report["range_bias_sigma_m"] and abs(final["range_scale"] - 0.01) <= 5 * report["range_scale_sigma"]
+    posed = [r for r in records[:-1] if r["rotation"] is not None]
+    assert posed and all(r["range_bias_m"] is not None and r["range_scale"] is not None for r in posed)
+    assert all(r["range_bias_m"] is None for r in records[:-1] if r["rotation"] is None)
+    plain = tmp_path / "plain.jsonl"
+    assert main(["track", str(FLIGHT), "--no-region", "--jsonl", str(plain)]) == 0
+    assert all(r["range_bias_m"] is None and r["range_scale"] is None for r in _records(plain.read_text()))
+
+
 def test_track_reads_a_pipe_and_writes_to_stdout():
     text = FLIGHT.read_text()
     done = subprocess.run([sys.executable, "-m", "fglocal.cli", "track", "-", "--jsonl", "-"], input=text, capture_output=True, text=True, timeout=180)

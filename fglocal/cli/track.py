@@ -67,6 +67,7 @@ def _lines(path: str):
 def run(args: argparse.Namespace) -> int:
     from fglocal.errors import InputError
     from fglocal.io.csv_stream import iter_measurement_rows
+    from fglocal.io.report import agent_report, clean
     from fglocal.online.tracker import RangeTracker
     from fglocal.pipeline.params import SolveParams
     from fglocal.pipeline.regions import RegionSettings
@@ -90,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         for name in tracker.agents:
             final = tracker.final_step(name)
             if final is not None:
-                _emit(out, final.as_dict())
+                assert final.result is not None  # the batch solve
+                # the batch solve's whole report (solve --json's per-agent shape: region_95, waypoints, calibration, findings)
+                _emit(out, final.as_dict() | {"report": clean(agent_report(final.result, tracker.problem(name).time_s))})
                 print(f"final {name}: {final.status.value} (batch solve of {final.num_measurements} ranges, last row {final.row})",
                       file=progress, flush=True)
         if isinstance(out, AtomicFile):

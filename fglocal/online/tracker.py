@@ -95,6 +95,8 @@ class TrackStep:
         result: the full solve's :class:`fglocal.AgentResult` on full steps, else None.
         final: True on :meth:`RangeTracker.final_step` (the batch solve; ``row`` and ``t`` are then
             those of the agent's last range).
+        range_bias_m, range_scale: the range calibration at the estimate (b [m], k [-]) where the
+            tracker's params estimate it, else None.
     """
 
     agent: str
@@ -114,6 +116,8 @@ class TrackStep:
     region: object | None = None
     result: AgentResult | None = None
     final: bool = False
+    range_bias_m: float | None = None
+    range_scale: float | None = None
 
     def as_dict(self) -> dict:
         """A JSON-ready record (rotation as 3x3 rows, translation [m], covariance 6x6 right tangent)."""
@@ -124,7 +128,8 @@ class TrackStep:
                 "translation": None if pose is None else np.asarray(pose.translation()).tolist(),
                 "covariance": None if self.covariance is None else np.asarray(self.covariance).tolist(),
                 "cost": self.cost, "full_solve": self.full_solve, "trigger": self.trigger,
-                "innovation_sigma": self.innovation_sigma, "update_ms": 1e3 * self.update_s, "final": self.final}
+                "innovation_sigma": self.innovation_sigma, "update_ms": 1e3 * self.update_s, "final": self.final,
+                "range_bias_m": self.range_bias_m, "range_scale": self.range_scale}
 
 
 class _Rows:
@@ -333,7 +338,8 @@ class RangeTracker:
             return None
         when = track.rows.times[-1]
         return TrackStep(agent, track.last_row, when, done.num_measurements, done.status, done.status_reason, False, done.world_T_local,
-                         done.covariance, done.cost, True, "final", None, time.perf_counter() - started, done.region, done, final=True)
+                         done.covariance, done.cost, True, "final", None, time.perf_counter() - started, done.region, done, final=True,
+                         range_bias_m=done.range_bias_m, range_scale=done.range_scale)
 
     def problem(self, agent: str = "agent") -> RangeProblem:
         """Every range of ``agent`` so far, as a :class:`fglocal.RangeProblem`."""
@@ -375,8 +381,11 @@ class RangeTracker:
         assert last is not None  # a full solve ran on this or an earlier step
         reason = last.status_reason if result is not None else self._cheap_reason(track)
         pose = None if best is None else gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
+        calibration = self.params.calibration
         return TrackStep(track.agent, row, when, n, last.status, reason, False, pose, track.covariance, None if best is None else best.cost, result is not None, trigger, innovation,
-                         time.perf_counter() - started, None if result is None else result.region, result)
+                         time.perf_counter() - started, None if result is None else result.region, result,
+                         range_bias_m=best.bias_m if best is not None and calibration.bias else None,
+                         range_scale=best.scale if best is not None and calibration.scale else None)
 
     def _cheap_reason(self, track: _AgentTrack) -> str:
         """A cheap step's own reason: the verdict it carries, from which full solve, and (ambiguous)
