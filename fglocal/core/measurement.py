@@ -97,6 +97,8 @@ def _against(value, dist: np.ndarray) -> np.ndarray:
 
 def predicted(dist: np.ndarray, bias, scale) -> np.ndarray:
     """(1 + k) |p - x| + b, broadcast over batches (``bias``/``scale`` scalars, (K,) or (K, 1) against ``dist`` (K, N))."""
+    if isinstance(bias, float) and isinstance(scale, float):  # one pose (the gtsam factors' callbacks): no broadcasting to arrange
+        return (1.0 + scale) * dist + bias
     return (1.0 + _against(scale, dist)) * dist + _against(bias, dist)
 
 

@@ -16,10 +16,14 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fglocal.core.measurement import pose3_rows, residuals, unit_vectors
+from fglocal.core.measurement import residuals
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
+from fglocal.factors.range_kernel import range_terms
+
+#: The Pose3 tangent's columns of the compiled row (fglocal.factors.range_kernel).
+POSE3_COLUMNS = np.arange(6)
 
 
 def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
@@ -27,14 +31,17 @@ def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_l
 
     ``a_local``/``b_local`` are (M, 3) INS points of agents a and b in their own frames [m].
     """
-    rot_a, rot_b = a_T.rotation().matrix(), b_T.rotation().matrix()
-    diff = (rotate_rows(rot_a, a_local) + a_T.translation()) - (rotate_rows(rot_b, b_local) + b_T.translation())
-    dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    a_matrix, b_matrix = a_T.matrix(), b_T.matrix()
+    a_world = rotate_rows(a_matrix[:3, :3], a_local) + a_matrix[:3, 3]
+    b_world = rotate_rows(b_matrix[:3, :3], b_local) + b_matrix[:3, 3]
+    # the measurement model's row at each end, the other end's world point as its x (compiled):
+    # d|p_a - p_b| / d xi_a, and the same distance's d / d xi_b
+    dist, jac_a = range_terms(a_matrix[:3, :3], a_matrix[:3, 3], b_world, a_local, POSE3_COLUMNS, 0.0, want_jacobian)
     error = residuals(dist, 0.0, 0.0, range_m)
     if not want_jacobian:
         return error, None, None
-    unit = unit_vectors(diff, dist)
-    return error, pose3_rows(rot_a, a_local, unit), -pose3_rows(rot_b, b_local, unit)  # the same row at each end
+    _, jac_b = range_terms(b_matrix[:3, :3], b_matrix[:3, 3], a_world, b_local, POSE3_COLUMNS, 0.0, True)
+    return error, jac_a, jac_b
 
 
 def _pose_pose_error(a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray):
@@ -134,25 +141,28 @@ def range_factor_with_point_variables(range_m, noise_model=None, *,
     if len(set(keys)) != len(keys):
         raise InputError("range_factor_with_point_variables: the two ends share a key; a range links two different points")
 
+    eye, origin = np.eye(3), np.zeros(3)
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         these = this.keys()
-        ends: list = []
+        ends: list = []  # (R, T, the end's point in its own frame): a known or variable world point has R = I, T = 0
         for pose_slot, point_slot, fixed in sides:
-            local = np.asarray(fixed if point_slot is None else values.atPoint3(these[point_slot]))
+            local = np.asarray(fixed if point_slot is None else values.atPoint3(these[point_slot]), dtype=float)[None]
             if pose_slot is None:
-                ends.append((None, local, local))
+                ends.append((eye, origin, local))
             else:
-                pose = values.atPose3(these[pose_slot])
-                ends.append((pose.rotation().matrix(), local, pose.transformFrom(local)))
-        diff = ends[0][2] - ends[1][2]
-        dist = np.sqrt(diff @ diff)
+                matrix = values.atPose3(these[pose_slot]).matrix()
+                ends.append((matrix[:3, :3], matrix[:3, 3], local))
+        world = [local @ rot.T + t for rot, t, local in ends]
+        # the measurement model's row at each end, the other end's world point as its x (compiled):
+        # [l x R^T u, R^T u] in the end's Pose3 tangent, and R^T u its derivative by the end's own point
+        rows = [range_terms(rot, t, other, local, POSE3_COLUMNS, 0.0, jacobians is not None) for (rot, t, local), other in zip(ends, world[::-1])]
         if jacobians is not None:
-            unit = unit_vectors(diff[None], dist[None])
-            for sign, (rot, local, _), (pose_slot, point_slot, _) in zip((1.0, -1.0), ends, sides):
+            for (_, row), (pose_slot, point_slot, _) in zip(rows, sides):
                 if pose_slot is not None:
-                    jacobians[pose_slot] = sign * pose3_rows(rot, local[None], unit)
+                    jacobians[pose_slot] = row
                 if point_slot is not None:
-                    jacobians[point_slot] = sign * (unit if rot is None else unit @ rot)
-        return residuals(np.array([dist]), 0.0, 0.0, measured)
+                    jacobians[point_slot] = row[:, 3:].copy()
+        return residuals(rows[0][0], 0.0, 0.0, measured)
 
     return gtsam.CustomFactor(noise_model, keys, error)
