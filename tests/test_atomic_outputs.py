@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 import fglocal.io.atomic as atomic
-from fglocal.cli.main import main
 from fglocal.errors import InputError
 from fglocal.io.atomic import AtomicFile, atomic_output, check_output_path
+from tests.processes import run_cli as run
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = ROOT / "scenarios" / "dstg_flight.csv"
@@ -21,12 +21,6 @@ PLAN = ROOT / "scenarios" / "plan_good.csv"
 OLD = b"the good file a user had\n"
 
 
-def run(argv, capsys):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
 
 
 def assert_one_line(code, err, needle=""):

@@ -9,19 +9,13 @@ import numpy as np
 import pytest
 
 import fglocal
-from fglocal.cli.main import main
+from tests.processes import run_cli as run
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHT = ROOT / "scenarios" / "dstg_flight.csv"
 PLAN = ROOT / "scenarios" / "plan_good.csv"
 
 
-def run(argv, capsys):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, needle", [
