@@ -153,7 +153,8 @@ def test_a_plan_with_the_range_scale_is_the_crlb_with_its_column(bias):
     traj = _good()
     params = dataclasses.replace(ASSUMED, estimate_bias=bias, estimate_scale=True, region_trials=0)
     result = plan_agent(traj, params)
-    assert result.status == Status.OK and result.estimate_scale and result.range_scale == 0.0
+    # determined (at sigma 5 m the scale's column leaves the 95 % ellipsoids above a fifth of the range: weak)
+    assert result.status in (Status.OK, Status.WEAK) and result.estimate_scale and result.range_scale == 0.0
     pose = gtsam.Pose3(gtsam.Rot3(ASSUMED.world_R_local), np.array(ASSUMED.translation_m))
     ranges = np.linalg.norm(traj.local_position_m @ ASSUMED.world_R_local.T + ASSUMED.translation_m - traj.ref_position_m, axis=1)
     _, jac = range_errors_and_jacobian(pose, traj.ref_position_m, traj.local_position_m, ranges)

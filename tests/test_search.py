@@ -225,7 +225,7 @@ def test_the_compiled_polish_reaches_the_gtsam_polish_minima():
         reference = solve_agent(problem, dataclasses.replace(params, search=dataclasses.replace(params.search, polish_engine="gtsam")))
         assert compiled.cost <= reference.cost * (1 + 1e-9) + 1e-9
         assert compiled.refinement.method == reference.refinement.method  # gtsam's LM took the last step
-        if not (reference.refinement.converged and reference.status == Status.OK):
+        if not (reference.refinement.converged and reference.status in (Status.OK, Status.WEAK)):  # one minimum
             continue
         compared += 1
         assert compiled.status == reference.status and not compiled.alternatives

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
         problem = problem.with_position_noise(args.gps_sigma, args.ins_sigma)
     if args.dask is not None:
         check_dask_address(args.dask)  # before reading or solving anything
-    params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt))
+    params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt), accuracy_m=args.accuracy)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
         result = solve_network(problem, params)

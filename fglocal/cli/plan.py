@@ -28,6 +28,8 @@ def add_parser(commands) -> None:
     prediction.add_argument("--region-trials", default="20", metavar="K",
                             help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
     prediction.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
+    prediction.add_argument("--accuracy", type=positive_float, metavar="M", help="the 95 %% waypoint half-width the mission needs [m]: a plan "
+                            "predicted beyond it is weak, not ok")
     assumed = plan.add_argument_group("the assumed transform (world_T_local the ranges are predicted with)")
     assumed.add_argument("--yaw-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed yaw of world_R_local [deg] (default 0)")
     assumed.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
                         translation_m=tuple(args.translation), estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                         region_trials=int_option(args.region_trials, "--region-trials", 0, "give 0 (off) to 1000 noisy draws", 1000),
-                        seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"))
+                        seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"), accuracy_m=args.accuracy)
     plans = plan_files(args.inputs, params)
     text_out = text_stream(args.json)
     for plan in plans:

@@ -60,6 +60,9 @@ def add_parser(commands) -> None:
     solver.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
     solver.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (only its mirror is checked)")
     solver.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")
+    verdict = solve.add_argument_group("verdict")
+    verdict.add_argument("--accuracy", type=positive_float, metavar="M", help="the 95 %% waypoint half-width the mission needs [m]: a solution "
+                         "beyond it (at any waypoint, along any world axis) is weak, not ok")
     computation = solve.add_argument_group("computation (every solve)")
     computation.add_argument("--workers", type=workers, metavar="N", help="processes: a star's agents solved N at a time (default 1), "
                              "a network's SDP initializations (default: all cores)")
@@ -77,7 +80,8 @@ def solve_params(args: argparse.Namespace):
 
     return SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                        ins_drift=args.ins_drift, init=args.init, refiner=args.refiner, sdp=SdpSettings(rlt=args.rlt),
-                       search=SearchSettings(enabled=not args.no_search), region=None if args.no_region else RegionSettings())
+                       search=SearchSettings(enabled=not args.no_search), region=None if args.no_region else RegionSettings(),
+                       accuracy_m=args.accuracy)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -42,6 +42,9 @@ def add_parser(commands) -> None:
     model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
     solver = track.add_argument_group("solver")
     solver.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
+    verdict = track.add_argument_group("verdict")
+    verdict.add_argument("--accuracy", type=positive_float, metavar="M", help="the 95 %% waypoint half-width the mission needs [m]: a step "
+                         "beyond it is weak, not ok")
     track.set_defaults(run=run)
 
 
@@ -74,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_file(args.jsonl, "--jsonl", allow_stdout=True)
     params = SolveParams(model=args.model, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
-                         region=None if args.no_region else RegionSettings())
+                         region=None if args.no_region else RegionSettings(), accuracy_m=args.accuracy)
     tracker = RangeTracker(sigma_m=args.sigma, params=params)
     progress = sys.stderr if args.jsonl == "-" else sys.stdout
     out = sys.stdout if args.jsonl == "-" else (None if args.jsonl is None else AtomicFile(args.jsonl))

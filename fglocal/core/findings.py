@@ -16,6 +16,7 @@ class Effect(str, enum.Enum):
 
     UNOBSERVABLE = "unobservable"  #: the geometry or the data do not determine the unknowns
     AMBIGUOUS = "ambiguous"  #: more than one solution fits
+    WEAK = "weak"  #: one solution, but its 95 % region is too large to act on (or than the accuracy required)
     SUSPECT = "suspect"  #: the data do not fit the model as stated (sigma too small, inconsistent ranges)
     GEOMETRY = "geometry"  #: a property of the geometry worth knowing (weak height, a mirror)
     UNCERTAINTY = "uncertainty"  #: the covariance misdescribes the uncertainty: read the region (region_95)
@@ -54,6 +55,8 @@ class Code(str, enum.Enum):
     SEARCH_OFF = "search_off"
     # the uncertainty
     NON_GAUSSIAN = "non_gaussian"
+    WEAK_REGION = "weak_region"
+    ACCURACY_NOT_MET = "accuracy_not_met"
 
     @property
     def effect(self) -> Effect:
@@ -85,6 +88,8 @@ _EFFECTS = {
     Code.NO_SIGMA_DOF: Effect.WARNING,
     Code.SEARCH_OFF: Effect.WARNING,
     Code.NON_GAUSSIAN: Effect.UNCERTAINTY,
+    Code.WEAK_REGION: Effect.WEAK,
+    Code.ACCURACY_NOT_MET: Effect.WEAK,
 }
 
 #: Codes about the geometry: reported under ``observability.reasons``.

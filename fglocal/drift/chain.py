@@ -49,6 +49,7 @@ from fglocal.drift.factors import between_noise, pose3_between_factor, yaw_betwe
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6
+from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.refine import Refinement
@@ -291,16 +292,18 @@ def _calibration_values(values: gtsam.Values, calibration) -> tuple[float, float
 
 
 def _seed(problem: RangeProblem, params) -> tuple[AgentResult | None, np.ndarray | None, int, int, int, list[str]]:
-    """(the first ok window's rigid result, its rows, its index, windows, windows tried, the statuses seen)."""
+    """(the first ok window's rigid result - else the first weak one's: one minimum the chain's
+    ranges may yet determine -, its rows, its index, windows, windows tried, the statuses seen)."""
     from fglocal.pipeline.solve import solve_rigid
 
-    rigid = dataclasses.replace(params, ins_drift=None, region=None)  # the chain uses the seed's pose, not its region
+    # the chain uses the seed's pose, not its region; the accuracy required is the chain's to meet
+    rigid = dataclasses.replace(params, ins_drift=None, region=None, accuracy_m=None)
     t = problem.time_s
     assert t is not None  # checked by check_drift_input
     window = params.ins_drift.window_s
     index = np.floor((t - t[0]) / window).astype(int)
     windows = int(index[-1]) + 1
-    tried, seen = 0, []
+    tried, seen, weak = 0, [], None
     for w in np.unique(index):
         rows = np.flatnonzero(index == w)
         if len(rows) < rigid.min_unique:
@@ -313,7 +316,11 @@ def _seed(problem: RangeProblem, params) -> tuple[AgentResult | None, np.ndarray
             continue
         if result.status == Status.OK:
             return result, rows, int(w), windows, tried, seen
+        if result.status == Status.WEAK and weak is None:
+            weak = (result, rows, int(w))
         seen.append(f"window {w}: {result.status.value}")
+    if weak is not None:
+        return weak[0], weak[1], weak[2], windows, tried, seen
     return None, None, -1, windows, tried, seen
 
 
@@ -388,6 +395,9 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
         model_cov = transform @ per_waypoint[0] @ transform.T
         covariance = model.pose_covariance(r0, model_cov)
         sigmas = _world_sigmas(chain, rotations, per_waypoint, covariance, r0, inverse)
+        # determined well enough? on the per-waypoint marginals (the chain has no region yet)
+        findings += weak_findings(None, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
+        status, status_reason = decide_status(findings)
     sigma_ref = np.asarray(sigma, dtype=float)
     outliers = None
     if params.robust is not None:

@@ -45,7 +45,9 @@ def format_plan(plans: list[Plan]) -> str:
                 lines.append(f"  predicted 95 % region (pipeline on {region['trials']} noisy draws): waypoint half-width (world x, y, z) median "
                              f"{_vec(region['waypoint_half_width_m']['median'])} m, 90th percentile {_vec(region['waypoint_half_width_m']['p90'])} m "
                              f"(Gaussian 95 %: {_vec(gaussian)} m); not Gaussian in {region['non_gaussian_fraction']:.0%} of draws, "
-                             f"ambiguous in {region['ambiguous_fraction']:.0%}")
+                             f"ambiguous in {region['ambiguous_fraction']:.0%}, weak in {region['weak_fraction']:.0%}"
+                             + ("" if region.get("accuracy_not_met_fraction") is None else
+                                f", beyond the accuracy required in {region['accuracy_not_met_fraction']:.0%}"))
             info = r.prediction.waypoint_information
             top = ", ".join(f"#{k} (share {info[k]['information_share']:.0%}, RMS sigma {info[k]['rms_waypoint_sigma_if_dropped_m']:.2f} m if dropped)"
                             for k in r.prediction.most_informative_waypoints[:3])

@@ -44,6 +44,7 @@ from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.network.problem import NetworkProblem
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
+from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.integration import add_link_ranges, add_reference_ranges
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
@@ -76,6 +77,8 @@ class NetworkParams:
         sdp: relaxation settings.
         refine: LM settings, for each agent's own refinement and for the joint one.
         marginals: compute per-agent covariances.
+        accuracy_m: the 95 % waypoint half-width the mission needs [m], or None: an agent whose
+            joint marginal's 95 % ellipsoids exceed it is ``weak`` (as ``SolveParams.accuracy_m``).
     """
 
     workers: int | None = None
@@ -85,6 +88,7 @@ class NetworkParams:
     sdp: SdpSettings = SdpSettings()
     refine: RefineSettings = RefineSettings()
     marginals: bool = True
+    accuracy_m: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -435,35 +439,40 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
 
 
 def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
-                      ambiguous_via: list[str], timings: dict) -> AgentResult:
+                      ambiguous_via: list[str], timings: dict, accuracy_m: float | None = None) -> AgentResult:
     """One localized agent at the joint estimate: the pipeline's observability stage on its own ranges
     (neighbours held at the joint estimate), its initialization's ambiguity carried over (the joint
     graph cannot resolve it: later agents were placed on the branch this one chose), and the status
-    decided from the findings."""
+    decided from the findings, with the determination judged on the joint marginal's 95 % ellipsoids
+    (:mod:`fglocal.pipeline.determination`; a network has no likelihood-ratio region yet)."""
     name = problem.agents[i]
     rot, trans = poses[i]
-    observability = assess(effective_problem(problem, i, poses), rot, trans)
+    own = effective_problem(problem, i, poses)
+    observability = assess(own, rot, trans)
     findings = list(observability.findings) + list(outcome.ambiguity)
     if ambiguous_via:
         findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
                                 "its pose holds for the solution reported there"))
     fit = _agent_fit(problem, i, poses, joint, rows_used)
     findings += fit.findings
+    covariance = joint.covariances.get(i)
+    local_points = problem.local_points_of(i, rows_used)
+    pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
+    sigmas = None if covariance is None else world_sigmas(pose, covariance, local_points)
+    if observability.observable and sigmas is not None:
+        findings += weak_findings(None, sigmas, own, 3, False, accuracy_m)  # 6-DOF poses: 3-D waypoints
     status, reason = decide_status(findings)
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
                                   timings_s=timings, findings=tuple(findings))
     residuals = network_residuals_m(problem, poses, rows_used)
     sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
-    covariance = joint.covariances.get(i)
-    local_points = problem.local_points_of(i, rows_used)
-    pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
     return AgentResult(
         agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
         sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else joint.sigma_m, sigma_estimated=joint.sigma_estimated,
         residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
         cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
-        world_sigmas=None if covariance is None else world_sigmas(pose, covariance, local_points),
+        world_sigmas=sigmas,
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
         refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
@@ -531,7 +540,7 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         rows = problem.rows_of(i)
         rows_used = rows[joint.used[rows]]
         via_ambiguous = [v for v in via.get(i, ()) if v in ambiguous]
-        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome))
+        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params.accuracy_m)
         if agents[name].status == Status.AMBIGUOUS:
             ambiguous.add(name)
     agents = {name: agents[name] for name in problem.agents}  # input order

@@ -52,6 +52,9 @@ class SolveParams:
         refine: Levenberg-Marquardt settings.
         region: settings of the likelihood-ratio 95 % regions (:mod:`fglocal.pipeline.regions`),
             or None for the Gaussian covariance alone.
+        accuracy_m: the 95 % waypoint half-width the mission needs [m] (every waypoint, every world
+            axis), or None: a solution beyond it is ``weak``, not ``ok``
+            (:mod:`fglocal.pipeline.determination`).
     """
 
     model: Model = Pose6()  # or its name: normalised to the Model
@@ -70,6 +73,7 @@ class SolveParams:
     search: SearchSettings = SearchSettings()
     refine: RefineSettings = RefineSettings()
     region: RegionSettings | None = RegionSettings()
+    accuracy_m: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "model", get_model(self.model))
@@ -80,6 +84,10 @@ class SolveParams:
         if self.region is not None:
             require(self.region, RegionSettings, "region", "a fglocal RegionSettings or None")
         object.__setattr__(self, "outlier_sigma", as_real(self.outlier_sigma, "outlier_sigma", "a positive number of sigmas"))
+        if self.accuracy_m is not None:
+            object.__setattr__(self, "accuracy_m", as_real(self.accuracy_m, "accuracy_m", "a positive number of metres (the 95 % waypoint half-width needed)"))
+            if not self.accuracy_m > 0:
+                raise InputError(f"accuracy_m must be a positive number of metres (the 95 % waypoint half-width needed), got {self.accuracy_m!r}")
         if self.robust_k is not None:
             object.__setattr__(self, "robust_k", as_real(self.robust_k, "robust_k", "a positive number of sigmas"))
         if self.init not in INITIALIZERS:

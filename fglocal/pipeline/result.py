@@ -27,8 +27,9 @@ from fglocal.pipeline.uncertainty import FisherInformation, PartialEstimate, Wor
 class Status(str, enum.Enum):
     """Verdict on one agent's estimate."""
 
-    OK = "ok"  #: unique and well determined
+    OK = "ok"  #: unique and determined: the 95 % region is small (and within the accuracy required)
     AMBIGUOUS = "ambiguous"  #: another solution fits as well (e.g. only six measurements)
+    WEAK = "weak"  #: one solution, not determined well enough to act on: its 95 % region is large (or beyond the accuracy required)
     UNOBSERVABLE = "unobservable"  #: some degrees of freedom are not determined by the geometry
     INCONSISTENT = "inconsistent"  #: the data do not fit the model as stated (sigma too small, outliers, impossible ranges)
     FAILED = "failed"  #: no estimate could be computed (see ``status_reason``)

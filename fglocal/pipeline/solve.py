@@ -30,6 +30,7 @@ from fglocal.initialization.starts import Initialization, Start, mirror_starts
 from fglocal.models import Model
 from fglocal.pipeline.ambiguity import Alternative, describe_alternatives, likelihood_ratio_close
 from fglocal.pipeline.consistency import FitTest, consistency_findings, fit_finding, fit_test
+from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.gradient_flow import refine_gradient_flow
 from fglocal.pipeline.lm import converged_reason
 from fglocal.pipeline.observability import Observability, assess, yaw_profile_rise
@@ -550,6 +551,19 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
     return region
 
 
+def _determination(run: _Run, fit: _Fit, covariances: Covariances | None, region: Region | None, observability: Observability) -> list[Finding]:
+    """Stage 11: is the solution determined well enough to act on (and to the accuracy asked)?
+    The region's half-widths, or the linearised ones without a region (:mod:`fglocal.pipeline.determination`)."""
+    if not observability.observable or (region is None and covariances is None) or has(run.findings, Code.INCONSISTENT_RANGES):
+        return []
+    best = fit.best
+    sigmas = None
+    if region is None and covariances is not None:
+        pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
+        sigmas = world_sigmas(pose, covariances.pose, run.problem.local_position_m)
+    return weak_findings(region, sigmas, run.problem, run.model.waypoint_dims, run.model.heights_known, run.params.accuracy_m)
+
+
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
@@ -613,6 +627,7 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
     alternatives = _alternatives(run, fit)
     covariances = _uncertainty(run, fit, noise, observability)
     region = _region(run, fit, observability)
+    run.findings.extend(_determination(run, fit, covariances, region, observability))
     partial = None if observability.observable else _partial(run, fit, noise, observability)
     status, reason = decide_status(run.findings)
     return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region,

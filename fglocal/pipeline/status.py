@@ -3,7 +3,8 @@
 Precedence: ranges no transform can explain (inconsistent) over the geometry or the information
 matrix leaving an unknown free (unobservable) over residuals the given sigma cannot explain
 (inconsistent) over more than one solution fitting, or too few ranges for a unique one
-(ambiguous), over ok. The reason is the sentence of the deciding findings, so it says what to change.
+(ambiguous), over one solution whose 95 % region is too large to act on or beyond the accuracy
+required (weak), over ok. The reason is the sentence of the deciding findings, so it says what to change.
 """
 
 from __future__ import annotations
@@ -37,4 +38,7 @@ def decide_status(findings: list[Finding] | tuple[Finding, ...]) -> tuple[Status
         elif any(f.code == Code.PLANAR_DATA for f in findings):
             reason += "; " + next(f.message for f in findings if f.code == Code.PLANAR_DATA)
         return Status.AMBIGUOUS, reason
+    weak = by_effect[Effect.WEAK]
+    if weak:
+        return Status.WEAK, "; ".join(f.message for f in weak)
     return Status.OK, ""

@@ -45,6 +45,7 @@ from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, Trajectorie
 from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
 from fglocal.errors import InputError
 from fglocal.models import Model, Pose6, get_model
+from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.refine import AgentGraph
@@ -54,6 +55,8 @@ from fglocal.pipeline.uncertainty import world_sigmas
 
 #: Largest number of noisy draws for the region prediction (each is one full solve).
 MAX_REGION_TRIALS = 1000
+#: The plan's verdict follows what happens in more than this fraction of its solved draws.
+MOST = 0.5
 #: Separates the region prediction's random stream from any other use of the seed.
 PREDICTION_STREAM = 11
 
@@ -71,6 +74,8 @@ class PlanParams:
             d = (1 + k) |p - x| + b, planned at k = 0).
         region_trials: noisy draws solved to predict the 95 % region (0: the Gaussian bound only).
         seed: of those draws.
+        accuracy_m: the 95 % waypoint half-width the mission needs [m], or None: a plan predicted
+            beyond it is ``weak`` (as ``SolveParams.accuracy_m``).
     """
 
     sigma_m: float | None = None
@@ -83,6 +88,7 @@ class PlanParams:
     estimate_scale: bool = False
     region_trials: int = 20
     seed: int = 0
+    accuracy_m: float | None = None
 
     def __post_init__(self) -> None:
         model = get_model(self.model)
@@ -95,6 +101,10 @@ class PlanParams:
                              "give the assumed world_t_local in metres in a local or UTM frame")
         object.__setattr__(self, "translation_m", tuple(float(v) for v in translation))
         object.__setattr__(self, "estimate_bias", as_flag(self.estimate_bias, "estimate_bias"))
+        if self.accuracy_m is not None:
+            object.__setattr__(self, "accuracy_m", as_real(self.accuracy_m, "accuracy_m", "a positive number of metres (the 95 % waypoint half-width needed)"))
+            if not self.accuracy_m > 0:
+                raise InputError(f"accuracy_m must be a positive number of metres (the 95 % waypoint half-width needed), got {self.accuracy_m!r}")
         projected, _ = model.project(self.world_R_local, np.asarray(self.translation_m, dtype=float))
         if geodesic_angle_rad(projected, self.world_R_local) > 1e-9:
             raise InputError(f"--model {model.name} ({model.title}: {model.unknowns}) cannot take the assumed rotation (pitch {self.pitch_deg:g}, roll {self.roll_deg:g} deg): "
@@ -111,7 +121,7 @@ class PlanParams:
     @property
     def solve_params(self) -> SolveParams:
         """The pipeline's settings for this plan's model and range calibration."""
-        return SolveParams(model=self.model, estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale)
+        return SolveParams(model=self.model, estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, accuracy_m=self.accuracy_m)
 
 
 def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
@@ -123,7 +133,7 @@ def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
     rng = np.random.default_rng([params.seed, PREDICTION_STREAM])
     solve_params = params.solve_params
     sigma = np.asarray(problem.sigma_m, dtype=float)  # a plan always has one
-    widths, non_gaussian, ambiguous, solved = [], 0, 0, 0
+    widths, largest, non_gaussian, ambiguous, weak, short, solved = [], [], 0, 0, 0, 0, 0
     for _ in range(params.region_trials):
         noisy = np.abs(problem.range_m + sigma * rng.standard_normal(problem.num_measurements))
         try:
@@ -132,14 +142,44 @@ def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
             continue
         solved += 1
         ambiguous += result.status == Status.AMBIGUOUS
+        weak += any(f.code == Code.WEAK_REGION for f in result.findings)
+        short += any(f.code == Code.ACCURACY_NOT_MET for f in result.findings)
         if result.region is not None:
-            widths.append(np.median(result.region.waypoint_extents_m(), axis=0))
+            extents = result.region.waypoint_extents_m()
+            widths.append(np.median(extents, axis=0))
+            largest.append(float(extents[:, :params.model.waypoint_dims].max()))
             non_gaussian += not result.region.gaussian_consistent
     spread = np.array(widths) if widths else np.full((1, 3), np.nan)
     return {"trials": params.region_trials, "solved": solved, "with_region": len(widths),
             "waypoint_half_width_m": {"median": np.median(spread, axis=0), "p90": np.percentile(spread, 90, axis=0)},
+            "largest_waypoint_half_width_m": {"median": float(np.median(largest)) if largest else None},
             "non_gaussian_fraction": non_gaussian / len(widths) if widths else None,
-            "ambiguous_fraction": ambiguous / solved if solved else None}
+            "ambiguous_fraction": ambiguous / solved if solved else None,
+            "weak_fraction": weak / solved if solved else None,
+            "accuracy_not_met_fraction": short / solved if solved and params.accuracy_m is not None else None}
+
+
+def draw_findings(region: dict, params: PlanParams) -> list[Finding]:
+    """The plan's verdict from its noisy draws: ambiguous in most draws -> ambiguous; weak in most
+    -> weak; beyond the accuracy required in most -> weak ("most": more than half of the solved)."""
+    out: list[Finding] = []
+    solved = region["solved"]
+    if not solved:
+        return out
+    trials = f"{solved} noisy draw(s) solved by the pipeline"
+    if region["ambiguous_fraction"] > MOST:
+        out.append(Finding(Code.OTHER_MINIMA, f"ambiguous in {region['ambiguous_fraction']:.0%} of {trials}: another solution fits as well; "
+                           "vary the altitude of either agent, or fly a longer, less symmetric path"))
+    median = region["waypoint_half_width_m"]["median"]
+    if region["weak_fraction"] > MOST:
+        out.append(Finding(Code.WEAK_REGION, f"weak in {region['weak_fraction']:.0%} of {trials}: the 95 % region is too large to act on "
+                           f"(median waypoint half-width x, y, z {', '.join(f'{v:.3g}' for v in median)} m); fly more ranges over a longer, "
+                           "more three-dimensional path"))
+    fraction = region["accuracy_not_met_fraction"]
+    if fraction is not None and fraction > MOST:
+        out.append(Finding(Code.ACCURACY_NOT_MET, f"the {params.accuracy_m:g} m accuracy required is missed in {fraction:.0%} of {trials} (median "
+                           f"largest waypoint half-width {region['largest_waypoint_half_width_m']['median']:.3g} m)"))
+    return out
 
 
 def waypoint_information(problem: RangeProblem, model: Model, world_R_local: np.ndarray, world_t_local: np.ndarray,
@@ -208,16 +248,22 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
             sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
             num_measurements=n, fisher=observability.fisher, observability=observability, model=model.name, dof=dof,
             findings=tuple(findings), estimate_bias=params.estimate_bias, estimate_scale=params.estimate_scale, prediction=prediction)
+    predicted_sigmas = world_sigmas(pose, covariances.pose, problem.local_position_m)
+    region = predict_region(problem, params) if params.region_trials else None
+    # the verdict: from the draws when there are any (the pipeline's own statuses), else from the Gaussian bound
+    findings += draw_findings(region, params) if region is not None else \
+        weak_findings(None, predicted_sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
+    status, reason = decide_status(findings)
     leverage, drop_rms, rms = waypoint_information(problem, model, rot, trans, calibration)
     information = tuple({"index": int(k), "t": None if traj.time_s is None else float(traj.time_s[k]), "leverage": float(leverage[k]),
                          "information_share": float(leverage[k] / dof), "rms_waypoint_sigma_if_dropped_m": float(drop_rms[k])} for k in range(n))
     prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=rms, waypoint_information=information,
                                      most_informative_waypoints=tuple(int(k) for k in np.argsort(-leverage)[:5]),
-                                     region_95=predict_region(problem, params) if params.region_trials else None)
+                                     region_95=region)
     return AgentResult(
         agent=traj.agent, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariances.pose,
         sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
-        num_measurements=n, world_sigmas=world_sigmas(pose, covariances.pose, problem.local_position_m), waypoints_world_m=world,
+        num_measurements=n, world_sigmas=predicted_sigmas, waypoints_world_m=world,
         fisher=observability.fisher, observability=observability, model=model.name, dof=dof, model_covariance=covariances.model,
         findings=tuple(findings), estimate_bias=params.estimate_bias, range_bias_m=0.0 if params.estimate_bias else None,
         range_bias_sigma_m=None if covariances.bias_var_m2 is None else float(np.sqrt(covariances.bias_var_m2)), prediction=prediction,
