@@ -160,6 +160,11 @@ class RegionSettings:
             linearised ellipsoid at the best minimum at the LR threshold).
         num_directions: random walks from the best minimum (plus the 2 d whitened axes).
         num_directions_secondary: random walks from every other retained minimum (plus axes).
+        waypoint_walks: waypoints (the first, the last and evenly between) whose linearised
+            principal axes get one walk each way from every explored minimum: the direction of
+            z that moves that waypoint along that axis fastest (a = Lambda^-1/2 V^T G_k^T e), so
+            the profile walks aim at the waypoint regions' own extremes, which random directions
+            in d dimensions reach only by chance (0: random directions and axes only).
         contained_directions: random walks (beyond the axes) from a retained minimum whose
             waypoints all lie inside the best minimum's ellipsoids already; -1 skips it
             (measured: skipping loses 3 points of coverage at 20 dB, N = 8).
@@ -188,6 +193,7 @@ class RegionSettings:
     method: str = "profile_rays"
     num_directions: int = 24
     num_directions_secondary: int = 12
+    waypoint_walks: int = 3
     contained_directions: int = 0
     max_levels: int = 14
     max_levels_secondary: int = 14
@@ -484,6 +490,19 @@ def _correct(mc: MultiChart, rows, weights, cur, fc, wv, h, steps: int, first=No
     return cur, fc
 
 
+def _waypoint_targets(chart: Chart, hessian: np.ndarray, count: int, q: int) -> np.ndarray:
+    """(2 count q, d) delta-space gradients g = G_k^T e (both signs) of ``count`` waypoints (the
+    first, the last, evenly between) along the principal axes e of their linearised ellipsoids
+    G_k H^-1 G_k^T (the q largest: 2 for the planar model's flat ellipses)."""
+    jk = waypoint_jacobians(chart)  # (K, 3, d)
+    picks = np.unique(np.linspace(0, len(jk) - 1, min(count, len(jk))).round().astype(int))
+    g = jk[picks]
+    cov = np.matmul(np.matmul(g, np.linalg.pinv(hessian)[None]), g.transpose(0, 2, 1))
+    _, axes = np.linalg.eigh(cov)  # ascending: the last q columns are the major axes
+    grads = np.einsum("kie,kid->ked", axes[:, :, 3 - q:], g).reshape(-1, g.shape[2])
+    return np.vstack([grads, -grads])
+
+
 def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_list, f_global: float, levels_list=None):
     """Profile walks from every chart's base (a minimum with sum w r^2 = f0s[c]), all in one batch.
 
@@ -502,6 +521,10 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
         evals, vecs = np.linalg.eigh(h)
         evals = np.maximum(evals, 1e-12 * max(evals[-1], 1e-300))
         dirs = dirs_list[c]
+        if settings.waypoint_walks > 0:  # aimed at the waypoint regions' extremes: a = Lambda^-1/2 V^T g (rows), unit length
+            aimed = _waypoint_targets(charts[c], h, settings.waypoint_walks, mc.problem.waypoint_dims) @ (vecs / np.sqrt(evals))
+            norms = np.linalg.norm(aimed, axis=1, keepdims=True)
+            dirs = np.vstack([dirs, aimed[norms[:, 0] > 0] / norms[norms[:, 0] > 0]])
         tan_l.append(dirs @ (vecs / np.sqrt(evals)).T)  # delta = V Lambda^-1/2 z; w^T tangent = 1
         w_l.append(dirs @ (vecs * np.sqrt(evals)).T)  # w = L a
         rows_l.append(np.full(len(dirs), c))
