@@ -111,3 +111,19 @@ def test_a_closed_pipe_exits_with_one_line(tmp_path):
     err = tracker.stderr.read().decode()
     assert tracker.wait(timeout=180) == 1
     assert "broken pipe" in err and "Traceback" not in err
+
+
+def test_track_takes_robust_and_its_final_line_flags_the_nlos_ranges(tmp_path):
+    """track --robust: the final line's report is the robust batch solve's, its outliers the NLOS rows."""
+    problem = fglocal.simulate(32, sigma_m=1.0, seed=3).problem()
+    ranges = problem.range_m.copy()
+    nlos = np.arange(5, 32, 9)
+    ranges[nlos] += 80.0
+    csv = tmp_path / "nlos.csv"
+    fglocal.write_measurements_csv(csv, fglocal.StarProblem({"uav2": fglocal.RangeProblem(problem.ref_position_m, problem.local_position_m, ranges,
+                                                                                         problem.sigma_m, problem.time_s, "uav2")}))
+    out = tmp_path / "steps.jsonl"
+    assert main(["track", str(csv), "--robust", "huber", "--no-region", "--jsonl", str(out)]) == 0
+    report = _records(out.read_text())[-1]["report"]
+    assert report["status"] == "ok" and report["robust"]["estimator"] == "huber"
+    assert set(nlos.tolist()) <= {k for k, flag in enumerate(report["outliers"]) if flag}

@@ -162,7 +162,7 @@ def test_steps_serialise_as_json_and_poses_are_gtsam():
 
 @pytest.mark.parametrize("make, field", [
     (lambda: fglocal.RangeTracker(params="fast"), "params"),
-    (lambda: fglocal.RangeTracker(params=fglocal.SolveParams(robust="huber")), "robust"),
+    (lambda: fglocal.RangeTracker(params=fglocal.SolveParams(ins_drift=fglocal.DriftSpec())), "ins_drift"),
     (lambda: fglocal.RangeTracker(engine="isam3"), "engine"),
     (lambda: fglocal.RangeTracker(sigma_m=-1.0), "sigma_m"),
     (lambda: fglocal.RangeTracker(resolve_growth=1.0), "resolve_growth"),
@@ -308,3 +308,39 @@ def test_a_time_that_is_not_a_number_is_refused(t):
     with pytest.raises(fglocal.InputError, match="t must be a finite time") as info:
         fglocal.RangeTracker().add([0, 0, 0], [1, 2, 3], 10.0, t=t)
     assert "\n" not in str(info.value)
+
+
+#: Seeded NLOS flights for the robust tracker: N ranges, every OUTLIER_EVERY-th one 20-150 m long.
+ROBUST_FLIGHTS, ROBUST_N, OUTLIER_EVERY = 4, 40, 8
+
+
+def _nlos_flight(seed: int):
+    problem = fglocal.simulate(ROBUST_N, sigma_m=1.0, seed=seed).problem()
+    rng = np.random.default_rng([seed, 7])
+    ranges = problem.range_m.copy()
+    rows = np.arange(OUTLIER_EVERY - 1, ROBUST_N, OUTLIER_EVERY)
+    ranges[rows] += rng.uniform(20.0, 150.0, size=len(rows))
+    return dataclasses.replace(problem, range_m=ranges), rows
+
+
+def test_the_robust_tracker_leaves_flagged_ranges_out_and_ends_at_the_robust_batch():
+    """--robust: full solves flag the NLOS ranges, cheap updates leave them out (their cost is the
+    chi-square of the inliers, not of 20-150 m residuals), and the final result is the robust
+    batch solve; the least-squares tracker on the same ranges says inconsistent."""
+    from scipy import stats
+
+    params = fglocal.SolveParams(robust="huber", region=None)
+    for seed in range(ROBUST_FLIGHTS):
+        problem, nlos = _nlos_flight(seed)
+        tracker = fglocal.RangeTracker(params=params)
+        steps = _feed(tracker, problem)
+        final = tracker.finalize()["agent"]
+        batch = fglocal.solve_agent(problem, params)
+        assert final.status == batch.status == fglocal.Status.OK and np.array_equal(final.outliers, batch.outliers)
+        assert set(np.flatnonzero(batch.outliers)) >= set(nlos.tolist())  # every NLOS range flagged
+        assert geodesic_angle_rad(final.world_R_local, batch.world_R_local) <= FINAL_ROTATION_RAD
+        cheap = [s for s in steps if s.trigger == "cheap"]
+        assert cheap and all(2.0 * s.cost <= stats.chi2.ppf(0.999, s.num_measurements) for s in cheap)
+        assert all(s.status == fglocal.Status.OK for s in steps[-8:])
+        plain = _feed(fglocal.RangeTracker(params=BATCH), problem)[-1]
+        assert plain.status == fglocal.Status.INCONSISTENT

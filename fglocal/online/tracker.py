@@ -161,13 +161,14 @@ class _AgentTrack:
         self.norm: Normalization | None = None  # the coordinates of the cheap updates, set at each full solve
         self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
         self.covariance: np.ndarray | None = None
+        self.outliers: np.ndarray | None = None  # (robust) the rows the last full solve flagged, over its solved_at rows
 
     def snapshot(self) -> tuple:
         """What an ``add`` may change (every field is replaced, never mutated, by the steps)."""
-        return self.rows.n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance
+        return self.rows.n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers
 
     def restore(self, saved: tuple) -> None:
-        n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance = saved
+        n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers = saved
         self.rows.n = n
         del self.rows.times[n:]
 
@@ -178,8 +179,14 @@ class _AgentTrack:
                             rows.sigma[:n].copy() if self.sigma_known else None, times, self.agent)
 
     def arrays(self):
+        """The ranges of the cheap updates: every row but those the last (robust) full solve flagged
+        as outliers; a later row is in unless its innovation made it a full solve's business."""
         n = self.rows.n
-        return self.rows.ref[:n], self.rows.local[:n], self.rows.ranges[:n], self.rows.sigma[:n] if self.sigma_known else None
+        keep = np.ones(n, bool)
+        if self.outliers is not None:
+            keep[:len(self.outliers)] = ~self.outliers
+        sigma = self.rows.sigma[:n][keep] if self.sigma_known else None
+        return self.rows.ref[:n][keep], self.rows.local[:n][keep], self.rows.ranges[:n][keep], sigma
 
 
 def _point(value, name: str) -> np.ndarray:
@@ -229,8 +236,11 @@ class RangeTracker:
         sigma_m: default range standard deviation [m] of every range; None: estimated from the
             residuals (then every range of an agent must omit ``sigma_m``).
         model: the pose model ("6dof", "4dof", "planar" or a :class:`fglocal.Model`); overrides ``params.model``.
-        params: the pipeline's options for the full solves and ``finalize`` (least squares and a
-            rigid frame only: ``robust`` and ``ins_drift`` are refused).
+        params: the pipeline's options for the full solves and ``finalize`` (a rigid frame:
+            ``ins_drift`` is refused). With ``robust``, the full solves flag outliers (consensus,
+            m-estimator, refit on the inliers) and the cheap updates leave those rows out; a new
+            NLOS range is surprising (its innovation beyond ``surprise_sigma``) and so goes to a
+            full solve, which flags it.
         surprise_sigma: a new range whose normalised innovation exceeds this triggers a full solve.
         resolve_growth: a full solve each time an agent's N has grown by this factor since the last one.
         unresolved_growth: the same after a full solve that gave no pose.
@@ -249,9 +259,8 @@ class RangeTracker:
             raise InputError(f"params must be a fglocal.SolveParams, got {type(params).__name__}")
         if model is not None:
             params = dataclasses.replace(params, model=model)
-        if params.robust is not None or params.ins_drift is not None:
-            raise InputError("RangeTracker tracks a rigid least-squares fit; drop params.robust and params.ins_drift "
-                             "(run solve_agent on the whole flight for those)")
+        if params.ins_drift is not None:
+            raise InputError("RangeTracker tracks a rigid frame; drop params.ins_drift (run solve_agent on the whole flight for a drifting INS)")
         if engine not in ENGINES:
             raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         self.sigma_m = None if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
@@ -395,7 +404,7 @@ class RangeTracker:
         if last.status == Status.OK:
             return ""
         origin = f"the full solve at row {track.solved_row} (n = {track.solved_at})"
-        best, others, n = track.minima[0], track.minima[1:], track.rows.n
+        best, others, n = track.minima[0], track.minima[1:], len(track.arrays()[2])
         if last.status == Status.AMBIGUOUS and others:
             p = [likelihood_ratio_close(best.cost, m.cost, n, not track.sigma_known, self.params.search.confidence, self.params.dof)[1]
                  for m in others]
@@ -410,6 +419,7 @@ class RangeTracker:
         track.last, track.solved_at = result, problem.num_measurements
         track.solved_row = track.last_row if row is None else row
         track.covariance = result.covariance
+        track.outliers = None if result.outliers is None else np.array(result.outliers, dtype=bool)
         track.norm = params.model.normalization(problem)
         if result.world_R_local is None:
             track.minima = []
@@ -424,9 +434,10 @@ class RangeTracker:
         likelihood-ratio test on them could change the status (an alternative now fits better, no
         longer fits statistically as well, or has converged onto another tracked minimum), else
         "cheap" with the estimate and its marginal updated."""
-        params, n, norm = self.params, track.rows.n, track.norm
+        params, norm = self.params, track.norm
         assert norm is not None  # set by the full solve that gave the minima
         ref, local, ranges, sigma = track.arrays()
+        n = len(ranges)
         if self.engine == "gtsam":
             refined = [self._gtsam_lm(track, m) for m in track.minima]
         else:
@@ -451,7 +462,8 @@ class RangeTracker:
 
     def _gtsam_lm(self, track: _AgentTrack, start: Minimum) -> Minimum:
         """The cheap update by gtsam's LM on the batch factor (``engine="gtsam"``, for comparison)."""
-        problem = track.problem()
+        ref, local, ranges, sigma = track.arrays()
+        problem = RangeProblem(ref.copy(), local.copy(), ranges.copy(), None if sigma is None else sigma.copy(), agent=track.agent)
         graph = AgentGraph(problem, self.params.model, problem.sigma_m, calibration=self.params.calibration)
         r = graph.optimize(start.rotation, start.translation, start.bias_m, CHEAP_REFINE, scale=start.scale)
         return Minimum(r.world_R_local, np.asarray(r.world_t_local), r.bias_m, r.scale, r.final_cost)
