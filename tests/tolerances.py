@@ -49,3 +49,13 @@ TRUTH_NEES_MEDIAN_BAND = (3.5, 8.5)
 TRUTH_REGION_SHARE_MIN = 0.85
 #: Noise-free (sigma 1e-4 m) truth comparison: waypoint and translation errors [m].
 TRUTH_NOISELESS_M = 1e-2
+#: scripts/region_reference.py on a 60 dB problem (the Gaussian exact): the in-set waypoints' bounding-box half-widths over
+#: the Gaussian 95 % ellipsoid's [-]. Below 1: the box of finitely many samples falls short of the boundary (measured 0.75-0.87
+#: with 150 live points); above 1 only by the ellipsoid's own linearisation.
+REFERENCE_GAUSSIAN_BAND = (0.65, 1.05)
+#: Two sampler seeds on that problem: the least share of one run's in-set waypoints inside the other's boxes, and the
+#: largest median relative disagreement of the box half-widths [-].
+REFERENCE_SEEDS_COVERED_MIN = 0.95
+REFERENCE_SEEDS_MEDIAN_REL = 0.15
+#: The mirror test: the least share of the in-set samples in each of the two parts (exactly symmetric: 1/2 ideally) [-].
+REFERENCE_MIRROR_SHARE_MIN = 0.1
