@@ -88,7 +88,7 @@ def test_a_planar_trajectory_has_both_mirror_parts():
 
 def test_bench_regions_quick(capsys):
     bench = load_script("bench_regions")
-    figures = bench.run(quick=True, workers=2)
+    figures = bench.run(quick=True, workers=1)
     out = capsys.readouterr().out
     assert "worst completeness" in out and "lowest truth coverage" in out
     assert [row["cell"] for row in figures["rows"]] == list(bench.CELLS)
