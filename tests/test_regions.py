@@ -23,7 +23,14 @@ FLIGHT = Path(__file__).resolve().parents[1] / "scenarios" / "dstg_flight.csv"
 #: spread widely: three 40-problem sets at 30 dB with sigma estimated gave 87, 89 and 99 %, the
 #: 200-problem set of the first 93 %. The band catches a region that is no better than the
 #: Gaussian (which covers 33-70 % here) or one padded to cover everything at every seed.
-COVERAGE_BAND = (0.86, 0.995)
+#: The seeded 20-30 dB sets' coverage: at least 86 %; at most 100 %, since the region holds the
+#: linearised ellipsoid at the threshold, more than the exact set where the valley is thinner (the
+#: padding is checked at 60 dB, where the region must be the Gaussian's size).
+COVERAGE_BAND = (0.86, 1.0)
+#: Round-off of the floor's containment test.
+FLOOR_REL = 1e-6
+#: Median over a seeded 60 dB set of the median waypoint volume ratio region / Gaussian: at most (issue 21).
+PADDING_AT_60_DB = 1.5
 #: The Gaussian ellipsoid covers far less at these SNRs (33-70 % in the benchmark).
 GAUSSIAN_BELOW = 0.85
 PROBLEMS = 60
@@ -55,6 +62,16 @@ def test_region_coverage_on_a_seeded_set(model, snr, known):
     region, gaussian = _coverage(model, snr, known)
     assert COVERAGE_BAND[0] <= region <= COVERAGE_BAND[1], f"{model} {snr} dB sigma {'known' if known else 'estimated'}: region covers {region:.1%}"
     assert gaussian < GAUSSIAN_BELOW and gaussian < region
+
+
+def test_the_region_is_not_padded_at_60_db():
+    ratios = []
+    for i in range(PROBLEMS):
+        problem, _ = bench.make_problem(np.random.default_rng([60, i]), 12, 60.0, "6dof", True)
+        result = solve_agent(problem)
+        if result.region is not None:
+            ratios.append(np.median(result.region.volume_ratios()))
+    assert len(ratios) >= 0.9 * PROBLEMS and np.median(ratios) <= PADDING_AT_60_DB
 
 
 def test_high_snr_region_is_the_gaussian_ellipsoid():
@@ -141,14 +158,16 @@ def test_compiled_walk_evaluation_matches_numpy(rng, name, calibration):
     np.testing.assert_allclose(mc.evaluate(delta, rows, weights), f0, rtol=KERNEL_REL)
 
 
-@pytest.mark.parametrize("name,samples,floor", [("6dof", 40, True), ("6dof", 5, False), ("4dof", 30, False), ("planar", 25, True)])
-def test_compiled_ellipsoid_fit_matches_numpy(rng, name, samples, floor):
+@pytest.mark.parametrize("name,samples,floor,floor_moment", [("6dof", 40, True, False), ("6dof", 5, False, False), ("4dof", 30, False, False),
+                                                            ("planar", 25, True, False), ("6dof", 40, True, True), ("planar", 25, True, True)])
+def test_compiled_ellipsoid_fit_matches_numpy(rng, name, samples, floor, floor_moment):
     """The compiled waypoint-ellipsoid fit against the numpy form on the chart's reported points:
     both candidate shapes (linearised and second moment, which needs 12 samples), the floor at the
-    threshold, flat ellipses for the planar model."""
+    threshold (of the linearised candidate, and with ``floor_moment`` of the moment's too: then every
+    shape holds the linearised ellipsoid at the threshold), flat ellipses for the planar model."""
     from fglocal.models import get_model
     from fglocal.pipeline.region_kernel import fit_waypoint_ellipsoids
-    from fglocal.pipeline.regions import _fit_ellipsoids, waypoint_jacobians
+    from fglocal.pipeline.regions import _fit_ellipsoids, _floor_factors, waypoint_jacobians
 
     problem = RangeProblem(rng.uniform(-500, 500, (11, 3)), rng.uniform(-300, 300, (11, 3)), rng.uniform(800, 1200, 11), sigma_m=2.0)
     model = get_model(name)
@@ -160,11 +179,15 @@ def test_compiled_ellipsoid_fit_matches_numpy(rng, name, samples, floor):
     shape0 = np.matmul(jk @ np.linalg.inv(np.eye(data.dof) * 4.0 + 0.1), jk.transpose(0, 2, 1))
     centre = data.reported_waypoints(chart.rot, chart.t)
     thr, q = 7.8, data.waypoint_dims
-    shapes0, k00, used0 = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, thr, floor, q)
+    shapes0, k00, used0 = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, thr, floor, q, floor_moment)
     shapes, k0, used = fit_waypoint_ellipsoids(deltas, chart.reported_centred, np.ascontiguousarray(chart.a_omega), chart.pivot,
-                                               np.ascontiguousarray(chart.b_t), centre, shape0, thr, floor, q)
+                                               np.ascontiguousarray(chart.b_t), centre, shape0, thr, floor, q, floor_moment)
     assert np.array_equal(used, used0)
-    assert not used.any() if samples < 12 else used.any()  # the moment from 12 samples on (it wins somewhere here)
+    if not floor_moment:
+        assert not used.any() if samples < 12 else used.any()  # the moment from 12 samples on (it wins somewhere here)
+    else:  # whichever wins holds the floor: the least scale of the shape that holds shape0 x thr is at most 1
+        reg = 1e-12 * np.trace(shape0, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-18 * np.eye(3)
+        assert np.all(_floor_factors(shapes, (shape0 + reg) * thr, q) <= 1.0 + FLOOR_REL)
     np.testing.assert_allclose(k0, k00, rtol=KERNEL_REL * 1e3)
     np.testing.assert_allclose(shapes, shapes0, rtol=KERNEL_REL * 1e3, atol=KERNEL_REL * 1e3 * np.abs(shapes0).max())
 

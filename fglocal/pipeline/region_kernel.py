@@ -312,13 +312,14 @@ def _volume_det(shape, q):
 # pays: about 0.5 ms saved per call; cache load 25-30 ms, compile about 4 s of CPU
 @kernel(cached_calls=60, compile_calls=8000)
 @njit(cache=True)
-def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centres, shape0, thr, floor, q):
+def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centres, shape0, thr, floor, q, floor_moment=False):
     """The region's waypoint ellipsoids from one chart's samples (the compiled form of
     :func:`fglocal.pipeline.regions._fit_ellipsoids` on :meth:`Chart.reported_points`): sample s
     puts waypoint k at Exp(A delta_s) c_k + pivot + B_t delta_s; per waypoint the linearised shape
     shape0[k] scaled to enclose every sample (at least ``thr`` with ``floor``) and the samples'
-    second moment scaled likewise; the smaller volume (q of its dimensions) wins, the moment only
-    from 12 samples on. Returns (shapes (K, 3, 3), k0 (K,), moment used (K,))."""
+    second moment scaled likewise (and, with ``floor_moment``, until it holds shape0 x thr too); the smaller
+    volume (q of its dimensions) wins, the moment only from 12 samples on. Returns (shapes (K, 3, 3),
+    k0 (K,), moment used (K,))."""
     num, dims = deltas.shape
     num_k = reported_centred.shape[0]
     rotations, shifts = np.empty((num, 3, 3)), np.empty((num, 3))
@@ -357,6 +358,11 @@ def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centr
                 shape_a[i, j] = s0[i, j] * k0
         _inverse3(moment, inv)
         m1 = max(_max_quadratic(dev, inv), 1e-300)
+        if floor_moment:  # the moment's ellipsoid, too, holds the linearised one at the threshold (s0 thr)
+            for i in range(3):
+                for j in range(3):
+                    inv[i, j] = s0[i, j] * thr  # (inv reused as the floor shape)
+            m1 *= max(floor_factor(moment * m1, inv, q), 1.0)
         det_a, det_b = _volume_det(shape_a, q), _volume_det(moment, q) * m1**q
         use_b = det_b < det_a and np.isfinite(det_b) and num >= 12
         for i in range(3):
@@ -364,6 +370,23 @@ def fit_waypoint_ellipsoids(deltas, reported_centred, a_omega, pivot, b_t, centr
                 shapes[k, i, j] = moment[i, j] * m1 if use_b else shape_a[i, j]
         k0_out[k], used[k] = k0, use_b
     return shapes, k0_out, used
+
+
+#: The floor factor's relative floor on the eigenvalues of the shape it enlarges.
+FLOOR_EIG_REL = 1e-12
+
+
+@njit(cache=True)
+def floor_factor(shape, floor_shape, q):
+    """The least c >= 0 with c ``shape`` holding ``floor_shape`` (same centre) on the first q axes:
+    the largest eigenvalue of S^-1 F there, as that of S^-1/2 F S^-1/2 (S's eigenvalues kept above
+    FLOOR_EIG_REL of its largest: a degenerate S, e.g. noise-free samples, gets a huge factor and
+    so loses to the linearised candidate)."""
+    values, vectors = np.linalg.eigh(np.ascontiguousarray(shape[:q, :q]))
+    values = np.maximum(values, FLOOR_EIG_REL * max(values[-1], 1e-300))
+    root = (vectors / np.sqrt(values)) @ vectors.T  # S^-1/2
+    both = root @ np.ascontiguousarray(floor_shape[:q, :q]) @ root
+    return float(np.linalg.eigvalsh(0.5 * (both + both.T))[-1])
 
 
 @njit(cache=True)

@@ -69,7 +69,7 @@ from fglocal.core.so3 import log_map as log_so3
 from fglocal.core.so3 import project_to_so3
 from fglocal.core.so3 import skew as _skew_batch
 from fglocal.models import Model
-from fglocal.pipeline.region_kernel import chart_pose_samples, fit_waypoint_ellipsoids, profile_walks, walk_evaluate
+from fglocal.pipeline.region_kernel import FLOOR_EIG_REL, chart_pose_samples, fit_waypoint_ellipsoids, profile_walks, walk_evaluate
 from fglocal.pipeline.search import SearchSettings, same_minimum, screen
 
 
@@ -179,6 +179,8 @@ class RegionSettings:
         max_step_rad, max_step_rel: largest step of a walk (rotation [rad], translation [mean
             ranges]) so that huge low-SNR regions are walked, not jumped over.
         seed: of the direction set (deterministic).
+        floor_moment: the samples' moment ellipsoid, too, is enlarged until it holds the linearised
+            one at the threshold (without it the floor holds for the linearised candidate only).
         floor_gaussian: never fit a waypoint ellipsoid smaller than the linearised one at the
             threshold (exact when the model is linear).
         restart_on_better: a walk that meets a cost below the best supplied minimum refines it
@@ -197,7 +199,7 @@ class RegionSettings:
     contained_directions: int = 0
     max_levels: int = 14
     max_levels_secondary: int = 14
-    corrector_steps: int = 1
+    corrector_steps: int = 2
     lazy_corrector: float = np.inf
     threshold_scale: float = 1.0
     max_whitened: float = 20.0
@@ -206,6 +208,7 @@ class RegionSettings:
     max_step_rel: float = 0.35
     seed: int = 12345
     floor_gaussian: bool = True
+    floor_moment: bool = True
     restart_on_better: bool = True
     refine_minima: bool = True
     refine_iterations: int = 20
@@ -655,11 +658,23 @@ def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangen
     return (np.vstack(out_delta), np.concatenate(out_stat), np.concatenate(out_rows)), capped, best
 
 
-def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool, q: int = 3):
+def _floor_factors(shapes: np.ndarray, floors: np.ndarray, q: int) -> np.ndarray:
+    """(N,) the least c with c shapes[k] holding floors[k] on the first q axes: the largest
+    eigenvalue of S^-1/2 F S^-1/2 (numpy form of :func:`fglocal.pipeline.region_kernel.floor_factor`,
+    the same eigenvalue floor)."""
+    values, vectors = np.linalg.eigh(shapes[:, :q, :q])
+    values = np.maximum(values, FLOOR_EIG_REL * np.maximum(values[:, -1:], 1e-300))
+    root = np.matmul(vectors / np.sqrt(values)[:, None, :], vectors.transpose(0, 2, 1))
+    both = root @ floors[:, :q, :q] @ root
+    return np.linalg.eigvalsh(0.5 * (both + both.transpose(0, 2, 1)))[:, -1]
+
+
+def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, thr: float, floor: bool, q: int = 3, floor_moment: bool = False):
     """One ellipsoid per waypoint enclosing points (S, N, 3) about centre (N, 3).
 
     Candidates: shape0 (N, 3, 3) (the linearised unit-threshold shape) and the samples' second
-    moment; each scaled to enclose every point; the smaller volume wins.
+    moment; each scaled to enclose every point (and, the moment with ``floor_moment``, the linearised
+    ellipsoid at the threshold: shape0 x thr); the smaller volume wins.
     """
     dev = np.ascontiguousarray((points - centre[None]).transpose(1, 0, 2))  # (N, S, 3): batched matmuls per waypoint
     reg = 1e-12 * np.trace(shape0, axis1=1, axis2=2)[:, None, None] * np.eye(3) + 1e-18 * np.eye(3)
@@ -670,8 +685,10 @@ def _fit_ellipsoids(points: np.ndarray, centre: np.ndarray, shape0: np.ndarray, 
     shape_a = s0 * k0[:, None, None]
     moment = np.matmul(dev.transpose(0, 2, 1), dev) / max(len(points), 1) + 1e-6 * s0
     inv1 = np.linalg.inv(moment)
-    m1 = np.sum(np.matmul(dev, inv1) * dev, axis=2).max(axis=1)
-    shape_b = moment * np.maximum(m1, 1e-300)[:, None, None]
+    m1 = np.maximum(np.sum(np.matmul(dev, inv1) * dev, axis=2).max(axis=1), 1e-300)
+    if floor_moment:  # the moment's ellipsoid, too, holds the linearised one at the threshold
+        m1 = m1 * np.maximum(_floor_factors(moment * m1[:, None, None], s0 * thr, q), 1.0)
+    shape_b = moment * m1[:, None, None]
     det_a, det_b = _volume_det(shape_a, q), _volume_det(shape_b, q)
     use_b = (det_b < det_a) & np.isfinite(det_b) & (len(points) >= 12)
     return np.where(use_b[:, None, None], shape_b, shape_a), k0, use_b
@@ -746,10 +763,11 @@ class _Pass:
         elif self.settings.compiled and fit_waypoint_ellipsoids.ready():
             shapes, k0, _ = fit_waypoint_ellipsoids(np.ascontiguousarray(deltas, dtype=float), chart.reported_centred, np.ascontiguousarray(chart.a_omega),
                                                     chart.pivot, np.ascontiguousarray(chart.b_t), centre, np.ascontiguousarray(shape0),
-                                                    float(self.thr_wp - self.stat_min[i]), bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims))
+                                                    float(self.thr_wp - self.stat_min[i]), bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims),
+                                                    bool(self.settings.floor_moment))
         else:
             shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian,
-                                            self.problem.waypoint_dims)
+                                            self.problem.waypoint_dims, self.settings.floor_moment)
         self.centres.append(centre)
         self.shapes.append(shapes)
         return k0
