@@ -193,8 +193,8 @@ class RegionSettings:
 
     level: float = 0.95
     method: str = "profile_rays"
-    num_directions: int = 24
-    num_directions_secondary: int = 12
+    num_directions: int = 12
+    num_directions_secondary: int = 6
     waypoint_walks: int = 3
     contained_directions: int = 0
     max_levels: int = 14
