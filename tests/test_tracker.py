@@ -310,6 +310,8 @@ def test_a_time_that_is_not_a_number_is_refused(t):
     assert "\n" not in str(info.value)
 
 
+#: Central differences against the analytic predicted-range variance (relative).
+INNOVATION_REL = 1e-4
 #: Seeded NLOS flights for the robust tracker: N ranges, every OUTLIER_EVERY-th one 20-150 m long.
 ROBUST_FLIGHTS, ROBUST_N, OUTLIER_EVERY = 4, 40, 8
 
@@ -344,3 +346,39 @@ def test_the_robust_tracker_leaves_flagged_ranges_out_and_ends_at_the_robust_bat
         assert all(s.status == fglocal.Status.OK for s in steps[-8:])
         plain = _feed(fglocal.RangeTracker(params=BATCH), problem)[-1]
         assert plain.status == fglocal.Status.INCONSISTENT
+
+
+def test_the_innovation_carries_the_range_calibrations_variance():
+    """With --estimate-bias the innovation's predicted-range variance is j^T C j over the joint
+    covariance of the pose and the bias: against an independent numerical form (central differences
+    of every range in gtsam's right tangent of world_T_local and in b, C = (J^T W J)^-1), which is the
+    same first-order quantity in other coordinates; the pose-only form differs by far there."""
+    from fglocal.online.update import joint_covariance, range_prediction_variance
+
+    problem = fglocal.simulate(14, sigma_m=1.0, seed=6).problem()
+    params = fglocal.SolveParams(estimate_bias=True, region=None)
+    tracker = fglocal.RangeTracker(params=params)
+    _feed(tracker, problem, upto=12)
+    track = tracker.agents["agent"]
+    best = track.minima[0]
+    ref, local, _, sigma = track.arrays()
+    new_ref, new_local = problem.ref_position_m[12], problem.local_position_m[12]
+    joint_c = joint_covariance(params.model, params.calibration, track.norm, best, ref, local, sigma, 1.0)
+    np.testing.assert_allclose(track.joint, joint_c, rtol=1e-9)  # the step's own joint, kept for the next innovation
+    predicted = range_prediction_variance(params.model, params.calibration, track.norm, best, joint_c, new_ref, new_local)
+    pose = gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
+    step = 1e-6
+
+    def ranges(x, refs, locals_):
+        moved = pose.retract(x[:6])
+        return np.linalg.norm(locals_ @ moved.rotation().matrix().T + moved.translation() - refs, axis=1) + best.bias_m + x[6]
+
+    def jacobian(refs, locals_):
+        return np.column_stack([(ranges(step * e, refs, locals_) - ranges(-step * e, refs, locals_)) / (2 * step) for e in np.eye(7)])
+
+    jac = jacobian(ref, local) / sigma[:, None]
+    row = jacobian(new_ref[None], new_local[None])[0]
+    joint = np.linalg.inv(jac.T @ jac)
+    assert predicted == pytest.approx(float(row @ joint @ row), rel=INNOVATION_REL)
+    pose_only = float(row[:6] @ joint[:6, :6] @ row[:6])
+    assert abs(pose_only - predicted) > 10 * INNOVATION_REL * predicted  # the bias's variance and correlation matter here

@@ -41,7 +41,7 @@ from fglocal.core.normalization import Normalization
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.arguments import positive_number
-from fglocal.online.update import Minimum, pose_covariance, refine_minima
+from fglocal.online.update import Minimum, joint_covariance, pose_covariance, range_prediction_variance, refine_minima
 from fglocal.pipeline.ambiguity import likelihood_ratio_close
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.params import SolveParams
@@ -162,13 +162,14 @@ class _AgentTrack:
         self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
         self.covariance: np.ndarray | None = None
         self.outliers: np.ndarray | None = None  # (robust) the rows the last full solve flagged, over its solved_at rows
+        self.joint: np.ndarray | None = None  # the centred joint covariance of the model and the calibration (with a calibration)
 
     def snapshot(self) -> tuple:
         """What an ``add`` may change (every field is replaced, never mutated, by the steps)."""
-        return self.rows.n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers
+        return self.rows.n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers, self.joint
 
     def restore(self, saved: tuple) -> None:
-        n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers = saved
+        n, self.last, self.solved_at, self.solved_row, self.last_row, self.norm, self.minima, self.covariance, self.outliers, self.joint = saved
         self.rows.n = n
         del self.rows.times[n:]
 
@@ -427,6 +428,11 @@ class RangeTracker:
         fits = [(result.world_R_local, result.world_t_local, result.range_bias_m, result.range_scale, result.cost or 0.0)]
         fits += [(a.world_R_local, a.world_t_local, a.range_bias_m, a.range_scale, a.cost) for a in result.alternatives]
         track.minima = [Minimum(np.asarray(r, dtype=float), np.asarray(t, dtype=float), b or 0.0, k or 0.0, float(c)) for r, t, b, k, c in fits]
+        track.joint = None
+        if params.calibration.count and result.covariance is not None:  # the innovation's covariance, with the calibration's
+            ref, local, _, sigma = track.arrays()
+            scale = 1.0 if track.sigma_known else (result.sigma_m or 0.0) ** 2
+            track.joint = joint_covariance(params.model, params.calibration, track.norm, track.minima[0], ref, local, sigma, scale) if scale else None
         return result
 
     def _cheap(self, track: _AgentTrack) -> str:
@@ -456,8 +462,8 @@ class RangeTracker:
             variance_scale: float | None = 1.0
         else:  # sigma_hat^2 = SSR / (N - dof) for unit weights
             variance_scale = 2.0 * best.cost / (n - params.dof) if n > params.dof else None
-        track.covariance = None if variance_scale is None else pose_covariance(params.model, params.calibration, norm, best, ref, local, sigma,
-                                                                               variance_scale)
+        track.joint = None if variance_scale is None else joint_covariance(params.model, params.calibration, norm, best, ref, local, sigma, variance_scale)
+        track.covariance = pose_covariance(params.model, norm, best, track.joint)
         return "cheap"
 
     def _gtsam_lm(self, track: _AgentTrack, start: Minimum) -> Minimum:
@@ -470,10 +476,15 @@ class RangeTracker:
 
     def _innovation(self, track: _AgentTrack, ref, local, measured: float, sigma: float | None) -> float | None:
         """|nu| of a new range at the current best estimate (paper eq. MLE, linearised):
-        nu = (d - d_hat) / sqrt(J Sigma J^T + sigma^2), J = (1 + k) [(l x R^T u)^T, (R^T u)^T]."""
+        nu = (d - d_hat) / sqrt(J Sigma J^T + sigma^2), J = (1 + k) [(l x R^T u)^T, (R^T u)^T];
+        with a range calibration estimated, J carries its columns too (1 for b, |p - x| for k) and
+        Sigma is the joint covariance of the pose and the calibration (their variance and the
+        correlation with the pose enter the innovation)."""
         if not track.minima or track.covariance is None:
             return None
         best = track.minima[0]
+        if self.params.calibration.count:
+            return self._calibrated_innovation(track, best, ref, local, measured, sigma)
         pose = gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
         rotation, translation = best.rotation, np.asarray(pose.translation())
         diff, dist = range_geometry(rotation, translation, ref[None, :], local[None, :])
@@ -485,3 +496,16 @@ class RangeTracker:
                 return None
         variance = float(row @ track.covariance @ row) + sigma**2
         return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(variance)
+
+    def _calibrated_innovation(self, track: _AgentTrack, best: Minimum, ref, local, measured: float, sigma: float | None) -> float | None:
+        """The innovation with the range calibration's variance and its correlation with the pose
+        (:func:`fglocal.online.update.range_prediction_variance` on the step's joint covariance)."""
+        if track.joint is None or track.norm is None:
+            return None
+        if sigma is None:
+            sigma = track.last.sigma_m if track.last is not None else None
+            if sigma is None:
+                return None
+        predicted = range_prediction_variance(self.params.model, self.params.calibration, track.norm, best, track.joint, ref, local)
+        _, dist = range_geometry(best.rotation, best.translation, ref[None, :], local[None, :])
+        return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(predicted + sigma**2)

@@ -53,11 +53,11 @@ def refine_minima(model: Model, calibration: RangeCalibration, norm: Normalizati
             for k in range(len(minima))]
 
 
-def pose_covariance(model: Model, calibration: RangeCalibration, norm: Normalization, best: Minimum, ref: np.ndarray, local: np.ndarray,
-                    sigma_m: np.ndarray | None, variance_scale: float) -> np.ndarray | None:
-    """gtsam's 6x6 right-tangent marginal of world_T_local: variance_scale (J^T W J)^-1 on centred
-    coordinates (world points minus ``world_centre_m``, INS points minus ``local_centre_m``), mapped
-    to world_T_local by the model (as ``AgentGraph.covariances``); None when singular."""
+def joint_covariance(model: Model, calibration: RangeCalibration, norm: Normalization, best: Minimum, ref: np.ndarray, local: np.ndarray,
+                     sigma_m: np.ndarray | None, variance_scale: float) -> np.ndarray | None:
+    """variance_scale (J^T W J)^-1 of the model's unknowns and the range calibration's (bias,
+    scale) at ``best``, on centred coordinates (world points minus ``world_centre_m``, INS points
+    minus ``local_centre_m``); None when singular."""
     local_c = local - norm.local_centre_m
     translation_c = best.rotation @ norm.local_centre_m + best.translation - norm.world_centre_m
     diff, dist = range_geometry(best.rotation, translation_c, ref - norm.world_centre_m, local_c)
@@ -67,7 +67,27 @@ def pose_covariance(model: Model, calibration: RangeCalibration, norm: Normaliza
     information = jac.T @ jac
     if not np.all(np.isfinite(information)) or np.linalg.cond(information) > MAX_CONDITION:
         return None
-    joint = np.linalg.inv(information) * variance_scale
+    return np.linalg.inv(information) * variance_scale
+
+
+def pose_covariance(model: Model, norm: Normalization, best: Minimum, joint: np.ndarray | None) -> np.ndarray | None:
+    """gtsam's 6x6 right-tangent marginal of world_T_local from the centred ``joint`` covariance,
+    mapped to world_T_local by the model (as ``AgentGraph.covariances``); None without a joint."""
+    if joint is None:
+        return None
     d = model.dof
     transform = model.world_parameter_map(best.rotation, norm.local_centre_m)
     return model.pose_covariance(best.rotation, transform @ joint[:d, :d] @ transform.T)
+
+
+def range_prediction_variance(model: Model, calibration: RangeCalibration, norm: Normalization, best: Minimum, joint: np.ndarray,
+                              ref_new: np.ndarray, local_new: np.ndarray) -> float:
+    """The variance of the predicted range to (ref_new, local_new) at ``best`` [m^2]: j^T C j with C
+    the centred ``joint`` covariance of the model's unknowns and the range calibration's
+    (:func:`joint_covariance`) and j the new range's row (the model's basis times the calibration's
+    columns, :mod:`fglocal.core.measurement`) in the same coordinates."""
+    local_c = (local_new - norm.local_centre_m)[None]
+    translation_c = best.rotation @ norm.local_centre_m + best.translation - norm.world_centre_m
+    diff, dist = range_geometry(best.rotation, translation_c, (ref_new - norm.world_centre_m)[None], local_c)
+    row = measurement.jacobian(model.jacobian(best.rotation, local_c, diff, dist), dist, best.scale, calibration)[0]
+    return float(row @ joint @ row)
