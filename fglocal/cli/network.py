@@ -36,6 +36,7 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
     from fglocal.io.network_report import format_network_summary, network_report_dict
     from fglocal.network.problem import NetworkProblem
     from fglocal.network.solver import NetworkParams, solve_network
+    from fglocal.pipeline.regions import RegionSettings
 
     if args.plot:
         raise InputError("--plot is not available for networks yet; drop --plot (the JSON report has every waypoint)")
@@ -51,7 +52,8 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
         problem = problem.with_position_noise(args.gps_sigma, args.ins_sigma)
     if args.dask is not None:
         check_dask_address(args.dask)  # before reading or solving anything
-    params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt), accuracy_m=args.accuracy)
+    params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt), accuracy_m=args.accuracy,
+                           region=None if args.no_region else RegionSettings())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
         result = solve_network(problem, params)

@@ -12,7 +12,9 @@ NETWORK_CONVENTIONS = {
     **CONVENTIONS,
     "network": "agents[name].network: round (0 = from the reference alone, null = never localized), via (whose positions "
                "its initialization used), range counts; covariances are marginals of the joint graph and include "
-               "GPS / INS position error when those are modelled (network.position_noise)",
+               "GPS / INS position error when those are modelled (network.position_noise); region_95 is the joint graph's "
+               "likelihood-ratio region (exact single-agent region for an agent ranging only to the reference, the joint "
+               "profile for a linked one; null with position noise modelled or --no-region)",
 }
 
 

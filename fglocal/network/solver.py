@@ -21,6 +21,8 @@ joint gtsam graph over every localized agent, then marginals per agent.
 4. **Uncertainty**: ``gtsam.Marginals`` of the joint graph, one 6x6 right-tangent covariance per
    agent, mapped from centred to ``world_T_local`` coordinates. With GPS or INS position
    variables the marginal includes their error.
+5. **Regions**: each agent's likelihood-ratio 95 % region of the joint graph, pose and waypoints
+   (:mod:`fglocal.network.regions`: exact for a star agent, the joint profile for a linked one).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
-from fglocal.core.findings import Code, Effect, Finding
+from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
 from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
@@ -42,6 +44,7 @@ from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.network.problem import NetworkProblem
+from fglocal.network.regions import agent_region
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
 from fglocal.pipeline.determination import weak_findings
@@ -49,8 +52,9 @@ from fglocal.pipeline.integration import add_link_ranges, add_reference_ranges
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
+from fglocal.pipeline.regions import Region, RegionSettings
 from fglocal.pipeline.result import AgentResult, StarResult, Status
-from fglocal.pipeline.solve import SolveParams, check_solvable, solve_rigid
+from fglocal.pipeline.solve import REGION_MAX_ROWS, SolveParams, check_solvable, non_gaussian_finding, solve_rigid
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
 
@@ -78,7 +82,10 @@ class NetworkParams:
         refine: LM settings, for each agent's own refinement and for the joint one.
         marginals: compute per-agent covariances.
         accuracy_m: the 95 % waypoint half-width the mission needs [m], or None: an agent whose
-            joint marginal's 95 % ellipsoids exceed it is ``weak`` (as ``SolveParams.accuracy_m``).
+            95 % region exceeds it is ``weak`` (as ``SolveParams.accuracy_m``).
+        region: settings of each agent's likelihood-ratio 95 % region (``region_95``,
+            :mod:`fglocal.network.regions`), or None to skip them (then ``weak`` is judged on the
+            joint marginal's 95 % ellipsoids).
     """
 
     workers: int | None = None
@@ -89,6 +96,7 @@ class NetworkParams:
     refine: RefineSettings = RefineSettings()
     marginals: bool = True
     accuracy_m: float | None = None
+    region: RegionSettings | None = RegionSettings()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,7 +196,8 @@ class NetworkResult:
         joint: the joint LM's record (its pose fields hold the first agent's pose; costs are
             those of the whole graph).
         rounds: number of initialization rounds.
-        timings_s: "sdp_init" (all rounds, wall), "graph", "joint_lm", "marginals", "total".
+        timings_s: "sdp_init" (all rounds, wall), "graph", "joint_lm", "marginals", "region" (every
+            agent's region_95, summed), "total".
         warnings: sentences about anything not clean.
         graph_size: the joint graph's "poses", "reference_points" (GPS variables), "ins_points"
             (INS variables) and "factors".
@@ -439,12 +448,13 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
 
 
 def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
-                      ambiguous_via: list[str], timings: dict, accuracy_m: float | None = None) -> AgentResult:
+                      ambiguous_via: list[str], timings: dict, params: NetworkParams, regions: dict) -> AgentResult:
     """One localized agent at the joint estimate: the pipeline's observability stage on its own ranges
     (neighbours held at the joint estimate), its initialization's ambiguity carried over (the joint
-    graph cannot resolve it: later agents were placed on the branch this one chose), and the status
-    decided from the findings, with the determination judged on the joint marginal's 95 % ellipsoids
-    (:mod:`fglocal.pipeline.determination`; a network has no likelihood-ratio region yet)."""
+    graph cannot resolve it: later agents were placed on the branch this one chose), its 95 % region
+    (:func:`_agent_region`), and the status decided from the findings, with the determination judged
+    on the region (:mod:`fglocal.pipeline.determination`), or on the joint marginal's 95 % ellipsoids
+    without one."""
     name = problem.agents[i]
     rot, trans = poses[i]
     own = effective_problem(problem, i, poses)
@@ -459,8 +469,9 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     local_points = problem.local_points_of(i, rows_used)
     pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
     sigmas = None if covariance is None else world_sigmas(pose, covariance, local_points)
-    if observability.observable and sigmas is not None:
-        findings += weak_findings(None, sigmas, own, 3, False, accuracy_m)  # 6-DOF poses: 3-D waypoints
+    region = _agent_region(problem, i, outcome, poses, joint, rows_used, own, observability, findings, params.region, timings, regions)
+    if observability.observable and (sigmas is not None or region is not None):
+        findings += weak_findings(region, sigmas, own, 3, False, params.accuracy_m)  # 6-DOF poses: 3-D waypoints
     status, reason = decide_status(findings)
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
@@ -476,7 +487,31 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
         refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
-        findings=tuple(findings), fit=fit.test)
+        findings=tuple(findings), fit=fit.test, region=region)
+
+
+def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
+                  own: RangeProblem, observability, findings: list, settings: RegionSettings | None, timings: dict,
+                  regions: dict) -> Region | None:
+    """The agent's likelihood-ratio 95 % region of the joint graph (:mod:`fglocal.network.regions`),
+    explored from its joint estimate and the alternatives its initialization found; a finding when
+    it is not the Gaussian ellipsoid (as for one agent). None when skipped, not observable, not
+    consistent, or with position noise modelled."""
+    if settings is None or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
+        return None
+    t0 = time.perf_counter()
+    if len(rows_used) > REGION_MAX_ROWS:
+        settings = dataclasses.replace(settings, method="gaussian")
+    seeds = [poses[i]] + [(alt.world_R_local, alt.world_t_local) for alt in outcome.alternatives]
+    residual_dof = int(np.sum(joint.used)) - POSE_DOF * len(joint.frames)
+    region = agent_region(problem, i, poses, joint.used, rows_used, joint.covariances, joint.sigma_m, residual_dof, settings, own, seeds, regions)
+    timings["region"] = time.perf_counter() - t0
+    if region is not None:
+        regions[i] = region
+        finding = non_gaussian_finding(region)
+        if finding is not None:
+            findings.append(finding)
+    return region
 
 
 def _agent_fit(problem: NetworkProblem, i: int, poses: dict, joint: _Joint, rows_used: np.ndarray) -> LinkFit:
@@ -535,12 +570,13 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
             status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
             agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome))
     ambiguous: set[str] = set()
+    regions: dict[int, Region] = {}  # the agents' regions so far, in round order (a linked agent's candidates)
     for i in sorted(outcomes, key=lambda k: round_of[k]):
         name, outcome = problem.agents[i], outcomes[i]
         rows = problem.rows_of(i)
         rows_used = rows[joint.used[rows]]
         via_ambiguous = [v for v in via.get(i, ()) if v in ambiguous]
-        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params.accuracy_m)
+        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params, regions)
         if agents[name].status == Status.AMBIGUOUS:
             ambiguous.add(name)
     agents = {name: agents[name] for name in problem.agents}  # input order
@@ -550,6 +586,7 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
     keys = [gtsam.Symbol(key).chr() for key in joint.values.keys()]
     graph_size = {"poses": len(localized), "reference_points": keys.count(ord(REFERENCE_POINT_SYMBOL)),
                   "ins_points": keys.count(ord(LOCAL_POINT_SYMBOL)), "factors": joint.graph.size()}
+    timings["region"] = sum(agent.timings_s.get("region", 0.0) for agent in agents.values())
     timings["total"] = time.perf_counter() - start
     return NetworkResult(agents, localization, problem.reference, problem.source, joint.sigma_m, joint.sigma_estimated, joint.refinement,
                          rounds, timings, tuple(notes), graph_size)

@@ -541,14 +541,24 @@ def _region(run: _Run, fit: _Fit, observability: Observability) -> Region | None
     norm = run.norm if fit.problem is run.problem else None
     region = compute_region(fit.problem, run.model, seeds, settings, norm, run.calibration, run.problem.local_position_m)
     run.timings["region"] = time.perf_counter() - t0
-    ratio = float(np.median(region.volume_ratios()))
-    if not region.gaussian_consistent or ratio > NON_GAUSSIAN_VOLUME_RATIO:
-        parts = len(region.minima)
-        why = ([f"it spans {parts} minima"] if parts > 1 else []) + ([f"its median waypoint volume is {ratio:.1f}x the Gaussian ellipsoid's"] if ratio > 1.05 else []) \
-            + (["some directions reach the exploration's caps"] if region.capped else [])
-        run.findings.append(Finding(Code.NON_GAUSSIAN, f"the likelihood is not Gaussian here ({'; '.join(why) or 'its walks leave the linearised ellipsoid'}): "
-                                    "the covariance understates the uncertainty; quote region_95"))
+    finding = non_gaussian_finding(region)
+    if finding is not None:
+        run.findings.append(finding)
     return region
+
+
+def non_gaussian_finding(region: Region) -> Finding | None:
+    """The ``non_gaussian`` finding when ``region`` is not the Gaussian ellipsoid (more than one
+    minimum, a capped walk, an enclosing ellipsoid beyond the linearised one, or a median waypoint
+    volume above NON_GAUSSIAN_VOLUME_RATIO x the Gaussian's); None when it is."""
+    ratio = float(np.median(region.volume_ratios()))
+    if region.gaussian_consistent and ratio <= NON_GAUSSIAN_VOLUME_RATIO:
+        return None
+    parts = len(region.minima)
+    why = ([f"it spans {parts} minima"] if parts > 1 else []) + ([f"its median waypoint volume is {ratio:.1f}x the Gaussian ellipsoid's"] if ratio > 1.05 else []) \
+        + (["some directions reach the exploration's caps"] if region.capped else [])
+    return Finding(Code.NON_GAUSSIAN, f"the likelihood is not Gaussian here ({'; '.join(why) or 'its walks leave the linearised ellipsoid'}): "
+                   "the covariance understates the uncertainty; quote region_95")
 
 
 def _determination(run: _Run, fit: _Fit, covariances: Covariances | None, region: Region | None, observability: Observability) -> list[Finding]:
