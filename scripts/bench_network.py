@@ -14,6 +14,10 @@ Ranges carry 1 m Gaussian noise.
 
     python scripts/bench_network.py            # full: 10, 100, 1000 agents, serial then on all cores
     python scripts/bench_network.py --quick    # what the tests run
+    python scripts/bench_network.py --region-cost 1000   # only the star without and with region_95
+
+The last table solves the same star without and with the per-agent likelihood-ratio regions
+(``NetworkParams.region``), one after the other in the same run.
 """
 
 from __future__ import annotations
@@ -34,18 +38,18 @@ RANGES_PER_AGENT = 20
 SIGMA_M = 1.0
 
 
-def _one(num_agents: int, workers: int, seed: int) -> dict:
+def _one(num_agents: int, workers: int, seed: int, region: bool = True) -> dict:
     rng = np.random.default_rng(seed)
     problem, truth = simulate_network(rng, {f"agent{i:04d}": RANGES_PER_AGENT for i in range(num_agents)}, sigma_m=SIGMA_M)
     start = time.perf_counter()
-    result = solve_network(problem, NetworkParams(workers=workers))
+    result = solve_network(problem, NetworkParams(workers=workers) if region else NetworkParams(workers=workers, region=None))
     wall = time.perf_counter() - start
     nees = []  # xi^T C^-1 xi with truth = estimate * Exp(xi): 6 on average when the covariances are honest
     for name, agent in result.agents.items():
         xi = agent.world_T_local.localCoordinates(gtsam.Pose3(gtsam.Rot3(truth[name][0]), truth[name][1]))
         nees.append(float(xi @ np.linalg.solve(agent.covariance, xi)))
     ok = sum(a.status.value == "ok" for a in result.agents.values())
-    return {"agents": num_agents, "ok": ok, **{k: result.timings_s.get(k, 0.0) for k in ("sdp_init", "graph", "joint_lm", "marginals")},
+    return {"agents": num_agents, "ok": ok, **{k: result.timings_s.get(k, 0.0) for k in ("sdp_init", "graph", "joint_lm", "marginals", "region")},
             "total": wall, "iterations": result.joint.iterations, "nees": float(np.mean(nees))}
 
 
@@ -136,6 +140,19 @@ def noise_table(sizes, workers: int) -> list[dict]:
     return rows
 
 
+def region_cost(sizes, workers: int) -> list[dict]:
+    """The same star solved without and with the per-agent regions (``NetworkParams.region``), one
+    after the other in this run: total wall time of each and the regions' own time."""
+    print(f"region_95 cost: star, {RANGES_PER_AGENT} ranges per agent, sigma {SIGMA_M} m, {workers} worker process(es) for the SDPs")
+    print(f"{'agents':>7} {'no region s':>11} {'region s':>9} {'regions alone s':>15} {'ms/agent':>8} {'ratio':>6}")
+    rows = []
+    for n in sizes:
+        off, on = _one(n, workers, seed=100 + n, region=False), _one(n, workers, seed=100 + n)
+        print(f"{n:>7} {off['total']:>11.2f} {on['total']:>9.2f} {on['region']:>15.2f} {1e3 * on['region'] / n:>8.1f} {on['total'] / off['total']:>6.2f}")
+        rows.append({"agents": n, "off": off["total"], "on": on["total"], "region": on["region"]})
+    return rows
+
+
 def _table(sizes, workers: int) -> list[dict]:
     rows = [_one(n, workers, seed=100 + n) for n in sizes]
     print(f"star network, {RANGES_PER_AGENT} ranges per agent, sigma {SIGMA_M} m, {workers} worker process(es) for the SDPs")
@@ -165,6 +182,8 @@ def run(quick: bool = True, workers: int | None = None) -> list[dict]:
         joint_lm_costs((10, 40))
         print()
         noise_table((5,), 1)
+        print()
+        region_cost((40,), 1)
         return rows
     factor_costs()
     print()
@@ -177,6 +196,8 @@ def run(quick: bool = True, workers: int | None = None) -> list[dict]:
     joint_lm_costs((100, 1000))
     print()
     noise_table((100, 1000), workers)
+    print()
+    region_cost((1000,), workers)
     return rows
 
 
@@ -184,6 +205,11 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, serial (what the tests run)")
     parser.add_argument("--workers", type=int, default=None, help="SDP worker processes (default: all cores; quick: 1)")
+    parser.add_argument("--region-cost", type=int, metavar="N", help="only the region_95 cost at N agents (without, then with)")
     args = parser.parse_args()
     compiled.set_mode(os.environ.setdefault("FGLOCAL_COMPILED", "always"))  # time the compiled steady state (fglocal.core.compiled)
-    run(quick=args.quick, workers=args.workers)
+    if args.region_cost:
+        _one(3, 1, seed=1)  # warm-up, as in run()
+        region_cost((args.region_cost,), available_cores() if args.workers is None else args.workers)
+    else:
+        run(quick=args.quick, workers=args.workers)
