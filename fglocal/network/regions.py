@@ -29,7 +29,8 @@ Two constructions, by what the agent's ranges reach:
   (docs/networks.md).
 
 No region is computed when GPS / INS position noise is modelled (the points are variables; the
-exploration knows fixed points only), nor for a linked agent without a joint marginal.
+exploration knows fixed points only), for a linked agent without a joint marginal, nor with sigma
+estimated from an exact fit (below the physical floor of :mod:`fglocal.core.problem`).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import gtsam
 import numpy as np
 from scipy import special
 
-from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
+from fglocal.core.problem import MIN_RELATIVE_SIGMA, MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import exp_map, log_map
 from fglocal.models import get_model
 from fglocal.network.problem import NetworkProblem
@@ -280,8 +281,8 @@ def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, r
     if problem.models_position_noise:
         return None
     if problem.sigma_m is None:
-        if pooled_sigma_m is None or residual_dof <= 0:
-            return None
+        if pooled_sigma_m is None or residual_dof <= 0 or pooled_sigma_m < MIN_RELATIVE_SIGMA * float(np.mean(own.range_m)):
+            return None  # no residual degrees of freedom, or an exact fit: no F threshold, no scale to explore
         own = dataclasses.replace(own, sigma_m=np.full(own.num_measurements, pooled_sigma_m))
         settings = dataclasses.replace(settings, threshold_scale=settings.threshold_scale * f_threshold_scale(settings.level, residual_dof))
         sigma_rows = np.full(problem.num_ranges, pooled_sigma_m)
