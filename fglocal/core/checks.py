@@ -38,6 +38,14 @@ def as_real(value, name: str, what: str = "a number") -> float:
     return number
 
 
+def as_positive(value, name: str, what: str) -> float:
+    """A finite real number above zero (:func:`as_real`, then the sign)."""
+    number = as_real(value, name, what)
+    if not number > 0:
+        raise InputError(f"{name} must be {what}, got {number!r}")
+    return number
+
+
 def as_array(value, name: str, shape: tuple, what: str = "numbers") -> np.ndarray:
     """``value`` as a finite float array of ``shape`` (None: any length on that axis; a leading
     ``...``: any number of leading axes, a stack)."""

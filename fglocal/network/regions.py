@@ -43,6 +43,7 @@ import gtsam
 import numpy as np
 from scipy import special
 
+from fglocal.core import measurement
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import exp_map, log_map
 from fglocal.models import get_model
@@ -220,9 +221,8 @@ class JointProfile:
 def _information(problem: RangeProblem, sigma_m: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """(6, 6) J^T W J of ``problem``'s ranges in gtsam's right tangent [omega, v] of world_T_local
     (p = R l + T, dp/dxi = R [-[l]_x, I]): the covariance's coordinates."""
-    diff = problem.local_position_m @ rot.T + trans - problem.ref_position_m
-    ru = (diff / np.linalg.norm(diff, axis=1, keepdims=True)) @ rot  # R^T u
-    jac = np.hstack([np.cross(problem.local_position_m, ru), ru]) / sigma_m[:, None]
+    diff, dist = measurement.range_geometry(rot, trans, problem.ref_position_m, problem.local_position_m)
+    jac = measurement.pose3_rows(rot, problem.local_position_m, measurement.unit_vectors(diff, dist)) / sigma_m[:, None]
     return jac.T @ jac
 
 

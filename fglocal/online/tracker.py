@@ -34,7 +34,6 @@ import gtsam
 import numpy as np
 
 from fglocal.core import measurement
-from fglocal.core.calibration import RangeCalibration
 from fglocal.core.checks import shown
 from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
@@ -162,7 +161,7 @@ class _AgentTrack:
         self.minima: list[Minimum] = []  # best first, then the alternatives of an ambiguous solve
         self.covariance: np.ndarray | None = None
         self.outliers: np.ndarray | None = None  # (robust) the rows the last full solve flagged, over its solved_at rows
-        self.joint: np.ndarray | None = None  # the centred joint covariance of the model and the calibration (with a calibration)
+        self.joint: np.ndarray | None = None  # the centred joint covariance of the model's unknowns and the calibration's
 
     def snapshot(self) -> tuple:
         """What an ``add`` may change (every field is replaced, never mutated, by the steps)."""
@@ -429,7 +428,7 @@ class RangeTracker:
         fits += [(a.world_R_local, a.world_t_local, a.range_bias_m, a.range_scale, a.cost) for a in result.alternatives]
         track.minima = [Minimum(np.asarray(r, dtype=float), np.asarray(t, dtype=float), b or 0.0, k or 0.0, float(c)) for r, t, b, k, c in fits]
         track.joint = None
-        if params.calibration.count and result.covariance is not None:  # the innovation's covariance, with the calibration's
+        if result.covariance is not None:  # the innovation's covariance, in the cheap steps' coordinates
             ref, local, _, sigma = track.arrays()
             scale = 1.0 if track.sigma_known else (result.sigma_m or 0.0) ** 2
             track.joint = joint_covariance(params.model, params.calibration, track.norm, track.minima[0], ref, local, sigma, scale) if scale else None
@@ -476,36 +475,16 @@ class RangeTracker:
 
     def _innovation(self, track: _AgentTrack, ref, local, measured: float, sigma: float | None) -> float | None:
         """|nu| of a new range at the current best estimate (paper eq. MLE, linearised):
-        nu = (d - d_hat) / sqrt(J Sigma J^T + sigma^2), J = (1 + k) [(l x R^T u)^T, (R^T u)^T];
-        with a range calibration estimated, J carries its columns too (1 for b, |p - x| for k) and
-        Sigma is the joint covariance of the pose and the calibration (their variance and the
-        correlation with the pose enter the innovation)."""
-        if not track.minima or track.covariance is None:
+        nu = (d - d_hat) / sqrt(j^T C j + sigma^2), j the range's row (the model's basis, and with a
+        range calibration its columns, 1 for b and |p - x| for k) and C the step's joint covariance
+        of the model's unknowns and the calibration (:func:`fglocal.online.update.range_prediction_variance`)."""
+        if not track.minima or track.joint is None or track.norm is None:
             return None
+        if sigma is None:
+            sigma = track.last.sigma_m if track.last is not None else None
+            if sigma is None:
+                return None
         best = track.minima[0]
-        if self.params.calibration.count:
-            return self._calibrated_innovation(track, best, ref, local, measured, sigma)
-        pose = gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
-        rotation, translation = best.rotation, np.asarray(pose.translation())
-        diff, dist = range_geometry(rotation, translation, ref[None, :], local[None, :])
-        row = measurement.jacobian(measurement.pose3_rows(rotation, local[None, :], measurement.unit_vectors(diff, dist)), dist, best.scale,
-                                   RangeCalibration())[0]
-        if sigma is None:
-            sigma = track.last.sigma_m if track.last is not None else None
-            if sigma is None:
-                return None
-        variance = float(row @ track.covariance @ row) + sigma**2
-        return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(variance)
-
-    def _calibrated_innovation(self, track: _AgentTrack, best: Minimum, ref, local, measured: float, sigma: float | None) -> float | None:
-        """The innovation with the range calibration's variance and its correlation with the pose
-        (:func:`fglocal.online.update.range_prediction_variance` on the step's joint covariance)."""
-        if track.joint is None or track.norm is None:
-            return None
-        if sigma is None:
-            sigma = track.last.sigma_m if track.last is not None else None
-            if sigma is None:
-                return None
         predicted = range_prediction_variance(self.params.model, self.params.calibration, track.norm, best, track.joint, ref, local)
         _, dist = range_geometry(best.rotation, best.translation, ref[None, :], local[None, :])
         return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(predicted + sigma**2)

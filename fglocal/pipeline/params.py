@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from fglocal.core.calibration import RangeCalibration
-from fglocal.core.checks import as_flag, as_real, require
+from fglocal.core.checks import as_flag, as_positive, require
 from fglocal.core.drift_spec import DriftSpec
 from fglocal.errors import InputError
 from fglocal.initialization.sdp import SdpSettings
@@ -17,6 +17,8 @@ from fglocal.pipeline.robust import ESTIMATORS
 from fglocal.pipeline.search import SearchSettings
 
 INITIALIZERS = ("sdp", "linear", "auto")
+#: What ``accuracy_m`` must be (SolveParams, PlanParams).
+ACCURACY_WHAT = "a positive number of metres (the 95 % waypoint half-width needed)"
 REFINERS = ("lm", "gradient_flow")
 POLISH_ENGINES = ("compiled", "gtsam")
 
@@ -83,13 +85,11 @@ class SolveParams:
             require(getattr(self, name), kind, name, f"a fglocal {kind.__name__}")
         if self.region is not None:
             require(self.region, RegionSettings, "region", "a fglocal RegionSettings or None")
-        object.__setattr__(self, "outlier_sigma", as_real(self.outlier_sigma, "outlier_sigma", "a positive number of sigmas"))
+        object.__setattr__(self, "outlier_sigma", as_positive(self.outlier_sigma, "outlier_sigma", "a positive number of sigmas"))
         if self.accuracy_m is not None:
-            object.__setattr__(self, "accuracy_m", as_real(self.accuracy_m, "accuracy_m", "a positive number of metres (the 95 % waypoint half-width needed)"))
-            if not self.accuracy_m > 0:
-                raise InputError(f"accuracy_m must be a positive number of metres (the 95 % waypoint half-width needed), got {self.accuracy_m!r}")
+            object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
         if self.robust_k is not None:
-            object.__setattr__(self, "robust_k", as_real(self.robust_k, "robust_k", "a positive number of sigmas"))
+            object.__setattr__(self, "robust_k", as_positive(self.robust_k, "robust_k", "a positive number of sigmas"))
         if self.init not in INITIALIZERS:
             raise InputError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
         if self.refiner not in REFINERS:
@@ -98,10 +98,6 @@ class SolveParams:
             raise InputError(f"search.polish_engine must be one of {', '.join(POLISH_ENGINES)}, got {self.search.polish_engine!r}")
         if self.robust is not None and self.robust not in ESTIMATORS:
             raise InputError(f"robust must be one of {', '.join(ESTIMATORS)} (or None), got {self.robust!r}")
-        if self.robust_k is not None and not self.robust_k > 0:
-            raise InputError(f"robust_k must be a positive number of sigmas, got {self.robust_k!r}")
-        if not self.outlier_sigma > 0:
-            raise InputError(f"outlier_sigma must be a positive number of sigmas, got {self.outlier_sigma!r}")
         if self.ins_drift is not None and not isinstance(self.ins_drift, DriftSpec):
             raise InputError(f"ins_drift must be None or a fglocal.DriftSpec (parse a spec with fglocal.DriftSpec.parse), got {type(self.ins_drift).__name__}")
         if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.calibration

@@ -38,7 +38,7 @@ import numpy as np
 
 from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
-from fglocal.core.checks import as_array, as_flag, as_real
+from fglocal.core.checks import as_array, as_flag, as_positive, as_real
 from fglocal.core.findings import Code, Finding
 from fglocal.core.measurement import range_geometry
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, Trajectories
@@ -47,7 +47,7 @@ from fglocal.errors import InputError
 from fglocal.models import Model, Pose6, get_model
 from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.observability import assess
-from fglocal.pipeline.params import SolveParams
+from fglocal.pipeline.params import ACCURACY_WHAT, SolveParams
 from fglocal.pipeline.refine import AgentGraph
 from fglocal.pipeline.result import AgentResult, Prediction, Status
 from fglocal.pipeline.status import decide_status
@@ -102,9 +102,7 @@ class PlanParams:
         object.__setattr__(self, "translation_m", tuple(float(v) for v in translation))
         object.__setattr__(self, "estimate_bias", as_flag(self.estimate_bias, "estimate_bias"))
         if self.accuracy_m is not None:
-            object.__setattr__(self, "accuracy_m", as_real(self.accuracy_m, "accuracy_m", "a positive number of metres (the 95 % waypoint half-width needed)"))
-            if not self.accuracy_m > 0:
-                raise InputError(f"accuracy_m must be a positive number of metres (the 95 % waypoint half-width needed), got {self.accuracy_m!r}")
+            object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
         projected, _ = model.project(self.world_R_local, np.asarray(self.translation_m, dtype=float))
         if geodesic_angle_rad(projected, self.world_R_local) > 1e-9:
             raise InputError(f"--model {model.name} ({model.title}: {model.unknowns}) cannot take the assumed rotation (pitch {self.pitch_deg:g}, roll {self.roll_deg:g} deg): "
