@@ -47,6 +47,20 @@ def test_bench_coverage_quick(capsys):
         assert row["solved"] >= 2 and 0.0 <= row["region"][0] <= 1.0 and row["region_ms_median"] > 0
 
 
+def test_bench_exploration_quick(capsys):
+    """The quick mode prints both settings per cell; on its fixed seeded problems the default
+    exploration misses fewer true waypoints (where the truth is in the exact set) than before's."""
+    bench = load_script("bench_exploration")
+    figures = bench.run(quick=True)
+    out = capsys.readouterr().out
+    assert "pooled miss" in out and "worst cell" in out
+    assert [(r["family"], r["model"], r["n"]) for r in figures["rows"]] == [c[:3] for c in bench.QUICK_CELLS]
+    for row in figures["rows"]:
+        for name in ("before", "default"):
+            assert 0.0 <= row[name]["coverage"] <= 1.0 and row[name]["region_ms"] > 0
+    assert figures["pooled_miss"]["default"] < figures["pooled_miss"]["before"]
+
+
 def test_import_plaza_reads_the_installed_gtsam_data_and_writes_the_shipped_files(tmp_path, capsys):
     from pathlib import Path
 
