@@ -1,7 +1,13 @@
 """Results: what a solve found, how sure it is, and how it got there. Every field is documented.
 
-One result type, :class:`AgentResult`, for every model and option; :meth:`AgentResult.failed`
-and :meth:`AgentResult.unlocalized` build the results that carry no pose.
+One result type, :class:`AgentResult`, for every model and option, and one builder,
+:meth:`AgentResult.compose`, that every solver calls (one agent, the drift chain, networks,
+planning) with the result's parts: the pose (:class:`PosePart`), the fit to the ranges
+(:class:`FitPart`), the range calibration (:class:`CalibrationPart`), the uncertainty and region
+(:class:`UncertaintyPart`) and the diagnostics (:class:`DiagnosticsPart`), plus the drift or
+planning extras. The builder holds the one rule of what a result may report: no numbers the
+geometry does not fix (status ``unobservable``), nor a fit to ranges no transform can explain
+(finding ``inconsistent_ranges``). :meth:`AgentResult.failed` builds the results that carry no pose.
 """
 
 from __future__ import annotations
@@ -13,7 +19,8 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
-from fglocal.core.findings import Effect, Finding
+from fglocal.core.findings import Code, Effect, Finding, has
+from fglocal.core.so3 import rotate_rows
 from fglocal.initialization.sdp import InitialEstimate
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest
@@ -21,7 +28,7 @@ from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.observability import Observability
 from fglocal.pipeline.refine import Refinement
 from fglocal.pipeline.regions import Region
-from fglocal.pipeline.uncertainty import FisherInformation, PartialEstimate, WorldSigmas
+from fglocal.pipeline.uncertainty import FisherInformation, PartialEstimate, WorldSigmas, world_sigmas
 
 
 class Status(str, enum.Enum):
@@ -59,6 +66,97 @@ class Prediction:
     waypoint_information: tuple[dict, ...] = ()
     most_informative_waypoints: tuple[int, ...] = ()
     region_95: dict | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class PosePart:
+    """The pose a solver found: ``world_R_local``, ``world_t_local`` and the INS points it maps.
+
+    Attributes:
+        world_R_local, world_t_local: the estimate (p_world = R p_local + T).
+        local_points_m: (N, 3) the agent's INS points; the waypoints are R l + T.
+        waypoints_world_m: (N, 3) each range's own world position when it is not R l + T (the drift
+            chain), else None.
+    """
+
+    world_R_local: np.ndarray
+    world_t_local: np.ndarray
+    local_points_m: np.ndarray
+    waypoints_world_m: np.ndarray | None = None
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        if self.waypoints_world_m is not None:
+            return self.waypoints_world_m
+        return rotate_rows(self.world_R_local, self.local_points_m) + np.asarray(self.world_t_local, dtype=float)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitPart:
+    """The ranges against the estimate.
+
+    Attributes:
+        residuals_m: (N,) residuals [m] (zeros for a plan's noise-free prediction).
+        cost_sigma_m: the sigma of the reported cost 0.5 sum (r / sigma)^2: the sigma given (scalar or
+            (N,)), or 1 when it is estimated.
+        sigma_m, sigma_estimated: the range sigma used (its per-row mean) and whether it was estimated.
+        outliers: per range, True when judged an outlier (robust only), else None.
+        test: the chi-square goodness-of-fit test, or None.
+    """
+
+    residuals_m: np.ndarray
+    cost_sigma_m: np.ndarray | float
+    sigma_m: float | None
+    sigma_estimated: bool
+    outliers: tuple[bool, ...] | None = None
+    test: FitTest | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationPart:
+    """The range calibration d = (1 + k) |R l + T - x| + b: which unknowns were free, their values and variances."""
+
+    estimate_bias: bool = False
+    bias_m: float | None = None
+    bias_variance_m2: float | None = None
+    estimate_scale: bool = False
+    scale: float | None = None
+    scale_variance: float | None = None
+
+    @staticmethod
+    def sigma(variance: float | None) -> float | None:
+        return None if variance is None else float(np.sqrt(max(variance, 0.0)))
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintyPart:
+    """How sure: the marginal covariances, world-axis sigmas (computed from the pose covariance when
+    not given), the 95 % region and, when only some unknowns are determined, the partial estimate."""
+
+    covariance: np.ndarray | None = None
+    model_covariance: np.ndarray | None = None
+    world_sigmas: WorldSigmas | None = None
+    region: Region | None = None
+    partial: PartialEstimate | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnosticsPart:
+    """How the solver got there: its stages' records, findings and notes."""
+
+    findings: tuple[Finding, ...] = ()
+    notes: tuple[str, ...] = ()
+    fisher: FisherInformation | None = None
+    initial: InitialEstimate | None = None
+    refinement: Refinement | None = None
+    timings_s: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    alternatives: tuple[Alternative, ...] = ()
+    observability: Observability | None = None
+    num_starts: int = 1
+    num_minima: int = 1
+    init_method: str | None = None
+    robust: str | None = None
+    robust_k_sigma: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,14 +263,52 @@ class AgentResult:
     drift: DriftSummary | None = None
 
     @classmethod
+    def compose(cls, agent: str, status: Status, reason: str, *, num_measurements: int, model: str, dof: int,
+                pose: PosePart | None = None, fit: FitPart | None = None, calibration: CalibrationPart = CalibrationPart(),
+                uncertainty: UncertaintyPart = UncertaintyPart(), diagnostics: DiagnosticsPart = DiagnosticsPart(),
+                drift: DriftSummary | None = None, prediction: Prediction | None = None) -> AgentResult:
+        """The one builder of every result. The pose, its uncertainty, region, alternatives and
+        calibration values are withheld when the geometry does not fix them (``unobservable``) or no
+        transform explains the ranges (``inconsistent_ranges``); the partial estimate is withheld
+        only in the second case. ``warnings`` are the notes and the findings whose effect is a warning."""
+        findings = diagnostics.findings
+        inconsistent = has(list(findings), Code.INCONSISTENT_RANGES)
+        determined = pose is not None and status != Status.UNOBSERVABLE and not inconsistent
+        keep = (lambda value: value if determined else None)  # noqa: E731
+        covariance = keep(uncertainty.covariance)
+        sigmas = keep(uncertainty.world_sigmas)
+        if sigmas is None and covariance is not None and pose is not None and pose.waypoints_world_m is None:
+            sigmas = world_sigmas(gtsam.Pose3(gtsam.Rot3(pose.world_R_local), np.asarray(pose.world_t_local, dtype=float)), covariance,
+                                  pose.local_points_m)
+        residuals = None if fit is None else np.asarray(fit.residuals_m, dtype=float)
+        cal = calibration
+        return cls(
+            agent=agent, status=status, status_reason=reason,
+            world_R_local=keep(None if pose is None else pose.world_R_local),
+            world_t_local=keep(None if pose is None else np.asarray(pose.world_t_local, dtype=float)),
+            covariance=covariance, sigma_m=None if fit is None else fit.sigma_m, sigma_estimated=fit is not None and fit.sigma_estimated,
+            residuals_m=residuals, residual_rms_m=None if residuals is None else float(np.sqrt(np.mean(residuals**2))),
+            cost=None if fit is None else 0.5 * float(np.sum((np.asarray(fit.residuals_m, dtype=float) / fit.cost_sigma_m) ** 2)),
+            num_measurements=num_measurements, world_sigmas=sigmas, waypoints_world_m=keep(None if pose is None else pose.waypoints),
+            fisher=diagnostics.fisher, initial=diagnostics.initial, refinement=diagnostics.refinement, timings_s=dict(diagnostics.timings_s),
+            warnings=tuple(diagnostics.notes) + tuple(f.message for f in findings if f.effect == Effect.WARNING),
+            alternatives=tuple(diagnostics.alternatives) if determined else (), observability=diagnostics.observability,
+            num_starts=diagnostics.num_starts, num_minima=diagnostics.num_minima, model=model, dof=dof,
+            model_covariance=keep(uncertainty.model_covariance), init_method=diagnostics.init_method, findings=tuple(findings),
+            robust=diagnostics.robust, robust_k_sigma=diagnostics.robust_k_sigma, outliers=None if fit is None else fit.outliers,
+            estimate_bias=cal.estimate_bias, range_bias_m=keep(cal.bias_m if cal.estimate_bias else None),
+            range_bias_sigma_m=keep(cal.sigma(cal.bias_variance_m2)), prediction=prediction, fit=None if fit is None else fit.test,
+            region=keep(uncertainty.region), estimate_scale=cal.estimate_scale, range_scale=keep(cal.scale if cal.estimate_scale else None),
+            range_scale_sigma=keep(cal.sigma(cal.scale_variance)), partial=None if inconsistent else uncertainty.partial, drift=drift)
+
+    @classmethod
     def failed(cls, agent: str, reason: str, num_measurements: int, *, timings_s=None, model: str = "6dof", dof: int = 6,
                status: Status = Status.FAILED, initial=None, findings: tuple[Finding, ...] = ()) -> AgentResult:
         """A result without any estimate: ``status`` (failed, or unobservable when the data do not
         reach the agent) and the reason."""
-        return cls(agent=agent, status=status, status_reason=reason, world_R_local=None, world_t_local=None, covariance=None,
-                   sigma_m=None, sigma_estimated=False, residuals_m=None, residual_rms_m=None, cost=None,
-                   num_measurements=num_measurements, initial=initial, timings_s=dict(timings_s or {}),
-                   warnings=(reason,) if status == Status.FAILED else (), model=model, dof=dof, findings=findings)
+        notes = (reason,) if status == Status.FAILED else ()
+        return cls.compose(agent, status, reason, num_measurements=num_measurements, model=model, dof=dof,
+                           diagnostics=DiagnosticsPart(findings=findings, notes=notes, initial=initial, timings_s=dict(timings_s or {})))
 
     @property
     def world_T_local(self) -> gtsam.Pose3 | None:

@@ -21,10 +21,9 @@ import gtsam
 import numpy as np
 
 from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR, RangeCalibration
-from fglocal.core.findings import Code, Effect, Finding, has
+from fglocal.core.findings import Code, Finding, has
 from fglocal.core.normalization import Normalization, NormalizedData
 from fglocal.core.problem import RangeProblem
-from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError, SolverError
 from fglocal.initialization.starts import Initialization, Start, mirror_starts
 from fglocal.models import Model
@@ -38,7 +37,7 @@ from fglocal.pipeline.params import SolveParams
 from fglocal.pipeline.polish import polish
 from fglocal.pipeline.refine import AgentGraph, CentredFrame, Covariances, Refinement, residuals_m, whitened_cost
 from fglocal.pipeline.regions import Region, compute_region
-from fglocal.pipeline.result import AgentResult, Status
+from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, FitPart, PosePart, UncertaintyPart
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
 from fglocal.pipeline.search import Candidate, same_minimum, search
 from fglocal.pipeline.status import decide_status
@@ -647,34 +646,16 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
 def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
             num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None = None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
-    # Never report numbers the geometry does not fix, nor a fit to ranges no transform can explain.
-    determined = status != Status.UNOBSERVABLE and not has(run.findings, Code.INCONSISTENT_RANGES)
-    pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
-    covariance = covariances.pose if covariances is not None and determined else None
-    sigmas = world_sigmas(pose, covariance, problem.local_position_m) if covariance is not None else None
-    cost = 0.5 * float(np.sum((residuals / (problem.sigma_m if problem.sigma_known else 1.0)) ** 2))
     run.timings["total"] = time.perf_counter() - run.started
-    bias_var = None if covariances is None else covariances.bias_var_m2
-    scale_var = None if covariances is None else covariances.scale_var
-    return AgentResult(
-        agent=problem.agent, status=status, status_reason=reason,
-        world_R_local=best.world_R_local if determined else None,
-        world_t_local=np.asarray(best.world_t_local) if determined else None,
-        covariance=covariance, sigma_m=noise.sigma_m, sigma_estimated=noise.estimated, residuals_m=residuals,
-        residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=cost, num_measurements=problem.num_measurements,
-        world_sigmas=sigmas, waypoints_world_m=(rotate_rows(best.world_R_local, problem.local_position_m) + best.world_t_local) if determined else None,
-        fisher=observability.fisher, initial=init.estimate, refinement=best, timings_s=dict(run.timings),
-        warnings=tuple(f.message for f in run.findings if f.effect == Effect.WARNING),
-        alternatives=tuple(alternatives) if determined else (), observability=observability,
-        num_starts=num_starts, num_minima=len(fit.minima), model=run.model.name, dof=params.dof,
-        model_covariance=covariances.model if covariances is not None and determined else None,
-        init_method=init.method, findings=tuple(run.findings), robust=params.robust, robust_k_sigma=params.robust_k_sigma,
-        outliers=outliers, estimate_bias=params.estimate_bias,
-        range_bias_m=best.bias_m if (params.estimate_bias and determined) else None,
-        range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
-        fit=test, region=region if determined else None,
-        estimate_scale=params.estimate_scale,
-        range_scale=best.scale if (params.estimate_scale and determined) else None,
-        range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
-        partial=partial if not has(run.findings, Code.INCONSISTENT_RANGES) else None,
-    )
+    return AgentResult.compose(
+        problem.agent, status, reason, num_measurements=problem.num_measurements, model=run.model.name, dof=params.dof,
+        pose=PosePart(best.world_R_local, np.asarray(best.world_t_local), problem.local_position_m),
+        fit=FitPart(residuals, 1.0 if problem.sigma_m is None else problem.sigma_m, noise.sigma_m, noise.estimated, outliers, test),
+        calibration=CalibrationPart(params.estimate_bias, best.bias_m, None if covariances is None else covariances.bias_var_m2,
+                                    params.estimate_scale, best.scale, None if covariances is None else covariances.scale_var),
+        uncertainty=UncertaintyPart(None if covariances is None else covariances.pose, None if covariances is None else covariances.model,
+                                    region=region, partial=partial),
+        diagnostics=DiagnosticsPart(tuple(run.findings), fisher=observability.fisher, initial=init.estimate, refinement=best,
+                                    timings_s=dict(run.timings), alternatives=tuple(alternatives), observability=observability,
+                                    num_starts=num_starts, num_minima=len(fit.minima), init_method=init.method, robust=params.robust,
+                                    robust_k_sigma=params.robust_k_sigma))

@@ -32,6 +32,7 @@ unobservable geometry ranks last.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import gtsam
 import numpy as np
@@ -49,7 +50,7 @@ from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.params import ACCURACY_WHAT, SolveParams
 from fglocal.pipeline.refine import AgentGraph
-from fglocal.pipeline.result import AgentResult, Prediction, Status
+from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, FitPart, PosePart, Prediction, Status, UncertaintyPart
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import world_sigmas
 
@@ -240,12 +241,12 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
     status, reason = decide_status(findings)
     pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
     prediction = Prediction(rot, trans, (params.yaw_deg, params.pitch_deg, params.roll_deg))
+    # a plan's ranges are its predictions: zero residuals, the sigma it assumes
+    fit = FitPart(np.zeros(n), sigma, float(np.mean(sigma)), False)
+    compose = functools.partial(AgentResult.compose, traj.agent, num_measurements=n, model=model.name, dof=dof, fit=fit)
     if status == Status.UNOBSERVABLE or covariances is None:
-        return AgentResult(
-            agent=traj.agent, status=status, status_reason=reason, world_R_local=None, world_t_local=None, covariance=None,
-            sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
-            num_measurements=n, fisher=observability.fisher, observability=observability, model=model.name, dof=dof,
-            findings=tuple(findings), estimate_bias=params.estimate_bias, estimate_scale=params.estimate_scale, prediction=prediction)
+        return compose(status, reason, calibration=CalibrationPart(params.estimate_bias, estimate_scale=params.estimate_scale), prediction=prediction,
+                       diagnostics=DiagnosticsPart(tuple(findings), fisher=observability.fisher, observability=observability))
     predicted_sigmas = world_sigmas(pose, covariances.pose, problem.local_position_m)
     region = predict_region(problem, params) if params.region_trials else None
     # the verdict: from the draws when there are any (the pipeline's own statuses), else from the Gaussian bound
@@ -258,16 +259,10 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
     prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=rms, waypoint_information=information,
                                      most_informative_waypoints=tuple(int(k) for k in np.argsort(-leverage)[:5]),
                                      region_95=region)
-    return AgentResult(
-        agent=traj.agent, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariances.pose,
-        sigma_m=float(np.mean(sigma)), sigma_estimated=False, residuals_m=np.zeros(n), residual_rms_m=0.0, cost=0.0,
-        num_measurements=n, world_sigmas=predicted_sigmas, waypoints_world_m=world,
-        fisher=observability.fisher, observability=observability, model=model.name, dof=dof, model_covariance=covariances.model,
-        findings=tuple(findings), estimate_bias=params.estimate_bias, range_bias_m=0.0 if params.estimate_bias else None,
-        range_bias_sigma_m=None if covariances.bias_var_m2 is None else float(np.sqrt(covariances.bias_var_m2)), prediction=prediction,
-        estimate_scale=params.estimate_scale, range_scale=0.0 if params.estimate_scale else None,
-        range_scale_sigma=None if covariances.scale_var is None else float(np.sqrt(covariances.scale_var)),
-    )
+    return compose(status, reason, pose=PosePart(rot, trans, traj.local_position_m), prediction=prediction,
+                   calibration=CalibrationPart(params.estimate_bias, 0.0, covariances.bias_var_m2, params.estimate_scale, 0.0, covariances.scale_var),
+                   uncertainty=UncertaintyPart(covariances.pose, covariances.model, predicted_sigmas),
+                   diagnostics=DiagnosticsPart(tuple(findings), fisher=observability.fisher, observability=observability))
 
 
 @dataclasses.dataclass(frozen=True)
