@@ -118,9 +118,9 @@ def test_a_bad_mode_is_one_line_naming_the_variable(monkeypatch):
 
     monkeypatch.setattr(compiled, "_MODE", None)
     monkeypatch.setenv("FGLOCAL_COMPILED", "sometimes")
-    with pytest.raises(InputError, match="FGLOCAL_COMPILED='sometimes': set it to one of auto, always, never"):
+    with pytest.raises(InputError, match=r"FGLOCAL_COMPILED must be one of auto, always, never \(or unset it for auto\), got 'sometimes'"):
         compiled.get_mode()
-    with pytest.raises(InputError, match="expected one of"):
+    with pytest.raises(InputError, match="compiled mode must be one of auto, always, never, got 'fast'"):
         compiled.set_mode("fast")
 
 

@@ -33,8 +33,8 @@ def add_parser(commands) -> None:
     from fglocal.cli import network
     from fglocal.cli.common import workers
     from fglocal.core.drift_spec import SPEC_KEYS
+    from fglocal.core.options import Initializer, Refiner, RobustLoss
     from fglocal.models import MODEL_NAMES
-    from fglocal.pipeline.robust import ESTIMATORS
 
     solve = commands.add_parser("solve", help="localize every GPS-denied agent in a measurement CSV (or a links CSV)",
                                 epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -48,15 +48,15 @@ def add_parser(commands) -> None:
     model.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] (overrides the file; default: the file's sigma column, else estimated from the residuals)")
     model.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="6dof (default): full rotation; 4dof: gravity-aligned frames, only yaw and T "
                        "unknown; planar: heights known (z as given in both frames), only yaw, t_x and t_y unknown")
-    model.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
+    model.add_argument("--robust", choices=RobustLoss.names(), help="robust m-estimator against NLOS outliers (consensus initialization, outlier flags)")
     model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent (range = distance + bias)")
     model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent (range = (1 + k) distance [+ bias])")
     model.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
                        help="the INS drifts: a chain of waypoint variables tied by the INS displacements, seeded by the rigid solve of the first "
                             "solvable window (needs the t column); SPEC = key=value,... with keys " + ", ".join(SPEC_KEYS) + " (docs/field.md)")
     solver = solve.add_argument_group("solver")
-    solver.add_argument("--init", choices=["auto", "sdp", "linear"], default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
-    solver.add_argument("--refiner", choices=["lm", "gradient_flow"], default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
+    solver.add_argument("--init", choices=Initializer.names(), default="auto", help="initializer (default auto: SDP, linear fallback for N >= 16)")
+    solver.add_argument("--refiner", choices=Refiner.names(), default="lm", help="refinement (default lm: gtsam Levenberg-Marquardt)")
     solver.add_argument("--rlt", action="store_true", help="add RLT bounds to the SDP relaxation")
     solver.add_argument("--no-search", action="store_true", help="the paper's single SDP rounding + refinement, without the multi-hypothesis search (only its mirror is checked)")
     solver.add_argument("--no-region", action="store_true", help="skip the likelihood-ratio 95 %% regions (region_95): only the gtsam marginal covariance")

@@ -34,15 +34,15 @@ def add_parser(commands) -> None:
                       help="methods, any of: " + "; ".join(f"{name} ({what})" for name, what in METHODS.items()) + ". Default fglocal")
     grid.add_argument("--frame", default="so3", metavar="FRAME", help="local frame, one of " + ", ".join(FRAME_KINDS) + " (default so3; yaw: gravity-aligned)")
     grid.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    from fglocal.core.options import RobustLoss
     from fglocal.models import MODEL_NAMES
-    from fglocal.pipeline.robust import ESTIMATORS
 
     measurement = sweep.add_argument_group("measurement model (the method fglocal; the paper's methods are 6-DOF least squares)")
     measurement.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model solved for; each scenario's frame is projected onto it "
                              "(4dof and planar need --frame yaw; default 6dof)")
     measurement.add_argument("--estimate-bias", action="store_true", help="estimate one range bias per trial")
     measurement.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per trial (range = (1 + k) distance [+ bias])")
-    measurement.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator (consensus initialization, outlier rejection)")
+    measurement.add_argument("--robust", choices=RobustLoss.names(), help="robust m-estimator (consensus initialization, outlier rejection)")
     measurement.add_argument("--range-bias", type=finite_float, default=0.0, metavar="M", help="the ranges' true bias b [m] (default 0)")
     measurement.add_argument("--range-scale", type=finite_float, default=0.0, metavar="K", help="the ranges' true scale error k [-] (default 0)")
     output = sweep.add_argument_group("output")

@@ -26,8 +26,8 @@ EXAMPLES = """examples:
 
 
 def add_parser(commands) -> None:
+    from fglocal.core.options import RobustLoss
     from fglocal.models import MODEL_NAMES
-    from fglocal.pipeline.robust import ESTIMATORS
 
     track = commands.add_parser("track", help="follow a flight range by range (a CSV or '-' for standard input), one JSON line per range",
                                 epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -39,7 +39,7 @@ def add_parser(commands) -> None:
     model.add_argument("--sigma", type=positive_float, metavar="M", help="range noise standard deviation [m] for rows without a sigma column "
                        "(default: the file's sigma column, else estimated from the residuals)")
     model.add_argument("--model", choices=MODEL_NAMES, default="6dof", help="pose model (as for 'fglocal solve')")
-    model.add_argument("--robust", choices=ESTIMATORS, help="robust m-estimator against NLOS outliers in the full solves (as for 'fglocal solve'); "
+    model.add_argument("--robust", choices=RobustLoss.names(), help="robust m-estimator against NLOS outliers in the full solves (as for 'fglocal solve'); "
                        "the cheap updates leave the flagged ranges out")
     model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
     model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")

@@ -27,11 +27,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from fglocal.errors import InputError
-
-#: the policies :func:`set_mode` accepts (``FGLOCAL_COMPILED`` in the environment)
-MODES = ("auto", "always", "never")
-
+from fglocal.core.options import CompileMode
 
 _MODE: str | None = None  # None: read FGLOCAL_COMPILED at the first kernel call
 
@@ -39,8 +35,7 @@ _MODE: str | None = None  # None: read FGLOCAL_COMPILED at the first kernel call
 def set_mode(mode: str) -> str:
     """Set when kernels run compiled (``auto``, ``always`` or ``never``); returns the previous mode."""
     global _MODE
-    if mode not in MODES:
-        raise InputError(f"compiled mode {mode!r}: expected one of {', '.join(MODES)}")
+    mode = CompileMode.parse(mode, "compiled mode")
     previous, _MODE = get_mode(), mode
     return previous
 
@@ -50,9 +45,7 @@ def get_mode() -> str:
     global _MODE
     if _MODE is None:
         mode = os.environ.get("FGLOCAL_COMPILED", "").strip().lower() or "auto"
-        if mode not in MODES:
-            raise InputError(f"FGLOCAL_COMPILED={mode!r}: set it to one of {', '.join(MODES)}, or unset it for auto")
-        _MODE = mode
+        _MODE = CompileMode.parse(mode, "FGLOCAL_COMPILED", " (or unset it for auto)")
     return _MODE
 
 

@@ -21,9 +21,10 @@ import numpy as np
 
 from fglocal.core.checks import require_problem
 from fglocal.core.normalization import Normalization
+from fglocal.core.options import SdpSolver
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import project_to_so3
-from fglocal.errors import InputError, ProblemError, SolverError
+from fglocal.errors import ProblemError, SolverError
 from fglocal.initialization.lifting import DIM, ONE, ConstraintSet, _rlt_pairs, constraint_matrices, lifted_system
 
 
@@ -45,16 +46,13 @@ class SdpSettings:
     constraints: ConstraintSet = ConstraintSet.EXTENDED
     rlt: bool = False
     max_iter: int = 200
-    solver: str = "ipm"
+    solver: SdpSolver | str = SdpSolver.IPM  # a name is stored as the member
     compiled: bool = True
 
     def __post_init__(self) -> None:
-        if self.solver not in SDP_SOLVERS:
-            raise InputError(f"SDP solver must be one of {', '.join(SDP_SOLVERS)}, got {self.solver!r}")
+        object.__setattr__(self, "solver", SdpSolver.parse(self.solver, "SDP solver"))
 
 
-#: The SDP solvers: fglocal's interior-point method, or cvxpy + Clarabel (the reference).
-SDP_SOLVERS = ("ipm", "cvxpy")
 
 
 class CompiledSdp:

@@ -37,6 +37,7 @@ from fglocal.core import measurement
 from fglocal.core.checks import shown
 from fglocal.core.measurement import range_geometry
 from fglocal.core.normalization import Normalization
+from fglocal.core.options import TrackerEngine
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.arguments import positive_number
@@ -62,7 +63,6 @@ CHEAP_ITERATIONS = 20
 #: gtsam's LM for ``engine="gtsam"`` (looser than the pipeline's: it starts at the previous minimum).
 CHEAP_REFINE = RefineSettings(max_iterations=CHEAP_ITERATIONS, relative_error_tol=1e-6, absolute_error_tol=1e-4)
 
-ENGINES = ("numpy", "gtsam")
 #: What made a step a full solve, or what the step was.
 TRIGGERS = ("buffering", "first", "schedule", "surprise", "verdict", "held", "cheap", "final")
 
@@ -261,8 +261,7 @@ class RangeTracker:
             params = dataclasses.replace(params, model=model)
         if params.ins_drift is not None:
             raise InputError("RangeTracker tracks a rigid frame; drop params.ins_drift (run solve_agent on the whole flight for a drifting INS)")
-        if engine not in ENGINES:
-            raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+        engine = TrackerEngine.parse(engine, "engine")
         self.sigma_m = None if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
         self.params = params
         self.stream_params = params if stream_region else dataclasses.replace(params, region=None)

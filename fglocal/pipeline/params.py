@@ -7,20 +7,17 @@ import dataclasses
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.checks import as_flag, as_positive, require
 from fglocal.core.drift_spec import DriftSpec
+from fglocal.core.options import Initializer, PolishEngine, Refiner, RobustLoss
 from fglocal.errors import InputError
 from fglocal.initialization.sdp import SdpSettings
 from fglocal.models import Model, Pose6, get_model
 from fglocal.pipeline.consensus import ConsensusSettings
 from fglocal.pipeline.lm import RefineSettings
 from fglocal.pipeline.regions import RegionSettings
-from fglocal.pipeline.robust import ESTIMATORS
 from fglocal.pipeline.search import SearchSettings
 
-INITIALIZERS = ("sdp", "linear", "auto")
 #: What ``accuracy_m`` must be (SolveParams, PlanParams).
 ACCURACY_WHAT = "a positive number of metres (the 95 % waypoint half-width needed)"
-REFINERS = ("lm", "gradient_flow")
-POLISH_ENGINES = ("compiled", "gtsam")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +57,7 @@ class SolveParams:
     """
 
     model: Model = Pose6()  # or its name: normalised to the Model
-    robust: str | None = None
+    robust: RobustLoss | str | None = None  # a name is stored as the member
     robust_k: float | None = None
     estimate_bias: bool = False
     estimate_scale: bool = False
@@ -69,8 +66,8 @@ class SolveParams:
     one_sided: bool = True
     refit_inliers: bool = True
     consensus: ConsensusSettings = ConsensusSettings()
-    init: str = "auto"
-    refiner: str = "lm"
+    init: Initializer | str = Initializer.AUTO  # a name is stored as the member
+    refiner: Refiner | str = Refiner.LM
     sdp: SdpSettings = SdpSettings()
     search: SearchSettings = SearchSettings()
     refine: RefineSettings = RefineSettings()
@@ -90,14 +87,11 @@ class SolveParams:
             object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
         if self.robust_k is not None:
             object.__setattr__(self, "robust_k", as_positive(self.robust_k, "robust_k", "a positive number of sigmas"))
-        if self.init not in INITIALIZERS:
-            raise InputError(f"init must be one of {', '.join(INITIALIZERS)}, got {self.init!r}")
-        if self.refiner not in REFINERS:
-            raise InputError(f"refiner must be one of {', '.join(REFINERS)}, got {self.refiner!r}")
-        if self.search.polish_engine not in POLISH_ENGINES:
-            raise InputError(f"search.polish_engine must be one of {', '.join(POLISH_ENGINES)}, got {self.search.polish_engine!r}")
-        if self.robust is not None and self.robust not in ESTIMATORS:
-            raise InputError(f"robust must be one of {', '.join(ESTIMATORS)} (or None), got {self.robust!r}")
+        object.__setattr__(self, "init", Initializer.parse(self.init, "init"))
+        object.__setattr__(self, "refiner", Refiner.parse(self.refiner, "refiner"))
+        PolishEngine.parse(self.search.polish_engine, "search.polish_engine")
+        if self.robust is not None:
+            object.__setattr__(self, "robust", RobustLoss.parse(self.robust, "robust", " (or None)"))
         if self.ins_drift is not None and not isinstance(self.ins_drift, DriftSpec):
             raise InputError(f"ins_drift must be None or a fglocal.DriftSpec (parse a spec with fglocal.DriftSpec.parse), got {type(self.ins_drift).__name__}")
         if self.refiner == "gradient_flow" and (not isinstance(self.model, Pose6) or self.robust is not None or self.calibration

@@ -62,6 +62,7 @@ from scipy import special  # chi2 / F quantiles (scipy.stats costs 0.6 s of impo
 from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.normalization import Normalization
+from fglocal.core.options import RegionMethod
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import exp_map as exp_so3
 from fglocal.core.so3 import left_jacobian as left_jacobian_so3
@@ -97,7 +98,6 @@ class _Data:
         self.normalized = norm.apply(problem)
         # the waypoints whose regions are reported (every row of the agent, also those not fitted)
         self.reported_local = self.local if reported_local is None else np.asarray(reported_local, dtype=float)
-        self.pivot_reference = True
 
     @property
     def n(self) -> int:
@@ -170,8 +170,6 @@ class RegionSettings:
             (measured: skipping loses 3 points of coverage at 20 dB, N = 8).
         max_levels, max_levels_secondary: cap on the steps of one walk.
         corrector_steps: constrained Gauss-Newton steps per level.
-        lazy_corrector: correct only walks whose predictor is above this x threshold (inf:
-            always; measured: no faster, so off).
         threshold_scale: multiplies the chi-square / F thresholds (a calibration knob; 1 = none).
         max_whitened: a walk stops at this many sqrt(threshold) whitened units, or
         max_translation_rel: when the translation after the pivot rotation moved this many mean
@@ -192,7 +190,7 @@ class RegionSettings:
     """
 
     level: float = 0.95
-    method: str = "profile_rays"
+    method: RegionMethod | str = RegionMethod.PROFILE_RAYS  # a name is stored as the member
     num_directions: int = 12
     num_directions_secondary: int = 6
     waypoint_walks: int = 3
@@ -200,7 +198,6 @@ class RegionSettings:
     max_levels: int = 14
     max_levels_secondary: int = 14
     corrector_steps: int = 2
-    lazy_corrector: float = np.inf
     threshold_scale: float = 1.0
     max_whitened: float = 20.0
     max_translation_rel: float = 3.0
@@ -214,6 +211,9 @@ class RegionSettings:
     refine_iterations: int = 20
     skip_contained: bool = True
     compiled: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", RegionMethod.parse(self.method, "region method"))
 
 
 @dataclasses.dataclass
@@ -346,9 +346,8 @@ class Chart:
         self.scale = minimum.scale
         self.a_omega = self.rot @ problem.b_omega  # world rotation vector per unit delta (3, d)
         self.b_t = problem.b_t
-        # the pivot: the reference's centroid, or (pivot_reference=False) the base translation,
-        # which gives the library's own convention t' = t + B_t delta
-        self.pivot = problem.pivot if problem.pivot_reference else self.t.copy()
+        # the pivot: the reference's centroid (see the module docstring)
+        self.pivot = problem.pivot
         self.centred = problem.waypoints(self.rot, self.t) - self.pivot  # (N, 3)
         self.reported_centred = problem.reported_waypoints(self.rot, self.t) - self.pivot  # (K, 3)
 
@@ -537,7 +536,7 @@ def _explore(charts: list, weights, f0s, thrs, settings: RegionSettings, dirs_li
     hstack = np.stack(hess)
     max_lev = np.concatenate(lev_l)
     f0, thr = np.asarray(f0s, float)[rows], np.asarray(thrs, float)[rows]
-    if settings.compiled and not (settings.method == "profile_rays" and settings.lazy_corrector < np.inf) and profile_walks.ready():
+    if settings.compiled and profile_walks.ready():
         walked = _walks_compiled(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
     else:
         walked = _walks_numpy(mc, settings, weights, rows, tangent, wvec, max_lev, f0, thr, hstack, f_global)
@@ -596,13 +595,7 @@ def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangen
         s_new = s[idx] + step[idx]
         pred = delta[idx] + step[idx, None] * tg
         f0i, thri = f0[idx], thr[idx]
-        if corrector and settings.lazy_corrector < np.inf:
-            fc = mc.evaluate(pred, rw, weights)
-            cur = pred.copy()
-            sub = np.flatnonzero(fc - f0i > settings.lazy_corrector * thri)
-            if len(sub):
-                cur[sub], fc[sub] = _correct(mc, rw[sub], weights, pred[sub], fc[sub], wvec[idx][sub], hstack[rw[sub]], settings.corrector_steps)
-        elif corrector:
+        if corrector:
             f_pred, r_pred, j_pred = mc.evaluate(pred, rw, weights, jacobian=True)
             cur, fc = _correct(mc, rw, weights, pred, f_pred, wvec[idx], hstack[rw], settings.corrector_steps, (r_pred, j_pred))
         else:

@@ -21,24 +21,23 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from fglocal.errors import InputError
+from fglocal.core.options import RobustLoss
 from fglocal.initialization.starts import Initialization, mirror_starts
 from fglocal.pipeline.consensus import consensus, hypothesis_starts
 
 #: m-estimator tuning constants in units of sigma (95 % asymptotic efficiency under Gaussian noise).
-ESTIMATOR_K = {"huber": 1.345, "cauchy": 2.385, "tukey": 4.685}
-ESTIMATORS = tuple(ESTIMATOR_K)
+ESTIMATOR_K: dict[str, float] = {RobustLoss.HUBER: 1.345, RobustLoss.CAUCHY: 2.385, RobustLoss.TUKEY: 4.685}
 #: Rounds of hard rejection and least-squares refit at most (in practice 1-3 settle the set).
 REJECTION_ROUNDS = 5
 
 
-def robust_noise_model(kind: str, sigma_m: float, k_sigma: float | None = None) -> gtsam.noiseModel.Base:
+def robust_noise_model(kind: RobustLoss | str, sigma_m: float, k_sigma: float | None = None) -> gtsam.noiseModel.Base:
     """1-dimensional ``noiseModel.Robust`` for one range: m-estimator ``kind`` at scale k sigma."""
-    if kind not in ESTIMATOR_K:
-        raise InputError(f"robust estimator must be one of {', '.join(ESTIMATORS)}, got {kind!r}")
+    kind = RobustLoss.parse(kind, "robust estimator")
     k = ESTIMATOR_K[kind] if k_sigma is None else float(k_sigma)
     estimators = gtsam.noiseModel.mEstimator
-    loss = {"huber": estimators.Huber, "cauchy": estimators.Cauchy, "tukey": estimators.Tukey}[kind].Create(k)  # type: ignore[attr-defined]
+    losses: dict[str, type] = {RobustLoss.HUBER: estimators.Huber, RobustLoss.CAUCHY: estimators.Cauchy, RobustLoss.TUKEY: estimators.Tukey}
+    loss = losses[kind].Create(k)  # type: ignore[attr-defined]
     return gtsam.noiseModel.Robust.Create(loss, gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_m)))
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fglocal.core.options import RobustLoss
 from fglocal.core.parallel import check_dask_address
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import random_rotation
@@ -63,7 +64,7 @@ class MeasurementSpec:
         model: the pose model solved for (:data:`fglocal.models.MODEL_NAMES`); each scenario's true
             frame is projected onto it (the world trajectories kept), so the truth is one of its poses.
         estimate_bias, estimate_scale: the range calibration estimated (``--estimate-bias``/``--estimate-scale``).
-        robust: a robust estimator name (:data:`fglocal.pipeline.robust.ESTIMATORS`) or None.
+        robust: a robust estimator (:class:`fglocal.core.options.RobustLoss` or its name) or None.
         true_bias_m, true_scale: the ranges' true calibration, d = (1 + k) |p - x| + b + noise.
     """
 
@@ -77,15 +78,14 @@ class MeasurementSpec:
     def __post_init__(self) -> None:
         from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR
         from fglocal.models import MODEL_NAMES
-        from fglocal.pipeline.robust import ESTIMATORS
 
         if self.model not in MODEL_NAMES:
             raise InputError(f"--model {self.model!r} is unknown; use one of {', '.join(MODEL_NAMES)}")
         for name in ("estimate_bias", "estimate_scale"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if self.robust is not None and self.robust not in ESTIMATORS:
-            raise InputError(f"--robust {self.robust!r} is unknown; use one of {', '.join(ESTIMATORS)}")
+        if self.robust is not None:
+            object.__setattr__(self, "robust", RobustLoss.parse(self.robust, "--robust"))
         low, high = PHYSICAL_SCALE_FACTOR
         if not (math.isfinite(self.true_bias_m) and abs(self.true_bias_m) <= 1e5):
             raise InputError(f"--range-bias {self.true_bias_m!r}: give a finite bias of at most 1e5 m")
