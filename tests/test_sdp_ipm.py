@@ -537,7 +537,7 @@ def test_kernel_codes_are_the_numpy_loops_words():
     assert (fs._KERNEL_STATUS[kern.OPTIMAL], fs._KERNEL_STATUS[kern.STALLED]) == ("optimal", "stalled")
     assert fs._KERNEL_DETAIL[kern.CHOLESKY_X] == "Cholesky factorisation of X failed"  # _chol(x, "X")
     assert fs._KERNEL_DETAIL[kern.CHOLESKY_Z] == "Cholesky factorisation of Z failed"
-    source = inspect.getsource(fs._loop_plain) + inspect.getsource(fs._schur_factor)
+    source = inspect.getsource(fs._loop_plain) + inspect.getsource(fs._Monitor) + inspect.getsource(fs._schur_factor)
     for code in (kern.SCHUR, kern.TAU, kern.NON_FINITE, kern.NO_PROGRESS, kern.STEP_VANISHED):
         assert f'"{fs._KERNEL_DETAIL[code]}"' in source
 

@@ -218,6 +218,67 @@ def _psd_step(l2: np.ndarray, l2t: np.ndarray, d2: np.ndarray, alpha: float) -> 
     return alpha if e >= 0.0 else min(alpha, -1.0 / e)
 
 
+class _Monitor:
+    """The phases both numpy loops share, once per iteration: the embedding's figures of merit,
+    Clarabel's termination tests, the best loose iterate (``inaccurate_tol``) and the progress check.
+    :meth:`check` returns a final status, None to iterate on, or raises :class:`_Stop`."""
+
+    def __init__(self, c: np.ndarray, b: np.ndarray, nu: float, tol, tol_feas, tol_infeas, inaccurate_tol, max_iter, history):
+        self.cnorm = max(1.0, math.sqrt(float(c.ravel() @ c.ravel())))
+        self.bnorm = max(1.0, math.sqrt(float(b @ b)))
+        self.nu, self.tol, self.tol_feas, self.tol_infeas = nu, tol, tol_feas, tol_infeas
+        self.inaccurate_tol, self.max_iter, self.history = inaccurate_tol, max_iter, history
+        self.best = None
+        self.pobj = self.dobj = self.pres = self.dres = self.mu = np.nan
+        self.mu_ref, self.it_ref = np.inf, 0
+
+    def check(self, it: int, x, y, tau: float, kappa: float, cx: float, by: float, rp_sq: float, rd_sq: float, dres_abs: float,
+              ax_norm: float, complementarity: float) -> str | None:
+        """``rp_sq``/``rd_sq``: squared primal/dual residuals of the embedding; ``dres_abs``: |A^T y + Z|
+        (the infeasibility certificate's residual); ``ax_norm``: |A(X)|; ``complementarity``: <X, Z> (+ s^T z)."""
+        self.mu = mu = (complementarity + tau * kappa) / self.nu
+        self.pobj, self.dobj = pobj, dobj = cx / tau, by / tau
+        self.pres = pres = math.sqrt(rp_sq) / tau / self.bnorm
+        self.dres = dres = math.sqrt(rd_sq) / tau / self.cnorm
+        gap = abs(pobj - dobj)
+        gap_t = min(gap, gap / max(1.0, min(abs(pobj), abs(dobj))))
+        if self.history is not None:
+            self.history.append(dict(it=it, pobj=pobj, dobj=dobj, pres=pres, dres=dres, gap=gap, mu=mu, tau=tau, kappa=kappa, X=x / tau))
+        if pres <= self.tol_feas and dres <= self.tol_feas and gap_t <= self.tol:
+            return "optimal"
+        if pres <= self.inaccurate_tol and dres <= self.inaccurate_tol and gap_t <= self.inaccurate_tol:
+            score = max(pres, dres, gap_t)
+            if self.best is None or score <= self.best[0]:
+                self.best = (score, x / tau, y / tau, pobj, dobj, pres, dres)
+        if by > 0.0 and dres_abs <= self.tol_infeas * by:  # b^T y > 0, -A^T y = Z >= 0
+            return "infeasible"
+        if cx < 0.0 and ax_norm <= self.tol_infeas * -cx:  # <C, X> < 0, A(X) = 0, X >= 0
+            return "unbounded"
+        if it == self.max_iter:
+            return "max_iterations"
+        if not math.isfinite(mu):
+            raise _Stop("numerical_error", "non-finite iterate")
+        if mu < 0.9 * self.mu_ref:  # progress check: mu must fall by 10% within 8 iterations
+            self.mu_ref, self.it_ref = mu, it
+        elif it - self.it_ref >= 8:
+            raise _Stop("stalled", "no progress in 8 iterations")
+        return None
+
+    def finish(self, status: str, detail: str, x, y, tau: float, it: int):
+        return _finish(status, detail, self.best, x, y, tau, it, self.pobj, self.dobj, self.pres, self.dres)
+
+
+def _hkm_scaling(x: np.ndarray, z: np.ndarray, l2: np.ndarray):
+    """The HKM scaling in factored form: Lx, Lz, their inverses, Z^-1, and ``l2`` = [Lx^-1, Lz^-1] with its transpose."""
+    lx = _chol(x, "X")
+    lz = _chol(z, "Z")
+    lxi = _inv_tri(lx, "X")
+    lzi = _inv_tri(lz, "Z")
+    l2[0] = lxi
+    l2[1] = lzi
+    return lx, lzi, lzi.T @ lzi, l2.transpose(0, 2, 1)
+
+
 def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float = 1e-8, tol_feas: float | None = None,
               tol_infeas: float = 1e-8, step_fraction: float = 0.97, inaccurate_tol: float = 1e-6,
               project: bool = True, history: list | None = None, compiled: bool = True) -> SdpSolution:
@@ -296,15 +357,12 @@ def _loop_plain(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inacc
     a_flat, a_stack, b, aat_inv = st.a_flat, st.a_stack, st.b, st.aat_inv
     m = len(b)
     cflat = c.ravel()
-    cnorm = max(1.0, math.sqrt(float(cflat @ cflat)))
-    bnorm = max(1.0, math.sqrt(float(b @ b)))
-    sqrt = math.sqrt
+    monitor = _Monitor(c, b, N + 1.0, tol, tol_feas, tol_infeas, inaccurate_tol, max_iter, history)
 
     x = _X0.copy()
     z = _EYE.copy()
     y = np.zeros(m)
     tau = kappa = 1.0
-    nu = N + 1.0
     l2 = np.empty((2, N, N))
     d2 = np.empty((2, N, N))
     ext = np.empty(((m + 2) * N, N))  # [A_1; ...; A_m; C; dual residual] stacked
@@ -313,9 +371,7 @@ def _loop_plain(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inacc
     rhs2 = np.empty((m, 2), order="F")
     rhs2[:, 1] = b
 
-    status, detail, best = "max_iterations", "", None
-    pobj = dobj = pres = dres = np.nan
-    mu_ref, it_ref = np.inf, 0
+    status, detail = "max_iterations", ""
     it = 0
     try:
         for it in range(max_iter + 1):
@@ -324,51 +380,21 @@ def _loop_plain(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inacc
             zf = z.ravel()
             ax = a_flat @ xf
             rdf = y @ a_flat + zf  # A^T y + Z (the infeasibility certificate's residual)
-            dres_abs = sqrt(float(rdf @ rdf))
+            dres_abs = math.sqrt(float(rdf @ rdf))
             rdf -= tau * cflat
             rp = ax - tau * b
             cx = float(cflat @ xf)
             by = float(b @ y)
             rg = kappa + cx - by
-            mu = (float(xf @ zf) + tau * kappa) / nu
-            pobj, dobj = cx / tau, by / tau
-            pres = sqrt(float(rp @ rp)) / tau / bnorm
-            dres = sqrt(float(rdf @ rdf)) / tau / cnorm
-            gap = abs(pobj - dobj)
-            gap_t = min(gap, gap / max(1.0, min(abs(pobj), abs(dobj))))
-            if history is not None:
-                history.append(dict(it=it, pobj=pobj, dobj=dobj, pres=pres, dres=dres, gap=gap, mu=mu, tau=tau, kappa=kappa, X=x / tau))
-            if pres <= tol_feas and dres <= tol_feas and gap_t <= tol:
-                status = "optimal"
+            final = monitor.check(it, x, y, tau, kappa, cx, by, float(rp @ rp), float(rdf @ rdf), dres_abs, math.sqrt(float(ax @ ax)),
+                                  float(xf @ zf))
+            if final is not None:
+                status = final
                 break
-            if pres <= inaccurate_tol and dres <= inaccurate_tol and gap_t <= inaccurate_tol:
-                score = max(pres, dres, gap_t)
-                if best is None or score <= best[0]:
-                    best = (score, x / tau, y / tau, pobj, dobj, pres, dres)
-            if by > 0.0 and dres_abs <= tol_infeas * by:  # b^T y > 0, -A^T y = Z >= 0
-                status = "infeasible"
-                break
-            if cx < 0.0 and sqrt(float(ax @ ax)) <= tol_infeas * -cx:  # <C, X> < 0, A(X) = 0, X >= 0
-                status = "unbounded"
-                break
-            if it == max_iter:
-                break
-            if not math.isfinite(mu):
-                raise _Stop("numerical_error", "non-finite iterate")
-            if mu < 0.9 * mu_ref:  # progress check: mu must fall by 10% within 8 iterations
-                mu_ref, it_ref = mu, it
-            elif it - it_ref >= 8:
-                raise _Stop("stalled", "no progress in 8 iterations")
+            mu, pres = monitor.mu, monitor.pres
 
             # ---- HKM scaling in factored form
-            lx = _chol(x, "X")
-            lz = _chol(z, "Z")
-            lxi = _inv_tri(lx, "X")
-            lzi = _inv_tri(lz, "Z")
-            zi = lzi.T @ lzi
-            l2[0] = lxi
-            l2[1] = lzi
-            l2t = l2.transpose(0, 2, 1)
+            lx, lzi, zi, l2t = _hkm_scaling(x, z, l2)
             # F_i = Lz^-1 A_i Lx: <A_i, sym(X V Z^-1)> = <F_i, Lz^-1 V Lx>, M_ij = tr(A_i X A_j Z^-1);
             # the same transform of C and of the dual residual rides along as two more rows, so
             # one Gram matrix holds M, A(W(C)), A(W(rd)) and <C, W(rd)>
@@ -455,7 +481,7 @@ def _loop_plain(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inacc
             kappa += alpha * dkappa
     except _Stop as stop:
         status, detail = stop.status, stop.detail
-    return _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres)
+    return monitor.finish(status, detail, x, y, tau, it)
 
 
 def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project, history):
@@ -464,10 +490,8 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
     ug, vg = st.u, st.v
     m, nl = len(b), ug.shape[1]
     cflat = c.ravel()
-    cnorm = max(1.0, math.sqrt(float(cflat @ cflat)))
-    bnorm = max(1.0, math.sqrt(float(b @ b)))
+    monitor = _Monitor(c, b, N + nl + 1.0, tol, tol_feas, tol_infeas, inaccurate_tol, max_iter, history)
     b_all = np.concatenate((b, np.zeros(nl)))
-    sqrt = math.sqrt
     diag_l = np.diag_indices(nl)
 
     def g_of(mat):  # <G_j, mat> = u_j^T mat v_j for symmetric mat
@@ -484,7 +508,6 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
     z_l = np.ones(nl)  # their dual slacks
     w = np.ones(nl)  # multipliers of the rows <G_j, X> - s_j = 0
     tau = kappa = 1.0
-    nu = N + nl + 1.0
     l2 = np.empty((2, N, N))
     d2 = np.empty((2, N, N))
     # work arrays (allocated once: arrays this size would be mmap-ed afresh on every use)
@@ -494,9 +517,7 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
     schur = np.empty((m + nl, m + nl), order="F")
     buf = np.empty((nl, nl))
 
-    status, detail, best = "max_iterations", "", None
-    pobj = dobj = pres = dres = np.nan
-    mu_ref, it_ref = np.inf, 0
+    status, detail = "max_iterations", ""
     it = 0
     try:
         for it in range(max_iter + 1):
@@ -506,50 +527,20 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
             rp = ax - tau * b
             rp_l = g_of(x) - s_l
             rd_l = z_l - w
-            dres_abs = sqrt(float(rd.ravel() @ rd.ravel()) + float(rd_l @ rd_l))
+            dres_abs = math.sqrt(float(rd.ravel() @ rd.ravel()) + float(rd_l @ rd_l))
             rd -= tau * c
             rdf = rd.ravel()
             cx = float(cflat @ xf)
             by = float(b @ y)
             rg = kappa + cx - by
-            mu = (float(xf @ z.ravel()) + float(s_l @ z_l) + tau * kappa) / nu
-            pobj, dobj = cx / tau, by / tau
-            pres = sqrt(float(rp @ rp) + float(rp_l @ rp_l)) / tau / bnorm
-            dres = sqrt(float(rdf @ rdf) + float(rd_l @ rd_l)) / tau / cnorm
-            gap = abs(pobj - dobj)
-            gap_t = min(gap, gap / max(1.0, min(abs(pobj), abs(dobj))))
-            if history is not None:
-                history.append(dict(it=it, pobj=pobj, dobj=dobj, pres=pres, dres=dres, gap=gap, mu=mu, tau=tau, kappa=kappa, X=x / tau))
-            if pres <= tol_feas and dres <= tol_feas and gap_t <= tol:
-                status = "optimal"
+            final = monitor.check(it, x, y, tau, kappa, cx, by, float(rp @ rp) + float(rp_l @ rp_l), float(rdf @ rdf) + float(rd_l @ rd_l),
+                                  dres_abs, math.sqrt(float(ax @ ax) + float(rp_l @ rp_l)), float(xf @ z.ravel()) + float(s_l @ z_l))
+            if final is not None:
+                status = final
                 break
-            if pres <= inaccurate_tol and dres <= inaccurate_tol and gap_t <= inaccurate_tol:
-                score = max(pres, dres, gap_t)
-                if best is None or score <= best[0]:
-                    best = (score, x / tau, y / tau, pobj, dobj, pres, dres)
-            if by > 0.0 and dres_abs <= tol_infeas * by:
-                status = "infeasible"
-                break
-            if cx < 0.0 and sqrt(float(ax @ ax) + float(rp_l @ rp_l)) <= tol_infeas * -cx:
-                status = "unbounded"
-                break
-            if it == max_iter:
-                break
-            if not math.isfinite(mu):
-                raise _Stop("numerical_error", "non-finite iterate")
-            if mu < 0.9 * mu_ref:
-                mu_ref, it_ref = mu, it
-            elif it - it_ref >= 8:
-                raise _Stop("stalled", "no progress in 8 iterations")
+            mu, pres = monitor.mu, monitor.pres
 
-            lx = _chol(x, "X")
-            lz = _chol(z, "Z")
-            lxi = _inv_tri(lx, "X")
-            lzi = _inv_tri(lz, "Z")
-            zi = lzi.T @ lzi
-            l2[0] = lxi
-            l2[1] = lzi
-            l2t = l2.transpose(0, 2, 1)
+            lx, lzi, zi, l2t = _hkm_scaling(x, z, l2)
             f = np.matmul(lzi, (a_stack @ lx).reshape(m, N, N)).reshape(m, N * N)
             c_t = lzi @ c @ lx
             rd_t = lzi @ rd @ lx
@@ -649,7 +640,7 @@ def _loop_rlt(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccur
             kappa += alpha * dkappa
     except _Stop as stop:
         status, detail = stop.status, stop.detail
-    return _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres)
+    return monitor.finish(status, detail, x, y, tau, it)
 
 
 def solve_relaxation(cost: np.ndarray, constraints: str = "extended", rlt: bool = False, max_iter: int = 200,
