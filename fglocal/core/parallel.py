@@ -148,7 +148,9 @@ def dask_client(address: str, workers: int, timeout_s: float = 20.0) -> Iterator
         raise InputError("--dask needs the 'distributed' package; pip install 'fglocal[dask]'") from None
     cluster = client = None
     interrupted = False
+    quiet = _QuietDask()  # Dask's INFO lines (a stream closing as workers stop) are not the command's output
     try:
+        quiet.enter()
         if address == "local":
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
@@ -174,6 +176,29 @@ def dask_client(address: str, workers: int, timeout_s: float = 20.0) -> Iterator
                     raise
         if interrupted:
             _forget_unstarted_clusters()
+        quiet.exit()
+
+
+class _QuietDask:
+    """Dask's loggers at ERROR while a client is open, in this process and in the workers it spawns
+    (``DASK_LOGGING__DISTRIBUTED``, read when a worker imports distributed); restored on leaving."""
+
+    def enter(self) -> None:
+        self.logger = logging.getLogger("distributed")
+        self.level = self.logger.level
+        self.env = os.environ.get("DASK_LOGGING__DISTRIBUTED")
+        os.environ["DASK_LOGGING__DISTRIBUTED"] = "error"
+        if self.logger.getEffectiveLevel() < logging.ERROR:
+            self.logger.setLevel(logging.ERROR)
+
+    def exit(self) -> None:
+        if not hasattr(self, "logger"):
+            return
+        self.logger.setLevel(self.level)
+        if self.env is None:
+            os.environ.pop("DASK_LOGGING__DISTRIBUTED", None)
+        else:
+            os.environ["DASK_LOGGING__DISTRIBUTED"] = self.env
 
 
 def _silence_dask() -> None:
