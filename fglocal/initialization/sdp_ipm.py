@@ -228,7 +228,7 @@ class _Monitor:
         self.bnorm = max(1.0, math.sqrt(float(b @ b)))
         self.nu, self.tol, self.tol_feas, self.tol_infeas = nu, tol, tol_feas, tol_infeas
         self.inaccurate_tol, self.max_iter, self.history = inaccurate_tol, max_iter, history
-        self.best = None
+        self.best: tuple | None = None
         self.pobj = self.dobj = self.pres = self.dres = self.mu = np.nan
         self.mu_ref, self.it_ref = np.inf, 0
 
