@@ -172,3 +172,54 @@ def test_plan_cli_takes_the_range_scale(capsys):
                  "--json", "-"]) == 0
     agent = json.loads(capsys.readouterr().out)["agents"]["uav2"]
     assert agent["range_scale"] == 0.0 and agent["range_scale_sigma"] > 0
+
+
+def test_a_robust_plan_solves_its_draws_robustly_and_keeps_the_least_squares_bound(capsys):
+    """plan --robust: the draws go through the robust pipeline (each reports outlier flags); on
+    Gaussian draws its one-sided 3-sigma test flags few clean ranges (expected about 0.1 %; band:
+    at most 1.5 % of 30 x 20 ranges); the Gaussian bound is the least-squares one, exactly."""
+    traj = _good()
+    params = dataclasses.replace(ASSUMED, region_trials=30, seed=5)
+    robust = plan_agent(traj, dataclasses.replace(params, robust="huber"))
+    plain = plan_agent(traj, params)
+    np.testing.assert_allclose(robust.covariance, plain.covariance, rtol=1e-12)
+    region = robust.prediction.region_95
+    assert region["solved"] >= 28 and region["outlier_false_alarm_fraction"] is not None
+    assert region["outlier_false_alarm_fraction"] <= 0.015
+    assert plain.prediction.region_95["outlier_false_alarm_fraction"] is None
+    assert main(["plan", str(GOOD), "--sigma", "5", "--robust", "tukey", "--region-trials", "4"]) == 0
+    assert "flags" in capsys.readouterr().out
+    with pytest.raises(InputError, match="robust must be one of huber, cauchy, tukey"):
+        PlanParams(sigma_m=5.0, robust="l1")
+
+
+def test_a_drift_plan_is_the_chains_bound_and_never_below_the_rigid_one(capsys):
+    """plan --ins-drift: the drift chain started at the assumed transform on the noise-free ranges.
+    The rigid frame is the chain with its random walks held at zero, and holding parameters can
+    only shrink a Cramer-Rao bound, so every waypoint's predicted variance along every world axis is
+    at least the rigid plan's (Loewner order, checked per axis)."""
+    from fglocal.core.drift_spec import DriftSpec
+
+    traj = _good()
+    assumed = PlanParams(sigma_m=5.0, region_trials=0)  # the identity transform
+    rigid = plan_agent(traj, assumed)
+    drift = plan_agent(traj, dataclasses.replace(assumed, ins_drift=DriftSpec(window_s=100.0)))
+    assert drift.drift is not None and drift.drift.waypoints == 20 and drift.world_sigmas is not None
+    assert np.all(drift.world_sigmas.waypoint_sigma_m >= rigid.world_sigmas.waypoint_sigma_m * (1 - 1e-6))
+    assert drift.prediction.rms_waypoint_sigma_m > rigid.prediction.rms_waypoint_sigma_m
+    np.testing.assert_allclose(drift.waypoints_world_m, rigid.waypoints_world_m, atol=1e-6)  # the chain sits at the truth
+    assert main(["plan", str(GOOD), "--sigma", "5", "--ins-drift", "window=100", "--region-trials", "0"]) == 0
+    assert "drift chain: 20 waypoint variables" in capsys.readouterr().out
+    with pytest.raises(InputError, match="ins_drift must be None or a fglocal.DriftSpec"):
+        PlanParams(sigma_m=5.0, ins_drift="time=0.1")
+
+
+def test_a_drift_plan_the_chain_cannot_condition_is_unobservable_in_one_sentence():
+    """Known limit: at the examples' transform the 6-DOF chain with one range per waypoint has a
+    condition number near 6e10 and gtsam's iSAM2 declares it indeterminate; the plan says so
+    (unobservable, singular_information, what to change) rather than raising."""
+    from fglocal.core.drift_spec import DriftSpec
+
+    result = plan_agent(_good(), dataclasses.replace(ASSUMED, region_trials=0, ins_drift=DriftSpec(window_s=100.0)))
+    assert result.status == Status.UNOBSERVABLE and result.world_R_local is None
+    assert [f.code.value for f in result.findings] == ["singular_information"] and "give more ranges per waypoint" in result.status_reason

@@ -13,6 +13,9 @@ EXAMPLES = """examples:
 
 
 def add_parser(commands) -> None:
+    from fglocal.cli.solve import drift_spec
+    from fglocal.core.drift_spec import DriftSpec
+    from fglocal.core.options import RobustLoss
     from fglocal.models import MODEL_NAMES
 
     plan = commands.add_parser("plan", help="pre-flight: predicted covariance (CRLB) and observability of planned trajectories",
@@ -28,6 +31,11 @@ def add_parser(commands) -> None:
     prediction.add_argument("--region-trials", default="20", metavar="K",
                             help="noisy draws solved by the pipeline to predict the 95 %% region's size (default 20; 0: the Gaussian bound only)")
     prediction.add_argument("--seed", default="0", metavar="S", help="seed of those draws (default 0)")
+    prediction.add_argument("--robust", choices=RobustLoss.names(), help="the m-estimator the flight's ranges will be solved with: the noisy draws "
+                            "are solved by the robust pipeline, and the share of clean ranges it flags is reported")
+    prediction.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
+                            help="plan for a drifting INS solved as a drift chain (SPEC as for 'fglocal solve --ins-drift'; needs the t column): "
+                                 "the prediction is the chain's bound, its random walks included")
     prediction.add_argument("--accuracy", type=positive_float, metavar="M", help="the 95 %% waypoint half-width the mission needs [m]: a plan "
                             "predicted beyond it is weak, not ok")
     assumed = plan.add_argument_group("the assumed transform (world_T_local the ranges are predicted with)")
@@ -50,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
                         translation_m=tuple(args.translation), estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                         region_trials=int_option(args.region_trials, "--region-trials", 0, "give 0 (off) to 1000 noisy draws", 1000),
-                        seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"), accuracy_m=args.accuracy)
+                        seed=int_option(args.seed, "--seed", 0, "give a whole number >= 0, e.g. --seed 0"), accuracy_m=args.accuracy,
+                        robust=args.robust, ins_drift=args.ins_drift)
     plans = plan_files(args.inputs, params)
     text_out = text_stream(args.json)
     for plan in plans:

@@ -53,7 +53,7 @@ from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.refine import Refinement
-from fglocal.pipeline.result import AgentResult, Status
+from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, PosePart, Status
 from fglocal.pipeline.robust import is_outlier, robust_noise_model
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import WorldSigmas
@@ -324,15 +324,35 @@ def _seed(problem: RangeProblem, params) -> tuple[AgentResult | None, np.ndarray
     return None, None, -1, windows, tried, seen
 
 
-def solve_drift(problem: RangeProblem, params) -> AgentResult:
-    """The agent's run as a drift chain (see the module docstring); ``params.ins_drift`` its spec."""
+def _known_seed(problem: RangeProblem, params, frame: tuple[np.ndarray, np.ndarray]):
+    """``_seed``'s outputs for a frame known over the first window (its rows, window 0)."""
+    t = problem.time_s
+    assert t is not None  # checked by check_drift_input
+    index = np.floor((t - t[0]) / params.ins_drift.window_s).astype(int)
+    rows = np.flatnonzero(index == 0)
+    rot, trans = np.asarray(frame[0], dtype=float), np.asarray(frame[1], dtype=float)
+    seed = AgentResult.compose(problem.agent, Status.OK, "", num_measurements=len(rows), model=params.model.name, dof=params.dof,
+                               pose=PosePart(rot, trans, problem.local_position_m[rows]),
+                               calibration=CalibrationPart(params.estimate_bias, 0.0, None, params.estimate_scale, 0.0, None),
+                               diagnostics=DiagnosticsPart(init_method="given"))
+    return seed, rows, 0, int(index[-1]) + 1, 0, []
+
+
+def solve_drift(problem: RangeProblem, params, known_frame: tuple[np.ndarray, np.ndarray] | None = None) -> AgentResult:
+    """The agent's run as a drift chain (see the module docstring); ``params.ins_drift`` its spec.
+
+    ``known_frame``: (R, T) of the frame over the first window when it is known (planning's assumed
+    transform): the chain starts from it there instead of searching the windows for a seed."""
     started = time.perf_counter()
     check_drift_input(problem, params)
     spec: DriftSpec = params.ins_drift
     assert problem.time_s is not None  # checked by check_drift_input
     order = np.argsort(problem.time_s, kind="stable")
     sorted_problem = problem.subset(order)
-    seed, seed_rows, seed_index, windows, tried, seen = _seed(sorted_problem, params)
+    if known_frame is None:
+        seed, seed_rows, seed_index, windows, tried, seen = _seed(sorted_problem, params)
+    else:
+        seed, seed_rows, seed_index, windows, tried, seen = _known_seed(sorted_problem, params, known_frame)
     if seed is None:
         reason = (f"no {spec.window_s:g} s window is solvable on its own ({'; '.join(seen[:4]) or 'every window has too few ranges'}), so the "
                   f"drift chain has nothing to start from; give longer windows (--ins-drift window=...) or solve without --ins-drift")
@@ -342,6 +362,20 @@ def solve_drift(problem: RangeProblem, params) -> AgentResult:
     assert seed_rows is not None
     seed_seconds = time.perf_counter() - started
     chain = _Chain.build(sorted_problem, params.model, spec)
+    try:
+        return _solve_and_report(problem, params, chain, sorted_problem, seed, seed_rows, seed_index, windows, tried, order, started, seed_seconds)
+    except RuntimeError as exc:  # gtsam: iSAM2's undamped step on a chain its ranges do not pin (seen: 6-DOF waypoints, one range each)
+        detail = (str(exc).strip().splitlines() or ["indeterminant linear system"])[0]
+        reason = (f"the drift chain's linear system is singular ({detail}): its ranges do not pin every waypoint; give more ranges per "
+                  "waypoint (--ins-drift waypoint=... longer), tighter drift (time=..., heading=...), or solve without --ins-drift")
+        return AgentResult.failed(problem.agent, reason, problem.num_measurements, timings_s={"total": time.perf_counter() - started},
+                                  model=params.model.name, dof=params.dof, status=Status.UNOBSERVABLE,
+                                  findings=(Finding(Code.SINGULAR_INFORMATION, reason),))
+
+
+def _solve_and_report(problem, params, chain: _Chain, sorted_problem: RangeProblem, seed: AgentResult, seed_rows, seed_index, windows, tried,
+                      order, started, seed_seconds) -> AgentResult:
+    """Solve the chain at the range sigma given, or estimate it in a second pass (MAD of the first); then the result."""
     calibration = params.calibration
     sigma: np.ndarray | float
     if sorted_problem.sigma_m is not None:

@@ -47,12 +47,18 @@ def format_plan(plans: list[Plan]) -> str:
                              f"(Gaussian 95 %: {_vec(gaussian)} m); not Gaussian in {region['non_gaussian_fraction']:.0%} of draws, "
                              f"ambiguous in {region['ambiguous_fraction']:.0%}, weak in {region['weak_fraction']:.0%}"
                              + ("" if region.get("accuracy_not_met_fraction") is None else
-                                f", beyond the accuracy required in {region['accuracy_not_met_fraction']:.0%}"))
+                                f", beyond the accuracy required in {region['accuracy_not_met_fraction']:.0%}")
+                             + ("" if region.get("outlier_false_alarm_fraction") is None else
+                                f"; the robust solve flags {region['outlier_false_alarm_fraction']:.1%} of clean ranges as outliers"))
             info = r.prediction.waypoint_information
+            if r.drift is not None:
+                lines.append(f"  drift chain: {r.drift.waypoints} waypoint variables, seeded from window {r.drift.seed_window}; "
+                             "the predicted sigmas include the INS random walks")
             top = ", ".join(f"#{k} (share {info[k]['information_share']:.0%}, RMS sigma {info[k]['rms_waypoint_sigma_if_dropped_m']:.2f} m if dropped)"
                             for k in r.prediction.most_informative_waypoints[:3])
-            lines.append(f"  most informative waypoints (row from 0): {top}")
-            for reason in r.observability.reasons:
+            if top:
+                lines.append(f"  most informative waypoints (row from 0): {top}")
+            for reason in () if r.observability is None else r.observability.reasons:
                 lines.append(f"  geometry: {reason}")
     if len(plans) > 1:
         ranked = sorted(plans, key=plan_score)

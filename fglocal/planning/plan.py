@@ -40,10 +40,13 @@ import numpy as np
 from fglocal.core import measurement
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.checks import as_array, as_flag, as_positive, as_real
+from fglocal.core.drift_spec import DriftSpec
 from fglocal.core.findings import Code, Finding
 from fglocal.core.measurement import range_geometry
+from fglocal.core.options import RobustLoss
 from fglocal.core.problem import MAX_ABS_COORDINATE_M, RangeProblem, Trajectories
 from fglocal.core.so3 import geodesic_angle_rad, rotation_from_yaw_pitch_roll_deg, skew
+from fglocal.drift.chain import solve_drift
 from fglocal.errors import InputError
 from fglocal.models import Model, Pose6, get_model
 from fglocal.pipeline.determination import weak_findings
@@ -77,6 +80,13 @@ class PlanParams:
         seed: of those draws.
         accuracy_m: the 95 % waypoint half-width the mission needs [m], or None: a plan predicted
             beyond it is ``weak`` (as ``SolveParams.accuracy_m``).
+        robust: None, or the m-estimator the flight's ranges will be solved with: the noisy draws
+            are solved by the robust pipeline (consensus, m-estimator, rejection, least-squares
+            refit on the inliers), so the region predicted is the robust solve's, and the share of
+            Gaussian ranges its outlier test flags (its false alarms) is reported. The Gaussian
+            bound is unchanged: the refit on the inliers is least squares.
+        ins_drift: None (one rigid frame), or the :class:`fglocal.core.drift_spec.DriftSpec` the flight
+            will be solved with: the prediction is the drift chain's (:func:`plan_drift`).
     """
 
     sigma_m: float | None = None
@@ -90,9 +100,15 @@ class PlanParams:
     region_trials: int = 20
     seed: int = 0
     accuracy_m: float | None = None
+    robust: RobustLoss | str | None = None
+    ins_drift: DriftSpec | None = None
 
     def __post_init__(self) -> None:
+        if self.ins_drift is not None and not isinstance(self.ins_drift, DriftSpec):
+            raise InputError(f"ins_drift must be None or a fglocal.DriftSpec (parse a spec with fglocal.DriftSpec.parse), got {type(self.ins_drift).__name__}")
         model = get_model(self.model)
+        if self.robust is not None:
+            object.__setattr__(self, "robust", RobustLoss.parse(self.robust, "robust", " (or None)"))
         object.__setattr__(self, "model", model)
         for name in ("yaw_deg", "pitch_deg", "roll_deg"):
             object.__setattr__(self, name, as_real(getattr(self, name), name, "an angle in degrees"))
@@ -120,7 +136,8 @@ class PlanParams:
     @property
     def solve_params(self) -> SolveParams:
         """The pipeline's settings for this plan's model and range calibration."""
-        return SolveParams(model=self.model, estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, accuracy_m=self.accuracy_m)
+        return SolveParams(model=self.model, estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, accuracy_m=self.accuracy_m,
+                           robust=self.robust, ins_drift=self.ins_drift)
 
 
 def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
@@ -132,14 +149,17 @@ def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
     rng = np.random.default_rng([params.seed, PREDICTION_STREAM])
     solve_params = params.solve_params
     sigma = np.asarray(problem.sigma_m, dtype=float)  # a plan always has one
-    widths, largest, non_gaussian, ambiguous, weak, short, solved = [], [], 0, 0, 0, 0, 0
+    widths, largest, non_gaussian, ambiguous, weak, short, solved, flagged = [], [], 0, 0, 0, 0, 0, []
     for _ in range(params.region_trials):
         noisy = np.abs(problem.range_m + sigma * rng.standard_normal(problem.num_measurements))
         try:
-            result = solve_rigid(dataclasses.replace(problem, range_m=noisy), solve_params)
+            drawn = dataclasses.replace(problem, range_m=noisy)
+            result = solve_rigid(drawn, solve_params) if params.ins_drift is None else solve_drift(drawn, solve_params)
         except (ProblemError, SolverError):
             continue
         solved += 1
+        if result.outliers is not None:
+            flagged.append(float(np.mean(result.outliers)))
         ambiguous += result.status == Status.AMBIGUOUS
         weak += any(f.code == Code.WEAK_REGION for f in result.findings)
         short += any(f.code == Code.ACCURACY_NOT_MET for f in result.findings)
@@ -155,7 +175,8 @@ def predict_region(problem: RangeProblem, params: PlanParams) -> dict:
             "non_gaussian_fraction": non_gaussian / len(widths) if widths else None,
             "ambiguous_fraction": ambiguous / solved if solved else None,
             "weak_fraction": weak / solved if solved else None,
-            "accuracy_not_met_fraction": short / solved if solved and params.accuracy_m is not None else None}
+            "accuracy_not_met_fraction": short / solved if solved and params.accuracy_m is not None else None,
+            "outlier_false_alarm_fraction": float(np.mean(flagged)) if flagged else None}
 
 
 def draw_findings(region: dict, params: PlanParams) -> list[Finding]:
@@ -223,6 +244,8 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
         raise InputError(f"{source}: agent {traj.agent!r}: under the assumed transform the agent sits on the reference at row {k + 1} (range 0); "
                          "give the assumed transform with --yaw-deg and --translation")
     problem = RangeProblem(traj.ref_position_m, traj.local_position_m, ranges, sigma_m=sigma, time_s=traj.time_s, agent=traj.agent)
+    if params.ins_drift is not None:
+        return plan_drift(traj, params, problem)
     solve_params = params.solve_params
     calibration = solve_params.calibration
     n, dof = problem.num_measurements, solve_params.dof
@@ -263,6 +286,43 @@ def plan_agent(traj: Trajectories, params: PlanParams, source: str = "") -> Agen
                    calibration=CalibrationPart(params.estimate_bias, 0.0, covariances.bias_var_m2, params.estimate_scale, 0.0, covariances.scale_var),
                    uncertainty=UncertaintyPart(covariances.pose, covariances.model, predicted_sigmas),
                    diagnostics=DiagnosticsPart(tuple(findings), fisher=observability.fisher, observability=observability))
+
+
+def plan_drift(traj: Trajectories, params: PlanParams, problem: RangeProblem) -> AgentResult:
+    """The plan of a flight solved with a drifting INS (``params.ins_drift``): the drift chain
+    (:func:`fglocal.drift.chain.solve_drift`) on the noise-free ranges at the assumed transform,
+    started there (the frame is known, so no window is searched for a seed).
+    Its residuals are zero, so its estimate is the truth and its marginals are the chain's
+    Cramer-Rao bound (J^T W J)^-1 over every waypoint variable, the between-factors' random walks
+    included: the predicted covariance of the frame at the first waypoint and of every waypoint.
+    The draws, when asked for, are solved by the drift chain too. The leverages of the rigid plan
+    (one rigid frame's rank-one downdates) do not apply and are not reported."""
+    chain = solve_drift(problem, dataclasses.replace(params.solve_params, region=None), (params.world_R_local, np.asarray(params.translation_m, dtype=float)))
+    n, dof = problem.num_measurements, params.solve_params.dof
+    prediction = Prediction(params.world_R_local, np.asarray(params.translation_m, dtype=float), (params.yaw_deg, params.pitch_deg, params.roll_deg))
+    sigma = np.asarray(problem.sigma_m, dtype=float)  # a plan always has one
+    fit = FitPart(np.zeros(n), sigma, float(np.mean(sigma)), False)
+    # the flight's geometry as one rigid frame (its Fisher rank and shape findings), beside the chain's own findings
+    observability = assess(problem, params.world_R_local, np.asarray(params.translation_m, dtype=float), params.model, params.solve_params.calibration)
+    diagnostics = DiagnosticsPart(tuple(observability.findings) + tuple(chain.findings), fisher=observability.fisher, observability=observability)
+    compose = functools.partial(AgentResult.compose, traj.agent, num_measurements=n, model=params.model.name, dof=dof, fit=fit,
+                                drift=chain.drift)
+    calibration = CalibrationPart(params.estimate_bias, estimate_scale=params.estimate_scale)
+    if chain.world_sigmas is None or chain.world_R_local is None or chain.world_t_local is None:
+        return compose(chain.status, chain.status_reason, calibration=calibration, prediction=prediction, diagnostics=diagnostics)
+    findings = list(diagnostics.findings)
+    region = predict_region(problem, params) if params.region_trials else None
+    if region is not None:  # the chain's own verdict was judged on its marginals: the draws decide instead
+        findings = [f for f in findings if f.code not in (Code.WEAK_REGION, Code.ACCURACY_NOT_MET)] + draw_findings(region, params)
+    status, reason = decide_status(findings)
+    variances = np.sum(chain.world_sigmas.waypoint_sigma_m**2, axis=1)
+    prediction = dataclasses.replace(prediction, rms_waypoint_sigma_m=float(np.sqrt(np.mean(variances))), region_95=region)
+    calibration = CalibrationPart(params.estimate_bias, 0.0, None if chain.range_bias_sigma_m is None else chain.range_bias_sigma_m**2,
+                                  params.estimate_scale, 0.0, None if chain.range_scale_sigma is None else chain.range_scale_sigma**2)
+    return compose(status, reason, pose=PosePart(chain.world_R_local, chain.world_t_local, problem.local_position_m, chain.waypoints_world_m),
+                   prediction=prediction, calibration=calibration,
+                   uncertainty=UncertaintyPart(chain.covariance, chain.model_covariance, chain.world_sigmas),
+                   diagnostics=dataclasses.replace(diagnostics, findings=tuple(findings)))
 
 
 @dataclasses.dataclass(frozen=True)
