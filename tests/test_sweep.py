@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from fglocal.cli.main import main
@@ -275,3 +276,35 @@ def test_sweep_command_takes_the_model_and_the_calibration(tmp_path, capsys):
     assert cells[0]["nees_dof"] == 4 and cells[0]["trials"] == 2
     trials = load_results(out)
     assert all(abs(t["methods"]["fglocal"]["range_scale"] - 0.01) < 1e-3 for t in trials.values())
+
+
+def test_a_drift_sweep_solves_each_trial_as_a_chain_and_its_marginals_stay_conservative(tmp_path, capsys):
+    """--ins-drift in a sweep: each rigid trial solved by the drift chain (the zero-drift special
+    case). Nearly noise-free (120 dB) the chain returns the truth within 5 of its own sigmas (at
+    160 dB gtsam's iSAM2 finds the chain too ill-conditioned, and the trial is `unobservable` with
+    that sentence); on 12 seeded trials at 40 dB its frame's NEES is at most the rigid dof on
+    average (the chain's covariance carries random walks the truth does not have: measured mean
+    3.6 of 6 on 10 trials at N = 20); the paper's methods and the brute force are refused."""
+    from fglocal.core.drift_spec import DriftSpec
+    from fglocal.drift.chain import solve_drift
+    from fglocal.simulation.sweep import MeasurementSpec, trial_problem, trial_seed
+
+    m = MeasurementSpec(ins_drift=DriftSpec())
+    scenario = simulate(14, snr_db=120.0, seed=trial_seed(3, "random_walk", 14, 0), kind="random_walk", frame="so3")
+    problem, truth = trial_problem(scenario, m)
+    result = solve_drift(problem, m.solve_params())
+    assert result.status.value == "ok" and result.world_sigmas is not None
+    error = np.abs(result.world_t_local - truth.world_t_local)
+    assert np.all(error <= 5 * result.world_sigmas.translation_sigma_m), (error, result.world_sigmas.translation_sigma_m)
+    record = run_trial(TrialSpec("random_walk", 120.0, 14, 0, 3, ("fglocal",), "so3", 0, m))
+    assert record["methods"]["fglocal"]["translation_error_m"] == pytest.approx(float(np.linalg.norm(error)), rel=1e-6)
+    grid = SweepGrid(snr_db=(40.0,), n=(20,), trials=12, seed=5, measurement=m)
+    (cell,) = summarize(grid, {r["id"]: r for r in (run_trial(spec) for spec in grid.trials_specs())})
+    assert cell["failed"] == 0 and cell["nees_dof"] == 6 and cell["nees_mean"] <= 6.0, cell
+    with pytest.raises(InputError, match="--method sdp_lm.*drifting frame"):
+        SweepGrid(snr_db=(30.0,), n=(10,), trials=1, methods=("sdp_lm",), measurement=m)
+    with pytest.raises(InputError, match="--brute-force searches the 6 unknowns"):
+        SweepGrid(snr_db=(30.0,), n=(10,), trials=1, brute_force_starts=3, measurement=m)
+    out = tmp_path / "s.jsonl"
+    assert main(["sweep", "--snr", "40", "--n", "12", "--trials", "2", "--ins-drift", "time=0.1", "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    assert json.loads(out.read_text().splitlines()[0])["config"]["measurement"]["ins_drift"]["time_m_per_sqrt_s"] == 0.1

@@ -34,6 +34,8 @@ def add_parser(commands) -> None:
                       help="methods, any of: " + "; ".join(f"{name} ({what})" for name, what in METHODS.items()) + ". Default fglocal")
     grid.add_argument("--frame", default="so3", metavar="FRAME", help="local frame, one of " + ", ".join(FRAME_KINDS) + " (default so3; yaw: gravity-aligned)")
     grid.add_argument("--brute-force", default="0", metavar="STARTS", help="random-start LM runs per trial to find the best cost (default 0: off)")
+    from fglocal.cli.solve import drift_spec
+    from fglocal.core.drift_spec import DriftSpec
     from fglocal.core.options import RobustLoss
     from fglocal.models import MODEL_NAMES
 
@@ -43,6 +45,9 @@ def add_parser(commands) -> None:
     measurement.add_argument("--estimate-bias", action="store_true", help="estimate one range bias per trial")
     measurement.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per trial (range = (1 + k) distance [+ bias])")
     measurement.add_argument("--robust", choices=RobustLoss.names(), help="robust m-estimator (consensus initialization, outlier rejection)")
+    measurement.add_argument("--ins-drift", nargs="?", const=DriftSpec(), type=drift_spec, metavar="SPEC",
+                             help="solve every trial as a drift chain (SPEC as for 'fglocal solve --ins-drift'): the trials' frames are rigid, "
+                                  "so the sweep measures what modelling drift costs and whether its marginals stay honest")
     measurement.add_argument("--range-bias", type=finite_float, default=0.0, metavar="M", help="the ranges' true bias b [m] (default 0)")
     measurement.add_argument("--range-scale", type=finite_float, default=0.0, metavar="K", help="the ranges' true scale error k [-] (default 0)")
     output = sweep.add_argument_group("output")
@@ -77,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         frame=choice_list(args.frame, "--frame", FRAME_KINDS)[0],
         brute_force_starts=int_option(args.brute_force, "--brute-force", 0, "give 0 (off) or up to 100000 random starts", 100_000),
         measurement=MeasurementSpec(model=args.model, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale, robust=args.robust,
-                                    true_bias_m=args.range_bias, true_scale=args.range_scale),
+                                    true_bias_m=args.range_bias, true_scale=args.range_scale, ins_drift=args.ins_drift),
     )
     workers = None if args.workers is None else int_option(args.workers, "--workers", 1, "give 1 to 1024 workers", 1024)
     check_output_file(args.out, "--out")

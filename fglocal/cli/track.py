@@ -43,6 +43,8 @@ def add_parser(commands) -> None:
                        "the cheap updates leave the flagged ranges out")
     model.add_argument("--estimate-bias", action="store_true", help="estimate one constant range offset per agent")
     model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
+    model.add_argument("--ins-drift", nargs="?", const="", metavar="SPEC", help="refused, with the reason: the tracker holds one rigid frame; "
+                       "solve a drifting INS with 'fglocal solve --ins-drift'")
     solver = track.add_argument_group("solver")
     solver.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
     verdict = track.add_argument_group("verdict")
@@ -78,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.pipeline.params import SolveParams
     from fglocal.pipeline.regions import RegionSettings
 
+    if args.ins_drift is not None:
+        raise InputError("--ins-drift: a drifting INS adds a pose variable with every waypoint, so each range changes the unknowns "
+                             "that the tracker's O(1) update holds fixed (one rigid frame and its calibration); solve the ranges so far with 'fglocal solve FILE --ins-drift'")
     check_output_file(args.jsonl, "--jsonl", allow_stdout=True)
     params = SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                          region=None if args.no_region else RegionSettings(), accuracy_m=args.accuracy)

@@ -260,7 +260,9 @@ class RangeTracker:
         if model is not None:
             params = dataclasses.replace(params, model=model)
         if params.ins_drift is not None:
-            raise InputError("RangeTracker tracks a rigid frame; drop params.ins_drift (run solve_agent on the whole flight for a drifting INS)")
+            raise InputError("RangeTracker: a drifting INS adds a pose variable with every waypoint, so each range changes the unknowns "
+                             "that the tracker's O(1) update holds fixed (one rigid frame and its calibration); drop params.ins_drift, or solve the ranges so far with "
+                             "solve_agent(problem, SolveParams(ins_drift=...))")
         engine = TrackerEngine.parse(engine, "engine")
         self.sigma_m = None if sigma_m is None else positive_number(sigma_m, "sigma_m", "a positive range standard deviation [m], or None")
         self.params = params
@@ -486,4 +488,8 @@ class RangeTracker:
         best = track.minima[0]
         predicted = range_prediction_variance(self.params.model, self.params.calibration, track.norm, best, track.joint, ref, local)
         _, dist = range_geometry(best.rotation, best.translation, ref[None, :], local[None, :])
-        return abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0])) / np.sqrt(predicted + sigma**2)
+        residual = abs(float(measurement.residuals(dist, best.bias_m, best.scale, measured)[0]))
+        variance = predicted + sigma**2
+        if not variance > 0.0:  # a noise-free fit (sigma estimated as 0): only a range it does not explain is surprising
+            return 0.0 if residual <= 1e-9 * max(float(measured), 1.0) else float("inf")
+        return residual / float(np.sqrt(variance))

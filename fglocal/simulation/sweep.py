@@ -29,10 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fglocal.core.drift_spec import DriftSpec
 from fglocal.core.options import RobustLoss
 from fglocal.core.parallel import check_dask_address
 from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import random_rotation
+from fglocal.drift.chain import solve_drift
 from fglocal.errors import InputError, ProblemError, SolverError
 from fglocal.simulation.scenario import FRAME_KINDS, MAX_SNR_DB, TRAJECTORY_KINDS, simulate
 
@@ -66,6 +68,12 @@ class MeasurementSpec:
         estimate_bias, estimate_scale: the range calibration estimated (``--estimate-bias``/``--estimate-scale``).
         robust: a robust estimator (:class:`fglocal.core.options.RobustLoss` or its name) or None.
         true_bias_m, true_scale: the ranges' true calibration, d = (1 + k) |p - x| + b + noise.
+        ins_drift: None, or the :class:`fglocal.core.drift_spec.DriftSpec` the trials are solved with
+            (``--ins-drift``): the method fglocal runs the drift chain on each trial (the scenarios'
+            frames are rigid, the chain's zero-drift special case), so the sweep measures what
+            modelling drift costs and whether its marginals stay honest where the INS does not drift;
+            the frame reported is the chain's at the first waypoint, and the CRLB column stays the
+            rigid bound (the chain's is never below it).
     """
 
     model: str = "6dof"
@@ -74,9 +82,13 @@ class MeasurementSpec:
     robust: str | None = None
     true_bias_m: float = 0.0
     true_scale: float = 0.0
+    ins_drift: DriftSpec | None = None
 
     def __post_init__(self) -> None:
         from fglocal.core.calibration import PHYSICAL_SCALE_FACTOR
+
+        if self.ins_drift is not None and not isinstance(self.ins_drift, DriftSpec):
+            raise InputError(f"ins_drift must be None or a fglocal.DriftSpec (parse a spec with fglocal.DriftSpec.parse), got {type(self.ins_drift).__name__}")
         from fglocal.models import MODEL_NAMES
 
         if self.model not in MODEL_NAMES:
@@ -95,13 +107,14 @@ class MeasurementSpec:
     @property
     def is_paper(self) -> bool:
         """The paper's measurement model and estimator: 6 DOF, no calibration, least squares."""
-        return self.model == "6dof" and not self.estimate_bias and not self.estimate_scale and self.robust is None
+        return self.model == "6dof" and not self.estimate_bias and not self.estimate_scale and self.robust is None and self.ins_drift is None
 
     def solve_params(self, **overrides):
         from fglocal.models import get_model
         from fglocal.pipeline.params import SolveParams
 
-        return SolveParams(model=get_model(self.model), estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, robust=self.robust, **overrides)
+        return SolveParams(model=get_model(self.model), estimate_bias=self.estimate_bias, estimate_scale=self.estimate_scale, robust=self.robust,
+                           ins_drift=self.ins_drift, **overrides)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,8 +173,10 @@ class SweepGrid:
         paper = [m for m in self.methods if m in PAPER_METHODS]
         if paper and not self.measurement.is_paper:
             raise InputError(f"--method {','.join(paper)}: the paper's pipeline lifts only R and T of a 6-DOF frame (16 unknowns) and fits least "
-                             "squares, so it has no yaw-only parameters, range bias or scale unknowns, or robust loss; use --method fglocal with "
-                             "--model, --estimate-bias, --estimate-scale or --robust")
+                             "squares, so it has no yaw-only parameters, range bias or scale unknowns, robust loss, or drifting frame; use --method "
+                             "fglocal with --model, --estimate-bias, --estimate-scale, --robust or --ins-drift")
+        if self.measurement.ins_drift is not None and self.brute_force_starts:
+            raise InputError("--brute-force searches the 6 unknowns of one rigid frame, while --ins-drift solves one frame per waypoint; drop one of them")
         if self.measurement.robust is not None and self.brute_force_starts:
             raise InputError("--brute-force finds the least-squares minimum, which a --robust estimate does not minimise; drop one of them")
         if self.measurement.model != "6dof" and self.frame == "so3":
@@ -335,7 +350,7 @@ def run_trial(spec: TrialSpec) -> dict:
             result = None
             try:
                 if method == "fglocal":
-                    result = solve_rigid(problem, m.solve_params())
+                    result = solve_rigid(problem, m.solve_params()) if m.ins_drift is None else solve_drift(problem, m.solve_params())
                 elif method == "naive_lm":  # the comparison methods as published: the Gaussian marginal only
                     rot = np.eye(3)
                     naive = InitialEstimate(rot, problem.ref_position_m.mean(axis=0) - problem.local_position_m.mean(axis=0), "given")
