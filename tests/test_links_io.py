@@ -128,3 +128,28 @@ def test_links_subprocess(tmp_path, rng):
     done = subprocess.run([sys.executable, "-m", "fglocal.cli", "solve", str(path), "--json", "-"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["agents"]["B"]["status"] == "ok"
+
+
+@pytest.mark.parametrize("model", ["4dof", "planar"])
+def test_solve_links_csv_with_a_model(tmp_path, capsys, model):
+    problem, truth = random_network(np.random.default_rng(21), {"A": 10, "B": 4}, {("A", "B"): 9}, sigma_m=0.5, model=model)
+    path = tmp_path / "links.csv"
+    write_links_csv(path, problem)
+    assert main(["solve", str(path), "--model", model, "--json", str(tmp_path / "r.json")]) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    for name in ("A", "B"):
+        agent = report["agents"][name]
+        assert agent["status"] == "ok" and agent["model"] == model and len(agent["model_covariance"]["matrix"]) == {"4dof": 4, "planar": 3}[model]
+        assert np.linalg.norm(np.array(agent["translation"]) - truth[name][1]) < 10.0
+        assert agent["yaw_pitch_roll_deg"][1:] == pytest.approx([0.0, 0.0], abs=1e-9)  # gravity-aligned frames
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("flag", [["--robust", "huber"], ["--estimate-bias"], ["--estimate-scale"], ["--ins-drift"], ["--no-search"]])
+def test_options_a_network_refuses_say_why_in_one_line(tmp_path, capsys, rng, flag):
+    problem, _ = random_network(rng, {"A": 9}, sigma_m=0.3)
+    path = tmp_path / "links.csv"
+    write_links_csv(path, problem)
+    assert main(["solve", str(path), *flag]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{flag[0]} does not apply to a network" in err and f"drop {flag[0]}" in err

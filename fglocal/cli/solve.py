@@ -90,17 +90,13 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.io.csv_files import detect_csv_format, read_measurements_csv, read_text
     from fglocal.io.report import clean, format_summary, report_dict
     from fglocal.localize import check_solvable, solve
-    from fglocal.models import DEFAULT_MODEL
 
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     text = read_text(args.input)  # read once: the input may be a pipe
     csv_format = detect_csv_format(args.input, text)
     if network.wanted(args, csv_format):  # links CSV or a network option: one joint graph
-        if (args.model != DEFAULT_MODEL or args.robust is not None or args.estimate_bias or args.estimate_scale or args.ins_drift is not None
-                or args.no_search):
-            raise InputError(f"{args.input}: --model, --robust, --estimate-bias, --estimate-scale, --ins-drift and --no-search apply to agent-by-agent solves, "
-                             "not to networks (a links CSV or --network/--gps-sigma/--ins-sigma); drop one of them")
+        network.refuse_agent_only_options(args)
         if args.truth is not None:
             raise InputError(f"{args.input}: --truth compares agent-by-agent solves, not networks; drop --truth (or the network options)")
         return network.run(args, csv_format, text)

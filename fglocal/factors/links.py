@@ -1,7 +1,7 @@
 """Ranges between two GPS-denied agents, and ranges whose end points are variables.
 
 Each end of a range is a world point  p = T p_local  where T is an agent's ``world_T_local``
-(a Pose3 variable) or the identity (the reference, whose coordinates are world coordinates),
+(a Pose3 variable, or the variable of any pose model of :mod:`fglocal.models`) or the identity (the reference, whose coordinates are world coordinates),
 and p_local is either a known point or a Point3 variable (the GPS-noise and INS-noise options).
 With u = (p_a - p_b) / |p_a - p_b| and e = |p_a - p_b| - range:
 
@@ -9,6 +9,9 @@ With u = (p_a - p_b) / |p_a - p_b| and e = |p_a - p_b| - range:
     de/dxi_b = -[(l_b x (R_b^T u))^T, (R_b^T u)^T],  de/dl_b = -(R_b^T u)^T,
 
 (right perturbation T * Exp([omega, v]) of each pose; for a world point without pose, R = I).
+For any other pose model the pose's row is the same row in the model's chart: the model's columns
+(``Model.factor_columns``) of the compiled terms [l x R^T u, R^T u, u], which is the full row times
+the model's basis B(R) (:mod:`fglocal.models.base`); the Pose3 link is the case B = Pose3's tangent.
 """
 
 from __future__ import annotations
@@ -21,39 +24,81 @@ from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
 from fglocal.factors.range_kernel import range_terms
+from fglocal.models import Model, Pose6, get_model
 
 #: The Pose3 tangent's columns of the compiled row (fglocal.factors.range_kernel).
 POSE3_COLUMNS = np.arange(6)
 
 
+def link_range_errors_and_jacobians(model: str | Model, a_pose: tuple[np.ndarray, np.ndarray], b_pose: tuple[np.ndarray, np.ndarray],
+                                    a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
+    """Errors (M,) |R_a l_a + T_a - R_b l_b - T_b| - range of ranges between two agents of ``model``
+    and their (M, model.dof) Jacobians in each agent's parameters (``a_pose``, ``b_pose``: (R, T)).
+
+    ``a_local``/``b_local`` are (M, 3) INS points of agents a and b in their own frames [m].
+    """
+    model = get_model(model)
+    columns = np.array(model.factor_columns, dtype=np.int64)
+    (a_rot, a_t), (b_rot, b_t) = a_pose, b_pose
+    a_world = rotate_rows(a_rot, a_local) + a_t
+    b_world = rotate_rows(b_rot, b_local) + b_t
+    # the measurement model's row at each end, the other end's world point as its x (compiled):
+    # d|p_a - p_b| / d delta_a, and the same distance's d / d delta_b, in the model's chart
+    dist, jac_a = range_terms(a_rot, a_t, b_world, a_local, columns, 0.0, want_jacobian)
+    error = residuals(dist, 0.0, 0.0, range_m)
+    if not want_jacobian:
+        return error, None, None
+    _, jac_b = range_terms(b_rot, b_t, a_world, b_local, columns, 0.0, True)
+    return error, jac_a, jac_b
+
+
 def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
-    """Vectorised errors (M,) of ranges between two agents and their (M, 6) Jacobians for each pose.
+    """Vectorised errors (M,) of ranges between two agents and their (M, 6) Jacobians for each pose
+    (:func:`link_range_errors_and_jacobians` of the 6-DOF model).
 
     ``a_local``/``b_local`` are (M, 3) INS points of agents a and b in their own frames [m].
     """
     a_matrix, b_matrix = a_T.matrix(), b_T.matrix()
-    a_world = rotate_rows(a_matrix[:3, :3], a_local) + a_matrix[:3, 3]
-    b_world = rotate_rows(b_matrix[:3, :3], b_local) + b_matrix[:3, 3]
-    # the measurement model's row at each end, the other end's world point as its x (compiled):
-    # d|p_a - p_b| / d xi_a, and the same distance's d / d xi_b
-    dist, jac_a = range_terms(a_matrix[:3, :3], a_matrix[:3, 3], b_world, a_local, POSE3_COLUMNS, 0.0, want_jacobian)
-    error = residuals(dist, 0.0, 0.0, range_m)
-    if not want_jacobian:
-        return error, None, None
-    _, jac_b = range_terms(b_matrix[:3, :3], b_matrix[:3, 3], a_world, b_local, POSE3_COLUMNS, 0.0, True)
-    return error, jac_a, jac_b
+    return link_range_errors_and_jacobians(Pose6(), (a_matrix[:3, :3], a_matrix[:3, 3]), (b_matrix[:3, :3], b_matrix[:3, 3]),
+                                           a_local, b_local, range_m, want_jacobian)
 
 
-def _pose_pose_error(a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray):
+def _link_error(model: Model, a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray):
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         keys = this.keys()
-        err, jac_a, jac_b = pose_pose_range_errors_and_jacobians(values.atPose3(keys[0]), values.atPose3(keys[1]), a_local, b_local, ranges, jacobians is not None)
+        err, jac_a, jac_b = link_range_errors_and_jacobians(model, model.from_values(values, keys[0]), model.from_values(values, keys[1]),
+                                                            a_local, b_local, ranges, jacobians is not None)
         if jacobians is not None:
             jacobians[0] = jac_a
             jacobians[1] = jac_b
         return err
 
     return error
+
+
+def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None) -> gtsam.CustomFactor:
+    """All ranges between two GPS-denied agents as one factor on their variables of ``model`` (the
+    model's gtsam variable at each key; M-dimensional error; gtsam's order after the model).
+
+    Args:
+        model: the pose model (or its name) of both agents.
+        a_key, b_key: the caller's keys of the two agents' variables, distinct.
+        range_m: (M,) measured distances [m], > 0.
+        noise_model: an M-dimensional gtsam noise model, a sigma [m] (scalar or (M,)), or None (unit weights).
+        a_local_m, b_local_m: (M, 3) each agent's INS point at each range, in its own frame [m].
+
+    error_k = |R_a l_a,k + T_a - R_b l_b,k - T_b| - range_k (Jacobians in the module docstring).
+    """
+    where = "model_link_range_factor"
+    model = get_model(model)
+    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
+    if a == b:
+        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
+    ranges = as_ranges(range_m, where)
+    n = len(ranges)
+    a_local = as_points(a_local_m, n, "a_local_m", where)
+    b_local = as_points(b_local_m, n, "b_local_m", where)
+    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _link_error(model, a_local, b_local, ranges))
 
 
 def batch_pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None) -> gtsam.CustomFactor:
@@ -78,7 +123,7 @@ def batch_pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model=No
     n = len(ranges)
     a_local = as_points(a_local_m, n, "a_local_m", where)
     b_local = as_points(b_local_m, n, "b_local_m", where)
-    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _pose_pose_error(a_local, b_local, ranges))
+    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _link_error(Pose6(), a_local, b_local, ranges))
 
 
 def pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model, a_local_position, b_local_position) -> gtsam.CustomFactor:
@@ -100,7 +145,7 @@ def pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model, a_local
     noise = as_noise(noise_model, 1, where)
     a_local = as_point(a_local_position, "a_local_position", where)[None, :]
     b_local = as_point(b_local_position, "b_local_position", where)[None, :]
-    return gtsam.CustomFactor(noise, [a, b], _pose_pose_error(a_local, b_local, np.array([measured])))
+    return gtsam.CustomFactor(noise, [a, b], _link_error(Pose6(), a_local, b_local, np.array([measured])))
 
 
 def range_factor_with_point_variables(range_m, noise_model=None, *,

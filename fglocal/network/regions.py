@@ -5,7 +5,11 @@ The statistic is the joint graph's: for agent i at pose x_i,
     stat(x_i) = min over the other poses of  sum w r^2 (x_i, others)  -  its global minimum,
 
 the profile of the joint likelihood in x_i (w = 1/sigma^2; with sigma estimated, the pooled
-sigma of the whole graph, and the F form of the threshold on its M - 6 K degrees of freedom).
+sigma of the whole graph, and the F form of the threshold on its M - dof K degrees of freedom).
+x_i and the others are poses of the network's model (:mod:`fglocal.models`): the re-optimisation
+steps in the model's parameters (the full row [l x R^T u, u] in (omega, dt) times the model's
+basis B(R), then ``Model.retract``; for 6 DOF the (omega, dt) chart itself), and a waypoint's
+region has the model's ``waypoint_dims`` (2 for the planar model, whose heights are given).
 Two constructions, by what the agent's ranges reach:
 
 * **star agent** (every range it has in the graph goes to the reference): its poses appear in no
@@ -46,16 +50,16 @@ from scipy import special
 from fglocal.core import measurement
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import exp_map, log_map
-from fglocal.models import get_model
+from fglocal.models import Model, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
 from fglocal.pipeline.regions import Region, RegionSettings, compute_region
 from fglocal.pipeline.uncertainty import point_covariances_world
 
-#: The pose model of every network agent (6-DOF world_T_local, 3-D waypoints).
+#: The default pose model of network agents (6-DOF world_T_local, 3-D waypoints).
 NETWORK_MODEL = "6dof"
-#: Dimension of a waypoint's profile region (the F form's numerator degrees of freedom).
+#: Dimension of a waypoint's profile region for that model (the F form's numerator degrees of freedom).
 WAYPOINT_DIMS = 3
-#: Degrees of freedom of one agent's pose.
+#: Degrees of freedom of one agent's pose in that model.
 POSE_DOF = 6
 #: At most this many linked agents are re-optimised with the agent held (nearest through links
 #: first); the others stay at the joint estimate (exact for a chain ref-A-B).
@@ -121,7 +125,9 @@ class JointProfile:
     """stat(x_i) of the docstring at many poses of agent i at once: the linked agents re-optimised
     (batched Gauss-Newton with Levenberg damping) with i held, every range touching i or them."""
 
-    def __init__(self, problem: NetworkProblem, agent: int, poses, used: np.ndarray, sigma_m: np.ndarray):
+    def __init__(self, problem: NetworkProblem, agent: int, poses, used: np.ndarray, sigma_m: np.ndarray, model: str | Model = NETWORK_MODEL):
+        self.model = get_model(model)
+        self.dof = self.model.dof
         self.others = linked_agents(problem, agent, used, set(poses))
         moving = {agent, *self.others}
         rows = np.flatnonzero(used & (np.isin(problem.a_index, list(moving)) | np.isin(problem.b_index, list(moving))))
@@ -163,16 +169,25 @@ class JointProfile:
         if not jacobian:
             return r, None
         u = diff / np.maximum(dist, 1e-12)[..., None]
-        jac = np.zeros(r.shape + (POSE_DOF * len(self.others),))
+        d = self.dof
+        jac = np.zeros(r.shape + (d * len(self.others),))
         for kind, local, sign in ((ka, la, 1.0), (kb, lb, -1.0)):
             for s in range(len(self.others)):
                 sel = np.flatnonzero(kind == s)
                 if not len(sel):
                     continue
                 ru = np.matmul(u[:, sel], rot_o[:, s])  # R^T u
-                jac[:, sel, POSE_DOF * s:POSE_DOF * s + 3] += sign * np.cross(local[sel], ru)  # d r / d omega (R Exp(omega))
-                jac[:, sel, POSE_DOF * s + 3:POSE_DOF * s + 6] += sign * u[:, sel]  # d r / d t
+                # d r / d (omega (R Exp(omega)), dt): the full row; the model's columns are it times B(R)
+                full = sign * np.concatenate([np.cross(local[sel], ru), u[:, sel]], axis=-1)
+                jac[:, sel, d * s:d * s + d] += full if isinstance(self.model, Pose6) else np.matmul(full, self.model.basis(rot_o[:, s]))
         return r, jac * self.sqrt_w[:, None]
+
+    def _step(self, rot_o, t_o, step):
+        """The others moved by ``step`` (B, K, dof): (omega, dt) for 6 DOF, else ``Model.retract``."""
+        if isinstance(self.model, Pose6):
+            return rot_o @ exp_map(step[..., :3]), t_o + step[..., 3:]
+        rot_n, t_n = self.model.retract(rot_o.reshape(-1, 3, 3), t_o.reshape(-1, 3), step.reshape(-1, self.dof))
+        return rot_n.reshape(rot_o.shape), t_n.reshape(t_o.shape)
 
     def ssr(self, rot_i: np.ndarray, t_i: np.ndarray) -> np.ndarray:
         """(B,) min over the linked agents of sum w r^2, agent i held at each (rot_i (B, 3, 3), t_i (B, 3)):
@@ -197,16 +212,15 @@ class JointProfile:
         if not self.others:
             return cost
         damping = np.full(count, PROFILE_DAMPING)
-        dim = POSE_DOF * len(self.others)
+        dim = self.dof * len(self.others)
         for _ in range(PROFILE_ITERATIONS):
             r, jac = self._residuals(rot_i, t_i, rot_o, t_o, True)
             hess = np.matmul(jac.transpose(0, 2, 1), jac)
             grad = np.matmul(jac.transpose(0, 2, 1), r[..., None])[..., 0]
             diag = np.einsum("bii->bi", hess)
             lhs = hess + (damping[:, None] * np.maximum(diag, 1e-12))[:, :, None] * np.eye(dim)
-            step = -np.linalg.solve(lhs, grad[..., None])[..., 0].reshape(count, -1, POSE_DOF)
-            rot_n = rot_o @ exp_map(step[..., :3])
-            t_n = t_o + step[..., 3:]
+            step = -np.linalg.solve(lhs, grad[..., None])[..., 0].reshape(count, -1, self.dof)
+            rot_n, t_n = self._step(rot_o, t_o, step)
             r_n, _ = self._residuals(rot_i, t_i, rot_n, t_n, False)
             cost_n = np.sum(r_n**2, axis=1)
             better = cost_n < cost
@@ -264,7 +278,7 @@ def candidate_factors(own: RangeProblem, sigma_eff: np.ndarray, covariance: np.n
 
 def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, rows_used: np.ndarray, covariances: Mapping[int, np.ndarray],
                  pooled_sigma_m: float | None, residual_dof: int, settings: RegionSettings, own: RangeProblem, seeds,
-                 neighbour_regions: Mapping[int, Region] | None = None) -> Region | None:
+                 neighbour_regions: Mapping[int, Region] | None = None, model: str | Model = NETWORK_MODEL) -> Region | None:
     """Agent ``agent``'s region (module docstring), or None when none can be computed.
 
     Args:
@@ -272,23 +286,25 @@ def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, r
         used: rows of the joint graph; rows_used: the agent's, in its report's order.
         covariances: the joint marginals (6x6, gtsam's right tangent) of the agents that have one.
         pooled_sigma_m: the graph's estimated sigma when the problem gives none (else ignored).
-        residual_dof: M - 6 K of the joint graph (the F form's denominator with sigma estimated).
+        residual_dof: M - dof K of the joint graph (the F form's denominator with sigma estimated).
         own: its effective problem (ranges to the reference and to the localized neighbours).
         seeds: minima to explore from, the joint estimate first.
         neighbour_regions: the regions already computed of other agents (index -> Region): a linked
             agent's samples carried along with the relative pose held are candidates too.
+        model: the network's pose model.
     """
+    model = get_model(model)
     if problem.models_position_noise:
         return None
     if problem.sigma_m is None:
         if pooled_sigma_m is None or residual_dof <= 0 or pooled_sigma_m < MIN_RELATIVE_SIGMA * float(np.mean(own.range_m)):
             return None  # no residual degrees of freedom, or an exact fit: no F threshold, no scale to explore
         own = dataclasses.replace(own, sigma_m=np.full(own.num_measurements, pooled_sigma_m))
-        settings = dataclasses.replace(settings, threshold_scale=settings.threshold_scale * f_threshold_scale(settings.level, residual_dof))
+        settings = dataclasses.replace(settings, threshold_scale=settings.threshold_scale
+                                       * f_threshold_scale(settings.level, residual_dof, model.waypoint_dims))
         sigma_rows = np.full(problem.num_ranges, pooled_sigma_m)
     else:
         sigma_rows = problem.sigma_m
-    model = get_model(NETWORK_MODEL)
     if _is_star(problem, rows_used):
         return compute_region(own, model, seeds, settings)
     if agent not in covariances:
@@ -321,10 +337,16 @@ def _towards_boundary(profile: JointProfile, ssr_min: float, thr: float, rot_c, 
     return rot_s, t_s, stat_s
 
 
-def _inside(points: np.ndarray, centres: np.ndarray, shapes: np.ndarray) -> bool:
+def _inverse(shapes: np.ndarray, dims: int) -> np.ndarray:
+    """S^-1 of waypoint ellipsoids; the pseudo-inverse for flat ones (``dims`` 2: the planar
+    model's heights are given, as :class:`fglocal.pipeline.regions.Region` inverts them)."""
+    return np.linalg.inv(shapes) if dims == 3 else np.linalg.pinv(shapes, rcond=1e-6, hermitian=True)
+
+
+def _inside(points: np.ndarray, centres: np.ndarray, shapes: np.ndarray, dims: int = WAYPOINT_DIMS) -> bool:
     """Is every point inside its ellipsoid {x : (x - c)^T S^-1 (x - c) <= 1}?"""
     d = points - centres
-    return bool(np.all(np.einsum("ni,nij,nj->n", d, np.linalg.inv(shapes), d) <= 1.0))
+    return bool(np.all(np.einsum("ni,nij,nj->n", d, _inverse(shapes, dims), d) <= 1.0))
 
 
 def _linked_region(problem, agent, poses, used, rows_used, covariance, sigma_rows, sigma_eff, settings, own, seeds, model, neighbour_regions,
@@ -334,7 +356,8 @@ def _linked_region(problem, agent, poses, used, rows_used, covariance, sigma_row
     (``ssr_min``) and that pose (``better``) as a part."""
     start = time.perf_counter()
     rot, trans = poses[agent]
-    profile = JointProfile(problem, agent, poses, used, sigma_rows)
+    profile = JointProfile(problem, agent, poses, used, sigma_rows, model)
+    dims = model.waypoint_dims
     at_estimate = float(profile.ssr(rot[None], trans[None])[0])
     ssr_min = at_estimate if ssr_min is None else ssr_min
     factors = candidate_factors(own, sigma_eff, covariance, rot, trans)
@@ -365,7 +388,7 @@ def _linked_region(problem, agent, poses, used, rows_used, covariance, sigma_row
         which = np.full(len(explored.minima), -1)
         for c in range(len(explored.minima)):  # a rung's minimum inside a part's Gaussian ellipsoids belongs to that part
             points = local @ rot_m[c].T + t_m[c]
-            near = [k for k, floor in enumerate(floors) if _inside(points, centres[k], floor)]
+            near = [k for k, floor in enumerate(floors) if _inside(points, centres[k], floor, dims)]
             if near:
                 which[c] = near[0]
             elif stat_m[c] <= thr:
@@ -423,7 +446,7 @@ def _linked_region(problem, agent, poses, used, rows_used, covariance, sigma_row
         inside = part_all == c
         if inside.any():
             d = np.einsum("bij,nj->bni", rot_all[inside], local) + t_all[inside][:, None] - centre
-            m = np.einsum("bni,nij,bnj->bn", d, np.linalg.inv(shape), d).max(axis=0)  # (N,) enclosing factor per waypoint
+            m = np.einsum("bni,nij,bnj->bn", d, _inverse(shape, dims), d).max(axis=0)  # (N,) enclosing factor per waypoint
             shape = shape * np.maximum(m, 1.0)[:, None, None]
             enlargement = max(enlargement, float(m.max()))
         shapes.append(shape)
@@ -434,4 +457,4 @@ def _linked_region(problem, agent, poses, used, rows_used, covariance, sigma_row
         samples_rotvec=log_map(rot_all), samples_t=t_all, samples_stat=stat_all, samples_minimum=part_all.astype(int),
         waypoint_centres=np.stack(centres), waypoint_shapes=np.stack(shapes), gaussian_shapes=floors[0],
         gaussian_consistent=len(part_poses) == 1 and not capped and enlargement <= GAUSSIAN_ENLARGEMENT_TOL, capped=capped,
-        seconds=time.perf_counter() - start, notes=notes, waypoint_dims=WAYPOINT_DIMS)
+        seconds=time.perf_counter() - start, notes=notes, waypoint_dims=dims)

@@ -1,11 +1,16 @@
 """Simulated networks (for tests, benchmarks and examples): one reference flying a smooth path,
-GPS-denied agents with uniformly random ``world_R_local``, ranges at random common time steps."""
+GPS-denied agents with random frames of the chosen pose model (uniformly random ``world_R_local``
+for 6 DOF; a uniform yaw about the shared vertical for 4 DOF; for the planar model a uniform yaw,
+T_z = 0 and ground robots at local height 0, so that world z = local z), ranges at random common
+time steps."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from fglocal.core.so3 import random_rotation_qr
+from fglocal.core.so3 import random_rotation_qr, rz
+from fglocal.errors import InputError
+from fglocal.models import get_model
 from fglocal.network.problem import DEFAULT_REFERENCE, NetworkProblem
 
 
@@ -30,9 +35,21 @@ def smooth_path(rng: np.random.Generator, steps: int, extent_m: float, jitter: f
     return np.sum(amp * np.sin(2 * np.pi * freq * s + phase), axis=2) + rng.normal(scale=jitter * extent_m, size=(steps, 3))
 
 
+def _agent_frame(rng: np.random.Generator, model: str, steps: int, extent: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(world_R_local, separation of the agent's centre from the reference's [m], INS path) of one agent of ``model``."""
+    rot = random_rotation_qr(rng) if model == "6dof" else rz(rng.uniform(-np.pi, np.pi))  # (the draws' order is the seeded tests')
+    local = smooth_path(rng, steps, extent)
+    separation = rng.normal(size=3)
+    if model == "planar":  # a ground robot: height 0 in both frames, horizontal separation
+        local[:, 2] = 0.0
+        separation[2] = 0.0
+    separation *= rng.uniform(500.0, 1500.0) / np.linalg.norm(separation)
+    return rot, separation, local
+
+
 def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, sigma_m: float = 0.0,
                      steps: int = 60, offset_m=(0.0, 0.0, 0.0), give_sigma: bool = True,
-                     reference: str = DEFAULT_REFERENCE) -> tuple[NetworkProblem, dict]:
+                     reference: str = DEFAULT_REFERENCE, model: str = "6dof") -> tuple[NetworkProblem, dict]:
     """A random network and its truth.
 
     Args:
@@ -40,22 +57,26 @@ def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: di
         links: ``{(a, b): count}`` ranges between agents a and b.
         sigma_m: Gaussian range noise [m]; given to the problem when ``give_sigma``.
         steps: common time steps of all trajectories (each agent's ranges use distinct steps).
-        offset_m: shift of the world frame (UTM-sized offsets).
+        offset_m: shift of the world frame (UTM-sized offsets; horizontal for the planar model).
+        model: the agents' frames: "6dof", "4dof" (gravity-aligned) or "planar" (module docstring).
 
     Returns:
         (problem, truth) with ``truth[name] = (world_R_local, world_t_local)``.
     """
     links = links or {}
+    model = get_model(model).name
+    if model == "planar" and offset_m[2] != 0.0:
+        raise InputError(f"offset_m: a planar network keeps heights (T_z = 0), so the world shift must be horizontal; got z = {offset_m[2]}")
     names = list(dict.fromkeys([*reference_ranges, *(n for pair in links for n in pair)]))
     extent = rng.uniform(300.0, 1500.0)
     ref_path = smooth_path(rng, steps, extent)
     truth, local_paths, world = {}, {}, {}
     for name in names:
-        rot = random_rotation_qr(rng)
-        local = smooth_path(rng, steps, extent)
-        separation = rng.normal(size=3)
-        separation *= rng.uniform(500.0, 1500.0) / np.linalg.norm(separation)
-        truth[name] = (rot, separation - rot @ local.mean(axis=0) + ref_path.mean(axis=0))
+        rot, separation, local = _agent_frame(rng, model, steps, extent)
+        trans = separation - rot @ local.mean(axis=0) + ref_path.mean(axis=0)
+        if model == "planar":
+            trans[2] = 0.0
+        truth[name] = (rot, trans)
         local_paths[name], world[name] = local, local @ rot.T + truth[name][1]
     t, a, b, a_point, b_point, true_range = [], [], [], [], [], []
     for name, count in reference_ranges.items():

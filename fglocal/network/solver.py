@@ -18,9 +18,20 @@ joint gtsam graph over every localized agent, then marginals per agent.
    their mean (:class:`fglocal.pipeline.refine.CentredFrame`, as for one agent). For a star the
    graph is block diagonal and elimination stays linear in the number of agents
    (``scripts/bench_network.py`` measures it).
-4. **Uncertainty**: ``gtsam.Marginals`` of the joint graph, one 6x6 right-tangent covariance per
-   agent, mapped from centred to ``world_T_local`` coordinates. With GPS or INS position
-   variables the marginal includes their error.
+4. **Uncertainty**: ``gtsam.Marginals`` of the joint graph, one covariance of the model's
+   parameters per agent, mapped from centred to ``world_T_local`` coordinates and to gtsam's 6x6
+   right-tangent covariance as one agent's solve maps it
+   (:meth:`fglocal.pipeline.refine.CentredFrame.model_covariances_to_world`). With GPS or INS
+   position variables the marginal includes their error.
+
+**Pose models** (``NetworkParams.model``, as ``SolveParams.model``): every agent's variable is the
+model's (Pose3 for 6 DOF; [psi, T] for 4 DOF; [psi, t_x, t_y] for the planar model), its
+reference ranges the model's batch factor (:func:`fglocal.factors.model.model_range_factor`), its
+links the model's two-ended factor (:func:`fglocal.factors.links.model_link_range_factor`). The
+counting rule of step 1 becomes the model's: ``model.min_unique`` ranges to the framework already
+localized (7 for 6 DOF, 5 for 4 DOF, 4 for the planar model), and the residual degrees of freedom
+are M - dof K. The planar model keeps heights: every agent's local centre takes the world
+centre's height, so that the centred T_z = (R c_l)_z + T_z - c_w,z stays 0.
 5. **Regions**: each agent's likelihood-ratio 95 % region of the joint graph, pose and waypoints
    (:mod:`fglocal.network.regions`: exact for a star agent, the joint profile for a linked one).
 """
@@ -39,10 +50,13 @@ from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
 from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
-from fglocal.core.problem import MIN_UNIQUE_MEASUREMENTS, RangeProblem
+from fglocal.core.problem import MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError
+from fglocal.factors.links import model_link_range_factor
+from fglocal.factors.model import model_range_factor
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
+from fglocal.models import Model, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
 from fglocal.network.regions import agent_region
 from fglocal.pipeline.ambiguity import Alternative
@@ -58,7 +72,8 @@ from fglocal.pipeline.solve import REGION_MAX_ROWS, SolveParams, check_solvable,
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
 
-#: Degrees of freedom of each agent's world_T_local in the joint graph.
+#: Degrees of freedom of each agent's world_T_local in the joint graph of the 6-DOF model (the
+#: default; ``NetworkParams.model.dof`` in general).
 POSE_DOF = 6
 
 REFERENCE_INDEX = -1
@@ -86,6 +101,8 @@ class NetworkParams:
         region: settings of each agent's likelihood-ratio 95 % region (``region_95``,
             :mod:`fglocal.network.regions`), or None to skip them (then ``weak`` is judged on the
             joint marginal's 95 % ellipsoids).
+        model: every agent's pose model, a :class:`fglocal.models.Model` or its name ("6dof",
+            "4dof", "planar"; as ``SolveParams.model``).
     """
 
     workers: int | None = None
@@ -97,6 +114,10 @@ class NetworkParams:
     marginals: bool = True
     accuracy_m: float | None = None
     region: RegionSettings | None = RegionSettings()
+    model: Model = Pose6()  # or its name: normalised to the Model
+
+    def __post_init__(self):
+        object.__setattr__(self, "model", get_model(self.model))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,6 +136,7 @@ class InitOutcome:
         alternatives: other minima its own ranges leave statistically as good (then it is ambiguous).
         ambiguity: the findings that made its own solve ambiguous (codes ``other_minima``,
             ``too_few_for_unique``), carried into the network result.
+        init_method: how its own solve made its starts ("sdp", "yaw_search", ...; None when it failed first).
     """
 
     agent: str
@@ -128,36 +150,39 @@ class InitOutcome:
     notes: tuple[str, ...] = ()
     alternatives: tuple[Alternative, ...] = ()
     ambiguity: tuple[Finding, ...] = ()
+    init_method: str | None = None
 
 
-def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings()) -> InitOutcome:
-    """One agent on its own: :func:`fglocal.pipeline.solve.solve_rigid` (SDP, the multi-hypothesis search
-    for the global minimum, LM, the observability check) against its current references."""
+def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings(),
+                     model: str | Model = "6dof") -> InitOutcome:
+    """One agent on its own: :func:`fglocal.pipeline.solve.solve_rigid` (the model's starts, the
+    multi-hypothesis search for the global minimum, LM, the observability check) against its current references."""
     start = time.perf_counter()
 
     def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
         return InitOutcome(problem.agent, initial, None, None, fisher, reason, unobservable, time.perf_counter() - start)
 
+    params = SolveParams(model=get_model(model), sdp=sdp, refine=refine, region=None)  # the joint graph reports the uncertainty
     try:
-        check_solvable(problem)
+        check_solvable(problem, params)
     except ProblemError as exc:
         return failed(str(exc), True)
-    result = solve_rigid(problem, SolveParams(sdp=sdp, refine=refine, region=None))  # the joint graph reports the uncertainty
+    result = solve_rigid(problem, params)
     if result.status == Status.FAILED:
         return failed(result.status_reason, False, result.initial)
     if result.status == Status.UNOBSERVABLE:
         return failed(result.status_reason, True, result.initial, result.fisher)
     ambiguity = tuple(f for f in result.findings if f.effect == Effect.AMBIGUOUS)
     return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
-                       time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity)
+                       time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity, result.init_method)
 
 
 def _initialize_chunk(task) -> list[InitOutcome]:
     """Worker entry point (module level, so that processes and Dask can import it)."""
-    problems, sdp, refine = task
+    problems, sdp, refine, model = task
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return [initialize_agent(problem, sdp, refine) for problem in problems]
+        return [initialize_agent(problem, sdp, refine, model) for problem in problems]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,7 +217,7 @@ class NetworkResult:
         reference: the reference's name.
         source: where the problem came from.
         sigma_m: range sigma used when one sigma holds for all (estimated), else None.
-        sigma_estimated: True when estimated from all residuals (M - 6 n degrees of freedom).
+        sigma_estimated: True when estimated from all residuals (M - dof n degrees of freedom).
         joint: the joint LM's record (its pose fields hold the first agent's pose; costs are
             those of the whole graph).
         rounds: number of initialization rounds.
@@ -250,7 +275,7 @@ def effective_problem(problem: NetworkProblem, agent: int, poses: Mapping[int, t
         problem.agents[agent])
 
 
-def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int]) -> str:
+def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int], model: Model) -> str:
     rows = problem.rows_of(agent)
     other = _other_end(problem, agent, rows)
     n_ref = int(np.sum(other == REFERENCE_INDEX))
@@ -258,7 +283,7 @@ def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int]) 
     n_known = int(np.sum(np.isin(other, list(localized))))
     return (f"only {n_ref + n_known} ranges to the reference and to localized agents ({n_ref} to the reference, "
             f"{n_known} of its {n_links} to other agents reach localized ones); localizing it needs "
-            f"{MIN_UNIQUE_MEASUREMENTS} (paper Sec. II-B), so the graph does not determine it")
+            f"{model.min_unique} (paper Sec. II-B; {model.describe()}), so the graph does not determine it")
 
 
 def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
@@ -275,13 +300,13 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
     rounds = 0
     while pending:
         known = np.array([REFERENCE_INDEX, *poses], dtype=int)
-        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= MIN_UNIQUE_MEASUREMENTS)
+        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= params.model.min_unique)
         if not ready:
             break
         tasks = [effective_problem(problem, i, poses) for i in ready]
         parallel = params.dask is not None or (workers > 1 and len(ready) >= params.parallel_min_agents)
         chunks = split(tasks, workers * params.chunks_per_worker if parallel else 1)
-        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine) for chunk in chunks],
+        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine, params.model) for chunk in chunks],
                              workers=workers if parallel else 1, dask=params.dask if parallel else None)
         for i, outcome in zip(ready, (o for chunk in results for o in chunk)):
             attempted[i] = outcome
@@ -296,7 +321,7 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
                 poses[i] = (rot, trans)
         pending -= set(ready)
         rounds += 1
-    reasons = {i: _unreached_reason(problem, i, set(poses)) for i in pending}
+    reasons = {i: _unreached_reason(problem, i, set(poses), params.model) for i in pending}
     return outcomes, attempted, round_of, via, reasons, rounds
 
 
@@ -317,7 +342,28 @@ class _AgentFrame(CentredFrame):
     key: int = 0
 
 
-def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray):
+def _agent_frame(model: Model, world_centre: np.ndarray, local_points: np.ndarray, key: int) -> _AgentFrame:
+    """The agent's centring: its INS points' mean, with the world centre's height for a model that
+    keeps heights (as :meth:`fglocal.core.normalization.Normalization.for_problem` with a shared vertical)."""
+    local_centre = local_points.mean(axis=0)
+    if model.heights_known:
+        local_centre = np.array([local_centre[0], local_centre[1], world_centre[2]])
+    return _AgentFrame(world_centre, local_centre, key)
+
+
+def _add_reference_factors(graph, values, model: Model, frame: _AgentFrame, centred: RangeProblem, gps, ins, ref_keys, ins_keys) -> None:
+    """One agent's reference ranges: the 6-DOF integration path (GPS / INS point variables
+    possible), or the model's batch factor (known points)."""
+    if isinstance(model, Pose6):
+        add_reference_ranges(graph, values, frame.key, centred, insert_initial=False,
+                             gps_sigma_m=gps if gps.any() else None, reference_point_keys=ref_keys,
+                             ins_sigma_m=ins if ins.any() else None, local_point_keys=ins_keys)
+    else:
+        graph.add(model_range_factor(model, frame.key, centred.range_m, centred.sigma_m, centred.local_position_m, centred.ref_position_m))
+
+
+def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray,
+                 model: Model = Pose6()):
     """The joint graph in centred coordinates; returns (graph, values, used-row mask)."""
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     sigma = problem.sigma_m
@@ -340,17 +386,15 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
     for i in localized:
         frame = frames[i]
         rot, trans = poses[i]
-        values.insert(frame.key, frame.centred_pose(rot, trans))
+        values.insert(frame.key, model.to_value(rot, frame.centred_translation(rot, trans)))
         rows = problem.reference_rows(i)
         rows = rows[used[rows]]
         if not len(rows):
             continue
         centred = RangeProblem(problem.a_point_m[rows] - world_centre, problem.b_point_m[rows] - frame.local_centre_m,
                                problem.range_m[rows], None if sigma is None else sigma[rows], agent=problem.agents[i])
-        gps, ins = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
-        add_reference_ranges(graph, values, frame.key, centred, insert_initial=False,
-                             gps_sigma_m=gps if gps.any() else None, reference_point_keys=ref_keys[rows].tolist(),
-                             ins_sigma_m=ins if ins.any() else None, local_point_keys=ins_keys_b[rows].tolist())
+        _add_reference_factors(graph, values, model, frame, centred, problem.a_sigma_m[rows], problem.b_sigma_m[rows],
+                               ref_keys[rows].tolist(), ins_keys_b[rows].tolist())
     link_rows = np.flatnonzero(~problem.is_reference_row & used)
     pairs: dict[tuple[int, int], list[int]] = {}
     for row in link_rows:
@@ -359,6 +403,10 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
         rows = np.array(row_list)
         fa, fb = frames[a], frames[b]
         sa, sb = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
+        if not isinstance(model, Pose6):  # known points (position noise is 6-DOF only, checked by solve_network)
+            graph.add(model_link_range_factor(model, fa.key, fb.key, problem.range_m[rows], None if sigma is None else sigma[rows],
+                                              problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m))
+            continue
         add_link_ranges(graph, values, fa.key, fb.key, problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m,
                         problem.range_m[rows], None if sigma is None else sigma[rows],
                         a_ins_sigma_m=sa if sa.any() else None, a_point_keys=ins_keys_a[rows].tolist(),
@@ -392,7 +440,9 @@ class _Joint:
     refinement: Refinement | None = None
     sigma_m: float | None = None
     sigma_estimated: bool = False
-    covariances: dict = dataclasses.field(default_factory=dict)
+    covariances: dict = dataclasses.field(default_factory=dict)  # agent -> gtsam's 6x6 right-tangent covariance of world_T_local
+    model_covariances: dict = dataclasses.field(default_factory=dict)  # agent -> covariance of the model's parameters at world_T_local
+    model: Model = Pose6()
     fit: FitTest | None = None  # the two-sided chi-square test over every range of the graph (sigma given)
     robust_sigma_m: float | None = None  # 1.4826 MAD of those residuals (sigma estimated)
 
@@ -400,18 +450,19 @@ class _Joint:
 def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, params: NetworkParams, timings: dict, notes: list) -> _Joint:
     """Build the joint graph, run LM over it (updating ``poses``), estimate sigma, and take the marginals."""
     t0 = time.perf_counter()
+    model = params.model
     world_centre = problem.a_point_m[problem.is_reference_row].mean(axis=0)
-    frames = {i: _AgentFrame(world_centre, problem.local_points_of(i).mean(axis=0), pose_key(i)) for i in localized}
-    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre)
+    frames = {i: _agent_frame(model, world_centre, problem.local_points_of(i), pose_key(i)) for i in localized}
+    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre, model)
     timings["graph"] = time.perf_counter() - t0
-    joint = _Joint(frames, graph, values, used)
+    joint = _Joint(frames, graph, values, used, model=model)
     if not localized:
         return joint
     t0 = time.perf_counter()
     lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
     for i in localized:
-        world = frames[i].world_pose(lm.values.atPose3(frames[i].key))
-        poses[i] = (world.rotation().matrix(), np.asarray(world.translation()))
+        rotation, centred_t = model.from_values(lm.values, frames[i].key)
+        poses[i] = (rotation, frames[i].world_translation(rotation, centred_t))
     reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
     if not lm.converged:
         notes.append(reason)
@@ -423,24 +474,27 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
     if not problem.models_position_noise:  # the range residuals at the measured positions: the fit test's input
         all_rows = np.flatnonzero(used)
         r_all = network_residuals_m(problem, poses, all_rows)
-        joint.robust_sigma_m = 1.4826 * float(np.median(np.abs(r_all)))
-        joint.fit = None if problem.sigma_m is None else fit_test(r_all, problem.sigma_m[all_rows], POSE_DOF * len(localized))
+        robust_sigma = 1.4826 * float(np.median(np.abs(r_all)))
+        # an exact fit (a residual scale below the physical floor of fglocal.core.problem) has no scale to judge a range by
+        joint.robust_sigma_m = robust_sigma if robust_sigma >= MIN_RELATIVE_SIGMA * float(np.mean(problem.range_m[all_rows])) else None
+        joint.fit = None if problem.sigma_m is None else fit_test(r_all, problem.sigma_m[all_rows], model.dof * len(localized))
     if problem.sigma_m is None:
         used_rows = np.flatnonzero(used)
-        redundancy = len(used_rows) - POSE_DOF * len(localized)
+        redundancy = len(used_rows) - model.dof * len(localized)
         joint.sigma_estimated = True
         if redundancy > 0:
             joint.sigma_m = float(np.sqrt(np.sum(network_residuals_m(problem, poses, used_rows) ** 2) / redundancy))
             variance_scale = joint.sigma_m**2
         else:
             variance_scale = None
-            notes.append("sigma unknown and no redundancy (ranges - 6 x agents <= 0): no covariances; pass --sigma")
+            notes.append(f"sigma unknown and no redundancy (ranges - {model.dof} x agents <= 0): no covariances; pass --sigma")
     t0 = time.perf_counter()
     if params.marginals and variance_scale is not None:
         try:
             marginals = gtsam.Marginals(graph, lm.values)
             for i in localized:
-                joint.covariances[i] = frames[i].covariance_to_world(marginals.marginalCovariance(frames[i].key) * variance_scale)
+                centred = marginals.marginalCovariance(frames[i].key) * variance_scale
+                joint.covariances[i], joint.model_covariances[i] = frames[i].model_covariances_to_world(model, poses[i][0], centred)
         except RuntimeError as exc:  # gtsam: indeterminant linear system
             notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
     timings["marginals"] = time.perf_counter() - t0
@@ -458,7 +512,8 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     name = problem.agents[i]
     rot, trans = poses[i]
     own = effective_problem(problem, i, poses)
-    observability = assess(own, rot, trans)
+    model = joint.model
+    observability = assess(own, rot, trans, model)
     findings = list(observability.findings) + list(outcome.ambiguity)
     if ambiguous_via:
         findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
@@ -471,11 +526,11 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     sigmas = None if covariance is None else world_sigmas(pose, covariance, local_points)
     region = _agent_region(problem, i, outcome, poses, joint, rows_used, own, observability, findings, params.region, timings, regions)
     if observability.observable and (sigmas is not None or region is not None):
-        findings += weak_findings(region, sigmas, own, 3, False, params.accuracy_m)  # 6-DOF poses: 3-D waypoints
+        findings += weak_findings(region, sigmas, own, model.waypoint_dims, model.heights_known, params.accuracy_m)
     status, reason = decide_status(findings)
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
-                                  timings_s=timings, findings=tuple(findings))
+                                  timings_s=timings, findings=tuple(findings), model=model.name, dof=model.dof)
     residuals = network_residuals_m(problem, poses, rows_used)
     sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
     return AgentResult(
@@ -487,7 +542,8 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
         refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
-        findings=tuple(findings), fit=fit.test, region=region)
+        findings=tuple(findings), fit=fit.test, region=region, model=model.name, dof=model.dof, init_method=outcome.init_method,
+        model_covariance=joint.model_covariances.get(i))
 
 
 def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
@@ -503,8 +559,9 @@ def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: 
     if len(rows_used) > REGION_MAX_ROWS:
         settings = dataclasses.replace(settings, method="gaussian")
     seeds = [poses[i]] + [(alt.world_R_local, alt.world_t_local) for alt in outcome.alternatives]
-    residual_dof = int(np.sum(joint.used)) - POSE_DOF * len(joint.frames)
-    region = agent_region(problem, i, poses, joint.used, rows_used, joint.covariances, joint.sigma_m, residual_dof, settings, own, seeds, regions)
+    residual_dof = int(np.sum(joint.used)) - joint.model.dof * len(joint.frames)
+    region = agent_region(problem, i, poses, joint.used, rows_used, joint.covariances, joint.sigma_m, residual_dof, settings, own, seeds, regions,
+                          joint.model)
     timings["region"] = time.perf_counter() - t0
     if region is not None:
         regions[i] = region
@@ -521,7 +578,7 @@ def _agent_fit(problem: NetworkProblem, i: int, poses: dict, joint: _Joint, rows
     other = _other_end(problem, i, rows_used)
     labels = [problem.reference if n == REFERENCE_INDEX else problem.agents[n] for n in other]
     sigma = None if problem.sigma_m is None else problem.sigma_m[rows_used]
-    return link_fit(network_residuals_m(problem, poses, rows_used), sigma, labels, rows_used, joint.fit, joint.robust_sigma_m, POSE_DOF)
+    return link_fit(network_residuals_m(problem, poses, rows_used), sigma, labels, rows_used, joint.fit, joint.robust_sigma_m, joint.model.dof)
 
 
 def _agent_timings(outcome: InitOutcome | None) -> dict:
@@ -543,6 +600,10 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         raise InputError(f"solve_network takes a NetworkProblem, got {type(problem).__name__}; "
                          "read a links CSV with fglocal.read_links_csv or build one with NetworkProblem.from_star")
     start = time.perf_counter()
+    if problem.models_position_noise and not isinstance(params.model, Pose6):
+        raise InputError(f"{problem.source}: GPS/INS position variables are modelled for 6-DOF poses only (their point variables enter "
+                         f"the range through the Pose3 chart of range_factor_with_point_variables), model is {params.model.name!r}; "
+                         "drop --gps-sigma/--ins-sigma or use --model 6dof")
     if problem.models_position_noise and problem.sigma_m is None:
         raise ProblemError(f"{problem.source}: GPS/INS position noise is modelled but the range sigma is unknown; "
                            "give a sigma column or --sigma (an estimated sigma cannot be split from known position noise)")
@@ -565,10 +626,11 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         if i in outcomes and outcome is not None:
             continue
         if outcome is None:
-            agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE)
+            agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE, model=params.model.name, dof=params.model.dof)
         else:
             status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
-            agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome))
+            agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome),
+                                              model=params.model.name, dof=params.model.dof)
     ambiguous: set[str] = set()
     regions: dict[int, Region] = {}  # the agents' regions so far, in round order (a linked agent's candidates)
     for i in sorted(outcomes, key=lambda k: round_of[k]):

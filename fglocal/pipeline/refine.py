@@ -86,6 +86,15 @@ class CentredFrame:
         adjoint = Pose6().world_parameter_map(np.eye(3), self.local_centre_m)
         return adjoint @ centred_covariance @ adjoint.T
 
+    def model_covariances_to_world(self, model: Model, world_R_local: np.ndarray, centred_covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gtsam's 6x6 right-tangent covariance of world_T_local, the covariance of the model's
+        parameters at world_T_local) from the covariance of the model's centred parameters:
+        C_model = M C M^T, M = :meth:`fglocal.models.base.Model.world_parameter_map`, and the 6x6 is
+        :meth:`fglocal.models.base.Model.pose_covariance` of it (what one agent's solve reports)."""
+        transform = model.world_parameter_map(world_R_local, self.local_centre_m)
+        model_cov = transform @ centred_covariance @ transform.T
+        return model.pose_covariance(world_R_local, model_cov), model_cov
+
 
 @dataclasses.dataclass(frozen=True)
 class Covariances:
@@ -210,10 +219,9 @@ class AgentGraph:
         keys = [self.key] + self.calibration_keys
         joint = marginals.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix() * variance_scale
         d = self.model.dof
-        transform = self.model.world_parameter_map(world_R_local, self.frame.local_centre_m)
-        model_cov = transform @ joint[:d, :d] @ transform.T
+        pose_cov, model_cov = self.frame.model_covariances_to_world(self.model, world_R_local, joint[:d, :d])
         variances = dict(zip(self.calibration.names, np.diagonal(joint)[d:]))
-        return Covariances(self.model.pose_covariance(world_R_local, model_cov), model_cov,
+        return Covariances(pose_cov, model_cov,
                            float(variances["bias"]) if "bias" in variances else None, float(variances["scale"]) if "scale" in variances else None)
 
 
