@@ -22,3 +22,20 @@ def test_isam2_example_converges_to_the_truth_within_its_covariance(capsys):
     xi = result["estimate"].localCoordinates(result["truth"])  # truth = estimate * Exp(xi)
     assert xi @ np.linalg.solve(result["covariance"], xi) < CHI2_6DOF_999
     assert np.sqrt(np.diag(result["covariance"])[3:]).max() < 2.0  # metres: the ranges have pinned the frame
+
+
+def test_bench_swarm_quick_recovers_the_noise_free_swarm_and_its_nees_is_in_the_band(capsys):
+    from tests.tolerances import NOISE_FREE_ROTATION_RAD, NOISE_FREE_TRANSLATION_REL
+
+    bench = load_script("bench_swarm")
+    summary = bench.run(quick=True)
+    out = capsys.readouterr().out
+    assert "noise-free: largest rotation error" in out and "bootstrap interval" in out and all(f"  {k:>6}" in out for k in ("star", "mixed", "linked", "all"))
+    assert summary["rotation_error_rad"] < NOISE_FREE_ROTATION_RAD
+    assert summary["translation_error_m"] < NOISE_FREE_TRANSLATION_REL * 1000.0  # scenes span over 1 km (separations 500-1500 m)
+    assert all(r["exact_ok"] == r["agents"] == 20 for r in summary["rows"])
+    # the band on the seeded quick set (6 swarms, 120 agents; measured 0.913 x dof over every agent, bootstrap
+    # interval 0.68-1.17; 0.903 over the 117 with one solution); the full run's every-agent mean is not in it (docs/networks.md)
+    for subset in ("every agent", "one solution (ok, weak)"):
+        mean = summary[subset]["all"][0] / bench.DOF
+        assert bench.NEES_BAND[0] <= mean <= bench.NEES_BAND[1], subset
