@@ -145,7 +145,7 @@ def test_solve_links_csv_with_a_model(tmp_path, capsys, model):
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("flag", [["--robust", "huber"], ["--estimate-bias"], ["--estimate-scale"], ["--ins-drift"], ["--no-search"]])
+@pytest.mark.parametrize("flag", [["--robust", "huber"], ["--ins-drift"], ["--no-search"]])
 def test_options_a_network_refuses_say_why_in_one_line(tmp_path, capsys, rng, flag):
     problem, _ = random_network(rng, {"A": 9}, sigma_m=0.3)
     path = tmp_path / "links.csv"
@@ -153,3 +153,18 @@ def test_options_a_network_refuses_say_why_in_one_line(tmp_path, capsys, rng, fl
     assert main(["solve", str(path), *flag]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"{flag[0]} does not apply to a network" in err and f"drop {flag[0]}" in err
+
+
+def test_solve_links_csv_estimates_each_radios_bias_and_scale(tmp_path, capsys):
+    radios = {"A": (2.0, 1e-4), "B": (-1.0, 0.0)}
+    problem, truth = random_network(np.random.default_rng(4), {"A": 14, "B": 8}, {("A", "B"): 12}, sigma_m=0.05, model="4dof", radios=radios)
+    path = tmp_path / "links.csv"
+    write_links_csv(path, problem)
+    assert main(["solve", str(path), "--model", "4dof", "--estimate-bias", "--estimate-scale", "--json", str(tmp_path / "r.json")]) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    for name, (bias, scale) in radios.items():
+        agent = report["agents"][name]
+        assert agent["status"] == "ok" and agent["dof"] == 6
+        assert abs(agent["range_bias_m"] - bias) < 4 * agent["range_bias_sigma_m"] and abs(agent["range_scale"] - scale) < 4 * agent["range_scale_sigma"]
+    assert any("no region_95" in w for w in report["network"]["warnings"])
+    capsys.readouterr()

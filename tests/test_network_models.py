@@ -148,7 +148,90 @@ def test_network_model_and_position_noise_refusals_name_the_field(rng):
     with pytest.raises(InputError, match="model must be one of"):
         NetworkParams(model="5dof")
     problem, _ = random_network(rng, {"A": 10}, sigma_m=1.0, model="4dof")
-    with pytest.raises(InputError, match="6-DOF poses only"):
+    with pytest.raises(InputError, match="6-DOF poses without a range calibration only"):
         solve_network(problem.with_position_noise(1.0, None), _serial("4dof"))
     with pytest.raises(InputError, match="offset_m"):
         random_network(rng, {"A": 10}, model="planar", offset_m=(0.0, 0.0, 10.0))
+
+
+#: Each radio's (bias [m], scale [-]); C's radio is exact.
+RADIOS = {"S": (0.7, 3e-4), "A": (3.0, 2e-4), "B": (-1.5, -1e-4), "C": (0.0, 0.0)}
+CALIBRATED_REFERENCE = {"S": 12, "A": 14, "B": 6}
+CALIBRATED_LINKS = {("A", "B"): 12, ("A", "C"): 8, ("B", "C"): 8}
+#: Bias [m] and scale [-] recovered without noise (the scale's column |p - x| ~ 1e3 m makes LM stop ~1e-12 from it).
+NOISE_FREE_BIAS_M = 1e-6
+NOISE_FREE_SCALE = 1e-9
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
+@pytest.mark.parametrize("bias, scale", [(True, False), (False, True), (True, True)])
+def test_a_noise_free_network_with_radio_calibration_is_recovered_exactly(model, bias, scale):
+    radios = {n: (b if bias else 0.0, k if scale else 0.0) for n, (b, k) in RADIOS.items()}
+    problem, truth = random_network(np.random.default_rng(3), CALIBRATED_REFERENCE, CALIBRATED_LINKS, model=model, radios=radios)
+    result = solve_network(problem, NetworkParams(workers=1, model=model, estimate_bias=bias, estimate_scale=scale))
+    scene = _scene_size(problem)
+    for name, (rot, trans) in truth.items():
+        agent = result.agents[name]
+        assert agent.status == Status.OK, (name, agent.status_reason)
+        assert agent.dof == get_model(model).dof + bias + scale
+        assert geodesic_angle_rad(agent.world_R_local, rot) < NOISE_FREE_ROTATION_RAD, name
+        assert np.linalg.norm(agent.world_t_local - trans) < NOISE_FREE_TRANSLATION_REL * scene, name
+        assert (agent.range_bias_m is None) != bias and (agent.range_scale is None) != scale
+        if bias:
+            assert abs(agent.range_bias_m - radios[name][0]) < NOISE_FREE_BIAS_M, name
+        if scale:
+            assert abs(agent.range_scale - radios[name][1]) < NOISE_FREE_SCALE, name
+    assert any("no region_95 with the range" in w for w in result.warnings)
+
+
+def _calibrated_residuals(problem, names, model, poses, params):
+    """Whitened (1 + k_a + k_b) |p_a - p_b| + b_a + b_b - d over every range, written out here;
+    ``params[name]`` = the model's parameters then [b, k]."""
+    dof = get_model(model).dof
+    index = {name: k for k, name in enumerate(problem.agents)}
+    a_world, b_world = problem.a_point_m.copy(), problem.b_point_m.copy()
+    offset, gain = np.zeros(problem.num_ranges), np.zeros(problem.num_ranges)
+    for name in names:
+        rot, trans = _pose_of(model, *poses[name], params[name][:dof])
+        for ends, world in ((problem.a_index, a_world), (problem.b_index, b_world)):
+            sel = ends == index[name]
+            world[sel] = world[sel] @ rot.T + trans
+            offset[sel] += params[name][dof]
+            gain[sel] += params[name][dof + 1]
+    dist = np.linalg.norm(a_world - b_world, axis=1)
+    return (dist + gain * dist + offset - problem.range_m) / problem.sigma_m
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_the_covariance_with_radio_calibration_is_sigma2_inverse_jtj(model):
+    problem, _ = random_network(np.random.default_rng(11), {"A": 12, "B": 8}, {("A", "B"): 12}, sigma_m=2.0, model=model, radios=RADIOS)
+    result = solve_network(problem, NetworkParams(workers=1, model=model, estimate_bias=True, estimate_scale=True, region=None))
+    names, dof = ["A", "B"], get_model(model).dof
+    agents = {n: result.agents[n] for n in names}
+    poses = {n: (a.world_R_local, a.world_t_local) for n, a in agents.items()}
+    start = {n: np.concatenate([np.zeros(6) if model == "6dof" else get_model(model).parameter_values(*poses[n]),
+                                [agents[n].range_bias_m, agents[n].range_scale]]) for n in names}
+    columns = []
+    for name in names:
+        for j in range(dof + 2):
+            step = np.zeros(dof + 2)
+            step[j] = NUMERICAL_STEP if j < dof + 1 else NUMERICAL_STEP * 1e-3  # k is ~1e-4: a smaller step
+            up, down = dict(start), dict(start)
+            up[name], down[name] = start[name] + step, start[name] - step
+            columns.append((_calibrated_residuals(problem, names, model, poses, up) - _calibrated_residuals(problem, names, model, poses, down))
+                           / (2 * step[j]))
+    jac = np.column_stack(columns)
+    expected = np.linalg.inv(jac.T @ jac)
+    width = dof + 2
+    for k, name in enumerate(names):
+        block = expected[k * width:(k + 1) * width, k * width:(k + 1) * width]
+        got = agents[name].covariance if model == "6dof" else agents[name].model_covariance
+        assert np.linalg.norm(got - block[:dof, :dof]) < COVARIANCE_REL * np.linalg.norm(block[:dof, :dof]), name
+        assert agents[name].range_bias_sigma_m == pytest.approx(np.sqrt(block[dof, dof]), rel=COVARIANCE_REL)
+        assert agents[name].range_scale_sigma == pytest.approx(np.sqrt(block[dof + 1, dof + 1]), rel=COVARIANCE_REL)
+
+
+def test_calibration_with_position_noise_is_refused(rng):
+    problem, _ = random_network(rng, {"A": 10}, sigma_m=1.0)
+    with pytest.raises(InputError, match="without a range calibration only"):
+        solve_network(problem.with_position_noise(1.0, None), NetworkParams(workers=1, estimate_bias=True))

@@ -12,6 +12,12 @@ With u = (p_a - p_b) / |p_a - p_b| and e = |p_a - p_b| - range:
 For any other pose model the pose's row is the same row in the model's chart: the model's columns
 (``Model.factor_columns``) of the compiled terms [l x R^T u, R^T u, u], which is the full row times
 the model's basis B(R) (:mod:`fglocal.models.base`); the Pose3 link is the case B = Pose3's tangent.
+
+Range calibration of a link (docs/networks.md, "Range calibration"): each agent's radio carries a
+bias b and a scale error k (1-vectors, as in :mod:`fglocal.factors.model`), and a link between a
+and b measures  d = (1 + k_a + k_b) |p_a - p_b| + b_a + b_b  (the reference's radio the
+calibration standard), so de/db_a = de/db_b = 1, de/dk_a = de/dk_b = |p_a - p_b|, and the pose
+rows are the model's times 1 + k_a + k_b.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fglocal.core.measurement import residuals
+from fglocal.core.calibration import RangeCalibration
+from fglocal.core.measurement import calibration_columns, residuals
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError
 from fglocal.factors.arguments import as_key, as_noise, as_point, as_points, as_range, as_ranges, is_position
@@ -31,25 +38,31 @@ POSE3_COLUMNS = np.arange(6)
 
 
 def link_range_errors_and_jacobians(model: str | Model, a_pose: tuple[np.ndarray, np.ndarray], b_pose: tuple[np.ndarray, np.ndarray],
-                                    a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
-    """Errors (M,) |R_a l_a + T_a - R_b l_b - T_b| - range of ranges between two agents of ``model``
-    and their (M, model.dof) Jacobians in each agent's parameters (``a_pose``, ``b_pose``: (R, T)).
+                                    a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True,
+                                    bias_m: float = 0.0, scale: float = 0.0):
+    """Errors (M,) (1 + k) |R_a l_a + T_a - R_b l_b - T_b| + b - range of ranges between two agents
+    of ``model`` and their (M, model.dof) Jacobians in each agent's parameters (``a_pose``,
+    ``b_pose``: (R, T)); ``bias_m`` b and ``scale`` k are the link's (b_a + b_b, k_a + k_b).
 
     ``a_local``/``b_local`` are (M, 3) INS points of agents a and b in their own frames [m].
     """
-    model = get_model(model)
+    dist, jac_a, jac_b = _link_terms(get_model(model), a_pose, b_pose, a_local, b_local, want_jacobian, scale)
+    return residuals(dist, bias_m, scale, range_m), jac_a, jac_b
+
+
+def _link_terms(model: Model, a_pose, b_pose, a_local, b_local, want_jacobian: bool, scale: float):
+    """(|p_a - p_b| (M,), the rows in a's and in b's parameters times 1 + k, or None without Jacobians)."""
     columns = np.array(model.factor_columns, dtype=np.int64)
     (a_rot, a_t), (b_rot, b_t) = a_pose, b_pose
     a_world = rotate_rows(a_rot, a_local) + a_t
     b_world = rotate_rows(b_rot, b_local) + b_t
     # the measurement model's row at each end, the other end's world point as its x (compiled):
     # d|p_a - p_b| / d delta_a, and the same distance's d / d delta_b, in the model's chart
-    dist, jac_a = range_terms(a_rot, a_t, b_world, a_local, columns, 0.0, want_jacobian)
-    error = residuals(dist, 0.0, 0.0, range_m)
+    dist, jac_a = range_terms(a_rot, a_t, b_world, a_local, columns, scale, want_jacobian)
     if not want_jacobian:
-        return error, None, None
-    _, jac_b = range_terms(b_rot, b_t, a_world, b_local, columns, 0.0, True)
-    return error, jac_a, jac_b
+        return dist, None, None
+    _, jac_b = range_terms(b_rot, b_t, a_world, b_local, columns, scale, True)
+    return dist, jac_a, jac_b
 
 
 def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_local: np.ndarray, b_local: np.ndarray, range_m: np.ndarray, want_jacobian: bool = True):
@@ -63,20 +76,28 @@ def pose_pose_range_errors_and_jacobians(a_T: gtsam.Pose3, b_T: gtsam.Pose3, a_l
                                            a_local, b_local, range_m, want_jacobian)
 
 
-def _link_error(model: Model, a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray):
+def _link_error(model: Model, a_local: np.ndarray, b_local: np.ndarray, ranges: np.ndarray, calibration: RangeCalibration = RangeCalibration()):
+    """The factor's error: keys [a, b] then, per free calibration unknown (bias, scale), its a and b keys."""
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         keys = this.keys()
-        err, jac_a, jac_b = link_range_errors_and_jacobians(model, model.from_values(values, keys[0]), model.from_values(values, keys[1]),
-                                                            a_local, b_local, ranges, jacobians is not None)
+        sums = [values.atVector(keys[2 + 2 * j])[0] + values.atVector(keys[3 + 2 * j])[0] for j in range(calibration.count)]
+        bias, scale = calibration.split(sums)  # b_a + b_b, k_a + k_b
+        dist, jac_a, jac_b = _link_terms(model, model.from_values(values, keys[0]), model.from_values(values, keys[1]), a_local, b_local,
+                                         jacobians is not None, scale)
         if jacobians is not None:
             jacobians[0] = jac_a
             jacobians[1] = jac_b
-        return err
+            columns = calibration_columns(calibration, dist)  # de/db = 1, de/dk = |p_a - p_b|, for each radio
+            for j in range(calibration.count):
+                jacobians[2 + 2 * j] = columns[:, j:j + 1].copy()
+                jacobians[3 + 2 * j] = columns[:, j:j + 1].copy()
+        return residuals(dist, bias, scale, ranges)
 
     return error
 
 
-def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None) -> gtsam.CustomFactor:
+def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None, *,
+                            bias_keys: tuple[int, int] | None = None, scale_keys: tuple[int, int] | None = None) -> gtsam.CustomFactor:
     """All ranges between two GPS-denied agents as one factor on their variables of ``model`` (the
     model's gtsam variable at each key; M-dimensional error; gtsam's order after the model).
 
@@ -86,8 +107,11 @@ def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m,
         range_m: (M,) measured distances [m], > 0.
         noise_model: an M-dimensional gtsam noise model, a sigma [m] (scalar or (M,)), or None (unit weights).
         a_local_m, b_local_m: (M, 3) each agent's INS point at each range, in its own frame [m].
+        bias_keys: keys (a's, b's) of the two radios' range biases (1-vectors) [m], or None.
+        scale_keys: keys (a's, b's) of the two radios' range scale errors (1-vectors) [-], or None.
 
-    error_k = |R_a l_a,k + T_a - R_b l_b,k - T_b| - range_k (Jacobians in the module docstring).
+    error_k = (1 + k_a + k_b) |R_a l_a,k + T_a - R_b l_b,k - T_b| + b_a + b_b - range_k (Jacobians
+    in the module docstring; without calibration keys b = k = 0).
     """
     where = "model_link_range_factor"
     model = get_model(model)
@@ -98,7 +122,16 @@ def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m,
     n = len(ranges)
     a_local = as_points(a_local_m, n, "a_local_m", where)
     b_local = as_points(b_local_m, n, "b_local_m", where)
-    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _link_error(model, a_local, b_local, ranges))
+    calibration = RangeCalibration(bias=bias_keys is not None, scale=scale_keys is not None)
+    keys = [a, b]
+    for name, pair in (("bias_keys", bias_keys), ("scale_keys", scale_keys)):
+        if pair is not None:
+            if len(pair) != 2:
+                raise InputError(f"{where}: {name} must be two keys (agent a's, agent b's), got {len(pair)}")
+            keys += [as_key(pair[0], name, where), as_key(pair[1], name, where)]
+    if len(set(keys)) != len(keys):
+        raise InputError(f"{where}: the keys {keys} repeat one; every pose and calibration variable needs its own key")
+    return gtsam.CustomFactor(as_noise(noise_model, n, where), keys, _link_error(model, a_local, b_local, ranges, calibration))
 
 
 def batch_pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None) -> gtsam.CustomFactor:

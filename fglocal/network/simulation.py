@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fglocal.core.measurement import predicted
 from fglocal.core.so3 import random_rotation_qr, rz
 from fglocal.errors import InputError
 from fglocal.models import get_model
@@ -47,9 +48,16 @@ def _agent_frame(rng: np.random.Generator, model: str, steps: int, extent: float
     return rot, separation, local
 
 
+def _calibrated(true_range: np.ndarray, a: list, b: list, radios: dict) -> np.ndarray:
+    """The ranges the radios report: the model's prediction with b and k the sums over both ends' radios."""
+    bias = np.array([radios.get(x, (0.0, 0.0))[0] + radios.get(y, (0.0, 0.0))[0] for x, y in zip(a, b)])
+    scale = np.array([radios.get(x, (0.0, 0.0))[1] + radios.get(y, (0.0, 0.0))[1] for x, y in zip(a, b)])
+    return predicted(true_range, bias, scale)
+
+
 def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: dict | None = None, sigma_m: float = 0.0,
                      steps: int = 60, offset_m=(0.0, 0.0, 0.0), give_sigma: bool = True,
-                     reference: str = DEFAULT_REFERENCE, model: str = "6dof") -> tuple[NetworkProblem, dict]:
+                     reference: str = DEFAULT_REFERENCE, model: str = "6dof", radios: dict | None = None) -> tuple[NetworkProblem, dict]:
     """A random network and its truth.
 
     Args:
@@ -59,6 +67,9 @@ def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: di
         steps: common time steps of all trajectories (each agent's ranges use distinct steps).
         offset_m: shift of the world frame (UTM-sized offsets; horizontal for the planar model).
         model: the agents' frames: "6dof", "4dof" (gravity-aligned) or "planar" (module docstring).
+        radios: ``{agent: (bias [m], scale [-])}`` of the agents' radios (others exact): a reference
+            range of a is (1 + k_a) |.| + b_a, a link (1 + k_a + k_b) |.| + b_a + b_b
+            (docs/networks.md, "Range calibration").
 
     Returns:
         (problem, truth) with ``truth[name] = (world_R_local, world_t_local)``.
@@ -97,7 +108,7 @@ def simulate_network(rng: np.random.Generator, reference_ranges: dict, links: di
         true_range.append(np.linalg.norm(world[first][k] - world[second][k], axis=1))
     offset = np.asarray(offset_m, dtype=float)
     a_points = np.vstack(a_point) + np.where(np.array(a)[:, None] == reference, offset, 0.0)
-    ranges = np.concatenate(true_range)
+    ranges = _calibrated(np.concatenate(true_range), a, b, radios or {})
     ranges = ranges + sigma_m * rng.normal(size=len(ranges))
     problem = NetworkProblem(a=a, b=b, a_point_m=a_points, b_point_m=np.vstack(b_point), range_m=ranges,
                              sigma_m=np.full(len(ranges), sigma_m) if (give_sigma and sigma_m > 0) else None, time_s=np.concatenate(t).astype(float),

@@ -46,8 +46,9 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code, Effect, Finding, has
-from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, local_point_key, pose_key, reference_point_key
+from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, bias_key, local_point_key, pose_key, reference_point_key, scale_key
 from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, RangeProblem
@@ -103,6 +104,9 @@ class NetworkParams:
             joint marginal's 95 % ellipsoids).
         model: every agent's pose model, a :class:`fglocal.models.Model` or its name ("6dof",
             "4dof", "planar"; as ``SolveParams.model``).
+        estimate_bias, estimate_scale: estimate each agent radio's range bias b [m] and scale error
+            k [-] (docs/networks.md, "Range calibration": a reference range of agent a is
+            (1 + k_a) |.| + b_a, a link between a and b (1 + k_a + k_b) |.| + b_a + b_b).
     """
 
     workers: int | None = None
@@ -115,9 +119,25 @@ class NetworkParams:
     accuracy_m: float | None = None
     region: RegionSettings | None = RegionSettings()
     model: Model = Pose6()  # or its name: normalised to the Model
+    estimate_bias: bool = False
+    estimate_scale: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "model", get_model(self.model))
+
+    @property
+    def calibration(self) -> RangeCalibration:
+        return RangeCalibration(bias=bool(self.estimate_bias), scale=bool(self.estimate_scale))
+
+    @property
+    def dof(self) -> int:
+        """Unknowns per agent: the model's and its radio's calibration."""
+        return self.model.dof + self.calibration.count
+
+    @property
+    def min_unique(self) -> int:
+        """Ranges to the localized framework that determine an agent (the counting rule, one more per calibration unknown)."""
+        return self.model.min_unique + self.calibration.count
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,6 +157,7 @@ class InitOutcome:
         ambiguity: the findings that made its own solve ambiguous (codes ``other_minima``,
             ``too_few_for_unique``), carried into the network result.
         init_method: how its own solve made its starts ("sdp", "yaw_search", ...; None when it failed first).
+        bias_m, scale: its radio's range bias and scale error from its own solve (0 when not estimated).
     """
 
     agent: str
@@ -151,10 +172,12 @@ class InitOutcome:
     alternatives: tuple[Alternative, ...] = ()
     ambiguity: tuple[Finding, ...] = ()
     init_method: str | None = None
+    bias_m: float = 0.0
+    scale: float = 0.0
 
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings(),
-                     model: str | Model = "6dof") -> InitOutcome:
+                     model: str | Model = "6dof", calibration: RangeCalibration = RangeCalibration()) -> InitOutcome:
     """One agent on its own: :func:`fglocal.pipeline.solve.solve_rigid` (the model's starts, the
     multi-hypothesis search for the global minimum, LM, the observability check) against its current references."""
     start = time.perf_counter()
@@ -162,7 +185,8 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
     def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
         return InitOutcome(problem.agent, initial, None, None, fisher, reason, unobservable, time.perf_counter() - start)
 
-    params = SolveParams(model=get_model(model), sdp=sdp, refine=refine, region=None)  # the joint graph reports the uncertainty
+    params = SolveParams(model=get_model(model), sdp=sdp, refine=refine, region=None,  # the joint graph reports the uncertainty
+                         estimate_bias=calibration.bias, estimate_scale=calibration.scale)
     try:
         check_solvable(problem, params)
     except ProblemError as exc:
@@ -174,15 +198,16 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
         return failed(result.status_reason, True, result.initial, result.fisher)
     ambiguity = tuple(f for f in result.findings if f.effect == Effect.AMBIGUOUS)
     return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
-                       time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity, result.init_method)
+                       time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity, result.init_method,
+                       result.range_bias_m or 0.0, result.range_scale or 0.0)
 
 
 def _initialize_chunk(task) -> list[InitOutcome]:
     """Worker entry point (module level, so that processes and Dask can import it)."""
-    problems, sdp, refine, model = task
+    problems, sdp, refine, model, calibration = task
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return [initialize_agent(problem, sdp, refine, model) for problem in problems]
+        return [initialize_agent(problem, sdp, refine, model, calibration) for problem in problems]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,20 +287,30 @@ def _world_points(problem: NetworkProblem, rows: np.ndarray, other: np.ndarray, 
     return points
 
 
-def effective_problem(problem: NetworkProblem, agent: int, poses: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> RangeProblem:
+def effective_problem(problem: NetworkProblem, agent: int, poses: Mapping[int, tuple[np.ndarray, np.ndarray]],
+                      calibrations: Mapping[int, tuple[float, float]] | None = None) -> RangeProblem:
     """The agent's ranges to the reference and to the localized agents in ``poses`` as a
-    two-agent problem: their world points act as reference positions (the recursion's step)."""
+    two-agent problem: their world points act as reference positions (the recursion's step).
+    With the neighbours' radio calibrations (b_n, k_n) given, each link's range is corrected for
+    the neighbour's share, d - b_n - k_n d, so that what remains is the agent's own
+    (1 + k_a) |.| + b_a (exact in b, to first order in k: the error k_n k_a |.| is below 1e-5 m
+    for k ~ 1e-4 at 1 km)."""
     rows = problem.rows_of(agent)
     other = _other_end(problem, agent, rows)
     keep = (other == REFERENCE_INDEX) | np.isin(other, list(poses))
     rows, other = rows[keep], other[keep]
+    ranges = problem.range_m[rows].copy()
+    for j, n in enumerate(other):
+        if calibrations and n != REFERENCE_INDEX and n in calibrations:
+            bias_n, scale_n = calibrations[n]
+            ranges[j] -= bias_n + scale_n * ranges[j]
     return RangeProblem(
-        _world_points(problem, rows, other, poses), problem.local_points_of(agent, rows), problem.range_m[rows],
+        _world_points(problem, rows, other, poses), problem.local_points_of(agent, rows), ranges,
         None if problem.sigma_m is None else problem.sigma_m[rows], None if problem.time_s is None else problem.time_s[rows],
         problem.agents[agent])
 
 
-def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int], model: Model) -> str:
+def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int], params: NetworkParams) -> str:
     rows = problem.rows_of(agent)
     other = _other_end(problem, agent, rows)
     n_ref = int(np.sum(other == REFERENCE_INDEX))
@@ -283,7 +318,8 @@ def _unreached_reason(problem: NetworkProblem, agent: int, localized: set[int], 
     n_known = int(np.sum(np.isin(other, list(localized))))
     return (f"only {n_ref + n_known} ranges to the reference and to localized agents ({n_ref} to the reference, "
             f"{n_known} of its {n_links} to other agents reach localized ones); localizing it needs "
-            f"{model.min_unique} (paper Sec. II-B; {model.describe()}), so the graph does not determine it")
+            f"{params.min_unique} (paper Sec. II-B; {params.model.describe()}"
+            f"{', and ' + params.calibration.describe() if params.calibration else ''}), so the graph does not determine it")
 
 
 def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
@@ -300,13 +336,13 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
     rounds = 0
     while pending:
         known = np.array([REFERENCE_INDEX, *poses], dtype=int)
-        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= params.model.min_unique)
+        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= params.min_unique)
         if not ready:
             break
-        tasks = [effective_problem(problem, i, poses) for i in ready]
+        tasks = [effective_problem(problem, i, poses, {n: (o.bias_m, o.scale) for n, o in outcomes.items()}) for i in ready]
         parallel = params.dask is not None or (workers > 1 and len(ready) >= params.parallel_min_agents)
         chunks = split(tasks, workers * params.chunks_per_worker if parallel else 1)
-        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine, params.model) for chunk in chunks],
+        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine, params.model, params.calibration) for chunk in chunks],
                              workers=workers if parallel else 1, dask=params.dask if parallel else None)
         for i, outcome in zip(ready, (o for chunk in results for o in chunk)):
             attempted[i] = outcome
@@ -321,7 +357,7 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
                 poses[i] = (rot, trans)
         pending -= set(ready)
         rounds += 1
-    reasons = {i: _unreached_reason(problem, i, set(poses), params.model) for i in pending}
+    reasons = {i: _unreached_reason(problem, i, set(poses), params) for i in pending}
     return outcomes, attempted, round_of, via, reasons, rounds
 
 
@@ -351,20 +387,42 @@ def _agent_frame(model: Model, world_centre: np.ndarray, local_points: np.ndarra
     return _AgentFrame(world_centre, local_centre, key)
 
 
-def _add_reference_factors(graph, values, model: Model, frame: _AgentFrame, centred: RangeProblem, gps, ins, ref_keys, ins_keys) -> None:
-    """One agent's reference ranges: the 6-DOF integration path (GPS / INS point variables
-    possible), or the model's batch factor (known points)."""
-    if isinstance(model, Pose6):
+def _radio_keys(agent: int, calibration: RangeCalibration) -> dict:
+    """The keys of agent ``agent``'s radio calibration variables (None for those not estimated)."""
+    return {"bias_key": bias_key(agent) if calibration.bias else None, "scale_key": scale_key(agent) if calibration.scale else None}
+
+
+def _generic(model: Model, calibration: RangeCalibration) -> bool:
+    """The model's factors (any model, calibration possible) rather than the 6-DOF integration path (position variables possible)."""
+    return not isinstance(model, Pose6) or bool(calibration)
+
+
+def _add_reference_factors(graph, values, model: Model, calibration: RangeCalibration, agent: int, frame: _AgentFrame, centred: RangeProblem,
+                           gps, ins, ref_keys, ins_keys) -> None:
+    """One agent's reference ranges: the model's batch factor with its radio's calibration
+    (d = (1 + k_a) |.| + b_a), or the 6-DOF integration path (GPS / INS point variables possible)."""
+    if _generic(model, calibration):
+        graph.add(model_range_factor(model, frame.key, centred.range_m, centred.sigma_m, centred.local_position_m, centred.ref_position_m,
+                                     **_radio_keys(agent, calibration)))
+    else:
         add_reference_ranges(graph, values, frame.key, centred, insert_initial=False,
                              gps_sigma_m=gps if gps.any() else None, reference_point_keys=ref_keys,
                              ins_sigma_m=ins if ins.any() else None, local_point_keys=ins_keys)
-    else:
-        graph.add(model_range_factor(model, frame.key, centred.range_m, centred.sigma_m, centred.local_position_m, centred.ref_position_m))
+
+
+def _add_link_factor(graph, model: Model, calibration: RangeCalibration, a: int, b: int, fa: _AgentFrame, fb: _AgentFrame, ranges, sigma,
+                     a_local, b_local) -> None:
+    """The ranges between agents a and b with known points: d = (1 + k_a + k_b) |.| + b_a + b_b."""
+    ka, kb = _radio_keys(a, calibration), _radio_keys(b, calibration)
+    graph.add(model_link_range_factor(model, fa.key, fb.key, ranges, sigma, a_local, b_local,
+                                      bias_keys=(ka["bias_key"], kb["bias_key"]) if calibration.bias else None,
+                                      scale_keys=(ka["scale_key"], kb["scale_key"]) if calibration.scale else None))
 
 
 def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray,
-                 model: Model = Pose6()):
-    """The joint graph in centred coordinates; returns (graph, values, used-row mask)."""
+                 model: Model = Pose6(), calibration: RangeCalibration = RangeCalibration(), calibrations: Mapping | None = None):
+    """The joint graph in centred coordinates; returns (graph, values, used-row mask). ``calibrations``:
+    the agents' starting (bias, scale) when ``calibration`` estimates them."""
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     sigma = problem.sigma_m
     is_loc = np.zeros(len(problem.agents) + 1, dtype=bool)  # index -1 -> the last slot, the reference
@@ -387,13 +445,17 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
         frame = frames[i]
         rot, trans = poses[i]
         values.insert(frame.key, model.to_value(rot, frame.centred_translation(rot, trans)))
+        start = (calibrations or {}).get(i, (0.0, 0.0))
+        for key, value in zip(_radio_keys(i, calibration).values(), start):
+            if key is not None:
+                values.insert(key, np.array([float(value)]))
         rows = problem.reference_rows(i)
         rows = rows[used[rows]]
         if not len(rows):
             continue
         centred = RangeProblem(problem.a_point_m[rows] - world_centre, problem.b_point_m[rows] - frame.local_centre_m,
                                problem.range_m[rows], None if sigma is None else sigma[rows], agent=problem.agents[i])
-        _add_reference_factors(graph, values, model, frame, centred, problem.a_sigma_m[rows], problem.b_sigma_m[rows],
+        _add_reference_factors(graph, values, model, calibration, i, frame, centred, problem.a_sigma_m[rows], problem.b_sigma_m[rows],
                                ref_keys[rows].tolist(), ins_keys_b[rows].tolist())
     link_rows = np.flatnonzero(~problem.is_reference_row & used)
     pairs: dict[tuple[int, int], list[int]] = {}
@@ -403,9 +465,9 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
         rows = np.array(row_list)
         fa, fb = frames[a], frames[b]
         sa, sb = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
-        if not isinstance(model, Pose6):  # known points (position noise is 6-DOF only, checked by solve_network)
-            graph.add(model_link_range_factor(model, fa.key, fb.key, problem.range_m[rows], None if sigma is None else sigma[rows],
-                                              problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m))
+        if _generic(model, calibration):  # known points (position noise is 6-DOF without calibration only, checked by solve_network)
+            _add_link_factor(graph, model, calibration, a, b, fa, fb, problem.range_m[rows], None if sigma is None else sigma[rows],
+                             problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m)
             continue
         add_link_ranges(graph, values, fa.key, fb.key, problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m,
                         problem.range_m[rows], None if sigma is None else sigma[rows],
@@ -414,8 +476,12 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
     return graph, values, used
 
 
-def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.ndarray, np.ndarray]], rows: np.ndarray) -> np.ndarray:
-    """|p_a - p_b| - range [m] at ``rows`` for the given world poses and the measured positions."""
+def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.ndarray, np.ndarray]], rows: np.ndarray,
+                        calibrations: Mapping[int, tuple[float, float]] | None = None) -> np.ndarray:
+    """(1 + k) |p_a - p_b| + b - range [m] at ``rows`` for the given world poses and the measured
+    positions; b and k are the sums of the two ends' radio calibrations (the reference's 0), when given."""
+    bias, scale = np.zeros(len(rows)), np.zeros(len(rows))
+
     def ends(index, points):
         out = points[rows].copy()
         for n in np.unique(index[rows]):
@@ -423,10 +489,13 @@ def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.nd
                 sel = index[rows] == n
                 rot, trans = poses[n]
                 out[sel] = rotate_rows(rot, out[sel]) + trans
+                if calibrations and n in calibrations:
+                    bias[sel] += calibrations[n][0]
+                    scale[sel] += calibrations[n][1]
         return out
 
     diff = ends(problem.a_index, problem.a_point_m) - ends(problem.b_index, problem.b_point_m)
-    return residuals(np.linalg.norm(diff, axis=1), 0.0, 0.0, problem.range_m[rows])
+    return residuals(np.linalg.norm(diff, axis=1), bias, scale, problem.range_m[rows])
 
 
 @dataclasses.dataclass
@@ -443,19 +512,28 @@ class _Joint:
     covariances: dict = dataclasses.field(default_factory=dict)  # agent -> gtsam's 6x6 right-tangent covariance of world_T_local
     model_covariances: dict = dataclasses.field(default_factory=dict)  # agent -> covariance of the model's parameters at world_T_local
     model: Model = Pose6()
+    calibration: RangeCalibration = RangeCalibration()
+    calibrations: dict = dataclasses.field(default_factory=dict)  # agent -> its radio's (bias [m], scale [-]) at the joint estimate
+    calibration_variances: dict = dataclasses.field(default_factory=dict)  # agent -> (bias variance [m^2] or None, scale variance or None)
     fit: FitTest | None = None  # the two-sided chi-square test over every range of the graph (sigma given)
     robust_sigma_m: float | None = None  # 1.4826 MAD of those residuals (sigma estimated)
 
+    @property
+    def dof(self) -> int:
+        """Unknowns per agent (pose and radio calibration)."""
+        return self.model.dof + self.calibration.count
 
-def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, params: NetworkParams, timings: dict, notes: list) -> _Joint:
+
+def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams, timings: dict,
+                    notes: list) -> _Joint:
     """Build the joint graph, run LM over it (updating ``poses``), estimate sigma, and take the marginals."""
     t0 = time.perf_counter()
-    model = params.model
+    model, calibration = params.model, params.calibration
     world_centre = problem.a_point_m[problem.is_reference_row].mean(axis=0)
     frames = {i: _agent_frame(model, world_centre, problem.local_points_of(i), pose_key(i)) for i in localized}
-    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre, model)
+    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre, model, calibration, calibrations)
     timings["graph"] = time.perf_counter() - t0
-    joint = _Joint(frames, graph, values, used, model=model)
+    joint = _Joint(frames, graph, values, used, model=model, calibration=calibration)
     if not localized:
         return joint
     t0 = time.perf_counter()
@@ -463,42 +541,57 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
     for i in localized:
         rotation, centred_t = model.from_values(lm.values, frames[i].key)
         poses[i] = (rotation, frames[i].world_translation(rotation, centred_t))
+        keys = [key for key in _radio_keys(i, calibration).values() if key is not None]
+        joint.calibrations[i] = calibration.split([lm.values.atVector(key)[0] for key in keys])
     reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
     if not lm.converged:
         notes.append(reason)
     timings["joint_lm"] = time.perf_counter() - t0
     first = poses[localized[0]]
     joint.refinement = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason,
-                                  timings["joint_lm"])
-    variance_scale: float | None = 1.0
+                                  timings["joint_lm"], *joint.calibrations[localized[0]])
+    variance_scale = _noise_and_fit(problem, poses, joint, len(localized), notes)
+    t0 = time.perf_counter()
+    if params.marginals and variance_scale is not None:
+        _marginals(joint, lm.values, poses, localized, variance_scale, notes)
+    timings["marginals"] = time.perf_counter() - t0
+    return joint
+
+
+def _noise_and_fit(problem: NetworkProblem, poses: dict, joint: _Joint, count: int, notes: list) -> float | None:
+    """The fit test over every range (sigma given) or sigma from the residuals with M - dof K degrees
+    of freedom; returns what multiplies the graph's marginals (None: no covariance)."""
+    all_rows = np.flatnonzero(joint.used)
+    r_all = network_residuals_m(problem, poses, all_rows, joint.calibrations)
     if not problem.models_position_noise:  # the range residuals at the measured positions: the fit test's input
-        all_rows = np.flatnonzero(used)
-        r_all = network_residuals_m(problem, poses, all_rows)
         robust_sigma = 1.4826 * float(np.median(np.abs(r_all)))
         # an exact fit (a residual scale below the physical floor of fglocal.core.problem) has no scale to judge a range by
         joint.robust_sigma_m = robust_sigma if robust_sigma >= MIN_RELATIVE_SIGMA * float(np.mean(problem.range_m[all_rows])) else None
-        joint.fit = None if problem.sigma_m is None else fit_test(r_all, problem.sigma_m[all_rows], model.dof * len(localized))
-    if problem.sigma_m is None:
-        used_rows = np.flatnonzero(used)
-        redundancy = len(used_rows) - model.dof * len(localized)
-        joint.sigma_estimated = True
-        if redundancy > 0:
-            joint.sigma_m = float(np.sqrt(np.sum(network_residuals_m(problem, poses, used_rows) ** 2) / redundancy))
-            variance_scale = joint.sigma_m**2
-        else:
-            variance_scale = None
-            notes.append(f"sigma unknown and no redundancy (ranges - {model.dof} x agents <= 0): no covariances; pass --sigma")
-    t0 = time.perf_counter()
-    if params.marginals and variance_scale is not None:
-        try:
-            marginals = gtsam.Marginals(graph, lm.values)
-            for i in localized:
-                centred = marginals.marginalCovariance(frames[i].key) * variance_scale
-                joint.covariances[i], joint.model_covariances[i] = frames[i].model_covariances_to_world(model, poses[i][0], centred)
-        except RuntimeError as exc:  # gtsam: indeterminant linear system
-            notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
-    timings["marginals"] = time.perf_counter() - t0
-    return joint
+        joint.fit = None if problem.sigma_m is None else fit_test(r_all, problem.sigma_m[all_rows], joint.dof * count)
+    if problem.sigma_m is not None:
+        return 1.0
+    redundancy = len(all_rows) - joint.dof * count
+    joint.sigma_estimated = True
+    if redundancy <= 0:
+        notes.append(f"sigma unknown and no redundancy (ranges - {joint.dof} x agents <= 0): no covariances; pass --sigma")
+        return None
+    joint.sigma_m = float(np.sqrt(np.sum(r_all**2) / redundancy))
+    return joint.sigma_m**2
+
+
+def _marginals(joint: _Joint, values: gtsam.Values, poses: dict, localized: list[int], variance_scale: float, notes: list) -> None:
+    """Each agent's covariances from the joint graph's marginals (the model's, mapped as one agent's
+    solve maps them; its radio's calibration variances)."""
+    try:
+        marginals = gtsam.Marginals(joint.graph, values)
+        for i in localized:
+            centred = marginals.marginalCovariance(joint.frames[i].key) * variance_scale
+            joint.covariances[i], joint.model_covariances[i] = joint.frames[i].model_covariances_to_world(joint.model, poses[i][0], centred)
+            radio = _radio_keys(i, joint.calibration)
+            joint.calibration_variances[i] = tuple(None if key is None else float(marginals.marginalCovariance(key)[0, 0]) * variance_scale
+                                                   for key in radio.values())
+    except RuntimeError as exc:  # gtsam: indeterminant linear system
+        notes.append(f"marginals failed ({str(exc).splitlines()[0]}); covariances are null")
 
 
 def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
@@ -511,9 +604,10 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     without one."""
     name = problem.agents[i]
     rot, trans = poses[i]
-    own = effective_problem(problem, i, poses)
+    own = effective_problem(problem, i, poses, joint.calibrations)  # its neighbours' radios' share taken off its links
     model = joint.model
-    observability = assess(own, rot, trans, model)
+    bias, scale = joint.calibrations.get(i, (0.0, 0.0))
+    observability = assess(own, rot, trans, model, joint.calibration, scale=scale)
     findings = list(observability.findings) + list(outcome.ambiguity)
     if ambiguous_via:
         findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
@@ -530,8 +624,8 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     status, reason = decide_status(findings)
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
-                                  timings_s=timings, findings=tuple(findings), model=model.name, dof=model.dof)
-    residuals = network_residuals_m(problem, poses, rows_used)
+                                  timings_s=timings, findings=tuple(findings), model=model.name, dof=joint.dof)
+    residuals = network_residuals_m(problem, poses, rows_used, joint.calibrations)
     sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
     return AgentResult(
         agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
@@ -540,10 +634,22 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
         cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
         world_sigmas=sigmas,
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
-        refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans),
+        refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans,
+                                                                              bias_m=bias, scale=scale),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
-        findings=tuple(findings), fit=fit.test, region=region, model=model.name, dof=model.dof, init_method=outcome.init_method,
-        model_covariance=joint.model_covariances.get(i))
+        findings=tuple(findings), fit=fit.test, region=region, model=model.name, dof=joint.dof, init_method=outcome.init_method,
+        model_covariance=joint.model_covariances.get(i), **_calibration_fields(joint, i))
+
+
+def _calibration_fields(joint: _Joint, i: int) -> dict:
+    """The AgentResult fields of agent i's radio calibration (as one agent's solve reports them)."""
+    bias, scale = joint.calibrations.get(i, (0.0, 0.0))
+    var_b, var_k = joint.calibration_variances.get(i, (None, None))
+    on = joint.calibration
+    return {"estimate_bias": on.bias, "range_bias_m": bias if on.bias else None,
+            "range_bias_sigma_m": float(np.sqrt(max(var_b, 0.0))) if var_b is not None else None,
+            "estimate_scale": on.scale, "range_scale": scale if on.scale else None,
+            "range_scale_sigma": float(np.sqrt(max(var_k, 0.0))) if var_k is not None else None}
 
 
 def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
@@ -552,14 +658,14 @@ def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: 
     """The agent's likelihood-ratio 95 % region of the joint graph (:mod:`fglocal.network.regions`),
     explored from its joint estimate and the alternatives its initialization found; a finding when
     it is not the Gaussian ellipsoid (as for one agent). None when skipped, not observable, not
-    consistent, or with position noise modelled."""
-    if settings is None or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
+    consistent, with position noise modelled, or with a radio calibration estimated (solve_network notes it)."""
+    if settings is None or joint.calibration or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     t0 = time.perf_counter()
     if len(rows_used) > REGION_MAX_ROWS:
         settings = dataclasses.replace(settings, method="gaussian")
     seeds = [poses[i]] + [(alt.world_R_local, alt.world_t_local) for alt in outcome.alternatives]
-    residual_dof = int(np.sum(joint.used)) - joint.model.dof * len(joint.frames)
+    residual_dof = int(np.sum(joint.used)) - joint.dof * len(joint.frames)
     region = agent_region(problem, i, poses, joint.used, rows_used, joint.covariances, joint.sigma_m, residual_dof, settings, own, seeds, regions,
                           joint.model)
     timings["region"] = time.perf_counter() - t0
@@ -578,7 +684,8 @@ def _agent_fit(problem: NetworkProblem, i: int, poses: dict, joint: _Joint, rows
     other = _other_end(problem, i, rows_used)
     labels = [problem.reference if n == REFERENCE_INDEX else problem.agents[n] for n in other]
     sigma = None if problem.sigma_m is None else problem.sigma_m[rows_used]
-    return link_fit(network_residuals_m(problem, poses, rows_used), sigma, labels, rows_used, joint.fit, joint.robust_sigma_m, joint.model.dof)
+    return link_fit(network_residuals_m(problem, poses, rows_used, joint.calibrations), sigma, labels, rows_used, joint.fit, joint.robust_sigma_m,
+                    joint.dof)
 
 
 def _agent_timings(outcome: InitOutcome | None) -> dict:
@@ -600,10 +707,11 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         raise InputError(f"solve_network takes a NetworkProblem, got {type(problem).__name__}; "
                          "read a links CSV with fglocal.read_links_csv or build one with NetworkProblem.from_star")
     start = time.perf_counter()
-    if problem.models_position_noise and not isinstance(params.model, Pose6):
-        raise InputError(f"{problem.source}: GPS/INS position variables are modelled for 6-DOF poses only (their point variables enter "
-                         f"the range through the Pose3 chart of range_factor_with_point_variables), model is {params.model.name!r}; "
-                         "drop --gps-sigma/--ins-sigma or use --model 6dof")
+    if problem.models_position_noise and _generic(params.model, params.calibration):
+        raise InputError(f"{problem.source}: GPS/INS position variables are modelled for 6-DOF poses without a range calibration only (their "
+                         f"point variables enter the range through the Pose3 chart of range_factor_with_point_variables, without b or k), "
+                         f"here model {params.model.name!r}{' with ' + params.calibration.describe() if params.calibration else ''}; "
+                         "drop --gps-sigma/--ins-sigma, or --model/--estimate-bias/--estimate-scale")
     if problem.models_position_noise and problem.sigma_m is None:
         raise ProblemError(f"{problem.source}: GPS/INS position noise is modelled but the range sigma is unknown; "
                            "give a sigma column or --sigma (an estimated sigma cannot be split from known position noise)")
@@ -613,7 +721,11 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
     timings = {"sdp_init": time.perf_counter() - t0}
     localized = sorted(outcomes)
     poses = {i: (outcomes[i].world_R_local, outcomes[i].world_t_local) for i in localized}
-    joint = _refine_jointly(problem, localized, poses, params, timings, notes)
+    calibrations = {i: (outcomes[i].bias_m, outcomes[i].scale) for i in localized}
+    joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes)
+    if params.calibration and params.region is not None:
+        notes.append(f"no region_95 with {params.calibration.describe()} estimated (the regions' profiles hold no calibration variables): "
+                     "the covariances are the joint marginals and weak is judged on their 95 % ellipsoids")
 
     agents: dict[str, AgentResult] = {}
     localization: dict[str, AgentLocalization] = {}
@@ -626,11 +738,11 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         if i in outcomes and outcome is not None:
             continue
         if outcome is None:
-            agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE, model=params.model.name, dof=params.model.dof)
+            agents[name] = AgentResult.failed(name, reasons[i], len(rows), status=Status.UNOBSERVABLE, model=params.model.name, dof=params.dof)
         else:
             status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
             agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome),
-                                              model=params.model.name, dof=params.model.dof)
+                                              model=params.model.name, dof=params.dof)
     ambiguous: set[str] = set()
     regions: dict[int, Region] = {}  # the agents' regions so far, in round order (a linked agent's candidates)
     for i in sorted(outcomes, key=lambda k: round_of[k]):
