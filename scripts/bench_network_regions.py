@@ -16,6 +16,7 @@ median region time per agent. The worst cell is named at the end. The project's 
 
     python scripts/bench_network_regions.py            # 30 networks per cell
     python scripts/bench_network_regions.py --quick    # what the tests run: 4 star and 4 chain networks at 5 m
+    python scripts/bench_network_regions.py --model 4dof --networks 10   # another pose model (frames of its kind)
 """
 
 from __future__ import annotations
@@ -56,15 +57,15 @@ def network(rng: np.random.Generator, family: str) -> tuple[dict, dict]:
     raise ValueError(f"unknown family {family!r}; one of {', '.join(FAMILIES)}")
 
 
-def one(seed: int, family: str, sigma_m: float) -> dict | None:
+def one(seed: int, family: str, sigma_m: float, model: str = "6dof") -> dict | None:
     """One seeded network: per-agent shares of the true waypoints inside region_95 and inside the
     Gaussian floor, and whether each agent has links; None when no agent got a region."""
     rng = np.random.default_rng(seed)
     refs, links = network(rng, family)
-    problem, truth = simulate_network(rng, refs, links, sigma_m=sigma_m)
+    problem, truth = simulate_network(rng, refs, links, sigma_m=sigma_m, model=model)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = solve_network(problem, NetworkParams(workers=1))
+        result = solve_network(problem, NetworkParams(workers=1, model=model))
     region_share, gauss_share, linked, seconds = [], [], [], []
     for name, agent in result.agents.items():
         if agent.region is None:
@@ -74,7 +75,9 @@ def one(seed: int, family: str, sigma_m: float) -> dict | None:
         rot, trans = truth[name]
         true = problem.local_points_of(i, rows) @ rot.T + trans
         d = true - agent.waypoints_world_m
-        floor = np.einsum("ni,nij,nj->n", d, np.linalg.inv(agent.region.gaussian_shapes), d) <= 1.0
+        shapes = agent.region.gaussian_shapes  # flat for the planar model (heights given): its pseudo-inverse
+        inverse = np.linalg.inv(shapes) if agent.region.waypoint_dims == 3 else np.linalg.pinv(shapes, rcond=1e-6, hermitian=True)
+        floor = np.einsum("ni,nij,nj->n", d, inverse, d) <= 1.0
         region_share.append(float(np.mean(agent.region.contains_waypoints(true))))
         gauss_share.append(float(np.mean(floor)))
         linked.append(not bool(np.all(problem.is_reference_row[rows])))
@@ -92,9 +95,9 @@ def interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float
     return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-def cell(family: str, sigma_m: float, count: int, seed0: int = 0) -> dict:
+def cell(family: str, sigma_m: float, count: int, seed0: int = 0, model: str = "6dof") -> dict:
     """The coverage figures of one family at one sigma over ``count`` seeded networks."""
-    runs = [r for r in (one(seed0 + s, family, sigma_m) for s in range(count)) if r is not None]
+    runs = [r for r in (one(seed0 + s, family, sigma_m, model) for s in range(count)) if r is not None]
     boot = np.random.default_rng(99)
     per_net = np.array([r["region"].mean() for r in runs])
     gauss = np.array([r["gaussian"].mean() for r in runs])
@@ -106,17 +109,17 @@ def cell(family: str, sigma_m: float, count: int, seed0: int = 0) -> dict:
             "gaussian": float(gauss.mean()), "region_ms": 1e3 * float(np.median(seconds))}
 
 
-def run(quick: bool = True) -> list[dict]:
+def run(quick: bool = True, model: str = "6dof", networks: int | None = None) -> list[dict]:
     """Every cell (quick: star and chain at the lower sigma, 4 networks each); prints the table and the worst cell."""
     cells = [(f, SIGMAS_M[0]) for f in ("star", "chain")] if quick else [(f, s) for f in FAMILIES for s in SIGMAS_M]
-    count = QUICK_NETWORKS if quick else NETWORKS
-    print(f"coverage of the true waypoints by region_95, {count} seeded networks per cell, 95 % bootstrap interval over networks")
+    count = networks if networks is not None else (QUICK_NETWORKS if quick else NETWORKS)
+    print(f"coverage of the true waypoints by region_95, model {model}, {count} seeded networks per cell, 95 % bootstrap interval over networks")
     print(f"{'family':>7} {'sigma m':>7} {'nets':>5} {'agents':>6} {'region %':>9} {'95 % interval':>15} "
           f"{'linked %':>9} {'95 % interval':>15} {'Gaussian %':>10} {'ms/agent':>8}")
     rows = []
     start = time.perf_counter()
     for family, sigma in cells:
-        r = cell(family, sigma, count)
+        r = cell(family, sigma, count, model=model)
         rows.append(r)
         linked = "" if r["linked"] is None else f"{100 * r['linked']:9.1f} {100 * r['linked_ci'][0]:7.1f}-{100 * r['linked_ci'][1]:5.1f}"
         print(f"{family:>7} {sigma:7.1f} {r['networks']:5d} {r['agents']:6d} {100 * r['coverage']:9.1f} "
@@ -130,7 +133,10 @@ def run(quick: bool = True) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="4 star and 4 chain networks at 5 m (what the tests run)")
-    run(quick=parser.parse_args().quick)
+    parser.add_argument("--model", default="6dof", choices=("6dof", "4dof", "planar"), help="every agent's pose model (default 6dof)")
+    parser.add_argument("--networks", type=int, help=f"networks per cell (default {NETWORKS}; {QUICK_NETWORKS} with --quick)")
+    args = parser.parse_args()
+    run(quick=args.quick, model=args.model, networks=args.networks)
 
 
 if __name__ == "__main__":
