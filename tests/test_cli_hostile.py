@@ -75,7 +75,7 @@ def flight_rows(limit=11):
     (["solve", "--ins-drift", FLIGHT], "before --ins-drift"),
     (["solve", FLIGHT, "--model", "planar2"], "invalid choice"),
     (["solve", FLIGHT, "--estimate-scale", "--refiner", "gradient_flow"], "gradient-flow"),
-    (["solve", FLIGHT, "--robust", "huber", "--network"], "--robust"),
+    (["solve", FLIGHT, "--no-search", "--network"], "--no-search"),
     (["solve", FLIGHT, "--ins-drift", "--gps-sigma", "1"], "--ins-drift"),
 ])
 def test_bad_arguments_are_one_line(argv, needle, capsys, tmp_path, monkeypatch):

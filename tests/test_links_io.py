@@ -145,7 +145,7 @@ def test_solve_links_csv_with_a_model(tmp_path, capsys, model):
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("flag", [["--robust", "huber"], ["--ins-drift"], ["--no-search"]])
+@pytest.mark.parametrize("flag", [["--ins-drift"], ["--no-search"]])
 def test_options_a_network_refuses_say_why_in_one_line(tmp_path, capsys, rng, flag):
     problem, _ = random_network(rng, {"A": 9}, sigma_m=0.3)
     path = tmp_path / "links.csv"

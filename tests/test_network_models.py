@@ -148,7 +148,7 @@ def test_network_model_and_position_noise_refusals_name_the_field(rng):
     with pytest.raises(InputError, match="model must be one of"):
         NetworkParams(model="5dof")
     problem, _ = random_network(rng, {"A": 10}, sigma_m=1.0, model="4dof")
-    with pytest.raises(InputError, match="6-DOF poses without a range calibration only"):
+    with pytest.raises(InputError, match="6-DOF poses without a range calibration or robust loss only"):
         solve_network(problem.with_position_noise(1.0, None), _serial("4dof"))
     with pytest.raises(InputError, match="offset_m"):
         random_network(rng, {"A": 10}, model="planar", offset_m=(0.0, 0.0, 10.0))
@@ -233,5 +233,5 @@ def test_the_covariance_with_radio_calibration_is_sigma2_inverse_jtj(model):
 
 def test_calibration_with_position_noise_is_refused(rng):
     problem, _ = random_network(rng, {"A": 10}, sigma_m=1.0)
-    with pytest.raises(InputError, match="without a range calibration only"):
+    with pytest.raises(InputError, match="without a range calibration or robust loss only"):
         solve_network(problem.with_position_noise(1.0, None), NetworkParams(workers=1, estimate_bias=True))

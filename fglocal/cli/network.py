@@ -30,8 +30,6 @@ def wanted(args: argparse.Namespace, csv_format: str) -> bool:
 
 #: The agent-by-agent options a network still refuses, each with why (one line each).
 AGENT_ONLY_OPTIONS = {
-    "robust": ("--robust", "the joint graph is one Gaussian least-squares likelihood over every range (its marginals, fit test and regions are "
-               "that likelihood's); a robust loss there needs one factor per range and the agents' outlier flags carried in, which it does not build"),
     "ins_drift": ("--ins-drift", "the joint graph holds one rigid frame per agent; a drifting INS is a chain of frames per agent (fglocal.drift), "
                   "which the joint graph does not hold"),
     "no_search": ("--no-search", "each agent's initialization searches for the global minimum so that the agents placed through it build on "
@@ -75,7 +73,7 @@ def run(args: argparse.Namespace, csv_format: str, text: str) -> int:
         check_dask_address(args.dask)  # before reading or solving anything
     params = NetworkParams(workers=args.workers, dask=args.dask, sdp=SdpSettings(rlt=args.rlt), accuracy_m=args.accuracy,
                            region=None if args.no_region else RegionSettings(), model=args.model, estimate_bias=args.estimate_bias,
-                           estimate_scale=args.estimate_scale)
+                           estimate_scale=args.estimate_scale, robust=args.robust)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # solver chatter; anything unclean is in the result's warnings
         result = solve_network(problem, params)

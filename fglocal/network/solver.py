@@ -55,7 +55,7 @@ from fglocal.core.problem import MIN_RELATIVE_SIGMA, RangeProblem
 from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.links import model_link_range_factor
-from fglocal.factors.model import model_range_factor
+from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.models import Model, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
@@ -69,6 +69,7 @@ from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
 from fglocal.pipeline.regions import Region, RegionSettings
 from fglocal.pipeline.result import AgentResult, StarResult, Status
+from fglocal.pipeline.robust import is_outlier, robust_noise_model
 from fglocal.pipeline.solve import REGION_MAX_ROWS, SolveParams, check_solvable, non_gaussian_finding, solve_rigid
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
@@ -107,6 +108,10 @@ class NetworkParams:
         estimate_bias, estimate_scale: estimate each agent radio's range bias b [m] and scale error
             k [-] (docs/networks.md, "Range calibration": a reference range of agent a is
             (1 + k_a) |.| + b_a, a link between a and b (1 + k_a + k_b) |.| + b_a + b_b).
+        robust, robust_k, outlier_sigma, one_sided: as ``SolveParams``: each agent's initialization
+            runs the robust pipeline, the joint graph drops the ranges those flagged, runs one
+            m-estimator factor per range, flags the ranges beyond ``outlier_sigma`` sigma and is
+            refitted by least squares on the rest (docs/networks.md, "Robust").
     """
 
     workers: int | None = None
@@ -121,9 +126,23 @@ class NetworkParams:
     model: Model = Pose6()  # or its name: normalised to the Model
     estimate_bias: bool = False
     estimate_scale: bool = False
+    robust: str | None = None
+    robust_k: float | None = None
+    outlier_sigma: float = 3.0
+    one_sided: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "model", get_model(self.model))
+        checked = self.agent_params()  # the same checks and messages as one agent's
+        for name in ("estimate_bias", "estimate_scale", "robust_k", "outlier_sigma", "one_sided"):
+            object.__setattr__(self, name, getattr(checked, name))
+
+    def agent_params(self) -> SolveParams:
+        """Each agent's own solve (its initialization): the model, calibration and robust options;
+        no region (the joint graph reports the uncertainty)."""
+        return SolveParams(model=self.model, sdp=self.sdp, refine=self.refine, region=None, estimate_bias=self.estimate_bias,
+                           estimate_scale=self.estimate_scale, robust=self.robust, robust_k=self.robust_k, outlier_sigma=self.outlier_sigma,
+                           one_sided=self.one_sided)
 
     @property
     def calibration(self) -> RangeCalibration:
@@ -158,6 +177,7 @@ class InitOutcome:
             ``too_few_for_unique``), carried into the network result.
         init_method: how its own solve made its starts ("sdp", "yaw_search", ...; None when it failed first).
         bias_m, scale: its radio's range bias and scale error from its own solve (0 when not estimated).
+        outliers: per range of its effective problem, True when its own robust solve flagged it (None without --robust).
     """
 
     agent: str
@@ -174,19 +194,23 @@ class InitOutcome:
     init_method: str | None = None
     bias_m: float = 0.0
     scale: float = 0.0
+    outliers: tuple[bool, ...] | None = None
 
 
 def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), refine: RefineSettings = RefineSettings(),
-                     model: str | Model = "6dof", calibration: RangeCalibration = RangeCalibration()) -> InitOutcome:
+                     model: str | Model = "6dof", calibration: RangeCalibration = RangeCalibration(), *,
+                     params: SolveParams | None = None) -> InitOutcome:
     """One agent on its own: :func:`fglocal.pipeline.solve.solve_rigid` (the model's starts, the
-    multi-hypothesis search for the global minimum, LM, the observability check) against its current references."""
+    multi-hypothesis search for the global minimum, LM, the observability check) against its current
+    references; ``params`` (e.g. ``NetworkParams.agent_params()``) replaces the other settings."""
     start = time.perf_counter()
 
     def failed(reason: str, unobservable: bool, initial=None, fisher=None) -> InitOutcome:
         return InitOutcome(problem.agent, initial, None, None, fisher, reason, unobservable, time.perf_counter() - start)
 
-    params = SolveParams(model=get_model(model), sdp=sdp, refine=refine, region=None,  # the joint graph reports the uncertainty
-                         estimate_bias=calibration.bias, estimate_scale=calibration.scale)
+    if params is None:
+        params = SolveParams(model=get_model(model), sdp=sdp, refine=refine, region=None,  # the joint graph reports the uncertainty
+                             estimate_bias=calibration.bias, estimate_scale=calibration.scale)
     try:
         check_solvable(problem, params)
     except ProblemError as exc:
@@ -199,15 +223,15 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
     ambiguity = tuple(f for f in result.findings if f.effect == Effect.AMBIGUOUS)
     return InitOutcome(problem.agent, result.initial, result.world_R_local, np.asarray(result.world_t_local), result.fisher, "", False,
                        time.perf_counter() - start, tuple(result.warnings), result.alternatives, ambiguity, result.init_method,
-                       result.range_bias_m or 0.0, result.range_scale or 0.0)
+                       result.range_bias_m or 0.0, result.range_scale or 0.0, result.outliers)
 
 
 def _initialize_chunk(task) -> list[InitOutcome]:
     """Worker entry point (module level, so that processes and Dask can import it)."""
-    problems, sdp, refine, model, calibration = task
+    problems, params = task
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return [initialize_agent(problem, sdp, refine, model, calibration) for problem in problems]
+        return [initialize_agent(problem, params=params) for problem in problems]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -287,18 +311,26 @@ def _world_points(problem: NetworkProblem, rows: np.ndarray, other: np.ndarray, 
     return points
 
 
+def effective_rows(problem: NetworkProblem, agent: int, poses: Mapping, exclude: np.ndarray | None = None) -> np.ndarray:
+    """The agent's rows to the reference and to the agents in ``poses`` (not ``exclude`` d): its effective problem's, in order."""
+    rows = problem.rows_of(agent)
+    other = _other_end(problem, agent, rows)
+    keep = (other == REFERENCE_INDEX) | np.isin(other, list(poses))
+    if exclude is not None:
+        keep &= ~exclude[rows]
+    return rows[keep]
+
+
 def effective_problem(problem: NetworkProblem, agent: int, poses: Mapping[int, tuple[np.ndarray, np.ndarray]],
-                      calibrations: Mapping[int, tuple[float, float]] | None = None) -> RangeProblem:
+                      calibrations: Mapping[int, tuple[float, float]] | None = None, exclude: np.ndarray | None = None) -> RangeProblem:
     """The agent's ranges to the reference and to the localized agents in ``poses`` as a
     two-agent problem: their world points act as reference positions (the recursion's step).
     With the neighbours' radio calibrations (b_n, k_n) given, each link's range is corrected for
     the neighbour's share, d - b_n - k_n d, so that what remains is the agent's own
     (1 + k_a) |.| + b_a (exact in b, to first order in k: the error k_n k_a |.| is below 1e-5 m
-    for k ~ 1e-4 at 1 km)."""
-    rows = problem.rows_of(agent)
+    for k ~ 1e-4 at 1 km). Rows in ``exclude`` (outliers) are left out."""
+    rows = effective_rows(problem, agent, poses, exclude)
     other = _other_end(problem, agent, rows)
-    keep = (other == REFERENCE_INDEX) | np.isin(other, list(poses))
-    rows, other = rows[keep], other[keep]
     ranges = problem.range_m[rows].copy()
     for j, n in enumerate(other):
         if calibrations and n != REFERENCE_INDEX and n in calibrations:
@@ -333,19 +365,24 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
     rows_of = {i: problem.rows_of(i) for i in pending}
     other_of = {i: _other_end(problem, i, rows_of[i]) for i in pending}
     poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    flagged = np.zeros(problem.num_ranges, dtype=bool)
     rounds = 0
     while pending:
         known = np.array([REFERENCE_INDEX, *poses], dtype=int)
         ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= params.min_unique)
         if not ready:
             break
-        tasks = [effective_problem(problem, i, poses, {n: (o.bias_m, o.scale) for n, o in outcomes.items()}) for i in ready]
+        radios = {n: (o.bias_m, o.scale) for n, o in outcomes.items()}
+        task_rows = {i: effective_rows(problem, i, poses) for i in ready}
+        tasks = [effective_problem(problem, i, poses, radios) for i in ready]
         parallel = params.dask is not None or (workers > 1 and len(ready) >= params.parallel_min_agents)
         chunks = split(tasks, workers * params.chunks_per_worker if parallel else 1)
-        results = map_chunks(_initialize_chunk, [(chunk, params.sdp, params.refine, params.model, params.calibration) for chunk in chunks],
+        results = map_chunks(_initialize_chunk, [(chunk, params.agent_params()) for chunk in chunks],
                              workers=workers if parallel else 1, dask=params.dask if parallel else None)
         for i, outcome in zip(ready, (o for chunk in results for o in chunk)):
             attempted[i] = outcome
+            if outcome.outliers is not None:  # the rows its own robust solve flagged
+                flagged[task_rows[i][np.array(outcome.outliers, dtype=bool)]] = True
             round_of[i] = rounds
             used = other_of[i][np.isin(other_of[i], known)]
             via[i] = tuple(problem.reference if n == REFERENCE_INDEX else problem.agents[n] for n in dict.fromkeys(used.tolist()))
@@ -358,7 +395,7 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
         pending -= set(ready)
         rounds += 1
     reasons = {i: _unreached_reason(problem, i, set(poses), params) for i in pending}
-    return outcomes, attempted, round_of, via, reasons, rounds
+    return outcomes, attempted, round_of, via, reasons, rounds, flagged
 
 
 def _distinct_keys(points: np.ndarray, make_key, offset: int = 0) -> tuple[np.ndarray, int]:
@@ -392,16 +429,35 @@ def _radio_keys(agent: int, calibration: RangeCalibration) -> dict:
     return {"bias_key": bias_key(agent) if calibration.bias else None, "scale_key": scale_key(agent) if calibration.scale else None}
 
 
-def _generic(model: Model, calibration: RangeCalibration) -> bool:
-    """The model's factors (any model, calibration possible) rather than the 6-DOF integration path (position variables possible)."""
-    return not isinstance(model, Pose6) or bool(calibration)
+def _generic(model: Model, calibration: RangeCalibration, robust: str | None = None) -> bool:
+    """The model's factors (any model, calibration or a robust loss possible) rather than the 6-DOF
+    integration path (position variables possible)."""
+    return not isinstance(model, Pose6) or bool(calibration) or robust is not None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Loss:
+    """A robust graph's loss: gtsam's m-estimator ``kind`` at ``k_sigma`` sigma, one factor per range
+    (a robust model on a batch factor would down-weight its ranges together: fglocal.factors.model)."""
+
+    kind: str
+    k_sigma: float | None
+    sigma_m: np.ndarray  # (num_ranges,) each range's sigma (given, or the residuals' robust scale)
+
+    def noises(self, rows: np.ndarray) -> list:
+        return [robust_noise_model(self.kind, float(self.sigma_m[row]), self.k_sigma) for row in rows]
 
 
 def _add_reference_factors(graph, values, model: Model, calibration: RangeCalibration, agent: int, frame: _AgentFrame, centred: RangeProblem,
-                           gps, ins, ref_keys, ins_keys) -> None:
+                           gps, ins, ref_keys, ins_keys, loss: list | None = None) -> None:
     """One agent's reference ranges: the model's batch factor with its radio's calibration
-    (d = (1 + k_a) |.| + b_a), or the 6-DOF integration path (GPS / INS point variables possible)."""
-    if _generic(model, calibration):
+    (d = (1 + k_a) |.| + b_a), one factor per range with the robust ``loss`` (its noise models),
+    or the 6-DOF integration path (GPS / INS point variables possible)."""
+    if loss is not None:
+        for factor in model_range_factors(model, frame.key, centred.range_m, loss, centred.local_position_m, centred.ref_position_m,
+                                          **_radio_keys(agent, calibration)):
+            graph.add(factor)
+    elif _generic(model, calibration):
         graph.add(model_range_factor(model, frame.key, centred.range_m, centred.sigma_m, centred.local_position_m, centred.ref_position_m,
                                      **_radio_keys(agent, calibration)))
     else:
@@ -411,24 +467,30 @@ def _add_reference_factors(graph, values, model: Model, calibration: RangeCalibr
 
 
 def _add_link_factor(graph, model: Model, calibration: RangeCalibration, a: int, b: int, fa: _AgentFrame, fb: _AgentFrame, ranges, sigma,
-                     a_local, b_local) -> None:
-    """The ranges between agents a and b with known points: d = (1 + k_a + k_b) |.| + b_a + b_b."""
+                     a_local, b_local, loss: list | None = None) -> None:
+    """The ranges between agents a and b with known points: d = (1 + k_a + k_b) |.| + b_a + b_b;
+    one factor per range with the robust ``loss`` (its noise models)."""
     ka, kb = _radio_keys(a, calibration), _radio_keys(b, calibration)
-    graph.add(model_link_range_factor(model, fa.key, fb.key, ranges, sigma, a_local, b_local,
-                                      bias_keys=(ka["bias_key"], kb["bias_key"]) if calibration.bias else None,
-                                      scale_keys=(ka["scale_key"], kb["scale_key"]) if calibration.scale else None))
+    keys = {"bias_keys": (ka["bias_key"], kb["bias_key"]) if calibration.bias else None,
+            "scale_keys": (ka["scale_key"], kb["scale_key"]) if calibration.scale else None}
+    if loss is None:
+        graph.add(model_link_range_factor(model, fa.key, fb.key, ranges, sigma, a_local, b_local, **keys))
+        return
+    for k, noise in enumerate(loss):
+        graph.add(model_link_range_factor(model, fa.key, fb.key, ranges[k:k + 1], noise, a_local[k:k + 1], b_local[k:k + 1], **keys))
 
 
 def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray,
-                 model: Model = Pose6(), calibration: RangeCalibration = RangeCalibration(), calibrations: Mapping | None = None):
+                 model: Model = Pose6(), calibration: RangeCalibration = RangeCalibration(), calibrations: Mapping | None = None,
+                 exclude: np.ndarray | None = None, loss: _Loss | None = None):
     """The joint graph in centred coordinates; returns (graph, values, used-row mask). ``calibrations``:
-    the agents' starting (bias, scale) when ``calibration`` estimates them."""
+    the agents' starting (bias, scale) when ``calibration`` estimates them; rows in ``exclude`` are
+    left out; ``loss``: one robust factor per range."""
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     sigma = problem.sigma_m
-    is_loc = np.zeros(len(problem.agents) + 1, dtype=bool)  # index -1 -> the last slot, the reference
-    is_loc[localized] = True
-    is_loc[REFERENCE_INDEX] = True
-    used = is_loc[problem.a_index] & is_loc[problem.b_index]
+    used = _between_localized(problem, localized)
+    if exclude is not None:
+        used &= ~exclude
     ref_rows_all = np.flatnonzero(problem.is_reference_row & used)
     ref_keys = np.zeros(problem.num_ranges, dtype=np.int64)
     ref_keys[ref_rows_all] = _distinct_keys(problem.a_point_m[ref_rows_all], reference_point_key)[0]
@@ -456,7 +518,7 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
         centred = RangeProblem(problem.a_point_m[rows] - world_centre, problem.b_point_m[rows] - frame.local_centre_m,
                                problem.range_m[rows], None if sigma is None else sigma[rows], agent=problem.agents[i])
         _add_reference_factors(graph, values, model, calibration, i, frame, centred, problem.a_sigma_m[rows], problem.b_sigma_m[rows],
-                               ref_keys[rows].tolist(), ins_keys_b[rows].tolist())
+                               ref_keys[rows].tolist(), ins_keys_b[rows].tolist(), None if loss is None else loss.noises(rows))
     link_rows = np.flatnonzero(~problem.is_reference_row & used)
     pairs: dict[tuple[int, int], list[int]] = {}
     for row in link_rows:
@@ -465,9 +527,10 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
         rows = np.array(row_list)
         fa, fb = frames[a], frames[b]
         sa, sb = problem.a_sigma_m[rows], problem.b_sigma_m[rows]
-        if _generic(model, calibration):  # known points (position noise is 6-DOF without calibration only, checked by solve_network)
+        if _generic(model, calibration, None if loss is None else loss.kind):  # known points (checked by solve_network)
             _add_link_factor(graph, model, calibration, a, b, fa, fb, problem.range_m[rows], None if sigma is None else sigma[rows],
-                             problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m)
+                             problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m,
+                             None if loss is None else loss.noises(rows))
             continue
         add_link_ranges(graph, values, fa.key, fb.key, problem.a_point_m[rows] - fa.local_centre_m, problem.b_point_m[rows] - fb.local_centre_m,
                         problem.range_m[rows], None if sigma is None else sigma[rows],
@@ -517,6 +580,7 @@ class _Joint:
     calibration_variances: dict = dataclasses.field(default_factory=dict)  # agent -> (bias variance [m^2] or None, scale variance or None)
     fit: FitTest | None = None  # the two-sided chi-square test over every range of the graph (sigma given)
     robust_sigma_m: float | None = None  # 1.4826 MAD of those residuals (sigma estimated)
+    outliers: np.ndarray | None = None  # (num_ranges,) the ranges the robust stage left out (None without --robust)
 
     @property
     def dof(self) -> int:
@@ -524,25 +588,81 @@ class _Joint:
         return self.model.dof + self.calibration.count
 
 
-def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams, timings: dict,
-                    notes: list) -> _Joint:
-    """Build the joint graph, run LM over it (updating ``poses``), estimate sigma, and take the marginals."""
-    t0 = time.perf_counter()
+def _joint_graph(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams,
+                 exclude: np.ndarray | None = None, loss: _Loss | None = None) -> _Joint:
+    """The joint graph (centred frames, factors, starting values) over the rows not in ``exclude``."""
     model, calibration = params.model, params.calibration
     world_centre = problem.a_point_m[problem.is_reference_row].mean(axis=0)
     frames = {i: _agent_frame(model, world_centre, problem.local_points_of(i), pose_key(i)) for i in localized}
-    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre, model, calibration, calibrations)
+    graph, values, used = _build_graph(problem, localized, frames, poses, world_centre, model, calibration, calibrations, exclude, loss)
+    return _Joint(frames, graph, values, used, model=model, calibration=calibration)
+
+
+def _joint_lm(joint: _Joint, localized: list[int], poses: dict, params: NetworkParams):
+    """LM over the joint graph; ``poses`` and ``joint.calibrations`` updated to its answer."""
+    lm = optimize_lm(joint.graph, joint.values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
+    for i in localized:
+        frame = joint.frames[i]
+        rotation, centred_t = joint.model.from_values(lm.values, frame.key)
+        poses[i] = (rotation, frame.world_translation(rotation, centred_t))
+        keys = [key for key in _radio_keys(i, joint.calibration).values() if key is not None]
+        joint.calibrations[i] = joint.calibration.split([lm.values.atVector(key)[0] for key in keys])
+    return lm
+
+
+def robust_outliers(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams,
+                    flagged: np.ndarray, notes: list) -> np.ndarray:
+    """The robust stage: the joint graph without the ranges the agents' own robust solves flagged,
+    one m-estimator factor per range (``params.robust``), LM from the initializations (``poses``,
+    ``calibrations`` updated); returns the outlier mask: those flagged plus every range between
+    localized ends whose joint residual r lies beyond ``outlier_sigma`` sigma (r < -limit one-sided:
+    NLOS only lengthens a range; sigma given, or 1.4826 MAD of the kept rows' residuals)."""
+    if params.robust is None:
+        raise InputError("robust_outliers needs NetworkParams.robust (an m-estimator name)")
+    between = np.flatnonzero(_between_localized(problem, localized))
+    kept = between[~flagged[between]]
+    sigma = problem.sigma_m if problem.sigma_m is not None else np.full(problem.num_ranges, _scale_m(problem, poses, calibrations, kept))
+    joint = _joint_graph(problem, localized, poses, calibrations, params, flagged, _Loss(params.robust, params.robust_k, sigma))
+    lm = _joint_lm(joint, localized, poses, params)
+    if not lm.converged:
+        notes.append(f"robust joint LM over {len(localized)} agents: {lm.stop_reason}")
+    calibrations.update(joint.calibrations)
+    r = network_residuals_m(problem, poses, between, calibrations)
+    limit = params.outlier_sigma * (sigma[between] if problem.sigma_m is not None else _scale_m(problem, poses, calibrations, kept))
+    outliers = flagged.copy()
+    outliers[between] |= is_outlier(r, limit, params.one_sided)
+    return outliers
+
+
+def _scale_m(problem: NetworkProblem, poses: dict, calibrations: dict, rows: np.ndarray) -> float:
+    """The residuals' robust scale at ``rows`` [m]: 1.4826 MAD, at least the physical floor of
+    fglocal.core.problem (an exact fit has no scale to judge a range by)."""
+    floor = MIN_RELATIVE_SIGMA * float(np.mean(problem.range_m))
+    if not len(rows):
+        return floor
+    return max(1.4826 * float(np.median(np.abs(network_residuals_m(problem, poses, rows, calibrations)))), floor)
+
+
+def _between_localized(problem: NetworkProblem, localized: list[int]) -> np.ndarray:
+    """(num_ranges,) rows whose two ends are the reference or localized agents."""
+    is_loc = np.zeros(len(problem.agents) + 1, dtype=bool)  # index -1 -> the last slot, the reference
+    is_loc[localized] = True
+    is_loc[REFERENCE_INDEX] = True
+    return is_loc[problem.a_index] & is_loc[problem.b_index]
+
+
+def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams, timings: dict,
+                    notes: list, exclude: np.ndarray | None = None) -> _Joint:
+    """Build the joint graph (without the rows in ``exclude``), run LM over it (updating ``poses``),
+    estimate sigma, and take the marginals."""
+    t0 = time.perf_counter()
+    joint = _joint_graph(problem, localized, poses, calibrations, params, exclude)
+    joint.outliers = exclude
     timings["graph"] = time.perf_counter() - t0
-    joint = _Joint(frames, graph, values, used, model=model, calibration=calibration)
     if not localized:
         return joint
     t0 = time.perf_counter()
-    lm = optimize_lm(graph, values, params.refine)  # gtsam's LM costs O(n^2) with Python factors (see that module)
-    for i in localized:
-        rotation, centred_t = model.from_values(lm.values, frames[i].key)
-        poses[i] = (rotation, frames[i].world_translation(rotation, centred_t))
-        keys = [key for key in _radio_keys(i, calibration).values() if key is not None]
-        joint.calibrations[i] = calibration.split([lm.values.atVector(key)[0] for key in keys])
+    lm = _joint_lm(joint, localized, poses, params)
     reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
     if not lm.converged:
         notes.append(reason)
@@ -595,16 +715,17 @@ def _marginals(joint: _Joint, values: gtsam.Values, poses: dict, localized: list
 
 
 def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
-                      ambiguous_via: list[str], timings: dict, params: NetworkParams, regions: dict) -> AgentResult:
+                      ambiguous_via: list[str], timings: dict, params: NetworkParams, regions: dict, rows_reported: np.ndarray) -> AgentResult:
     """One localized agent at the joint estimate: the pipeline's observability stage on its own ranges
     (neighbours held at the joint estimate), its initialization's ambiguity carried over (the joint
     graph cannot resolve it: later agents were placed on the branch this one chose), its 95 % region
     (:func:`_agent_region`), and the status decided from the findings, with the determination judged
     on the region (:mod:`fglocal.pipeline.determination`), or on the joint marginal's 95 % ellipsoids
-    without one."""
+    without one. ``rows_used``: its rows in the graph (the fit, the region); ``rows_reported``: those
+    and the outliers left out (residuals, waypoints, outlier flags)."""
     name = problem.agents[i]
     rot, trans = poses[i]
-    own = effective_problem(problem, i, poses, joint.calibrations)  # its neighbours' radios' share taken off its links
+    own = effective_problem(problem, i, poses, joint.calibrations, joint.outliers)  # its neighbours' radios' share taken off its links
     model = joint.model
     bias, scale = joint.calibrations.get(i, (0.0, 0.0))
     observability = assess(own, rot, trans, model, joint.calibration, scale=scale)
@@ -615,7 +736,7 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     fit = _agent_fit(problem, i, poses, joint, rows_used)
     findings += fit.findings
     covariance = joint.covariances.get(i)
-    local_points = problem.local_points_of(i, rows_used)
+    local_points = problem.local_points_of(i, rows_reported)
     pose = gtsam.Pose3(gtsam.Rot3(rot), trans)
     sigmas = None if covariance is None else world_sigmas(pose, covariance, local_points)
     region = _agent_region(problem, i, outcome, poses, joint, rows_used, own, observability, findings, params.region, timings, regions)
@@ -625,20 +746,28 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     if status == Status.UNOBSERVABLE:
         return AgentResult.failed(name, reason, len(problem.rows_of(i)), status=Status.UNOBSERVABLE, initial=outcome.initial,
                                   timings_s=timings, findings=tuple(findings), model=model.name, dof=joint.dof)
-    residuals = network_residuals_m(problem, poses, rows_used, joint.calibrations)
-    sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_used]
+    residuals = network_residuals_m(problem, poses, rows_reported, joint.calibrations)
+    sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_reported]
     return AgentResult(
         agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
         sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else joint.sigma_m, sigma_estimated=joint.sigma_estimated,
         residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
-        cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_used),
+        cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_reported),
         world_sigmas=sigmas,
         waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
         refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans,
                                                                               bias_m=bias, scale=scale),
         timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
         findings=tuple(findings), fit=fit.test, region=region, model=model.name, dof=joint.dof, init_method=outcome.init_method,
-        model_covariance=joint.model_covariances.get(i), **_calibration_fields(joint, i))
+        model_covariance=joint.model_covariances.get(i), **_calibration_fields(joint, i), **_robust_fields(joint, params, rows_reported))
+
+
+def _robust_fields(joint: _Joint, params: NetworkParams, rows_reported: np.ndarray) -> dict:
+    """The AgentResult fields of the robust stage: its estimator, and per reported range whether it was left out."""
+    if joint.outliers is None:
+        return {}
+    return {"robust": params.robust, "robust_k_sigma": params.agent_params().robust_k_sigma,
+            "outliers": tuple(bool(x) for x in joint.outliers[rows_reported])}
 
 
 def _calibration_fields(joint: _Joint, i: int) -> dict:
@@ -658,8 +787,8 @@ def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: 
     """The agent's likelihood-ratio 95 % region of the joint graph (:mod:`fglocal.network.regions`),
     explored from its joint estimate and the alternatives its initialization found; a finding when
     it is not the Gaussian ellipsoid (as for one agent). None when skipped, not observable, not
-    consistent, with position noise modelled, or with a radio calibration estimated (solve_network notes it)."""
-    if settings is None or joint.calibration or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
+    consistent, with position noise modelled, or with a radio calibration or --robust (solve_network notes it)."""
+    if settings is None or joint.calibration or joint.outliers is not None or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     t0 = time.perf_counter()
     if len(rows_used) > REGION_MAX_ROWS:
@@ -688,6 +817,13 @@ def _agent_fit(problem: NetworkProblem, i: int, poses: dict, joint: _Joint, rows
                     joint.dof)
 
 
+def _reported_rows(joint: _Joint, rows: np.ndarray) -> np.ndarray:
+    """The rows a localized agent reports (residuals, waypoints, outlier flags): those of the joint
+    graph and, with --robust, the ranges between localized ends it left out as outliers."""
+    between = joint.used if joint.outliers is None else joint.used | joint.outliers
+    return rows[between[rows]]
+
+
 def _agent_timings(outcome: InitOutcome | None) -> dict:
     timings = {} if outcome is None else {"sdp_init": outcome.seconds}
     if outcome is not None and outcome.initial is not None and outcome.initial.sdp is not None:
@@ -707,25 +843,33 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         raise InputError(f"solve_network takes a NetworkProblem, got {type(problem).__name__}; "
                          "read a links CSV with fglocal.read_links_csv or build one with NetworkProblem.from_star")
     start = time.perf_counter()
-    if problem.models_position_noise and _generic(params.model, params.calibration):
-        raise InputError(f"{problem.source}: GPS/INS position variables are modelled for 6-DOF poses without a range calibration only (their "
-                         f"point variables enter the range through the Pose3 chart of range_factor_with_point_variables, without b or k), "
-                         f"here model {params.model.name!r}{' with ' + params.calibration.describe() if params.calibration else ''}; "
-                         "drop --gps-sigma/--ins-sigma, or --model/--estimate-bias/--estimate-scale")
+    if problem.models_position_noise and _generic(params.model, params.calibration, params.robust):
+        raise InputError(f"{problem.source}: GPS/INS position variables are modelled for 6-DOF poses without a range calibration or robust "
+                         f"loss only (their point variables enter the range through the Pose3 chart of range_factor_with_point_variables, "
+                         f"a least-squares factor without b or k), here model {params.model.name!r}"
+                         f"{' with ' + params.calibration.describe() if params.calibration else ''}{' robust' if params.robust else ''}; "
+                         "drop --gps-sigma/--ins-sigma, or --model/--estimate-bias/--estimate-scale/--robust")
     if problem.models_position_noise and problem.sigma_m is None:
         raise ProblemError(f"{problem.source}: GPS/INS position noise is modelled but the range sigma is unknown; "
                            "give a sigma column or --sigma (an estimated sigma cannot be split from known position noise)")
     notes: list[str] = []
     t0 = time.perf_counter()
-    outcomes, attempted, round_of, via, reasons, rounds = _initialize_rounds(problem, params)
+    outcomes, attempted, round_of, via, reasons, rounds, flagged = _initialize_rounds(problem, params)
     timings = {"sdp_init": time.perf_counter() - t0}
     localized = sorted(outcomes)
     poses = {i: (outcomes[i].world_R_local, outcomes[i].world_t_local) for i in localized}
     calibrations = {i: (outcomes[i].bias_m, outcomes[i].scale) for i in localized}
-    joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes)
-    if params.calibration and params.region is not None:
-        notes.append(f"no region_95 with {params.calibration.describe()} estimated (the regions' profiles hold no calibration variables): "
-                     "the covariances are the joint marginals and weak is judged on their 95 % ellipsoids")
+    outliers = None
+    if params.robust is not None and localized:
+        t0 = time.perf_counter()
+        outliers = robust_outliers(problem, localized, poses, calibrations, params, flagged, notes)
+        timings["robust_lm"] = time.perf_counter() - t0
+    joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes, outliers)
+    if (params.calibration or params.robust) and params.region is not None:
+        why = ([f"{params.calibration.describe()} estimated (the regions' profiles hold no calibration variables)"] if params.calibration else []) \
+            + (["--robust (the regions' profiles know no flagged ranges)"] if params.robust else [])
+        notes.append(f"no region_95 with {' and '.join(why)}: the covariances are the joint marginals (the least-squares refit's) "
+                     "and weak is judged on their 95 % ellipsoids")
 
     agents: dict[str, AgentResult] = {}
     localization: dict[str, AgentLocalization] = {}
@@ -733,7 +877,9 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         rows = problem.rows_of(i)
         n_ref = int(np.sum(problem.a_index[rows] == REFERENCE_INDEX))
         rows_used = rows[joint.used[rows]] if i in outcomes else rows[:0]
-        localization[name] = AgentLocalization(round_of.get(i), via.get(i, ()), n_ref, len(rows) - n_ref, len(rows_used), tuple(rows_used.tolist()))
+        rows_reported = _reported_rows(joint, rows) if i in outcomes else rows[:0]
+        localization[name] = AgentLocalization(round_of.get(i), via.get(i, ()), n_ref, len(rows) - n_ref, len(rows_used),
+                                               tuple(rows_reported.tolist()))
         outcome = attempted.get(i)
         if i in outcomes and outcome is not None:
             continue
@@ -750,13 +896,17 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         rows = problem.rows_of(i)
         rows_used = rows[joint.used[rows]]
         via_ambiguous = [v for v in via.get(i, ()) if v in ambiguous]
-        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params, regions)
+        agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params, regions,
+                                         _reported_rows(joint, rows))
         if agents[name].status == Status.AMBIGUOUS:
             ambiguous.add(name)
     agents = {name: agents[name] for name in problem.agents}  # input order
-    dropped = int(np.sum(~joint.used))
+    flagged_out = 0 if joint.outliers is None else int(np.sum(joint.outliers))
+    dropped = int(np.sum(~joint.used)) - flagged_out
     if dropped:
         notes.append(f"{dropped} ranges touch agents that are not localized and are left out of the joint graph")
+    if flagged_out:
+        notes.append(f"{flagged_out} ranges flagged as outliers (robust) are left out of the least-squares refit")
     keys = [gtsam.Symbol(key).chr() for key in joint.values.keys()]
     graph_size = {"poses": len(localized), "reference_points": keys.count(ord(REFERENCE_POINT_SYMBOL)),
                   "ins_points": keys.count(ord(LOCAL_POINT_SYMBOL)), "factors": joint.graph.size()}

@@ -200,7 +200,7 @@ def link_fit(residuals_m: np.ndarray, sigma_m: np.ndarray | None, labels: list[s
     of the links table."""
     if len(residuals_m) == 0:
         return LinkFit(None, ())
-    hint = "repair or drop those ranges, or solve the agents' own reference ranges alone with --robust (agent by agent, without --network)"
+    hint = "repair or drop those ranges, or solve the network with --robust (its outliers flagged and left out)"
     if sigma_m is not None:
         z = np.abs(residuals_m) / sigma_m
         own = fit_test(residuals_m, sigma_m, dof, two_sided=False)
