@@ -614,9 +614,11 @@ def robust_outliers(problem: NetworkProblem, localized: list[int], poses: dict, 
                     flagged: np.ndarray, notes: list) -> np.ndarray:
     """The robust stage: the joint graph without the ranges the agents' own robust solves flagged,
     one m-estimator factor per range (``params.robust``), LM from the initializations (``poses``,
-    ``calibrations`` updated); returns the outlier mask: those flagged plus every range between
-    localized ends whose joint residual r lies beyond ``outlier_sigma`` sigma (r < -limit one-sided:
-    NLOS only lengthens a range; sigma given, or 1.4826 MAD of the kept rows' residuals)."""
+    ``calibrations`` updated); returns the outlier mask: every range between localized ends whose
+    residual r at that joint estimate lies beyond ``outlier_sigma`` sigma (r < -limit one-sided:
+    NLOS only lengthens a range; sigma given, or 1.4826 MAD of the kept rows' residuals). A range
+    an agent's own solve flagged is re-admitted when the joint estimate, which sees both of its
+    ends, fits it."""
     if params.robust is None:
         raise InputError("robust_outliers needs NetworkParams.robust (an m-estimator name)")
     between = np.flatnonzero(_between_localized(problem, localized))
@@ -629,8 +631,8 @@ def robust_outliers(problem: NetworkProblem, localized: list[int], poses: dict, 
     calibrations.update(joint.calibrations)
     r = network_residuals_m(problem, poses, between, calibrations)
     limit = params.outlier_sigma * (sigma[between] if problem.sigma_m is not None else _scale_m(problem, poses, calibrations, kept))
-    outliers = flagged.copy()
-    outliers[between] |= is_outlier(r, limit, params.one_sided)
+    outliers = np.zeros(problem.num_ranges, dtype=bool)  # every range re-tested at the joint estimate, those flagged before too
+    outliers[between] = is_outlier(r, limit, params.one_sided)
     return outliers
 
 
