@@ -46,6 +46,7 @@ from fglocal.core.measurement import residuals
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rz, skew
 from fglocal.drift.factors import between_noise, pose3_between_factor, yaw_between_factor
+from fglocal.drift.regions import ChainView, drift_region
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6
@@ -389,21 +390,28 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
     # the frame at the first waypoint: T_0 = t_0 + c_w - R_0 s(l_0); its covariance through the re-centring map
     r0 = rotations[0]
     t0 = translations[0] + chain.world_centre - r0 @ chain.shift[0]
-    model_cov = covariance = sigmas = None
+    model_cov = covariance = sigmas = region = None
+    region_seconds = 0.0
     if per_waypoint is not None and determined:
         transform = model.world_parameter_map(r0, chain.shift[0])
         model_cov = transform @ per_waypoint[0] @ transform.T
         covariance = model.pose_covariance(r0, model_cov)
         sigmas = _world_sigmas(chain, rotations, per_waypoint, covariance, r0, inverse)
-        # determined well enough? on the per-waypoint marginals (the chain has no region yet)
-        findings += weak_findings(None, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
+        region_started = time.perf_counter()
+        if params.region is not None:
+            region = drift_region(_view(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, calibration),
+                                  params.region.level, not problem.sigma_known)
+        region_seconds = time.perf_counter() - region_started
+        # determined well enough? on the region (or the per-waypoint marginals without one)
+        findings += weak_findings(region, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
         status, status_reason = decide_status(findings)
     sigma_ref = np.asarray(sigma, dtype=float)
     outliers = None
     if params.robust is not None:
         limit = params.outlier_sigma * (sigma_ref[inverse] if sigma_ref.ndim else sigma_ref)
         outliers = tuple(bool(x) for x in is_outlier(residuals, limit, params.one_sided))
-    timings = {"seed": seed_seconds, **{k: v for k, v in solved.seconds.items()}, "marginals": marginals_seconds, "total": time.perf_counter() - started}
+    timings = {"seed": seed_seconds, **{k: v for k, v in solved.seconds.items()}, "marginals": marginals_seconds, "region": region_seconds,
+               "total": time.perf_counter() - started}
     t_sorted = chain.time_s
     summary = DriftSummary(chain.spec, seed_index, (float(t_sorted[seed_rows[0]]), float(t_sorted[seed_rows[-1]])), seed.status.value, windows, tried,
                            chain.size, float(np.mean(sigma_ref)), passes,
@@ -427,8 +435,19 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
         range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
         estimate_scale=params.estimate_scale, range_scale=scale if params.estimate_scale and determined else None,
         range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
-        drift=summary,
+        drift=summary, region=region,
     )
+
+
+def _view(chain: _Chain, solved: _Solved, per_waypoint, sigmas: WorldSigmas, order, inverse, world_sorted, sigma, bias, scale, calibration) -> ChainView:
+    """What :func:`fglocal.drift.regions.drift_region` needs of the solved chain (rows time-sorted)."""
+    problem = chain.problem
+    los = world_sorted - problem.ref_position_m
+    keys = tuple(k for k, free in ((bias_key(0), calibration.bias), (scale_key(0), calibration.scale)) if free)
+    return ChainView(chain.model, solved.graph, solved.values, chain.size, chain.attach, chain.time_s[chain.starts], chain.world_centre, chain.shift[0],
+                     keys, per_waypoint, sigmas.waypoint_covariance_m2[order], world_sorted, len(keys),
+                     los / np.linalg.norm(los, axis=1, keepdims=True), np.broadcast_to(np.asarray(sigma, dtype=float), (problem.num_measurements,)),
+                     bias, scale, inverse)
 
 
 def _world_sigmas(chain: _Chain, rotations, per_waypoint, covariance, r0, inverse) -> WorldSigmas:

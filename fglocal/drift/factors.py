@@ -23,10 +23,10 @@ agent's position there, which is how a heading error of an INS propagates.
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
-
-from fglocal.core.so3 import wrap_angle
 
 
 def yaw_between_factor(key_i: int, key_j: int, displacement: np.ndarray, noise) -> gtsam.CustomFactor:
@@ -40,7 +40,7 @@ def yaw_between_factor(key_i: int, key_j: int, displacement: np.ndarray, noise) 
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
         vi, vj = values.atVector(key_i), values.atVector(key_j)
-        c, s = np.cos(vi[0]), np.sin(vi[0])
+        c, s = math.cos(vi[0]), math.sin(vi[0])  # scalars: math, a third of numpy's call cost per factor
         rt = np.eye(dims)
         rt[:2, :2] = [[c, s], [-s, c]]  # Rz(psi_i)^T on the horizontal part
         delta = vj[1:] - vi[1:]
@@ -53,7 +53,8 @@ def yaw_between_factor(key_i: int, key_j: int, displacement: np.ndarray, noise) 
             jac_j[0, 0] = 1.0
             jac_j[1:, 1:] = rt
             jacobians[0], jacobians[1] = jac_i, jac_j
-        return np.concatenate([[wrap_angle(vj[0] - vi[0])], rt @ delta - dl])
+        turn = vj[0] - vi[0]
+        return np.concatenate([[math.atan2(math.sin(turn), math.cos(turn))], rt @ delta - dl])  # wrap_angle, on a scalar
 
     return gtsam.CustomFactor(noise, [key_i, key_j], error)
 

@@ -86,6 +86,7 @@ def _region(result: AgentResult) -> dict | None:
         "samples": {"rotation_vector_rad": region.samples_rotvec[shown], "translation_m": region.samples_t[shown],
                     "statistic": region.samples_stat[shown], "part": region.samples_minimum[shown]},
         "notes": list(region.notes),
+        "profiles": region.profiles() if hasattr(region, "profiles") else None,  # a drift chain's walks (fglocal.drift.regions)
     }
 
 

@@ -85,6 +85,9 @@ class SolveParams:
             require(getattr(self, name), kind, name, f"a fglocal {kind.__name__}")
         if self.region is not None:
             require(self.region, RegionSettings, "region", "a fglocal RegionSettings or None")
+            level = self.region.level
+            if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0.0 < level < 1.0:
+                raise InputError(f"region.level must be a coverage strictly between 0 and 1 (0.95 for the 95 % region), got {level!r}")
         object.__setattr__(self, "outlier_sigma", as_positive(self.outlier_sigma, "outlier_sigma", "a positive number of sigmas"))
         if self.accuracy_m is not None:
             object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
