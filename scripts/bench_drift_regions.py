@@ -2,7 +2,9 @@
 on seeded drifting runs, per family, and what the region costs (docs/field.md, "INS drift").
 
 Families (tests/drift_sampling.py ``drifting_run``): a planar ground robot, a 3-D flyer (4 DOF), short
-runs (one seed window, the whole chain kept nonlinear) and low SNR (3 m range noise). Per family
+runs (one seed window, the whole chain kept nonlinear), low SNR (3 m range noise), short runs at
+5 m, and a drift spec near the simulated INS (the defaults are looser than it, so their ellipses
+over-cover). Per family
 and run the chain is solved twice in the same process, with the region (``SolveParams()``'s default)
 and without (``region=None``); every true waypoint is tested against its ``region_95`` union and
 against the marginal's 95 % ellipse (chi2_q(0.95), q = 2 planar, 3 otherwise). The interval is a
@@ -37,14 +39,18 @@ from fglocal.drift import DriftSpec  # noqa: E402
 from tests.drift_sampling import drifting_run  # noqa: E402
 
 LEVEL = 0.95
-#: family -> (model, drifting_run keywords); quick mode shortens the runs.
+#: family -> (model, drifting_run keywords, --ins-drift SPEC); quick mode shortens the runs.
 FAMILIES = {
-    "planar ground robot": ("planar", {"dims": 2, "duration_s": 300.0, "sigma_m": 0.3}),
-    "3-D flyer": ("4dof", {"dims": 3, "duration_s": 200.0, "sigma_m": 0.3}),
-    "short runs": ("4dof", {"dims": 3, "duration_s": 40.0, "sigma_m": 1.0}),
-    "low SNR": ("planar", {"dims": 2, "duration_s": 120.0, "sigma_m": 3.0}),
+    "planar ground robot": ("planar", {"dims": 2, "duration_s": 300.0, "sigma_m": 0.3}, ""),
+    "3-D flyer": ("4dof", {"dims": 3, "duration_s": 200.0, "sigma_m": 0.3}, ""),
+    "short runs": ("4dof", {"dims": 3, "duration_s": 40.0, "sigma_m": 1.0}, ""),
+    "low SNR": ("planar", {"dims": 2, "duration_s": 120.0, "sigma_m": 3.0}, ""),
+    "short, low SNR": ("4dof", {"dims": 3, "duration_s": 40.0, "sigma_m": 5.0}, ""),
+    # the spec near the simulated INS (0.02 m/sqrt(s) walk, 0.15 deg/s heading drift): the defaults are looser
+    "matched drift spec": ("planar", {"dims": 2, "duration_s": 150.0, "sigma_m": 0.3}, "time=0.02,distance=0.001,heading=0.003"),
 }
-QUICK_DURATION_S = {"planar ground robot": 80.0, "3-D flyer": 80.0, "short runs": 30.0, "low SNR": 60.0}
+QUICK_DURATION_S = {"planar ground robot": 80.0, "3-D flyer": 80.0, "short runs": 30.0, "low SNR": 60.0, "short, low SNR": 30.0,
+                    "matched drift spec": 60.0}
 
 
 class RunOutcome(NamedTuple):
@@ -63,12 +69,12 @@ def marginal_inside(result, world: np.ndarray, level: float = LEVEL) -> np.ndarr
     return np.einsum("ni,nij,nj->n", error, np.linalg.inv(cov), error) <= special.chdtri(q, 1.0 - level)
 
 
-def one_run(model: str, keywords: dict, seed: int) -> RunOutcome:
+def one_run(model: str, keywords: dict, spec: str, seed: int) -> RunOutcome:
     problem, world, _ = drifting_run(np.random.default_rng(seed), **keywords)
     started = time.perf_counter()
-    with_region = solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec()))
+    with_region = solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec.parse(spec)))
     middle = time.perf_counter()
-    solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec(), region=None))
+    solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec.parse(spec), region=None))
     ended = time.perf_counter()
     region = with_region.region
     return RunOutcome(region.contains_waypoints(world), marginal_inside(with_region, world), float(region.factors.max()),
@@ -131,9 +137,9 @@ def run(quick: bool = False, runs: int | None = None, seed: int = 0, plaza: bool
     print(f"{'family':<20} {'runs':>4} {'wpts':>6}  {'region [95 % CI]':>22}  {'marginal [95 % CI]':>22}  {'middle wpt region / marginal':>28}"
           f"  {'g max':>6}  {'s with':>7} {'s w/o':>7} {'ratio':>5}")
     rows = []
-    for name, (model, keywords) in FAMILIES.items():
+    for name, (model, keywords, spec) in FAMILIES.items():
         kw = dict(keywords, duration_s=QUICK_DURATION_S[name]) if quick else keywords
-        outcomes = [one_run(model, kw, seed + k) for k in range(runs)]
+        outcomes = [one_run(model, kw, spec, seed + k) for k in range(runs)]
         row = family_row(name, outcomes)
         rows.append(row)
         (r, rl, rh), (m, ml, mh) = row["region"], row["marginal"]

@@ -85,6 +85,7 @@ def test_coverage_of_the_true_waypoints_on_seeded_drifting_runs(model, dims):
         assert np.all(inside | ~marginal)  # the region holds the marginal's ellipse (it is never smaller)
     report = (f"{model}: middle waypoints inside the region {middle_region}/{RUNS} (marginal {middle_marginal}/{RUNS}), band >= {LOWER}; "
               f"pooled {pooled_region / rows:.3f} (marginal {pooled_marginal / rows:.3f}) of {rows}")
+    print(report)  # pytest -s shows the figures
     assert middle_region >= LOWER, report
     assert pooled_region >= pooled_marginal, report
 

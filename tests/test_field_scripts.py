@@ -1,5 +1,7 @@
 """The field-realities benchmark runs in its quick mode (the scripts-are-tests habit)."""
 
+import numpy as np
+
 from tests.scripts_loader import load_script
 
 
@@ -34,3 +36,26 @@ def test_bench_yaw_init_quick(capsys):
     assert "exact lifted yaw search vs 9x9 SDP" in capsys.readouterr().out
     (row,) = figures["table"].values()
     assert row["exact_ms"] > 0 and row["sdp_ms"] > 0 and 0.0 <= row["solver_reaches_best"] <= 1.0
+
+
+def test_bench_drift_regions_quick(capsys):
+    figures = load_script("bench_drift_regions").run(quick=True, runs=1, seed=5)
+    out = capsys.readouterr().out
+    assert "INS drift chain: 95 % region_95 vs the marginal's 95 % ellipses, 1 seeded runs per family (quick: short runs)" in out
+    rows = {row["family"]: row for row in figures["rows"]}
+    assert set(rows) == {"planar ground robot", "3-D flyer", "short runs", "low SNR", "short, low SNR", "matched drift spec"}
+    assert f"worst cell: {figures['worst']}, region" in out and figures["worst"] == min(rows, key=lambda name: rows[name]["region"][0])
+    for name, row in rows.items():
+        share, low, high = row["region"]
+        assert name in out and 0.0 <= low <= share <= high <= 1.0 and row["waypoints"] > 0
+        assert share >= row["marginal"][0]  # the region holds every marginal ellipse
+        assert row["factor_max"] >= 1.0 and row["seconds_with"] > row["seconds_without"] > 0.0
+        assert f"{row['middle_region'][0]}/1 / {row['middle_marginal'][0]}/1" in out
+
+
+def test_bench_drift_regions_intervals():
+    bench = load_script("bench_drift_regions")
+    low, high = bench.wilson(19, 20)
+    assert 0.76 < low < 0.77 and 0.99 < high < 1.0  # the Wilson score interval of 19/20: [0.764, 0.991]
+    share, lo, hi = bench.bootstrap_share([np.ones(10, bool), np.zeros(10, bool)])
+    assert share == 0.5 and lo == 0.0 and hi == 1.0  # two runs: resampling whole runs gives 0, 1/2 or 1

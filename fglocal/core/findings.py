@@ -53,6 +53,7 @@ class Code(str, enum.Enum):
     REFINEMENT_CAP = "refinement_cap"
     NO_SIGMA_DOF = "no_sigma_dof"
     SEARCH_OFF = "search_off"
+    REGION_FAILED = "region_failed"
     # the uncertainty
     NON_GAUSSIAN = "non_gaussian"
     WEAK_REGION = "weak_region"
@@ -87,6 +88,7 @@ _EFFECTS = {
     Code.REFINEMENT_CAP: Effect.WARNING,
     Code.NO_SIGMA_DOF: Effect.WARNING,
     Code.SEARCH_OFF: Effect.WARNING,
+    Code.REGION_FAILED: Effect.WARNING,
     Code.NON_GAUSSIAN: Effect.UNCERTAINTY,
     Code.WEAK_REGION: Effect.WEAK,
     Code.ACCURACY_NOT_MET: Effect.WEAK,

@@ -26,9 +26,9 @@ own pose at every waypoint and lets it move as much as the INS's drift allows:
 The result is an :class:`fglocal.pipeline.result.AgentResult`: ``world_R_local``,
 ``world_t_local`` and ``covariance`` are the frame at the first waypoint (in time), and
 ``waypoints_world_m`` / ``world_sigmas.waypoint_*`` each range's own world position on the chain
-and its covariance; ``drift`` holds a :class:`DriftSummary`. The likelihood-ratio region stage of
-the rigid pipeline is not run over a whole chain (``region`` is None): the chain's 95 % regions are
-the ellipses of its marginals, which the Plaza runs and the simulated tests find honest.
+and its covariance; ``drift`` holds a :class:`DriftSummary`; ``region`` the chain's 95 % region
+per range (:mod:`fglocal.drift.regions`: profile likelihood-ratio walks of the waypoint positions
+on the re-optimised chain; None with ``SolveParams(region=None)``, ``--no-region``).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from fglocal.core.measurement import residuals
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rz, skew
 from fglocal.drift.factors import between_noise, pose3_between_factor, yaw_between_factor
-from fglocal.drift.regions import ChainView, drift_region
+from fglocal.drift.regions import ChainView, DriftRegion, drift_region
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6
@@ -399,8 +399,7 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
         sigmas = _world_sigmas(chain, rotations, per_waypoint, covariance, r0, inverse)
         region_started = time.perf_counter()
         if params.region is not None:
-            region = drift_region(_view(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, calibration),
-                                  params.region.level, not problem.sigma_known)
+            region = _region(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params, problem.sigma_known, findings)
         region_seconds = time.perf_counter() - region_started
         # determined well enough? on the region (or the per-waypoint marginals without one)
         findings += weak_findings(region, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
@@ -437,6 +436,25 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
         range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
         drift=summary, region=region,
     )
+
+
+def _region(chain: _Chain, solved: _Solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params, sigma_known: bool,
+            findings: list) -> DriftRegion | None:
+    """The chain's region_95 (:mod:`fglocal.drift.regions`), its non_gaussian finding; a numerical failure is a warning, no region."""
+    from fglocal.pipeline.solve import non_gaussian_finding
+
+    view = _view(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params.calibration)
+    try:
+        region = drift_region(view, params.region.level, not sigma_known)
+    except (RuntimeError, np.linalg.LinAlgError) as exc:  # gtsam: an indeterminant reduced chain; a covariance not positive
+        detail = (str(exc).strip().splitlines() or ["numerical failure"])[0]
+        findings.append(Finding(Code.REGION_FAILED, f"the drift chain's 95 % region could not be computed ({detail}); quote the marginal ellipses "
+                                "(waypoints[].sigma_m) or solve with --no-region"))
+        return None
+    finding = non_gaussian_finding(region)
+    if finding is not None:
+        findings.append(finding)
+    return region
 
 
 def _view(chain: _Chain, solved: _Solved, per_waypoint, sigmas: WorldSigmas, order, inverse, world_sorted, sigma, bias, scale, calibration) -> ChainView:

@@ -14,33 +14,47 @@ unknowns: the degrees of freedom the fit takes from the residuals).
 
 Construction (:func:`drift_region`):
 
-1. **Which waypoints.** Every chain waypoint when there are at most ``max_waypoints`` (24), else
-   that many evenly spaced over the chain, the first and the last included.
-2. **The reduced chain** of profiled waypoint i: the factors touching waypoints i - W .. i + W
-   (W = ``window``, 10) stay nonlinear; every other factor is linearised at the chain's minimum and
-   eliminated onto the variables it shares with them (the window's neighbours, the range bias and
-   scale: ``GaussianFactorGraph.marginal``), kept as ``LinearContainerFactor``. (1) on the reduced
-   chain is exact when the chain beyond the window is linear over the excursion (the waypoint's
-   own nonlinearity is kept; measured against the whole chain re-optimised, docs/field.md).
+1. **Which waypoints.** K = min(``MAX_WAYPOINTS`` (12), max(``MIN_WAYPOINTS`` (4), ``BUDGET`` (252) //
+   n_nl)) chain waypoints evenly spaced, the first and the last included (every waypoint of a chain
+   of at most K), n_nl the waypoints one reduced chain keeps nonlinear (step 2): the work is about
+   the same for every chain length.
+2. **The reduced chain** of profiled waypoint i: a chain of at most ``FULL_CHAIN`` (60) waypoints is
+   kept whole and nonlinear (n_nl = M: the profile is exactly (1)); a longer one keeps the factors
+   touching waypoints i - W .. i + W (W = ``WINDOW``, 10; n_nl = 21) nonlinear, and every other
+   factor is linearised at the chain's minimum and eliminated onto the variables it shares with
+   them (the window's two neighbours, the range bias and scale: ``GaussianFactorGraph.marginal``),
+   kept as ``LinearContainerFactor`` s. That is exact where the chain beyond the window is linear
+   over the excursion. Measured (docs/field.md): on 120-300 s runs W = 10 and W = 30-60 give the
+   same factors (1.043 / 1.047 at most); on a 40 s 4-DOF run at 5 m noise the whole-chain profile
+   is needed (the frame's heading is then one global unknown, nonlinear in every range: coverage
+   0.82 with W = 10, 0.94 whole), hence ``FULL_CHAIN``.
 3. **Walks.** D directions u in the marginal-whitened plane (space) of p_i (q = 2: 8 at 45 deg;
    q = 3: the 6 axes and the 8 cube diagonals), the point p = p_hat + s L u (L L^T = C_i, the
    marginal covariance of p_i); each evaluation of (1) holds p_i by a prior of sigma
-   ``PRIOR_REL`` x the smallest marginal sigma and re-optimises the reduced chain by gtsam LM,
-   warm-started from the previous evaluation. In the Gaussian limit stat = s^2 (sigma known), so
-   the root of stat(s) = thr is found by the fixed point s <- s sqrt(thr / stat) from
-   s = sqrt(thr), bracketed and interpolated in sqrt(stat), at most ``ROOT_EVALS`` (4) evaluations a
-   direction, to |sqrt(stat / thr) - 1| <= ``ROOT_TOL``; a walk still inside at s = ``S_MAX`` sqrt(thr)
-   stops there (``capped``).
+   ``PRIOR_REL`` x the smallest marginal sigma and re-optimises the reduced chain by LM
+   (:func:`fglocal.pipeline.lm.optimize_lm` on the gtsam graph), started from the previous
+   evaluation moved by the reduced chain's linear response to p_i (a Gauss-Newton solve per axis at
+   the minimum: 2.0 LM iterations an evaluation instead of 3.8, the same factors). In the Gaussian
+   limit stat = s^2 (sigma known), so the root of stat(s) = thr is found by the fixed point
+   s <- s sqrt(thr / stat) from s = sqrt(thr), then regula falsi in sqrt(stat) once bracketed, at
+   most ``ROOT_EVALS`` (4) evaluations a direction, to |sqrt(stat / thr) - 1| <= ``ROOT_TOL`` (the
+   point is then moved radially to the root, s sqrt(thr / stat)); a walk still inside at
+   s = ``S_MAX`` sqrt(thr) stops there (``capped``).
 4. **Ellipsoids.** At a profiled waypoint, g_i = max(1, max_j m_j / thr), m_j the marginal
-   Mahalanobis square of boundary point j: the Gaussian 95 % ellipsoid at the LR threshold,
-   C_i thr, enlarged until it holds every boundary point (the rigid regions' Gaussian floor).
-   Between profiled waypoints a and b, g = max(g_a, g_b). Every range (the report's waypoints:
-   each range's position on the chain) gets C_k thr g of its waypoint, C_k its marginal position
-   covariance, centred at its position.
+   Mahalanobis square of boundary point j: the Gaussian ellipsoid at the LR threshold, C_i thr,
+   enlarged until it holds every boundary point (the rigid regions' Gaussian floor: never smaller
+   than the marginal's). Between profiled waypoints a and b, g = max(g_a, g_b). Every range (the
+   report's waypoints: each range's position on the chain) gets C_k thr g of its waypoint, C_k its
+   marginal position covariance, centred at its position: one part per range.
 
-Bounds: at most max_waypoints x D x ROOT_EVALS reduced-chain LMs of at most ``LM_ITERATIONS``
-iterations over at most 2 W + 3 waypoints; the linearisation of the whole chain once, one
-elimination per profiled waypoint. Deterministic (no random draw).
+The pose samples (``samples_*``) are the frame at the first waypoint (the result's pose) at the
+chain's minimum and at every evaluation of waypoint 0's walks inside the threshold; there is no
+pose region of a chain (``threshold_pose`` NaN, null in the JSON).
+
+Bounds: at most K x D x ROOT_EVALS reduced-chain LMs (K D ROOT_EVALS <= 12 x 14 x 4) of at most
+``LM_ITERATIONS`` iterations over n_nl waypoints, K n_nl <= 252 (4 x 60 for the shortest whole
+chains); one linearisation of the whole chain, one elimination and q Gauss-Newton solves per
+profiled waypoint. Deterministic (no random draw).
 """
 
 from __future__ import annotations
