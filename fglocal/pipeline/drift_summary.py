@@ -23,7 +23,7 @@ class DriftSummary:
         orientation: the INS orientation columns that set the between-factors' body axes
             ("local_yaw_deg", "quaternion"), or None.
         iterations: LM iterations of the final whole-chain solve; ``converged`` whether it met its tolerance.
-        seconds: "seed", "grow", "final_lm", "marginals" (the last pass), "total".
+        seconds: "seed", "grow", "final_lm", "marginals" (the last pass), "region" (0 without one), "total".
     """
 
     spec: DriftSpec
