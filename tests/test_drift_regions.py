@@ -51,9 +51,9 @@ def test_the_directions_profiled_waypoints_and_the_rule_in_between():
 # --- (1) the Gaussian limit ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("model, dims", [("planar", 2), ("4dof", 3)])
-def test_at_high_snr_the_region_is_the_marginal_ellipsoid(model, dims):
-    problem, world, _ = drifting_run(np.random.default_rng(11), dims=dims, duration_s=150.0, sigma_m=0.05)
+@pytest.mark.parametrize("model, dims, tilt", [("planar", 2, 0.0), ("4dof", 3, 0.0), ("6dof", 3, 3.0)])
+def test_at_high_snr_the_region_is_the_marginal_ellipsoid(model, dims, tilt):
+    problem, world, _ = drifting_run(np.random.default_rng(11), dims=dims, duration_s=150.0, sigma_m=0.05, tilt_deg=tilt)
     result = solve_agent(problem, SolveParams(model=model, ins_drift=DriftSpec()))
     region = result.region
     q = region.waypoint_dims
