@@ -269,9 +269,11 @@ class ReducedChain:
     def statistic(self, target: np.ndarray, sigma: float, start: gtsam.Values) -> tuple[float, np.ndarray, gtsam.Values]:
         """(stat (1), the position held, the re-optimised values) at p_i = ``target`` (chain coordinates, q components)."""
         held = gtsam.NonlinearFactorGraph(self.graph)
-        held.add(_holding_factor(self.view.model, self.key, target, sigma))
+        holding = _holding_factor(self.view.model, self.key, target, sigma)
+        held.add(holding)
         outcome = optimize_lm(held, self.predicted(start, target), RefineSettings(max_iterations=LM_ITERATIONS, relative_error_tol=0.0, absolute_error_tol=LM_ABS_TOL))
-        return 2.0 * (self.graph.error(outcome.values) - self.base), self.position(outcome.values), outcome.values
+        cost = outcome.final_cost - holding.error(outcome.values)  # the chain's own cost: the held graph's without the prior
+        return 2.0 * (cost - self.base), self.position(outcome.values), outcome.values
 
 
 @dataclasses.dataclass

@@ -144,7 +144,7 @@ def compare_to_truth(result: AgentResult, truth: AgentTruthRecord, problem: Rang
         elif dims == 2:
             notes.append("a 3-D region and a truth without heights: no region share")
     elif positions is not None:
-        notes.append("no 95 % region in the result (--no-region, no pose, or the drift chain)")
+        notes.append("no 95 % region in the result (--no-region, no pose, or the region could not be computed)")
     return TruthComparison(dims, notes=tuple(notes), **fields)
 
 
