@@ -143,3 +143,17 @@ def test_the_bench_refuses_a_bad_run_count(capsys):
         load_script("bench_drift_regions").main(["--runs", "0"])
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].endswith("--runs must be a whole number >= 1, got 0")
+
+
+def test_a_region_that_fails_numerically_is_a_warning_not_a_crash(monkeypatch):
+    import fglocal.drift.chain as chain
+
+    def indeterminant(*args, **kwargs):
+        raise RuntimeError("Indeterminant linear system detected while working near variable 7\nmore")
+
+    monkeypatch.setattr(chain, "drift_region", indeterminant)
+    problem, *_ = drifting_run(np.random.default_rng(12), duration_s=30.0)
+    result = solve_agent(problem, SolveParams(model="planar", ins_drift=DriftSpec()))
+    assert result.status.value == "ok" and result.region is None and result.world_sigmas is not None
+    (warning,) = result.warnings
+    assert "region could not be computed (Indeterminant linear system detected while working near variable 7)" in warning and "\n" not in warning
