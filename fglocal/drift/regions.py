@@ -101,9 +101,10 @@ class DriftRegion(Region):
     Attributes:
         profiled: (K,) chain waypoints profiled; ``profiled_time_s`` their times [s].
         factors: (K,) the enclosing factor g of each (>= 1; 1 in the Gaussian limit).
-        boundary_m: (K, D, 3) the boundary points found (world; z the given height for planar).
-        boundary_stat: (K, D) statistic (1) at each.
+        boundary_m: (K, D, 3) the boundary points found (world m; planar: z = 0, the heights are given).
+        boundary_stat: (K, D) statistic (1) at each (thr where the root was met).
         evaluations: reduced-chain LMs run.
+        window: waypoints kept nonlinear in each reduced chain (step 2).
     """
 
     profiled: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
