@@ -26,9 +26,9 @@ own pose at every waypoint and lets it move as much as the INS's drift allows:
 The result is an :class:`fglocal.pipeline.result.AgentResult`: ``world_R_local``,
 ``world_t_local`` and ``covariance`` are the frame at the first waypoint (in time), and
 ``waypoints_world_m`` / ``world_sigmas.waypoint_*`` each range's own world position on the chain
-and its covariance; ``drift`` holds a :class:`DriftSummary`. The likelihood-ratio region stage of
-the rigid pipeline is not run over a whole chain (``region`` is None): the chain's 95 % regions are
-the ellipses of its marginals, which the Plaza runs and the simulated tests find honest.
+and its covariance; ``drift`` holds a :class:`DriftSummary`; ``region`` the chain's 95 % region
+per range (:mod:`fglocal.drift.regions`: profile likelihood-ratio walks of the waypoint positions
+on the re-optimised chain; None with ``SolveParams(region=None)``, ``--no-region``).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from fglocal.core.measurement import residuals
 from fglocal.core.problem import RangeProblem
 from fglocal.core.so3 import rz, skew
 from fglocal.drift.factors import between_noise, pose3_between_factor, yaw_between_factor
+from fglocal.drift.regions import ChainView, DriftRegion, drift_region
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.models import Model, Pose6
@@ -423,21 +424,27 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
     # the frame at the first waypoint: T_0 = t_0 + c_w - R_0 s(l_0); its covariance through the re-centring map
     r0 = rotations[0]
     t0 = translations[0] + chain.world_centre - r0 @ chain.shift[0]
-    model_cov = covariance = sigmas = None
+    model_cov = covariance = sigmas = region = None
+    region_seconds = 0.0
     if per_waypoint is not None and determined:
         transform = model.world_parameter_map(r0, chain.shift[0])
         model_cov = transform @ per_waypoint[0] @ transform.T
         covariance = model.pose_covariance(r0, model_cov)
         sigmas = _world_sigmas(chain, rotations, per_waypoint, covariance, r0, inverse)
-        # determined well enough? on the per-waypoint marginals (the chain has no region yet)
-        findings += weak_findings(None, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
+        region_started = time.perf_counter()
+        if params.region is not None:
+            region = _region(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params, problem.sigma_known, findings)
+        region_seconds = time.perf_counter() - region_started
+        # determined well enough? on the region (or the per-waypoint marginals without one)
+        findings += weak_findings(region, sigmas, problem, model.waypoint_dims, model.heights_known, params.accuracy_m)
         status, status_reason = decide_status(findings)
     sigma_ref = np.asarray(sigma, dtype=float)
     outliers = None
     if params.robust is not None:
         limit = params.outlier_sigma * (sigma_ref[inverse] if sigma_ref.ndim else sigma_ref)
         outliers = tuple(bool(x) for x in is_outlier(residuals, limit, params.one_sided))
-    timings = {"seed": seed_seconds, **{k: v for k, v in solved.seconds.items()}, "marginals": marginals_seconds, "total": time.perf_counter() - started}
+    timings = {"seed": seed_seconds, **{k: v for k, v in solved.seconds.items()}, "marginals": marginals_seconds, "region": region_seconds,
+               "total": time.perf_counter() - started}
     t_sorted = chain.time_s
     summary = DriftSummary(chain.spec, seed_index, (float(t_sorted[seed_rows[0]]), float(t_sorted[seed_rows[-1]])), seed.status.value, windows, tried,
                            chain.size, float(np.mean(sigma_ref)), passes,
@@ -461,8 +468,38 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
         range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
         estimate_scale=params.estimate_scale, range_scale=scale if params.estimate_scale and determined else None,
         range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
-        drift=summary,
+        drift=summary, region=region,
     )
+
+
+def _region(chain: _Chain, solved: _Solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params, sigma_known: bool,
+            findings: list) -> DriftRegion | None:
+    """The chain's region_95 (:mod:`fglocal.drift.regions`), its non_gaussian finding; a numerical failure is a warning, no region."""
+    from fglocal.pipeline.solve import non_gaussian_finding
+
+    view = _view(chain, solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params.calibration)
+    try:
+        region = drift_region(view, params.region.level, not sigma_known)
+    except (RuntimeError, np.linalg.LinAlgError) as exc:  # gtsam: an indeterminant reduced chain; a covariance not positive
+        detail = (str(exc).strip().splitlines() or ["numerical failure"])[0]
+        findings.append(Finding(Code.REGION_FAILED, f"the drift chain's 95 % region could not be computed ({detail}); quote the marginal ellipses "
+                                "(waypoints[].sigma_m) or solve with --no-region"))
+        return None
+    finding = non_gaussian_finding(region)
+    if finding is not None:
+        findings.append(finding)
+    return region
+
+
+def _view(chain: _Chain, solved: _Solved, per_waypoint, sigmas: WorldSigmas, order, inverse, world_sorted, sigma, bias, scale, calibration) -> ChainView:
+    """What :func:`fglocal.drift.regions.drift_region` needs of the solved chain (rows time-sorted)."""
+    problem = chain.problem
+    los = world_sorted - problem.ref_position_m
+    keys = tuple(k for k, free in ((bias_key(0), calibration.bias), (scale_key(0), calibration.scale)) if free)
+    return ChainView(chain.model, solved.graph, solved.values, chain.size, chain.attach, chain.time_s[chain.starts], chain.world_centre, chain.shift[0],
+                     keys, per_waypoint, sigmas.waypoint_covariance_m2[order], world_sorted, len(keys),
+                     los / np.linalg.norm(los, axis=1, keepdims=True), np.broadcast_to(np.asarray(sigma, dtype=float), (problem.num_measurements,)),
+                     bias, scale, inverse)
 
 
 def _world_sigmas(chain: _Chain, rotations, per_waypoint, covariance, r0, inverse) -> WorldSigmas:
