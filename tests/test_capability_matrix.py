@@ -15,8 +15,9 @@ poses (tests.test_models.model_problem):
 A plan reports the covariance it predicts, not an estimate: its cells are checked on the
 covariance (the predicted bound at the assumed transform). A sweep cell runs solve_rigid on its
 trial and is checked on the record's recovery at 160 dB and its region coverage. Drift cells
-and network cells other than the region are checked by the tests named in the table
-(tests/test_drift.py, tests/test_planning.py, tests/test_sweep.py, tests/test_network*.py).
+and network cells are checked by the tests named in the table (noise-free recovery and the
+covariance against numerical sigma^2 (J^T J)^-1 there too; tests/test_drift.py,
+tests/test_drift_regions.py, tests/test_planning.py, tests/test_sweep.py, tests/test_network*.py).
 """
 
 from __future__ import annotations
@@ -54,12 +55,15 @@ MATRIX = {
     **{("track", o): "rigid" for o in OPTIONS}, ("track", "drift"): "refused",
     **{("plan", o): "plan" for o in OPTIONS}, ("plan", "drift"): "tests/test_planning.py",
     **{("sweep", o): "sweep" for o in OPTIONS}, ("sweep", "drift"): "tests/test_sweep.py",
-    ("network", "region"): "tests/test_network_regions.py",
-    **{("network", o): "refused" for o in ("4dof", "planar", "robust", "bias", "scale", "drift")},
+    ("network", "region"): "tests/test_network_regions.py", ("network", "4dof"): "tests/test_network_models.py",
+    ("network", "planar"): "tests/test_network_models.py", ("network", "bias"): "tests/test_network_models.py",
+    ("network", "scale"): "tests/test_network_models.py", ("network", "robust"): "tests/test_network_robust.py",
+    ("network", "drift"): "refused",
 }
 #: refused cells: the command and a phrase of its one-line reason
 REFUSALS = {
     ("track", "drift"): (["track", "{flight}", "--ins-drift"], "adds a pose variable with every waypoint"),
+    ("network", "drift"): (["solve", "{flight}", "--network", "--ins-drift"], "the joint graph holds one rigid frame per agent"),
 }
 
 
@@ -229,4 +233,12 @@ def test_the_matrix_has_every_cell():
     entries, options = ("solve", "track", "plan", "sweep", "network"), tuple(OPTIONS) + ("drift",)
     assert set(MATRIX) == {(e, o) for e in entries for o in options}
     working = [cell for cell, how in MATRIX.items() if how != "refused"]
-    assert len(working) == 28, len(working)
+    assert len(working) == 33, len(working)
+    assert {cell for cell, how in MATRIX.items() if how == "refused"} == set(REFUSALS)
+
+
+@pytest.mark.parametrize("cell", sorted(c for c, how in MATRIX.items() if how.startswith("tests/")))
+def test_a_cell_checked_elsewhere_names_a_test_file_that_exists(cell):
+    from pathlib import Path
+
+    assert (Path(__file__).resolve().parents[1] / MATRIX[cell]).is_file()

@@ -63,3 +63,23 @@ def test_solvers_build_through_the_one_builder(monkeypatch):
     scenario = fglocal.simulate(12, snr_db=40, seed=3)
     fglocal.solve_agent(scenario.problem(), fglocal.SolveParams(region=None))
     assert len(calls) == 1
+    from fglocal.network.simulation import simulate_network
+    from fglocal.network.solver import NetworkParams, solve_network
+
+    calls.clear()
+    problem, _ = simulate_network(np.random.default_rng(0), {"a": 10, "b": 10}, sigma_m=1.0)
+    solve_network(problem, NetworkParams(workers=1, region=None))
+    assert sorted(calls) == ["a", "a", "b", "b"]  # its own initialization (solve_rigid), then its joint result
+
+
+def test_no_module_but_the_builder_calls_the_constructor():
+    import ast
+    from pathlib import Path
+
+    root = Path(fglocal.__file__).parent
+    callers = []
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "AgentResult":
+                callers.append(str(path.relative_to(root)))
+    assert callers == [], callers  # result.py builds through cls(...)

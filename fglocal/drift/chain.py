@@ -40,7 +40,7 @@ import gtsam
 import numpy as np
 
 from fglocal.core.drift_spec import DriftSpec
-from fglocal.core.findings import Code, Effect, Finding
+from fglocal.core.findings import Code, Finding
 from fglocal.core.keys import bias_key, scale_key, waypoint_key
 from fglocal.core.measurement import residuals
 from fglocal.core.problem import RangeProblem
@@ -54,7 +54,7 @@ from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.drift_summary import DriftSummary
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.refine import Refinement
-from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, PosePart, Status
+from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, FitPart, PosePart, Status, UncertaintyPart
 from fglocal.pipeline.robust import is_outlier, robust_noise_model
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import WorldSigmas
@@ -453,23 +453,14 @@ def _result(problem, params, chain: _Chain, solved: _Solved, seed: AgentResult, 
     refinement = Refinement(r0, t0, f"{model.lm_method}_drift", solved.iterations, solved.initial_cost, solved.final_cost, converged, reason,
                             timings["final_lm"], bias, scale)
     unit = sigma_ref if problem.sigma_known else 1.0
-    sigma_sorted = np.broadcast_to(unit, (problem.num_measurements,))
-    return AgentResult(
-        agent=problem.agent, status=status, status_reason=status_reason,
-        world_R_local=r0 if determined else None, world_t_local=t0 if determined else None, covariance=covariance,
-        sigma_m=float(np.mean(sigma_ref)), sigma_estimated=not problem.sigma_known, residuals_m=residuals,
-        residual_rms_m=float(np.sqrt(np.mean(residuals**2))), cost=0.5 * float(np.sum((residuals / sigma_sorted[inverse]) ** 2)),
-        num_measurements=problem.num_measurements, world_sigmas=sigmas, waypoints_world_m=world if determined else None,
-        initial=seed.initial, refinement=refinement, timings_s=timings,
-        warnings=tuple(f.message for f in findings if f.effect == Effect.WARNING), num_starts=seed.num_starts, num_minima=1,
-        model=model.name, dof=params.dof, model_covariance=model_cov, init_method=f"drift seed ({seed.init_method})", findings=tuple(findings),
-        robust=params.robust, robust_k_sigma=params.robust_k_sigma, outliers=outliers, estimate_bias=params.estimate_bias,
-        range_bias_m=bias if params.estimate_bias and determined else None,
-        range_bias_sigma_m=float(np.sqrt(max(bias_var, 0.0))) if bias_var is not None and determined else None,
-        estimate_scale=params.estimate_scale, range_scale=scale if params.estimate_scale and determined else None,
-        range_scale_sigma=float(np.sqrt(max(scale_var, 0.0))) if scale_var is not None and determined else None,
-        drift=summary, region=region,
-    )
+    return AgentResult.compose(
+        problem.agent, status, status_reason, num_measurements=problem.num_measurements, model=model.name, dof=params.dof,
+        pose=PosePart(r0, t0, problem.local_position_m, world), drift=summary,
+        fit=FitPart(residuals, np.broadcast_to(unit, (problem.num_measurements,))[inverse], float(np.mean(sigma_ref)), not problem.sigma_known, outliers),
+        calibration=CalibrationPart(params.estimate_bias, bias, bias_var, params.estimate_scale, scale, scale_var),
+        uncertainty=UncertaintyPart(covariance, model_cov, sigmas, region),
+        diagnostics=DiagnosticsPart(tuple(findings), initial=seed.initial, refinement=refinement, timings_s=timings, num_starts=seed.num_starts,
+                                    init_method=f"drift seed ({seed.init_method})", robust=params.robust, robust_k_sigma=params.robust_k_sigma))
 
 
 def _region(chain: _Chain, solved: _Solved, per_waypoint, sigmas, order, inverse, world_sorted, sigma, bias, scale, params, sigma_known: bool,

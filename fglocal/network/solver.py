@@ -68,7 +68,7 @@ from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.refine import CentredFrame, Refinement
 from fglocal.pipeline.regions import Region, RegionSettings
-from fglocal.pipeline.result import AgentResult, StarResult, Status
+from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, FitPart, PosePart, StarResult, Status, UncertaintyPart
 from fglocal.pipeline.robust import is_outlier, robust_noise_model
 from fglocal.pipeline.solve import REGION_MAX_ROWS, SolveParams, check_solvable, non_gaussian_finding, solve_rigid
 from fglocal.pipeline.status import decide_status
@@ -750,37 +750,26 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
                                   timings_s=timings, findings=tuple(findings), model=model.name, dof=joint.dof)
     residuals = network_residuals_m(problem, poses, rows_reported, joint.calibrations)
     sigma_rows = None if problem.sigma_m is None else problem.sigma_m[rows_reported]
-    return AgentResult(
-        agent=name, status=status, status_reason=reason, world_R_local=rot, world_t_local=trans, covariance=covariance,
-        sigma_m=float(np.mean(sigma_rows)) if sigma_rows is not None else joint.sigma_m, sigma_estimated=joint.sigma_estimated,
-        residuals_m=residuals, residual_rms_m=float(np.sqrt(np.mean(residuals**2))),
-        cost=0.5 * float(np.sum((residuals / (1.0 if sigma_rows is None else sigma_rows)) ** 2)), num_measurements=len(rows_reported),
-        world_sigmas=sigmas,
-        waypoints_world_m=rotate_rows(rot, local_points) + trans, fisher=observability.fisher, initial=outcome.initial,
-        refinement=None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans,
-                                                                              bias_m=bias, scale=scale),
-        timings_s=timings, warnings=outcome.notes, alternatives=outcome.alternatives, observability=observability,
-        findings=tuple(findings), fit=fit.test, region=region, model=model.name, dof=joint.dof, init_method=outcome.init_method,
-        model_covariance=joint.model_covariances.get(i), **_calibration_fields(joint, i), **_robust_fields(joint, params, rows_reported))
+    outliers = None if joint.outliers is None else tuple(bool(x) for x in joint.outliers[rows_reported])
+    robust = outliers is not None
+    refinement = None if joint.refinement is None else dataclasses.replace(joint.refinement, world_R_local=rot, world_t_local=trans, bias_m=bias, scale=scale)
+    return AgentResult.compose(
+        name, status, reason, num_measurements=len(rows_reported), model=model.name, dof=joint.dof,
+        pose=PosePart(rot, trans, local_points),
+        fit=FitPart(residuals, 1.0 if sigma_rows is None else sigma_rows, float(np.mean(sigma_rows)) if sigma_rows is not None else joint.sigma_m,
+                    joint.sigma_estimated, outliers, fit.test),
+        calibration=_calibration_part(joint, i),
+        uncertainty=UncertaintyPart(covariance, joint.model_covariances.get(i), sigmas, region),
+        diagnostics=DiagnosticsPart(tuple(findings), notes=outcome.notes, fisher=observability.fisher, initial=outcome.initial, refinement=refinement,
+                                    timings_s=timings, alternatives=outcome.alternatives, observability=observability, init_method=outcome.init_method,
+                                    robust=params.robust if robust else None, robust_k_sigma=params.agent_params().robust_k_sigma if robust else None))
 
 
-def _robust_fields(joint: _Joint, params: NetworkParams, rows_reported: np.ndarray) -> dict:
-    """The AgentResult fields of the robust stage: its estimator, and per reported range whether it was left out."""
-    if joint.outliers is None:
-        return {}
-    return {"robust": params.robust, "robust_k_sigma": params.agent_params().robust_k_sigma,
-            "outliers": tuple(bool(x) for x in joint.outliers[rows_reported])}
-
-
-def _calibration_fields(joint: _Joint, i: int) -> dict:
-    """The AgentResult fields of agent i's radio calibration (as one agent's solve reports them)."""
+def _calibration_part(joint: _Joint, i: int) -> CalibrationPart:
+    """Agent i's radio calibration (as one agent's solve reports it)."""
     bias, scale = joint.calibrations.get(i, (0.0, 0.0))
     var_b, var_k = joint.calibration_variances.get(i, (None, None))
-    on = joint.calibration
-    return {"estimate_bias": on.bias, "range_bias_m": bias if on.bias else None,
-            "range_bias_sigma_m": float(np.sqrt(max(var_b, 0.0))) if var_b is not None else None,
-            "estimate_scale": on.scale, "range_scale": scale if on.scale else None,
-            "range_scale_sigma": float(np.sqrt(max(var_k, 0.0))) if var_k is not None else None}
+    return CalibrationPart(joint.calibration.bias, bias, var_b, joint.calibration.scale, scale, var_k)
 
 
 def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
