@@ -36,7 +36,7 @@ from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.models import get_model
 from fglocal.planning.plan import PlanParams, plan_agent
 from tests.processes import run_cli
-from tests.test_models import model_problem
+from tests.test_models import _numerical_jacobian, model_problem
 
 COVERAGE_FLOOR = 0.85
 BATCH, BATCH_N, BATCH_SIGMA_M = 10, 20, 3.0
@@ -97,30 +97,22 @@ def _solve(entry: str, problem, params) -> fglocal.AgentResult:
     return tracker.finalize()["agent"]
 
 
-def _jacobian(model, problem, rot, trans, bias: float, scale: float, calibration, step: float = 1e-6) -> np.ndarray:
-    """d ranges / d (model parameters, free calibration) by central differences."""
-    columns = []
-    for k in range(model.dof):
-        delta = np.zeros((1, model.dof))
-        delta[0, k] = step
-        rng = []
-        for sign in (1.0, -1.0):
-            r, t = model.retract(rot[None], trans[None], sign * delta)
-            rng.append((1.0 + scale) * range_geometry(r[0], t[0], problem.ref_position_m, problem.local_position_m)[1] + bias)
-        columns.append((rng[0] - rng[1]) / (2 * step))
+def _jacobian(model, problem, rot, trans, scale: float, calibration) -> np.ndarray:
+    """d ranges / d (model parameters, free calibration) by central differences: d/dtheta of
+    (1 + k) |p - x| + b is (1 + k) times the distance's, then the columns 1 (b) and |p - x| (k)."""
+    columns = [(1.0 + scale) * _numerical_jacobian(model, problem, rot, trans)]
     distance = range_geometry(rot, trans, problem.ref_position_m, problem.local_position_m)[1]
     if calibration.bias:
-        columns.append(np.ones(problem.num_measurements))
+        columns.append(np.ones((problem.num_measurements, 1)))
     if calibration.scale:
-        columns.append(distance)
-    return np.stack(columns, axis=1)
+        columns.append(distance[:, None])
+    return np.hstack(columns)
 
 
 def _check_covariance(result, problem, params, sigma_m: float) -> None:
     model = params.model
-    bias = result.range_bias_m or 0.0
     scale = result.range_scale or 0.0
-    jac = _jacobian(model, problem, result.world_R_local, np.asarray(result.world_t_local), bias, scale, params.calibration)
+    jac = _jacobian(model, problem, result.world_R_local, np.asarray(result.world_t_local), scale, params.calibration)
     expected = sigma_m**2 * np.linalg.inv(jac.T @ jac)
     block = expected[:model.dof, :model.dof]
     assert np.linalg.norm(result.model_covariance - block) < COVARIANCE_REL * np.linalg.norm(block)

@@ -100,6 +100,22 @@ def test_auto_compiles_an_uncached_kernel_only_once_the_compile_pays(monkeypatch
     assert [kern() for _ in range(11)] == ["numpy"] * 9 + ["compiled"] * 2
 
 
+def test_announced_calls_apply_the_policy_ahead(monkeypatch):
+    """compiled.expected_calls(n) (a network of n agents): a cached kernel that n calls would pay
+    for runs compiled from its first call; an uncached one still waits for its compile threshold;
+    the announcement ends with the block."""
+    from fglocal.core import compiled
+
+    kern = _policy(monkeypatch, cached=True)
+    with compiled.expected_calls(5):
+        assert kern() == "compiled"
+    kern = _policy(monkeypatch, cached=False)
+    with compiled.expected_calls(5):
+        assert [kern() for _ in range(6)] == ["numpy"] * 4 + ["compiled"] * 2  # 5 announced + the 5th call reach 10
+    kern = _policy(monkeypatch, cached=True)
+    assert kern() == "numpy"  # no announcement outside the block
+
+
 def test_a_kernel_compiled_in_this_process_runs_compiled_at_once(monkeypatch):
     kern = _policy(monkeypatch, cached=False)
     kern.dispatcher.overloads["sig"] = object()

@@ -21,9 +21,10 @@ clean-up and the command line's exit codes see what happened.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -106,11 +107,12 @@ class Kernel:
             return mode == "always"
         if not self._compiled:
             self.calls += 1
+            calls = self.calls + _EXPECTED_CALLS  # the calls this one is counted with, the announced ones included
             if self.dispatcher.overloads:  # compiled in this process already
                 self._compiled = True
-            elif self.calls >= self.compile_calls:
+            elif calls >= self.compile_calls:
                 self._compiled = True
-            elif self.calls >= self.cached_calls:
+            elif calls >= self.cached_calls:
                 if self._cached is None:
                     self._cached = in_numba_cache(self.dispatcher)
                 self._compiled = self._cached
@@ -120,6 +122,23 @@ class Kernel:
         if self.reference is not None and not self.ready():
             return self.reference(*args)
         return self._call(*_one_layout(args))
+
+
+_EXPECTED_CALLS = 0
+
+
+@contextlib.contextmanager
+def expected_calls(calls: int) -> Iterator[None]:
+    """Announce that the block will call each kernel about ``calls`` times more (a network of that
+    many agents, a chunk of them in a worker): :meth:`Kernel.ready` counts them as made, so a
+    kernel that will pay for itself runs compiled from its first call instead of after its
+    threshold's worth of numpy calls (the policy above, applied ahead)."""
+    global _EXPECTED_CALLS
+    previous, _EXPECTED_CALLS = _EXPECTED_CALLS, max(_EXPECTED_CALLS, int(calls))
+    try:
+        yield
+    finally:
+        _EXPECTED_CALLS = previous
 
 
 def _one_layout(args: tuple) -> list:

@@ -96,6 +96,16 @@ def _link_error(model: Model, a_local: np.ndarray, b_local: np.ndarray, ranges: 
     return error
 
 
+def _link_arguments(where: str, a_key, b_key, range_m, a_local_m, b_local_m):
+    """The two agents' distinct keys, the ranges and each end's INS points, checked (one line naming the argument)."""
+    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
+    if a == b:
+        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
+    ranges = as_ranges(range_m, where)
+    n = len(ranges)
+    return a, b, ranges, as_points(a_local_m, n, "a_local_m", where), as_points(b_local_m, n, "b_local_m", where)
+
+
 def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m, noise_model=None, a_local_m=None, b_local_m=None, *,
                             bias_keys: tuple[int, int] | None = None, scale_keys: tuple[int, int] | None = None) -> gtsam.CustomFactor:
     """All ranges between two GPS-denied agents as one factor on their variables of ``model`` (the
@@ -115,13 +125,8 @@ def model_link_range_factor(model: str | Model, a_key: int, b_key: int, range_m,
     """
     where = "model_link_range_factor"
     model = get_model(model)
-    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
-    if a == b:
-        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
-    ranges = as_ranges(range_m, where)
+    a, b, ranges, a_local, b_local = _link_arguments(where, a_key, b_key, range_m, a_local_m, b_local_m)
     n = len(ranges)
-    a_local = as_points(a_local_m, n, "a_local_m", where)
-    b_local = as_points(b_local_m, n, "b_local_m", where)
     calibration = RangeCalibration(bias=bias_keys is not None, scale=scale_keys is not None)
     keys = [a, b]
     for name, pair in (("bias_keys", bias_keys), ("scale_keys", scale_keys)):
@@ -149,14 +154,8 @@ def batch_pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model=No
     where = "batch_pose_pose_range_factor"
     if np.ndim(range_m) == 2:  # the 0.2 order: (a, b, a_local, b_local, ranges, sigma)
         range_m, noise_model, a_local_m, b_local_m = a_local_m, b_local_m, range_m, noise_model
-    a, b = as_key(a_key, "a_key", where), as_key(b_key, "b_key", where)
-    if a == b:
-        raise InputError(f"{where}: a_key and b_key are the same key; a range links two different agents")
-    ranges = as_ranges(range_m, where)
-    n = len(ranges)
-    a_local = as_points(a_local_m, n, "a_local_m", where)
-    b_local = as_points(b_local_m, n, "b_local_m", where)
-    return gtsam.CustomFactor(as_noise(noise_model, n, where), [a, b], _link_error(Pose6(), a_local, b_local, ranges))
+    a, b, ranges, a_local, b_local = _link_arguments(where, a_key, b_key, range_m, a_local_m, b_local_m)
+    return gtsam.CustomFactor(as_noise(noise_model, len(ranges), where), [a, b], _link_error(Pose6(), a_local, b_local, ranges))
 
 
 def pose_pose_range_factor(a_key: int, b_key: int, range_m, noise_model, a_local_position, b_local_position) -> gtsam.CustomFactor:

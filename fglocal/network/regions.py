@@ -59,8 +59,6 @@ from fglocal.pipeline.uncertainty import point_covariances_world
 NETWORK_MODEL = "6dof"
 #: Dimension of a waypoint's profile region for that model (the F form's numerator degrees of freedom).
 WAYPOINT_DIMS = 3
-#: Degrees of freedom of one agent's pose in that model.
-POSE_DOF = 6
 #: At most this many linked agents are re-optimised with the agent held (nearest through links
 #: first); the others stay at the joint estimate (exact for a chain ref-A-B).
 MAX_PROFILE_AGENTS = 8

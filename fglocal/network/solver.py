@@ -46,13 +46,13 @@ from collections.abc import Mapping
 import gtsam
 import numpy as np
 
+from fglocal.core import compiled
 from fglocal.core.calibration import RangeCalibration
 from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, bias_key, local_point_key, pose_key, reference_point_key, scale_key
 from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, RangeProblem
-from fglocal.core.so3 import rotate_rows
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.links import model_link_range_factor
 from fglocal.factors.model import model_range_factor, model_range_factors
@@ -73,10 +73,6 @@ from fglocal.pipeline.robust import is_outlier, robust_noise_model
 from fglocal.pipeline.solve import REGION_MAX_ROWS, SolveParams, check_solvable, non_gaussian_finding, solve_rigid
 from fglocal.pipeline.status import decide_status
 from fglocal.pipeline.uncertainty import FisherInformation, world_sigmas
-
-#: Degrees of freedom of each agent's world_T_local in the joint graph of the 6-DOF model (the
-#: default; ``NetworkParams.model.dof`` in general).
-POSE_DOF = 6
 
 REFERENCE_INDEX = -1
 
@@ -146,17 +142,17 @@ class NetworkParams:
 
     @property
     def calibration(self) -> RangeCalibration:
-        return RangeCalibration(bias=bool(self.estimate_bias), scale=bool(self.estimate_scale))
+        return self.agent_params().calibration
 
     @property
     def dof(self) -> int:
-        """Unknowns per agent: the model's and its radio's calibration."""
-        return self.model.dof + self.calibration.count
+        """Unknowns per agent: the model's and its radio's calibration (as for one agent)."""
+        return self.agent_params().dof
 
     @property
     def min_unique(self) -> int:
         """Ranges to the localized framework that determine an agent (the counting rule, one more per calibration unknown)."""
-        return self.model.min_unique + self.calibration.count
+        return self.agent_params().min_unique
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,7 +225,7 @@ def initialize_agent(problem: RangeProblem, sdp: SdpSettings = SdpSettings(), re
 def _initialize_chunk(task) -> list[InitOutcome]:
     """Worker entry point (module level, so that processes and Dask can import it)."""
     problems, params = task
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), compiled.expected_calls(len(problems)):
         warnings.simplefilter("ignore")
         return [initialize_agent(problem, params=params) for problem in problems]
 
@@ -366,10 +362,10 @@ def _initialize_rounds(problem: NetworkProblem, params: NetworkParams):
     other_of = {i: _other_end(problem, i, rows_of[i]) for i in pending}
     poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     flagged = np.zeros(problem.num_ranges, dtype=bool)
-    rounds = 0
+    rounds, needed = 0, params.min_unique
     while pending:
         known = np.array([REFERENCE_INDEX, *poses], dtype=int)
-        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= params.min_unique)
+        ready = sorted(i for i in pending if np.isin(other_of[i], known).sum() >= needed)
         if not ready:
             break
         radios = {n: (o.bias_m, o.scale) for n, o in outcomes.items()}
@@ -543,22 +539,20 @@ def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.nd
                         calibrations: Mapping[int, tuple[float, float]] | None = None) -> np.ndarray:
     """(1 + k) |p_a - p_b| + b - range [m] at ``rows`` for the given world poses and the measured
     positions; b and k are the sums of the two ends' radio calibrations (the reference's 0), when given."""
-    bias, scale = np.zeros(len(rows)), np.zeros(len(rows))
-
-    def ends(index, points):
-        out = points[rows].copy()
-        for n in np.unique(index[rows]):
-            if n != REFERENCE_INDEX:
-                sel = index[rows] == n
-                rot, trans = poses[n]
-                out[sel] = rotate_rows(rot, out[sel]) + trans
-                if calibrations and n in calibrations:
-                    bias[sel] += calibrations[n][0]
-                    scale[sel] += calibrations[n][1]
-        return out
-
-    diff = ends(problem.a_index, problem.a_point_m) - ends(problem.b_index, problem.b_point_m)
-    return residuals(np.linalg.norm(diff, axis=1), bias, scale, problem.range_m[rows])
+    # the agents these rows touch (the reference -1): each one's rotation, translation and radio calibration, then gathered per row
+    a, b = problem.a_index[rows], problem.b_index[rows]
+    involved, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
+    rot, trans, radio = np.tile(np.eye(3), (len(involved), 1, 1)), np.zeros((len(involved), 3)), np.zeros((len(involved), 2))
+    for j, n in enumerate(involved.tolist()):
+        if n != REFERENCE_INDEX:
+            rot[j], trans[j] = poses[n]
+            if calibrations and n in calibrations:
+                radio[j] = calibrations[n]
+    ia, ib = inverse[:len(a)], inverse[len(a):]
+    world_a = np.einsum("nij,nj->ni", rot[ia], problem.a_point_m[rows]) + trans[ia]
+    world_b = np.einsum("nij,nj->ni", rot[ib], problem.b_point_m[rows]) + trans[ib]
+    calibration = radio[ia] + radio[ib]  # b_a + b_b and k_a + k_b (the reference's none)
+    return residuals(np.linalg.norm(world_a - world_b, axis=1), calibration[:, 0], calibration[:, 1], problem.range_m[rows])
 
 
 @dataclasses.dataclass

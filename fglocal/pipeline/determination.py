@@ -79,14 +79,17 @@ def weak_findings(region, world_sigmas, problem, waypoint_dims: int, heights_kno
     median, largest = float(np.median(widest)), float(widest.max())
     distance = float(np.median(problem.range_m))
     capped = region is not None and region.capped
+    weak, short = median > WEAK_EXTENT_FRACTION * distance, accuracy_m is not None and largest > accuracy_m
+    if not (weak or short):
+        return []
     fix = remedies(problem.ref_position_m, problem.local_position_m, problem.range_m, half, heights_known)
     findings = []
-    if median > WEAK_EXTENT_FRACTION * distance:
+    if weak:
         why = f"its median waypoint 95 % half-width is {median:.3g} m, {median / distance:.0%} of the median range {distance:.3g} m"
         if capped:
             why += "; the region reaches the exploration's caps, so it may be larger still"
         findings.append(Finding(Code.WEAK_REGION, f"one solution, but not determined well enough to act on ({why}); to determine it, fly {fix}"))
-    if accuracy_m is not None and largest > accuracy_m:
+    if short:
         k = int(np.argmax(widest))
         findings.append(Finding(Code.ACCURACY_NOT_MET, f"the 95 % region's largest waypoint half-width is {largest:.3g} m (waypoint {k + 1}), beyond "
                                 f"the {accuracy_m:g} m required; to meet it, fly {fix}"))

@@ -41,7 +41,7 @@ from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPar
 from fglocal.pipeline.robust import REJECTION_ROUNDS, inlier_sigma, is_outlier, robust_starts
 from fglocal.pipeline.search import Candidate, same_minimum, search
 from fglocal.pipeline.status import decide_status
-from fglocal.pipeline.uncertainty import PartialEstimate, partial_estimate, world_sigmas
+from fglocal.pipeline.uncertainty import PartialEstimate, WorldSigmas, partial_estimate, world_sigmas
 
 #: A trajectory whose RMS spread is below this fraction of the mean range counts as stationary.
 STATIONARY_RELATIVE_TOL = 1e-6
@@ -560,16 +560,20 @@ def non_gaussian_finding(region: Region) -> Finding | None:
                    "the covariance understates the uncertainty; quote region_95")
 
 
-def _determination(run: _Run, fit: _Fit, covariances: Covariances | None, region: Region | None, observability: Observability) -> list[Finding]:
+def _world_sigmas(run: _Run, fit: _Fit, covariances: Covariances | None) -> WorldSigmas | None:
+    """World-axis sigmas of the best fit's pose and waypoints (computed once: the determination and the result read them)."""
+    if covariances is None:
+        return None
+    best = fit.best
+    pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
+    return world_sigmas(pose, covariances.pose, run.problem.local_position_m)
+
+
+def _determination(run: _Run, sigmas: WorldSigmas | None, region: Region | None, observability: Observability) -> list[Finding]:
     """Stage 11: is the solution determined well enough to act on (and to the accuracy asked)?
     The region's half-widths, or the linearised ones without a region (:mod:`fglocal.pipeline.determination`)."""
-    if not observability.observable or (region is None and covariances is None) or has(run.findings, Code.INCONSISTENT_RANGES):
+    if not observability.observable or (region is None and sigmas is None) or has(run.findings, Code.INCONSISTENT_RANGES):
         return []
-    best = fit.best
-    sigmas = None
-    if region is None and covariances is not None:
-        pose = gtsam.Pose3(gtsam.Rot3(best.world_R_local), np.asarray(best.world_t_local, dtype=float))
-        sigmas = world_sigmas(pose, covariances.pose, run.problem.local_position_m)
     return weak_findings(region, sigmas, run.problem, run.model.waypoint_dims, run.model.heights_known, run.params.accuracy_m)
 
 
@@ -636,15 +640,17 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
     alternatives = _alternatives(run, fit)
     covariances = _uncertainty(run, fit, noise, observability)
     region = _region(run, fit, observability)
-    run.findings.extend(_determination(run, fit, covariances, region, observability))
+    sigmas = _world_sigmas(run, fit, covariances)
+    run.findings.extend(_determination(run, sigmas, region, observability))
     partial = None if observability.observable else _partial(run, fit, noise, observability)
     status, reason = decide_status(run.findings)
     return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region,
-                   partial)
+                   partial, sigmas)
 
 
 def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
-            num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None = None) -> AgentResult:
+            num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None = None,
+            sigmas: WorldSigmas | None = None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
     run.timings["total"] = time.perf_counter() - run.started
     return AgentResult.compose(
@@ -654,7 +660,7 @@ def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, obse
         calibration=CalibrationPart(params.estimate_bias, best.bias_m, None if covariances is None else covariances.bias_var_m2,
                                     params.estimate_scale, best.scale, None if covariances is None else covariances.scale_var),
         uncertainty=UncertaintyPart(None if covariances is None else covariances.pose, None if covariances is None else covariances.model,
-                                    region=region, partial=partial),
+                                    sigmas, region, partial),
         diagnostics=DiagnosticsPart(tuple(run.findings), fisher=observability.fisher, initial=init.estimate, refinement=best,
                                     timings_s=dict(run.timings), alternatives=tuple(alternatives), observability=observability,
                                     num_starts=num_starts, num_minima=len(fit.minima), init_method=init.method, robust=params.robust,
