@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 
 from fglocal.core.problem import RangeProblem
@@ -114,6 +117,142 @@ def _equal_3d(axes, points: np.ndarray) -> None:
         axis.set_major_locator(MaxNLocator(max(2, int(round(6 * share)))))
 
 
+@dataclasses.dataclass
+class _SolvePanels:
+    """The solve figure's axes: a top view always; a 3-D view and altitude for 3-D models, a region-size
+    panel for the planar model; the error panel with a truth."""
+
+    figure: Any  # matplotlib's Figure and Axes (imported only when drawing)
+    top: Any
+    view3d: Any
+    altitude: Any
+    size: Any
+    error: Any
+    planar: bool
+
+
+def _solve_panels(planar: bool, with_truth: bool) -> _SolvePanels:
+    figure = _new_figure((13.0, 8.5) if not planar else (11.0, 6.5))
+    if planar:
+        grid = figure.add_gridspec(2, 2, width_ratios=[1.6, 1.0])
+        return _SolvePanels(figure, figure.add_subplot(grid[:, 0]), None, None, figure.add_subplot(grid[0, 1] if with_truth else grid[:, 1]),
+                            figure.add_subplot(grid[1, 1]) if with_truth else None, True)
+    grid = figure.add_gridspec(2, 2, width_ratios=[1.25, 1.0])
+    view3d = figure.add_subplot(grid[0, 0], projection="3d")
+    top = figure.add_subplot(grid[0, 1])
+    altitude = figure.add_subplot(grid[1, 0] if with_truth else grid[1, :])
+    return _SolvePanels(figure, top, view3d, altitude, None, figure.add_subplot(grid[1, 1]) if with_truth else None, False)
+
+
+def _line(panels: _SolvePanels, points: np.ndarray, t: np.ndarray, style: str, **kwargs) -> None:
+    """One path in the top view, the 3-D view and the altitude panel (those the figure has)."""
+    panels.top.plot(points[:, 0], points[:, 1], style, **kwargs)
+    if panels.view3d is not None:
+        panels.view3d.plot(points[:, 0], points[:, 1], points[:, 2], style, **kwargs)
+    if panels.altitude is not None:
+        panels.altitude.plot(t, points[:, 2], style, **kwargs)
+
+
+def _draw_reference(panels: _SolvePanels, problem0: RangeProblem, beacons) -> None:
+    ref = problem0.ref_position_m
+    if beacons is not None:
+        panels.top.plot(beacons[:, 0], beacons[:, 1], "o", color="k", ms=7, mfc="none", mew=1.5, ls="none", label=f"beacons ({len(beacons)})")
+        if panels.view3d is not None:
+            panels.view3d.scatter(beacons[:, 0], beacons[:, 1], beacons[:, 2], marker="o", color="k", s=40, label=f"beacons ({len(beacons)})")
+    else:
+        panels.top.plot(ref[:, 0], ref[:, 1], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
+        if panels.view3d is not None:
+            panels.view3d.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
+    if panels.altitude is not None:
+        t_ref, _ = _axis_time(problem0)
+        panels.altitude.plot(t_ref, ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)" if beacons is None else "beacons")
+
+
+_PART_STYLES = ("-", "--", ":", "-.")
+
+
+def _draw_region(panels: _SolvePanels, name: str, problem: RangeProblem, result: AgentResult, colour, t: np.ndarray, extent: float) -> list:
+    """The 95 % region's parts (magnified in the planar view when too small to see); returns the parts."""
+    parts = _region_parts(problem, result)
+    magnify = 1.0 if not panels.planar else _magnification(extent, parts)
+    drawn = _drawn(problem.num_measurements if result.waypoints_world_m is None else len(result.waypoints_world_m))
+    for j, (part_name, centres, shapes) in enumerate(parts):
+        style = _PART_STYLES[j % len(_PART_STYLES)]
+        factor = f", drawn x{magnify:g}" if magnify != 1.0 else ""
+        part_label = f"{name} 95 % region{factor}, part {j + 1}: {part_name}" if result.region is not None else f"{name} {part_name}{factor}"
+        for n, k in enumerate(drawn):
+            outline = _ellipse(centres[k, :2], shapes[k, :2, :2], magnify)
+            if panels.planar:
+                panels.top.fill(outline[:, 0], outline[:, 1], color=colour, alpha=0.35 if j == 0 else 0.15, lw=0, label=part_label if n == 0 else None)
+            else:
+                panels.top.plot(outline[:, 0], outline[:, 1], style, color=colour, lw=0.7, alpha=0.8, label=part_label if n == 0 else None)
+        if panels.view3d is not None:
+            for k in drawn[::3]:
+                x, y, z = ellipsoid_wire(centres[k], shapes[k], 1.0, resolution=10)
+                panels.view3d.plot_wireframe(x, y, z, color=colour, alpha=0.12, lw=0.4, linestyles=style)
+        if panels.altitude is not None:
+            half = np.sqrt(np.maximum(shapes[:, 2, 2], 0.0))
+            panels.altitude.fill_between(t, centres[:, 2] - half, centres[:, 2] + half, color=colour, alpha=0.12 if j == 0 else 0.06,
+                                         hatch=None if j == 0 else "//", lw=0.0, label=f"{name} 95 % region in z, part {j + 1}: {part_name}")
+        if panels.size is not None:
+            radius = np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :2, :2])[:, -1], 0.0))
+            panels.size.plot(t, radius, style, color=colour, lw=0.9, label=f"{name}, part {j + 1}: {part_name}" if result.region is not None else name)
+    return parts
+
+
+def _draw_agent(panels: _SolvePanels, index: int, name: str, problem: RangeProblem, result: AgentResult, true: np.ndarray | None, extent: float) -> None:
+    """One agent: its truth (dashed black), estimate, region, alternatives and error against the truth."""
+    colour, marker = _agent_style(index)
+    t, _ = _axis_time(problem)
+    if true is not None:
+        _line(panels, true, t, "--", color="k", lw=1.2, alpha=0.8, label=f"{name} truth")
+    if result.waypoints_world_m is None:
+        panels.top.plot([], [], " ", label=f"{name}: {result.status.value}, no pose")
+        return
+    way = result.waypoints_world_m
+    few = len(way) <= 200
+    _line(panels, way, t, marker + "-" if few else "-", color=colour, ms=4, lw=0.9 if few else 0.6, label=f"{name} estimate ({result.status.value})")
+    parts = _draw_region(panels, name, problem, result, colour, t, extent)
+    for i, alt in enumerate(result.alternatives):
+        _line(panels, _alternative_waypoints(problem, alt), t, ":", color=colour, lw=1.2, alpha=0.7,
+              label=f"{name} alternative {i + 1} (p = {alt.p_value:.2f}): {_short(alt.note)}")
+    if panels.error is not None and true is not None:
+        dims = 2 if panels.planar else 3
+        panels.error.plot(t, np.linalg.norm(way[:, :dims] - true[:, :dims], axis=1), "-", color=colour, lw=0.9, label=f"{name} |estimate - truth|")
+        if parts:
+            bound = np.sqrt(np.maximum(np.linalg.eigvalsh(parts[0][2][:, :dims, :dims])[:, -1], 0.0))
+            panels.error.plot(t, bound, "--", color=colour, lw=0.8, label=f"{name} 95 % region's largest semi-axis")
+
+
+def _label_panels(panels: _SolvePanels, every: list, time_label: str) -> None:
+    top = panels.top
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_title("top view (to scale)" if not panels.planar else "positions and 95 % regions (to scale)")
+    top.legend(fontsize=7, loc="best")
+    top.grid(True, alpha=0.3)
+    if panels.view3d is not None:
+        _equal_3d(panels.view3d, np.vstack([p[:, :3] for p in every]))
+        panels.view3d.set_xlabel("x [m]")
+        panels.view3d.set_ylabel("y [m]")
+        panels.view3d.set_zlabel("z [m]")
+        panels.view3d.set_title("3-D view (to scale)")
+    for axes, ylabel, title in ((panels.altitude, "z [m]", "altitude"), (panels.size, "largest semi-axis [m]", "95 % region size along the run (not magnified)"),
+                                (panels.error, "position error [m]", "error against the truth")):
+        if axes is None:
+            continue
+        axes.set_xlabel(time_label)
+        axes.set_ylabel(ylabel)
+        axes.set_title(title)
+        axes.legend(fontsize=7, loc="best")
+        axes.grid(True, which="both", alpha=0.3)
+    if panels.size is not None:
+        panels.size.set_ylim(bottom=0.0)
+    if panels.error is not None:
+        panels.error.set_yscale("log")
+
+
 def plot_solve(problems: dict[str, RangeProblem], results: dict[str, AgentResult], truth: dict[str, np.ndarray] | None = None, title: str = ""):
     """The solve's figure (``fglocal solve --plot``): for 3-D models a 3-D view, a top view and
     altitude against time (or waypoint index), all to scale; for the planar model a top view with
@@ -123,135 +262,19 @@ def plot_solve(problems: dict[str, RangeProblem], results: dict[str, AgentResult
     (N, 3) [m], drawn dashed black, and then a panel of the error |estimate - truth| against time."""
     planar = bool(results) and all(r.model == "planar" for r in results.values())
     truth = {name: np.asarray(t, dtype=float) for name, t in (truth or {}).items()}
-    figure = _new_figure((13.0, 8.5) if not planar else (11.0, 6.5))
-    if planar:
-        grid = figure.add_gridspec(2, 2, width_ratios=[1.6, 1.0])
-        top = figure.add_subplot(grid[:, 0])
-        size = figure.add_subplot(grid[0, 1] if truth else grid[:, 1])
-        error = figure.add_subplot(grid[1, 1]) if truth else None
-        view3d = altitude = None
-    else:
-        grid = figure.add_gridspec(2, 2, width_ratios=[1.25, 1.0])
-        view3d = figure.add_subplot(grid[0, 0], projection="3d")
-        top = figure.add_subplot(grid[0, 1])
-        altitude = figure.add_subplot(grid[1, 0] if truth else grid[1, :])
-        error = figure.add_subplot(grid[1, 1]) if truth else None
-        size = None
+    panels = _solve_panels(planar, bool(truth))
     problem0 = next(iter(problems.values()))
     ref = problem0.ref_position_m
-    beacons = _beacons(ref)
     every = [ref] + [r.waypoints_world_m for r in results.values() if r.waypoints_world_m is not None] + list(truth.values())
     every += [_alternative_waypoints(problems[name], alt) for name, r in results.items() for alt in r.alternatives]
     extent = float(np.max(np.ptp(np.vstack([p[:, :2] for p in every]), axis=0)))
-    if beacons is not None:
-        top.plot(beacons[:, 0], beacons[:, 1], "o", color="k", ms=7, mfc="none", mew=1.5, ls="none", label=f"beacons ({len(beacons)})")
-        if view3d is not None:
-            view3d.scatter(beacons[:, 0], beacons[:, 1], beacons[:, 2], marker="o", color="k", s=40, label=f"beacons ({len(beacons)})")
-    else:
-        top.plot(ref[:, 0], ref[:, 1], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
-        if view3d is not None:
-            view3d.plot(ref[:, 0], ref[:, 1], ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)")
-    if altitude is not None:
-        t_ref, _ = _axis_time(problem0)
-        altitude.plot(t_ref, ref[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="reference (GPS)" if beacons is None else "beacons")
-    part_styles = ("-", "--", ":", "-.")
+    _draw_reference(panels, problem0, _beacons(ref))
     for index, (name, result) in enumerate(results.items()):
-        problem = problems[name]
-        colour, marker = _agent_style(index)
-        t, t_label = _axis_time(problem)
-        if name in truth:
-            true = truth[name]
-            top.plot(true[:, 0], true[:, 1], "--", color="k", lw=1.4, alpha=0.8, label=f"{name} truth")
-            if view3d is not None:
-                view3d.plot(true[:, 0], true[:, 1], true[:, 2], "--", color="k", lw=1.2, alpha=0.8)
-            if altitude is not None:
-                altitude.plot(t, true[:, 2], "--", color="k", lw=1.2, alpha=0.8, label=f"{name} truth")
-        if result.waypoints_world_m is None:
-            top.plot([], [], " ", label=f"{name}: {result.status.value}, no pose")
-            continue
-        way = result.waypoints_world_m
-        few = len(way) <= 200
-        label = f"{name} estimate ({result.status.value})"
-        top.plot(way[:, 0], way[:, 1], marker + "-" if few else "-", color=colour, ms=4, lw=0.9 if few else 0.6, label=label)
-        if view3d is not None:
-            view3d.plot(way[:, 0], way[:, 1], way[:, 2], marker + "-" if few else "-", color=colour, ms=4, lw=0.9, label=label)
-        if altitude is not None:
-            altitude.plot(t, way[:, 2], marker + "-" if few else "-", color=colour, ms=4, lw=0.9, label=label)
-        parts = _region_parts(problem, result)
-        magnify = 1.0 if not planar else _magnification(extent, parts)
-        drawn = _drawn(len(way))
-        for j, (part_name, centres, shapes) in enumerate(parts):
-            style = part_styles[j % len(part_styles)]
-            factor = f", drawn x{magnify:g}" if magnify != 1.0 else ""
-            part_label = f"{name} 95 % region{factor}, part {j + 1}: {part_name}" if result.region is not None else f"{name} {part_name}{factor}"
-            for n, k in enumerate(drawn):
-                outline = _ellipse(centres[k, :2], shapes[k, :2, :2], magnify)
-                if planar:
-                    top.fill(outline[:, 0], outline[:, 1], color=colour, alpha=0.35 if j == 0 else 0.15, lw=0, label=part_label if n == 0 else None)
-                else:
-                    top.plot(outline[:, 0], outline[:, 1], style, color=colour, lw=0.7, alpha=0.8, label=part_label if n == 0 else None)
-            if view3d is not None:
-                for k in drawn[::3]:
-                    x, y, z = ellipsoid_wire(centres[k], shapes[k], 1.0, resolution=10)
-                    view3d.plot_wireframe(x, y, z, color=colour, alpha=0.12, lw=0.4, linestyles=style)
-            if altitude is not None:
-                half = np.sqrt(np.maximum(shapes[:, 2, 2], 0.0))
-                altitude.fill_between(t, centres[:, 2] - half, centres[:, 2] + half, color=colour, alpha=0.12 if j == 0 else 0.06,
-                                      hatch=None if j == 0 else "//", lw=0.0, label=f"{name} 95 % region in z, part {j + 1}: {part_name}")
-            if size is not None:
-                radius = np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :2, :2])[:, -1], 0.0))
-                size.plot(t, radius, style, color=colour, lw=0.9, label=f"{name}, part {j + 1}: {part_name}" if result.region is not None else name)
-        for i, alt in enumerate(result.alternatives):
-            alt_way = _alternative_waypoints(problem, alt)
-            alt_label = f"{name} alternative {i + 1} (p = {alt.p_value:.2f}): {_short(alt.note)}"
-            top.plot(alt_way[:, 0], alt_way[:, 1], ":", color=colour, lw=1.2, alpha=0.7, label=alt_label)
-            if view3d is not None:
-                view3d.plot(alt_way[:, 0], alt_way[:, 1], alt_way[:, 2], ":", color=colour, lw=1.2, alpha=0.7, label=alt_label)
-            if altitude is not None:
-                altitude.plot(t, alt_way[:, 2], ":", color=colour, lw=1.2, alpha=0.8, label=alt_label)
-        if error is not None and name in truth:
-            dims = 2 if planar else 3
-            true = truth[name]
-            error.plot(t, np.linalg.norm(way[:, :dims] - true[:, :dims], axis=1), "-", color=colour, lw=0.9, label=f"{name} |estimate - truth|")
-            if parts:
-                _, _, shapes = parts[0]
-                bound = np.sqrt(np.maximum(np.linalg.eigvalsh(shapes[:, :dims, :dims])[:, -1], 0.0))
-                error.plot(t, bound, "--", color=colour, lw=0.8, label=f"{name} 95 % region's largest semi-axis")
-    top.set_aspect("equal", adjustable="datalim")
-    top.set_xlabel("x [m]")
-    top.set_ylabel("y [m]")
-    top.set_title("top view (to scale)" if not planar else "positions and 95 % regions (to scale)")
-    top.legend(fontsize=7, loc="best")
-    top.grid(True, alpha=0.3)
-    if view3d is not None:
-        _equal_3d(view3d, np.vstack([p[:, :3] for p in every]))
-        view3d.set_xlabel("x [m]")
-        view3d.set_ylabel("y [m]")
-        view3d.set_zlabel("z [m]")
-        view3d.set_title("3-D view (to scale)")
-    if altitude is not None:
-        altitude.set_xlabel(_axis_time(problem0)[1])
-        altitude.set_ylabel("z [m]")
-        altitude.set_title("altitude")
-        altitude.legend(fontsize=7, loc="best")
-        altitude.grid(True, alpha=0.3)
-    if size is not None:
-        size.set_xlabel(_axis_time(problem0)[1])
-        size.set_ylabel("largest semi-axis [m]")
-        size.set_title("95 % region size along the run (not magnified)")
-        size.set_ylim(bottom=0.0)
-        size.legend(fontsize=7)
-        size.grid(True, alpha=0.3)
-    if error is not None:
-        error.set_xlabel(_axis_time(problem0)[1])
-        error.set_ylabel("position error [m]")
-        error.set_title("error against the truth")
-        error.set_yscale("log")
-        error.legend(fontsize=7)
-        error.grid(True, which="both", alpha=0.3)
+        _draw_agent(panels, index, name, problems[name], result, truth.get(name), extent)
+    _label_panels(panels, every, _axis_time(problem0)[1])
     if title:
-        figure.suptitle(title, fontsize=10)
-    return figure
+        panels.figure.suptitle(title, fontsize=10)
+    return panels.figure
 
 
 def _new_figure(figsize):
