@@ -110,3 +110,20 @@ def test_library_entry_points_refuse_wrong_types_and_shapes(call, needle):
 
 def test_a_flag_given_as_a_numpy_bool_is_a_flag():
     assert fglocal.SolveParams(estimate_bias=np.bool_(True)).estimate_bias is True
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"accuracy_m": -1}, "accuracy_m must be a positive number of metres"),
+    ({"accuracy_m": "5"}, "accuracy_m must be a positive number of metres"),
+    ({"workers": 0}, "workers must be a whole number of processes >= 1"),
+    ({"workers": 2.0}, "workers must be a whole number of processes >= 1"),
+    ({"chunks_per_worker": 0}, "chunks_per_worker must be a whole number >= 1"),
+    ({"marginals": "no"}, "marginals must be True or False"),
+    ({"region": "x"}, "region must be a fglocal RegionSettings or None"),
+])
+def test_network_params_refuse_bad_values_in_one_line(kwargs, needle):
+    from fglocal.network.solver import NetworkParams
+
+    with pytest.raises(fglocal.InputError) as info:
+        NetworkParams(**kwargs)
+    assert needle in str(info.value) and "\n" not in str(info.value)

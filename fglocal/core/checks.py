@@ -46,6 +46,13 @@ def as_positive(value, name: str, what: str) -> float:
     return number
 
 
+def as_count(value, name: str, what: str, low: int = 1) -> int:
+    """A whole number >= ``low``; booleans, floats and strings are refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+        raise InputError(f"{name} must be {what}, got {shown(value)}")
+    return int(value)
+
+
 def as_array(value, name: str, shape: tuple, what: str = "numbers") -> np.ndarray:
     """``value`` as a finite float array of ``shape`` (None: any length on that axis; a leading
     ``...``: any number of leading axes, a stack)."""

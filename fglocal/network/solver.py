@@ -48,6 +48,7 @@ import numpy as np
 
 from fglocal.core import compiled
 from fglocal.core.calibration import RangeCalibration
+from fglocal.core.checks import as_count, as_flag, as_positive, require
 from fglocal.core.findings import Code, Effect, Finding, has
 from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, bias_key, local_point_key, pose_key, reference_point_key, scale_key
 from fglocal.core.measurement import residuals
@@ -66,6 +67,7 @@ from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.integration import add_link_ranges, add_reference_ranges
 from fglocal.pipeline.lm import RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
+from fglocal.pipeline.params import ACCURACY_WHAT
 from fglocal.pipeline.refine import CentredFrame, Refinement
 from fglocal.pipeline.regions import Region, RegionSettings
 from fglocal.pipeline.result import AgentResult, CalibrationPart, DiagnosticsPart, FitPart, PosePart, StarResult, Status, UncertaintyPart
@@ -132,6 +134,15 @@ class NetworkParams:
         checked = self.agent_params()  # the same checks and messages as one agent's
         for name in ("estimate_bias", "estimate_scale", "robust_k", "outlier_sigma", "one_sided"):
             object.__setattr__(self, name, getattr(checked, name))
+        if self.workers is not None:
+            object.__setattr__(self, "workers", as_count(self.workers, "workers", "a whole number of processes >= 1, or None (every core)"))
+        object.__setattr__(self, "parallel_min_agents", as_count(self.parallel_min_agents, "parallel_min_agents", "a whole number of agents >= 1"))
+        object.__setattr__(self, "chunks_per_worker", as_count(self.chunks_per_worker, "chunks_per_worker", "a whole number >= 1"))
+        object.__setattr__(self, "marginals", as_flag(self.marginals, "marginals"))
+        if self.accuracy_m is not None:
+            object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
+        if self.region is not None:
+            require(self.region, RegionSettings, "region", "a fglocal RegionSettings or None")
 
     def agent_params(self) -> SolveParams:
         """Each agent's own solve (its initialization): the model, calibration and robust options;
