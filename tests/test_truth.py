@@ -143,3 +143,30 @@ def test_truth_with_a_network_is_refused(tmp_path, capsys):
     (tmp_path / "t.truth.json").write_text("{}")
     assert main(["solve", str(ROOT / "scenarios" / "dstg_flight.csv"), "--network", "--truth", str(tmp_path / "t.truth.json")]) == 1
     assert "--truth compares agent-by-agent solves" in capsys.readouterr().err
+
+
+def test_a_drift_chains_gaussian_share_uses_each_waypoints_own_covariance():
+    """--truth on a drift chain: the Gaussian share is over each range's own position covariance
+    on the chain (world_sigmas), not the first waypoint's frame covariance carried to every INS
+    point. On this seeded drifting run the carried covariance is some 30 times larger (median
+    trace) and held every true position (share 1.0); the chain's own gives 0.971."""
+    import gtsam
+    from scipy import stats
+
+    from fglocal.pipeline.uncertainty import point_covariances_world
+    from fglocal.simulation.sweep import waypoint_coverage
+    from tests.drift_sampling import drifting_run
+
+    problem, world, _ = drifting_run(np.random.default_rng(2), duration_s=200.0, sigma_m=0.3, heading_drift_deg_s=0.3, walk_m_per_sqrt_s=0.05)
+    result = fglocal.solve_agent(problem, fglocal.SolveParams(model="planar", ins_drift=fglocal.DriftSpec(), region=None))
+    assert result.world_sigmas is not None
+    _, share = waypoint_coverage(result, world, problem.local_position_m)
+    err = (world - result.waypoints_world_m)[:, :2]
+
+    def inside(covs):
+        return float(np.mean(np.einsum("ni,nij,nj->n", err, np.linalg.inv(covs[:, :2, :2]), err) <= stats.chi2.ppf(0.95, 2)))
+
+    assert share == pytest.approx(inside(result.world_sigmas.waypoint_covariance_m2), abs=1e-12)
+    pose = gtsam.Pose3(gtsam.Rot3(result.world_R_local), np.asarray(result.world_t_local))
+    carried = inside(point_covariances_world(pose, problem.local_position_m, result.covariance))
+    assert share < 0.99 < carried, (share, carried)

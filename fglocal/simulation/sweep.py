@@ -261,8 +261,11 @@ def waypoint_coverage(result, truth_waypoints_m: np.ndarray, local_position_m: n
     region = None if result.region is None else float(np.mean(result.region.contains_waypoints(truth_waypoints_m)))
     gaussian = None
     if result.covariance is not None:
-        pose = gtsam.Pose3(gtsam.Rot3(result.world_R_local), np.asarray(result.world_t_local, dtype=float))
-        covs = point_covariances_world(pose, local_position_m, result.covariance)
+        if result.world_sigmas is not None:  # each waypoint's own covariance (a drift chain's is not the frame's propagated)
+            covs = np.asarray(result.world_sigmas.waypoint_covariance_m2, dtype=float)
+        else:
+            pose = gtsam.Pose3(gtsam.Rot3(result.world_R_local), np.asarray(result.world_t_local, dtype=float))
+            covs = point_covariances_world(pose, local_position_m, result.covariance)
         err = truth_waypoints_m - result.waypoints_world_m
         q = get_model(result.model).waypoint_dims  # 2 for the planar model: its covariances are flat in z
         if q == 3:
