@@ -138,8 +138,8 @@ def test_the_compiled_screen_carries_the_scale_as_the_numpy_screen_does(model_na
         values = np.array([[TRUE_BIAS_M / norm.scale_m, 0.05]] * len(starts))  # held, or the start of the free ones
         args = (model, np.stack([s.rotation for s in starts]), np.stack([s.translation_n for s in starts]), values, data.ref, data.local,
                 data.ranges, data.weights, 100, free)
-        _, _, numpy_calib, numpy_cost = screen(*args, rel_tol=1e-10, compiled=False)
-        _, _, numba_calib, numba_cost = screen(*args, rel_tol=1e-10, compiled=True)
+        _, _, numpy_calib, numpy_cost, _ = screen(*args, rel_tol=1e-10, compiled=False)
+        _, _, numba_calib, numba_cost, _ = screen(*args, rel_tol=1e-10, compiled=True)
         assert numba_cost.min() == pytest.approx(numpy_cost.min(), rel=1e-6)
         np.testing.assert_allclose(numba_calib[np.argmin(numba_cost)], numpy_calib[np.argmin(numpy_cost)], rtol=1e-4, atol=1e-7)
         if not free.scale:

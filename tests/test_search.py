@@ -188,8 +188,8 @@ def test_the_compiled_screen_reaches_the_numpy_screens_minima(model_name, free_b
         t = np.stack([s.translation_n for s in init.starts])
         biases = np.zeros(len(rot)) if free_bias else None
         args = (model, rot, t, biases, data.ref, data.local, data.ranges, data.weights, 100, free_bias)
-        numpy_rot, _, _, numpy_cost = screen(*args, rel_tol=1e-10, compiled=False)
-        numba_rot, _, _, numba_cost = screen(*args, rel_tol=1e-10, compiled=True)
+        numpy_rot, _, _, numpy_cost, _ = screen(*args, rel_tol=1e-10, compiled=False)
+        numba_rot, _, _, numba_cost, _ = screen(*args, rel_tol=1e-10, compiled=True)
         assert numba_cost.min() == pytest.approx(numpy_cost.min(), rel=1e-6)
         assert geodesic_angle_rad(numba_rot[np.argmin(numba_cost)], numpy_rot[np.argmin(numpy_cost)]) < 1e-4
         np.testing.assert_allclose(np.einsum("kij,kil->kjl", numba_rot, numba_rot), np.broadcast_to(np.eye(3), numba_rot.shape), atol=1e-12)

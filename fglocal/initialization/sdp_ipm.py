@@ -38,6 +38,7 @@ import dataclasses
 import math
 import time
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack
@@ -311,13 +312,31 @@ def solve_sdp(cost: np.ndarray, st: Structure, max_iter: int = 200, tol: float =
                 loop = _loop_rlt if st.u is not None else _loop_plain
                 out = loop(c, st, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project, history)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError, ZeroDivisionError, OverflowError) as exc:
-            out = (None, "numerical_error", 0, np.nan, np.nan, None, np.nan, np.nan, f"{type(exc).__name__}: {exc}")
+            out = _LoopOutcome.failed(f"{type(exc).__name__}: {exc}")
     x, status, it, pobj, dobj, y, pres, dres, detail = out
     return SdpSolution(x, status, it, float(pobj), float(dobj), float(abs(pobj - dobj)), time.perf_counter() - start,
                        y, float(pres), float(dres), detail)
 
 
-def _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres):
+class _LoopOutcome(NamedTuple):
+    """What an interior-point loop returns: X (or None), the status, iterations, objectives, y, residuals, the detail."""
+
+    x: np.ndarray | None
+    status: str
+    iterations: int
+    pobj: float
+    dobj: float
+    y: np.ndarray | None
+    pres: float
+    dres: float
+    detail: str
+
+    @classmethod
+    def failed(cls, detail: str) -> _LoopOutcome:
+        return cls(None, "numerical_error", 0, np.nan, np.nan, None, np.nan, np.nan, detail)
+
+
+def _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres) -> _LoopOutcome:
     """Pick what to return: the converged iterate, the best loose iterate, or nothing."""
     if status == "optimal":
         xs, ys = x / tau, y / tau
@@ -331,7 +350,7 @@ def _finish(status, detail, best, x, y, tau, it, pobj, dobj, pres, dres):
         xs = ys = None
     if xs is not None:
         xs = (xs + xs.T) * 0.5
-    return xs, status, it, pobj, dobj, ys, pres, dres, detail
+    return _LoopOutcome(xs, status, it, pobj, dobj, ys, pres, dres, detail)
 
 
 #: the kernel's status and detail codes (sdp_kernel) as the numpy loop's strings
@@ -341,12 +360,12 @@ _KERNEL_DETAIL = ("", "Cholesky factorisation of X failed", "Cholesky factorisat
 
 
 def _loop_compiled(c: np.ndarray, st: Structure, max_iter: int, tol: float, tol_feas: float, tol_infeas: float, step_fraction: float,
-                   inaccurate_tol: float, project: bool) -> tuple:
+                   inaccurate_tol: float, project: bool) -> _LoopOutcome:
     """:func:`_loop_plain` in compiled code (:func:`fglocal.initialization.sdp_kernel.plain_loop`), the same answer."""
     status, detail, it, x, y, tau, obj, has_best, best_x, best_y, best_obj = sdp_kernel.plain_loop(
         c, st.nz_index, st.nz_value, st.b, st.aat_inv, _X0, max_iter, tol, tol_feas, tol_infeas, step_fraction, inaccurate_tol, project)
     if detail == sdp_kernel.EIGEN:  # where numpy's eigvalsh raises in _loop_plain (solve_sdp's except)
-        return None, "numerical_error", 0, np.nan, np.nan, None, np.nan, np.nan, "LinAlgError: Eigenvalues did not converge"
+        return _LoopOutcome.failed("LinAlgError: Eigenvalues did not converge")
     best = (0.0, best_x, best_y, *best_obj) if has_best else None
     return _finish(_KERNEL_STATUS[status], _KERNEL_DETAIL[detail], best, x, y, tau, it, *obj)
 

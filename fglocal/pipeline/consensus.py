@@ -87,7 +87,7 @@ def screened_subset_solutions(model: Model, ref: np.ndarray, local: np.ndarray, 
     rot = np.repeat(starts[None], k, axis=0).reshape(-1, 3, 3)
     t = np.concatenate([translation_given_rotation(ref[j], local[j], ranges[j], starts) for j in range(k)])
     rep = lambda a: np.repeat(a, per, axis=0)  # noqa: E731
-    rot, t, _, cost = screen(model, rot, t, None, rep(ref), rep(local), rep(ranges), np.ones(rep(ranges).shape), settings.iterations)
+    rot, t, _, cost, _ = screen(model, rot, t, None, rep(ref), rep(local), rep(ranges), np.ones(rep(ranges).shape), settings.iterations)
     best = np.argmin(cost.reshape(k, per), axis=1) + per * np.arange(k)
     return rot[best], t[best]
 

@@ -48,7 +48,7 @@ def polish(model: Model, calibration: RangeCalibration, norm: Normalization, rot
     values = np.column_stack([np.asarray(biases_m, dtype=float) / scale_m, np.asarray(scales, dtype=float)])
     weights = np.ones(len(ranges)) if sigma_m is None else (scale_m / np.broadcast_to(sigma_m, np.shape(ranges))) ** 2  # sum (r / sigma)^2
     rot, t_n, calib, cost, taken = screen(model, rotations, translations, values, norm.world(ref), norm.local(local), np.asarray(ranges) / scale_m,
-                                          weights, iterations, calibration, rel_tol=rel_tol, counts=True)
+                                          weights, iterations, calibration, rel_tol=rel_tol)
     chi2 = cost * (scale_m**2 if sigma_m is None else 1.0)  # unit weights: the screen's cost is in normalised units
     t_m = np.array([norm.translation_from_normalized(r, t) for r, t in zip(rot, t_n)])
     return Polished(rot, t_m, calib[:, 0] * scale_m, calib[:, 1].copy(), 0.5 * chi2, taken)

@@ -132,7 +132,7 @@ def refine_batch(data: _Data, minima: list[_Minimum], iterations: int = 20) -> t
     t_n = np.array([norm.translation_to_normalized(m.rot, m.t) for m in minima])
     rots, t_n = data.model.project(rots, t_n)
     values = np.array([[m.bias / norm.scale_m, m.scale] for m in minima])
-    rot, t_n, c_n, _ = screen(data.model, rots, t_n, values, nd.ref, nd.local, nd.ranges, nd.weights, iterations, free=data.calibration)
+    rot, t_n, c_n, _, _ = screen(data.model, rots, t_n, values, nd.ref, nd.local, nd.ranges, nd.weights, iterations, free=data.calibration)
     rot = project_to_so3(rot)
     refined = [_Minimum(r, norm.translation_from_normalized(r, tn), float(c[0]) * norm.scale_m, float(c[1])) for r, tn, c in zip(rot, t_n, c_n)]
     return refined, np.array([data.ssr(m.rot, m.t, m.bias, m.scale) for m in refined])

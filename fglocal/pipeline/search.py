@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -130,11 +131,21 @@ def _pivoted_retract(model: Model, a_omega, b_t, rot, t, delta):
     return model.project(np.matmul(w, rot), np.einsum("kij,kj->ki", w, t) + delta @ b_t.T)
 
 
+class Screened(NamedTuple):
+    """What :func:`screen` returns per start: the pose, the calibration values (normalised units),
+    the cost sum w r^2 and the LM iterations taken."""
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    calibration: np.ndarray
+    costs: np.ndarray
+    iterations: np.ndarray
+
+
 def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibration_values: np.ndarray | None, ref, local, ranges, weights,
            iterations: int, free: RangeCalibration | bool = RangeCalibration(), pivoted: bool = True, rel_tol: float = 1e-10, nielsen: bool = True,
-           compiled: bool = True, counts: bool = False) -> tuple[np.ndarray, ...]:
-    """Vectorised LM over a batch of starts; returns (rotations, translations, calibration values,
-    costs), and with ``counts`` each start's iterations as a fifth array.
+           compiled: bool = True) -> Screened:
+    """Vectorised LM over a batch of starts (:class:`Screened`: each start's pose, calibration values, cost and iterations).
 
     ``ref``/``local`` (N, 3) and ``ranges``/``weights`` (N,) are shared by every start, or
     (K, N, 3) / (K, N) when each start has its own data (the robust consensus).
@@ -163,7 +174,7 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
                                             np.ascontiguousarray(basis[:3]), np.ascontiguousarray(basis[3:]), bool(free.bias), bool(free.scale),
                                             int(iterations), float(rel_tol))
         rot, t = model.project(project_to_so3(rot), t)
-        return (rot, t, calib, cost, taken) if counts else (rot, t, calib, cost)
+        return Screened(rot, t, calib, cost, taken)
     d = model.dof + free.count
     damping = np.full(len(rot), 1e-3)
     nu = np.full(len(rot), 2.0)
@@ -218,7 +229,7 @@ def screen(model: Model, rotations: np.ndarray, translations: np.ndarray, calibr
             damping[active] = np.clip(np.where(better, damping[active] / 10.0, damping[active] * 10.0), 1e-12, 1e12)
         active = active[~done]
     rot, t = model.project(project_to_so3(rot), t)
-    return (rot, t, calib, cost, taken) if counts else (rot, t, calib, cost)
+    return Screened(rot, t, calib, cost, taken)
 
 
 def same_minimum(a_R, a_t, b_R, b_t, scale_m: float, settings: SearchSettings) -> bool:
@@ -312,6 +323,6 @@ def _screen_starts(model: Model, starts: list[Start], norm: Normalization, data:
     rotations = np.stack([s.rotation for s in starts])
     translations = np.stack([s.translation_n for s in starts])
     values = np.array([[s.bias_n if calibration.bias else 0.0, s.scale if calibration.scale else 0.0] for s in starts])
-    rot, t, calib, cost = screen(model, rotations, translations, values, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
+    rot, t, calib, cost, _ = screen(model, rotations, translations, values, data.ref, data.local, data.ranges, data.weights, settings.screen_iterations,
                                  pivoted=settings.pivoted, rel_tol=settings.screen_rel_tol, nielsen=settings.nielsen_damping, compiled=settings.compiled)
     return distinct_candidates(starts, rot, t, calib, cost, norm, settings), (rot, t, calib, cost)
