@@ -347,9 +347,10 @@ class RangeTracker:
         if done is None:
             return None
         when = track.rows.times[-1]
-        return TrackStep(agent, track.last_row, when, done.num_measurements, done.status, done.status_reason, False, done.world_T_local,
-                         done.covariance, done.cost, True, "final", None, time.perf_counter() - started, done.region, done, final=True,
-                         range_bias_m=done.range_bias_m, range_scale=done.range_scale)
+        return TrackStep(agent=agent, row=track.last_row, t=when, num_measurements=done.num_measurements, status=done.status,
+                         status_reason=done.status_reason, buffering=False, world_T_local=done.world_T_local, covariance=done.covariance,
+                         cost=done.cost, full_solve=True, trigger="final", innovation_sigma=None, update_s=time.perf_counter() - started,
+                         region=done.region, result=done, final=True, range_bias_m=done.range_bias_m, range_scale=done.range_scale)
 
     def problem(self, agent: str = "agent") -> RangeProblem:
         """Every range of ``agent`` so far, as a :class:`fglocal.RangeProblem`."""
@@ -368,8 +369,9 @@ class RangeTracker:
             try:
                 check_solvable(track.problem(), self.params)
             except ProblemError as exc:
-                return TrackStep(track.agent, row, when, n, Status.BUFFERING, f"buffering: {exc}", True, None, None, None, False,
-                                 "buffering", None, time.perf_counter() - started)
+                return TrackStep(agent=track.agent, row=row, t=when, num_measurements=n, status=Status.BUFFERING, status_reason=f"buffering: {exc}",
+                                 buffering=True, world_T_local=None, covariance=None, cost=None, full_solve=False, trigger="buffering",
+                                 innovation_sigma=None, update_s=time.perf_counter() - started)
             trigger = "first"
         elif track.minima and innovation is not None and innovation > self.surprise_sigma:
             trigger = "surprise"
@@ -380,8 +382,9 @@ class RangeTracker:
             due = int(np.ceil(self.unresolved_growth * track.solved_at))
             reason = (f"no full solve at n = {n} (the next at n = {due}); the last, at row {track.solved_row} "
                       f"(n = {track.solved_at}), gave no pose: {held.status_reason}")
-            return TrackStep(track.agent, row, when, n, held.status, reason, False, None, None, None, False, "held",
-                             innovation, time.perf_counter() - started)
+            return TrackStep(agent=track.agent, row=row, t=when, num_measurements=n, status=held.status, status_reason=reason, buffering=False,
+                             world_T_local=None, covariance=None, cost=None, full_solve=False, trigger="held", innovation_sigma=innovation,
+                             update_s=time.perf_counter() - started)
         else:
             trigger = self._cheap(track)
         result = None
@@ -392,8 +395,10 @@ class RangeTracker:
         reason = last.status_reason if result is not None else self._cheap_reason(track)
         pose = None if best is None else gtsam.Pose3(gtsam.Rot3(best.rotation), best.translation)
         calibration = self.params.calibration
-        return TrackStep(track.agent, row, when, n, last.status, reason, False, pose, track.covariance, None if best is None else best.cost, result is not None, trigger, innovation,
-                         time.perf_counter() - started, None if result is None else result.region, result,
+        return TrackStep(agent=track.agent, row=row, t=when, num_measurements=n, status=last.status, status_reason=reason, buffering=False,
+                         world_T_local=pose, covariance=track.covariance, cost=None if best is None else best.cost, full_solve=result is not None,
+                         trigger=trigger, innovation_sigma=innovation, update_s=time.perf_counter() - started,
+                         region=None if result is None else result.region, result=result,
                          range_bias_m=best.bias_m if best is not None and calibration.bias else None,
                          range_scale=best.scale if best is not None and calibration.scale else None)
 

@@ -644,13 +644,12 @@ def solve_rigid(problem: RangeProblem, params: SolveParams = SolveParams(), init
     run.findings.extend(_determination(run, sigmas, region, observability))
     partial = None if observability.observable else _partial(run, fit, noise, observability)
     status, reason = decide_status(run.findings)
-    return _result(run, init, fit, noise, residuals, outliers, observability, alternatives, covariances, status, reason, num_starts, test, region,
-                   partial, sigmas)
+    return _result(run, init=init, fit=fit, noise=noise, residuals=residuals, outliers=outliers, observability=observability, alternatives=alternatives,
+                   covariances=covariances, status=status, reason=reason, num_starts=num_starts, test=test, region=region, partial=partial, sigmas=sigmas)
 
 
-def _result(run: _Run, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
-            num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None = None,
-            sigmas: WorldSigmas | None = None) -> AgentResult:
+def _result(run: _Run, *, init, fit: _Fit, noise: _Noise, residuals, outliers, observability, alternatives, covariances, status, reason,
+            num_starts: int, test: FitTest | None, region: Region | None, partial: PartialEstimate | None, sigmas: WorldSigmas | None) -> AgentResult:
     problem, params, best = run.problem, run.params, fit.best
     run.timings["total"] = time.perf_counter() - run.started
     return AgentResult.compose(
