@@ -39,3 +39,24 @@ def test_bench_swarm_quick_recovers_the_noise_free_swarm_and_its_nees_is_in_the_
     for subset in ("every agent", "one solution (ok, weak)"):
         mean = summary[subset]["all"][0] / bench.DOF
         assert bench.NEES_BAND[0] <= mean <= bench.NEES_BAND[1], subset
+
+
+def test_an_agent_placed_through_an_inconsistent_neighbour_is_not_ok():
+    """bench_swarm's trial 36 (seed 20261258): the joint LM settles where most mixed and linked
+    agents' ranges are rejected (inconsistent). Four linked agents placed through them fit their
+    own ranges (p 0.002-0.70) yet sit 42-289 NEES from the truth; they were `ok`. An agent
+    localized via an inconsistent or ambiguous one is ambiguous (ambiguous_via), never ok."""
+    from fglocal.network.solver import solve_network
+    from fglocal.pipeline.result import Status
+
+    bench = load_script("bench_swarm")
+    clean, truth, kinds = bench._simulate(20261258, 0.0)
+    noisy, _, _ = bench._simulate(20261258, bench.sigma_at_snr(clean))
+    result = solve_network(noisy, bench._params())
+    unsettled = {name for name, agent in result.agents.items() if agent.status in (Status.INCONSISTENT, Status.AMBIGUOUS)}
+    for name, agent in result.agents.items():
+        if set(result.localization[name].via) & unsettled:
+            assert agent.status != Status.OK, (name, agent.status_reason)
+            assert any(f.code.value == "ambiguous_via" for f in agent.findings)
+    for name in ("u12", "u13", "u16", "u17"):
+        assert result.agents[name].status == Status.AMBIGUOUS, (name, result.agents[name].status_reason)

@@ -738,8 +738,8 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
     observability = assess(own, rot, trans, model, joint.calibration, scale=scale)
     findings = list(observability.findings) + list(outcome.ambiguity)
     if ambiguous_via:
-        findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}, whose own ranges leave more than one solution: "
-                                "its pose holds for the solution reported there"))
+        findings.append(Finding(Code.AMBIGUOUS_VIA, f"localized via {', '.join(ambiguous_via)}: its pose holds only as far as theirs does, "
+                                "and theirs is not settled"))
     fit = _agent_fit(problem, i, poses, joint, rows_used)
     findings += fit.findings
     covariance = joint.covariances.get(i)
@@ -885,17 +885,20 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
             status = Status.UNOBSERVABLE if outcome.unobservable else Status.FAILED
             agents[name] = AgentResult.failed(name, outcome.failure, len(rows), status=status, initial=outcome.initial, timings_s=_agent_timings(outcome),
                                               model=params.model.name, dof=params.dof)
-    ambiguous: set[str] = set()
+    unsettled: dict[str, str] = {}  # agents whose pose another's placement cannot lean on: name -> why
     regions: dict[int, Region] = {}  # the agents' regions so far, in round order (a linked agent's candidates)
     for i in sorted(outcomes, key=lambda k: round_of[k]):
         name, outcome = problem.agents[i], outcomes[i]
         rows = problem.rows_of(i)
         rows_used = rows[joint.used[rows]]
-        via_ambiguous = [v for v in via.get(i, ()) if v in ambiguous]
+        via_ambiguous = [f"{v} ({unsettled[v]})" for v in via.get(i, ()) if v in unsettled]
         agents[name] = _localized_result(problem, i, outcome, poses, joint, rows_used, via_ambiguous, _agent_timings(outcome), params, regions,
                                          _reported_rows(joint, rows))
-        if agents[name].status == Status.AMBIGUOUS:
-            ambiguous.add(name)
+        status = agents[name].status
+        if status == Status.AMBIGUOUS:  # another solution fits its ranges as well (its own, or a neighbour's)
+            unsettled[name] = "ambiguous: its ranges leave more than one solution"
+        elif status == Status.INCONSISTENT:  # the joint estimate does not fit its ranges (a wrong branch, a local minimum, outliers)
+            unsettled[name] = "inconsistent: its ranges do not fit the joint estimate"
     agents = {name: agents[name] for name in problem.agents}  # input order
     flagged_out = 0 if joint.outliers is None else int(np.sum(joint.outliers))
     dropped = int(np.sum(~joint.used)) - flagged_out
