@@ -235,3 +235,18 @@ def test_calibration_with_position_noise_is_refused(rng):
     problem, _ = random_network(rng, {"A": 10}, sigma_m=1.0)
     with pytest.raises(InputError, match="without a range calibration or robust loss only"):
         solve_network(problem.with_position_noise(1.0, None), NetworkParams(workers=1, estimate_bias=True))
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
+@pytest.mark.parametrize("calibration", [dict(estimate_bias=True), dict(estimate_bias=True, estimate_scale=True)])
+def test_a_star_agents_calibrated_region_is_its_single_agent_region(model, calibration):
+    """With the radio calibration estimated, a star agent (no links) still gets region_95: its
+    ranges and unknowns are one agent's, so its region is solve_agent's with the calibration
+    profiled out (the waypoint ellipsoids to a relative 1e-4)."""
+    problem, _ = random_network(np.random.default_rng(5), {"A": 12, "B": 15}, sigma_m=1.0, model=model)
+    result = solve_network(problem, dataclasses.replace(_serial(model), **calibration))
+    for name, single_problem in problem.star().items():
+        single = solve_agent(single_problem, SolveParams(model=model, **calibration))
+        joint = result.agents[name]
+        assert joint.region is not None and single.region is not None, name
+        np.testing.assert_allclose(joint.region.waypoint_shapes, single.region.waypoint_shapes, rtol=1e-4)

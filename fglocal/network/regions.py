@@ -48,6 +48,7 @@ import numpy as np
 from scipy import special
 
 from fglocal.core import measurement
+from fglocal.core.calibration import RangeCalibration
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, MIN_UNIQUE_MEASUREMENTS, RangeProblem
 from fglocal.core.so3 import exp_map, log_map
 from fglocal.models import Model, Pose6, get_model
@@ -276,7 +277,8 @@ def candidate_factors(own: RangeProblem, sigma_eff: np.ndarray, covariance: np.n
 
 def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, rows_used: np.ndarray, covariances: Mapping[int, np.ndarray],
                  pooled_sigma_m: float | None, residual_dof: int, settings: RegionSettings, own: RangeProblem, seeds,
-                 neighbour_regions: Mapping[int, Region] | None = None, model: str | Model = NETWORK_MODEL) -> Region | None:
+                 neighbour_regions: Mapping[int, Region] | None = None, model: str | Model = NETWORK_MODEL,
+                 calibration: RangeCalibration = RangeCalibration()) -> Region | None:
     """Agent ``agent``'s region (module docstring), or None when none can be computed.
 
     Args:
@@ -290,6 +292,8 @@ def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, r
         neighbour_regions: the regions already computed of other agents (index -> Region): a linked
             agent's samples carried along with the relative pose held are candidates too.
         model: the network's pose model.
+        calibration: the radio calibration estimated; a star agent's region profiles it out (its seeds
+            carry ``bias_m`` and ``scale``); a linked agent's joint profile has none (None then).
     """
     model = get_model(model)
     if problem.models_position_noise:
@@ -304,7 +308,9 @@ def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, r
     else:
         sigma_rows = problem.sigma_m
     if _is_star(problem, rows_used):
-        return compute_region(own, model, seeds, settings)
+        return compute_region(own, model, seeds, settings, with_bias=calibration)
+    if calibration:
+        return None
     if agent not in covariances:
         return None
     sigma_eff = propagated_sigmas(problem, agent, poses, covariances, rows_used, sigma_rows)

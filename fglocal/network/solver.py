@@ -777,22 +777,38 @@ def _calibration_part(joint: _Joint, i: int) -> CalibrationPart:
     return CalibrationPart(joint.calibration.bias, bias, var_b, joint.calibration.scale, scale, var_k)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Seed:
+    """A minimum to explore the region from: the pose and the agent's radio calibration (b [m], k)."""
+
+    world_R_local: np.ndarray
+    world_t_local: np.ndarray
+    bias_m: float = 0.0
+    scale: float = 0.0
+
+
 def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: dict, joint: _Joint, rows_used: np.ndarray,
                   own: RangeProblem, observability, findings: list, settings: RegionSettings | None, timings: dict,
                   regions: dict) -> Region | None:
     """The agent's likelihood-ratio 95 % region of the joint graph (:mod:`fglocal.network.regions`),
     explored from its joint estimate and the alternatives its initialization found; a finding when
     it is not the Gaussian ellipsoid (as for one agent). None when skipped, not observable, not
-    consistent, with position noise modelled, or with a radio calibration or --robust (solve_network notes it)."""
-    if settings is None or joint.calibration or joint.outliers is not None or not observability.observable or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
+    consistent, with position noise modelled, with --robust, or with a radio calibration on a linked agent (solve_network
+    notes it; a star agent's calibrated region is its single-agent one, the calibration profiled out)."""
+    star = bool(np.all(problem.is_reference_row[rows_used]))
+    if settings is None or (joint.calibration and not star) or joint.outliers is not None or not observability.observable \
+            or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     t0 = time.perf_counter()
     if len(rows_used) > REGION_MAX_ROWS:
         settings = dataclasses.replace(settings, method="gaussian")
-    seeds = [poses[i]] + [(alt.world_R_local, alt.world_t_local) for alt in outcome.alternatives]
+    bias, scale = joint.calibrations.get(i, (0.0, 0.0))
+    rot, trans = poses[i]
+    seeds = [_Seed(rot, trans, bias, scale)] + [_Seed(alt.world_R_local, alt.world_t_local, alt.range_bias_m or 0.0, alt.range_scale or 0.0)
+                                                for alt in outcome.alternatives]
     residual_dof = int(np.sum(joint.used)) - joint.dof * len(joint.frames)
     region = agent_region(problem, i, poses, joint.used, rows_used, joint.covariances, joint.sigma_m, residual_dof, settings, own, seeds, regions,
-                          joint.model)
+                          joint.model, joint.calibration)
     timings["region"] = time.perf_counter() - t0
     if region is not None:
         regions[i] = region
@@ -862,7 +878,8 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         timings["robust_lm"] = time.perf_counter() - t0
     joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes, outliers)
     if (params.calibration or params.robust) and params.region is not None:
-        why = ([f"{params.calibration.describe()} estimated (the regions' profiles hold no calibration variables)"] if params.calibration else []) \
+        why = ([f"{params.calibration.describe()} estimated for a linked agent (the joint profiles hold no calibration variables; a star "
+                "agent's region is its own, the calibration profiled out)"] if params.calibration else []) \
             + (["--robust (the regions' profiles know no flagged ranges)"] if params.robust else [])
         notes.append(f"no region_95 with {' and '.join(why)}: the covariances are the joint marginals (the least-squares refit's) "
                      "and weak is judged on their 95 % ellipsoids")
