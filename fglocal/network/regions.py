@@ -96,7 +96,8 @@ def f_threshold_scale(level: float, dof: int, q: int = WAYPOINT_DIMS) -> float:
     return float(q * special.fdtri(q, dof, level) / special.chdtri(q, 1.0 - level))
 
 
-def _is_star(problem: NetworkProblem, rows_used: np.ndarray) -> bool:
+def is_star(problem: NetworkProblem, rows_used: np.ndarray) -> bool:
+    """Do the agent's rows all go to the reference (no link to another agent)?"""
     return bool(np.all(problem.is_reference_row[rows_used]))
 
 
@@ -307,7 +308,7 @@ def agent_region(problem: NetworkProblem, agent: int, poses, used: np.ndarray, r
         sigma_rows = np.full(problem.num_ranges, pooled_sigma_m)
     else:
         sigma_rows = problem.sigma_m
-    if _is_star(problem, rows_used):
+    if is_star(problem, rows_used):
         return compute_region(own, model, seeds, settings, with_bias=calibration)
     if calibration:
         return None

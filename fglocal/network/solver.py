@@ -60,7 +60,7 @@ from fglocal.factors.model import model_range_factor, model_range_factors
 from fglocal.initialization.sdp import InitialEstimate, SdpSettings
 from fglocal.models import Model, Pose6, get_model
 from fglocal.network.problem import NetworkProblem
-from fglocal.network.regions import agent_region
+from fglocal.network.regions import agent_region, is_star
 from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
 from fglocal.pipeline.determination import weak_findings
@@ -303,6 +303,22 @@ class NetworkResult:
 
 def _other_end(problem: NetworkProblem, agent: int, rows: np.ndarray) -> np.ndarray:
     return np.where(problem.a_index[rows] == agent, problem.b_index[rows], problem.a_index[rows])
+
+
+def _row_frames(index: np.ndarray, poses: Mapping[int, tuple[np.ndarray, np.ndarray]],
+                calibrations: Mapping[int, tuple[float, float]] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per entry of ``index`` (agent indices, the reference -1): its rotation (n, 3, 3), translation
+    (n, 3) and radio calibration (b, k) (n, 2); the reference's the identity and none, an agent
+    without a calibration none. Looked up once per distinct agent, then gathered."""
+    involved, inverse = np.unique(index, return_inverse=True)
+    rot, trans, radio = np.tile(np.eye(3), (len(involved), 1, 1)), np.zeros((len(involved), 3)), np.zeros((len(involved), 2))
+    for j, n in enumerate(involved.tolist()):
+        if n != REFERENCE_INDEX:
+            rot[j], trans[j] = poses[n]
+            if calibrations and n in calibrations:
+                radio[j] = calibrations[n]
+    inverse = inverse.reshape(-1)
+    return rot[inverse], trans[inverse], radio[inverse]
 
 
 def _world_points(problem: NetworkProblem, rows: np.ndarray, other: np.ndarray, poses: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -550,19 +566,11 @@ def network_residuals_m(problem: NetworkProblem, poses: Mapping[int, tuple[np.nd
                         calibrations: Mapping[int, tuple[float, float]] | None = None) -> np.ndarray:
     """(1 + k) |p_a - p_b| + b - range [m] at ``rows`` for the given world poses and the measured
     positions; b and k are the sums of the two ends' radio calibrations (the reference's 0), when given."""
-    # the agents these rows touch (the reference -1): each one's rotation, translation and radio calibration, then gathered per row
-    a, b = problem.a_index[rows], problem.b_index[rows]
-    involved, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
-    rot, trans, radio = np.tile(np.eye(3), (len(involved), 1, 1)), np.zeros((len(involved), 3)), np.zeros((len(involved), 2))
-    for j, n in enumerate(involved.tolist()):
-        if n != REFERENCE_INDEX:
-            rot[j], trans[j] = poses[n]
-            if calibrations and n in calibrations:
-                radio[j] = calibrations[n]
-    ia, ib = inverse[:len(a)], inverse[len(a):]
-    world_a = np.einsum("nij,nj->ni", rot[ia], problem.a_point_m[rows]) + trans[ia]
-    world_b = np.einsum("nij,nj->ni", rot[ib], problem.b_point_m[rows]) + trans[ib]
-    calibration = radio[ia] + radio[ib]  # b_a + b_b and k_a + k_b (the reference's none)
+    rot_a, trans_a, radio_a = _row_frames(problem.a_index[rows], poses, calibrations)
+    rot_b, trans_b, radio_b = _row_frames(problem.b_index[rows], poses, calibrations)
+    world_a = np.einsum("nij,nj->ni", rot_a, problem.a_point_m[rows]) + trans_a
+    world_b = np.einsum("nij,nj->ni", rot_b, problem.b_point_m[rows]) + trans_b
+    calibration = radio_a + radio_b  # b_a + b_b and k_a + k_b (the reference's none)
     return residuals(np.linalg.norm(world_a - world_b, axis=1), calibration[:, 0], calibration[:, 1], problem.range_m[rows])
 
 
@@ -795,8 +803,7 @@ def _agent_region(problem: NetworkProblem, i: int, outcome: InitOutcome, poses: 
     it is not the Gaussian ellipsoid (as for one agent). None when skipped, not observable, not
     consistent, with position noise modelled, with --robust, or with a radio calibration on a linked agent (solve_network
     notes it; a star agent's calibrated region is its single-agent one, the calibration profiled out)."""
-    star = bool(np.all(problem.is_reference_row[rows_used]))
-    if settings is None or (joint.calibration and not star) or joint.outliers is not None or not observability.observable \
+    if settings is None or (joint.calibration and not is_star(problem, rows_used)) or joint.outliers is not None or not observability.observable \
             or has(findings, Code.INCONSISTENT_RANGES, Code.ROTATION_UNDETERMINED):
         return None
     t0 = time.perf_counter()
