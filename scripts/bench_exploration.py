@@ -3,16 +3,18 @@ of completeness that needs no sampler (issue 21).
 
 Run:  python scripts/bench_exploration.py [--quick] [--problems P] [--seed S]
 
-On a problem whose true pose lies in the exact likelihood-ratio set (its statistic against the
-pipeline's best cost below the waypoint threshold: ``region_reference.pose_statistic``), every true
-waypoint lies in the exact waypoint region; a true waypoint outside ``region_95`` is then a miss
-of the exploration, whatever the sampling. Problems come from scripts/bench_regions.py's
-generators (short arcs, near-coplanar flights, the paper's kind at 15-30 dB, sigma estimated),
-each solved twice in this process: with the exploration of before issue 21's work (BEFORE: 24
-random directions, no aimed walks, one corrector step, the moment ellipsoid unfloored) and with
-the default. Printed per cell and setting: the miss (share of true waypoints outside the region
-among problems whose truth is in the exact set), the truth's coverage over every problem with a
-region, the region stage's mean time; then the pooled miss and the worst cell.
+A true waypoint lies in the exact waypoint region when its profile statistic (the statistic
+minimised over every pose that puts that waypoint there: ``region_reference.waypoint_profile_statistics``,
+a minimum over the rotation alone, taken from the true and the estimated rotations) is below the
+waypoint threshold; such a true waypoint outside ``region_95`` is a miss of the exploration,
+whatever the sampling. Problems come from scripts/bench_regions.py's generators (short arcs,
+near-coplanar flights, the paper's kind at 15-30 dB, sigma estimated), each solved in this process
+with three explorations: BEFORE (before issue 21's work: 24 random directions, no aimed walks, one
+corrector step, the moment ellipsoid unfloored), LAST (the aimed walks, the floored moment and two
+corrector steps, without step halving or branches) and the default (with them). Printed per cell
+and setting: the miss (share of true waypoints in the exact region and outside region_95), the
+truth's coverage over every problem with a region, the region stage's mean time; then the pooled
+miss and the worst cell.
 
 Nothing here asserts; ``run()`` returns the table (a test runs the quick mode).
 """
@@ -34,7 +36,10 @@ CELLS = (("arc", "6dof", 12, 1.5, True), ("arc", "6dof", 16, 1.5, True), ("arc",
          ("paper", "6dof", 8, 15.0, True), ("paper", "6dof", 12, 20.0, False))
 QUICK_CELLS = CELLS[1:2] + CELLS[4:5] + CELLS[7:8]
 #: The exploration of before the aimed walks, the floored moment and the second corrector step.
-BEFORE = {"num_directions": 24, "num_directions_secondary": 12, "waypoint_walks": 0, "corrector_steps": 1, "floor_moment": False}
+BEFORE = {"num_directions": 24, "num_directions_secondary": 12, "waypoint_walks": 0, "corrector_steps": 1, "floor_moment": False,
+          "step_halvings": 0, "branches": 0}
+#: Last session's default: no step halving, no branches along the valleys.
+LAST = {"step_halvings": 0, "branches": 0}
 
 
 def run(quick: bool = False, problems: int | None = None, seed: int = 5150) -> dict:
@@ -46,10 +51,10 @@ def run(quick: bool = False, problems: int | None = None, seed: int = 5150) -> d
     from fglocal.pipeline.regions import RegionSettings
 
     problems = problems or (3 if quick else 20)
-    settings = {"before": RegionSettings(**BEFORE), "default": RegionSettings()}
+    settings = {"before": RegionSettings(**BEFORE), "last": RegionSettings(**LAST), "default": RegionSettings()}
     rows, totals = [], {name: [0, 0] for name in settings}
     start = time.perf_counter()
-    print(f"{problems} problems per cell, seed {seed}; miss = true waypoints outside region_95 where the true pose is in the exact set (target 0)")
+    print(f"{problems} problems per cell, seed {seed}; miss = true waypoints outside region_95 among those in the exact region (target 0)")
     print(f"{'family':>6} {'model':>5} {'N':>3} {'noise':>5} {'sigma':>5} | " + " | ".join(f"{name:>7}: miss %  cov %  ms" for name in settings))
     for c, (family, model, n, noise, known) in enumerate(QUICK_CELLS if quick else CELLS):
         row = {"family": family, "model": model, "n": n, "noise": noise, "sigma": "known" if known else "est"}
@@ -57,16 +62,16 @@ def run(quick: bool = False, problems: int | None = None, seed: int = 5150) -> d
             miss = tested = covered = counted = 0
             seconds = 0.0
             for i in range(problems):
-                problem, truth, (rot, trans) = bench_regions.make_problem(np.random.default_rng([seed, c, i, n]), family, model, n, noise, known)
+                problem, truth, (rot, _) = bench_regions.make_problem(np.random.default_rng([seed, c, i, n]), family, model, n, noise, known)
                 result = solve_agent(problem, SolveParams(model=model, region=region))
                 if result.region is None:
                     continue
                 seconds += result.timings_s.get("region", 0.0)
                 inside = result.region.contains_waypoints(truth)
                 covered, counted = covered + int(inside.sum()), counted + n
-                stat, threshold = region_reference.pose_statistic(problem, model, rot, trans, float(result.cost))
-                if stat <= threshold:
-                    miss, tested = miss + int((~inside).sum()), tested + n
+                stats, threshold = region_reference.waypoint_profile_statistics(problem, model, truth, float(result.cost), [rot, result.world_R_local])
+                exact = stats <= threshold
+                miss, tested = miss + int((exact & ~inside).sum()), tested + int(exact.sum())
             row[name] = {"miss": miss / tested if tested else float("nan"), "tested": tested, "coverage": covered / counted if counted else float("nan"),
                          "region_ms": 1e3 * seconds / problems}
             totals[name][0] += miss

@@ -343,3 +343,41 @@ def pose_statistic(problem, model: str, rotation, translation, c_min: float, bia
 def pose_statistic_of_cost(problem, model: str, cost: float, c_min: float, with_bias: bool = False, with_scale: bool = False) -> float:
     """The statistic of a cost (0.5 sum w r^2, or 0.5 SSR) relative to c_min."""
     return float(_Space(problem, model, with_bias, with_scale).statistic(np.array(cost), c_min))
+
+
+def waypoint_profile_statistics(problem, model: str, points, c_min: float, rotations) -> tuple[np.ndarray, float]:
+    """(N,) the profile statistic of point x_k at waypoint k for every k, and the threshold.
+
+    The exact waypoint-k region is {x : min over poses with R l_k + T = x of the statistic <=
+    threshold}. With the waypoint pinned the translation follows from the rotation, T = x - R l_k
+    (for the planar model T = (x - R l_k) in x, y and T_z = 0), so the profile is a minimum over
+    the rotation alone (3 numbers for 6dof, the yaw for 4dof and planar). It is taken by scipy's
+    least_squares from every rotation in ``rotations`` (e.g. the truth's: the true pose meets the
+    constraint at the true waypoints, so the profile there is at most the true pose's statistic;
+    and the estimate's): a local minimum, so the value returned is an upper bound on the exact
+    profile, and ``statistic <= threshold`` proves x inside the exact region. No calibration.
+    """
+    from scipy.spatial.transform import Rotation
+
+    space = _Space(problem, model, False, False)
+    points = np.asarray(points, float)
+    sqrt_w = np.sqrt(space.weights)
+    out = np.empty(len(points))
+    def pose(p, x, lk):
+        rot = Rotation.from_rotvec(p).as_matrix() if model == "6dof" else _rz(p[0])
+        trans = x - rot @ lk
+        if model == "planar":
+            trans = np.array([trans[0], trans[1], 0.0])
+        return rot, trans
+
+    for k, x in enumerate(points):
+        lk = space.local[k]
+
+        best = np.inf
+        for rot0 in rotations:
+            p0 = Rotation.from_matrix(rot0).as_rotvec() if model == "6dof" else np.array([np.arctan2(rot0[1, 0], rot0[0, 0])])
+            fit = optimize.least_squares(lambda p, x=x, lk=lk: sqrt_w * space.residuals(*pose(p, x, lk)), p0, method="lm", xtol=1e-10, ftol=1e-10,
+                                         max_nfev=400)
+            best = min(best, space.cost(*pose(fit.x, x, lk)), space.cost(*pose(p0, x, lk)))
+        out[k] = float(space.statistic(np.array(best), c_min))
+    return out, space.thresholds()

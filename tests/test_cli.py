@@ -35,7 +35,7 @@ def test_solve_writes_summary_json_and_plot(tmp_path, capsys):
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
     assert agent["residual_rms_m"] == pytest.approx(4.65, abs=0.01) and agent["sigma_estimated"] is True
     assert len(agent["waypoints"]) == 11 and agent["waypoints"][0]["t"] == 3.2
-    assert len(agent["waypoints"][0]["region_95"]) == 2 and len(agent["region_95"]["parts"]) == 2  # the mirror is in the region
+    assert len(agent["waypoints"][0]["region_95"]) >= 2 and len(agent["region_95"]["parts"]) == 2  # the mirror is in the region (and branches add ellipsoids)
     assert "95 % region" in text and "not Gaussian: quote region_95" in text
     assert plot.stat().st_size > 10_000
 

@@ -95,3 +95,26 @@ def test_bench_regions_quick(capsys):
     for row in figures["rows"]:
         assert row["problems"] == 1 and sum(row["status"].values()) == 1 and row["ref_s"] > 0
         assert np.isnan(row["miss"]) or 0.0 <= row["miss"] <= 1.0
+
+
+@pytest.mark.parametrize("model", ["6dof", "4dof", "planar"])
+def test_the_waypoint_profile_statistic_is_a_constrained_minimum(model):
+    """The exact region's verdict on one point: at the estimate's own waypoints the profile is 0
+    (the estimate meets the constraint); at the true waypoints it is at most the true pose's
+    statistic (the truth meets it) and at least 0; a point far off every plausible waypoint is
+    outside."""
+    from fglocal.localize import solve_agent
+    from fglocal.pipeline.params import SolveParams
+
+    bench_regions = load_script("bench_regions")
+    family = {"6dof": "paper", "4dof": "paper", "planar": "ground"}[model]
+    problem, truth, (rot, trans) = bench_regions.make_problem(np.random.default_rng(7), family, model, 12, 40.0 if family == "paper" else 1.0, True)
+    result = solve_agent(problem, SolveParams(model=model))
+    c_min = float(result.cost)
+    at_estimate, threshold = rr.waypoint_profile_statistics(problem, model, result.waypoints_world_m, c_min, [result.world_R_local])
+    np.testing.assert_allclose(at_estimate, 0.0, atol=1e-6)
+    at_truth, _ = rr.waypoint_profile_statistics(problem, model, truth, c_min, [rot, result.world_R_local])
+    pose_stat, _ = rr.pose_statistic(problem, model, rot, trans, c_min)
+    assert np.all(at_truth >= -1e-6) and np.all(at_truth <= pose_stat + 1e-6)
+    far = truth + np.array([5e3, 0.0, 0.0])
+    assert np.all(rr.waypoint_profile_statistics(problem, model, far, c_min, [rot])[0] > threshold)

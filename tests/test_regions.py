@@ -95,7 +95,9 @@ def test_a_mirror_inside_the_region_is_a_second_part(flight):
     np.testing.assert_allclose(region.minima[1]["t"], mirror.world_t_local, atol=1.0)
     problem = read_measurements_csv(FLIGHT).agents["uav2"]
     mirror_waypoints = problem.local_position_m @ np.asarray(mirror.world_R_local).T + mirror.world_t_local
-    assert all(len(parts) == 2 for parts in region.waypoint_regions)
+    # one part per minimum, first, then the branches' parts along the valleys (RegionSettings.branches)
+    assert all(len(parts) == len(region.waypoint_centres) >= 2 for parts in region.waypoint_regions)
+    np.testing.assert_allclose(region.waypoint_centres[1], mirror_waypoints, atol=1.0)
     assert region.contains_waypoints(mirror_waypoints).all() and region.contains_waypoints(flight.waypoints_world_m).all()
     # the weak height: the region reaches far along z, less across
     extent = np.median(region.waypoint_extents_m(), axis=0)

@@ -47,6 +47,19 @@ def test_bench_coverage_quick(capsys):
         assert row["solved"] >= 2 and 0.0 <= row["region"][0] <= 1.0 and row["region_ms_median"] > 0
 
 
+def test_bench_coverage_hard_quick(capsys):
+    """The hard cells' table: statuses, coverage over every problem and the ok ones, and the exact
+    region's verdict on each true waypoint, whose miss and padding shares are computed."""
+    figures = load_script("bench_coverage").run_hard(quick=True, problems=4, workers=1)
+    out = capsys.readouterr().out
+    assert "the exact region" in out and "the ok problems" in out
+    for row in figures["rows"]:
+        assert sum(row["statuses"].values()) == 4
+        if row["with_region"]:
+            assert 0.0 <= row["region"][0] <= 1.0 and 0.0 <= row["exact"][0] <= 1.0
+            assert 0.0 <= row["missed"] <= 1.0 and 0.0 <= row["padded"] <= 1.0
+
+
 def test_bench_exploration_quick(capsys):
     """The quick mode prints both settings per cell; on its fixed seeded problems the default
     exploration misses fewer true waypoints (where the truth is in the exact set) than before's."""
@@ -56,7 +69,7 @@ def test_bench_exploration_quick(capsys):
     assert "pooled miss" in out and "worst cell" in out
     assert [(r["family"], r["model"], r["n"]) for r in figures["rows"]] == [c[:3] for c in bench.QUICK_CELLS]
     for row in figures["rows"]:
-        for name in ("before", "default"):
+        for name in ("before", "last", "default"):
             assert 0.0 <= row[name]["coverage"] <= 1.0 and row[name]["region_ms"] > 0
     assert figures["pooled_miss"]["default"] < figures["pooled_miss"]["before"]
 

@@ -151,8 +151,8 @@ def dask_client(address: str, workers: int, timeout_s: float = 20.0) -> Iterator
     quiet = _QuietDask()  # Dask's INFO lines (a stream closing as workers stop) are not the command's output
     try:
         quiet.enter()
-        if address == "local":
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
+        if address == "local":  # dashboard ":0": a free port (None still binds 8787, and warns on stderr when another cluster holds it)
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL)
             client = Client(cluster)
         else:
             try:

@@ -167,10 +167,12 @@ def _rotation_translation_norms(a_omega, b_t, c, vec):
 @njit(cache=True)
 def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, a_omega, pivots, b_t, ref, ranges, weights, bias0, scale0,
                   bias_col, scale_col, corrector, corrector_steps, restart_on_better, f_global, max_step_rad, max_step_m, max_whitened,
-                  max_translation_m):
+                  max_translation_m, step_halvings=0, overshoot=3.0):
     """Every profile walk of :func:`fglocal.pipeline.regions._explore` (predictor, constrained
     Gauss-Newton corrector on the hyperplane w^T delta = s, threshold crossing interpolated, secant
-    tangent, step from f ~ alpha s^2, caps), one walk at a time.
+    tangent, step from f ~ alpha s^2, caps), one walk at a time. A step that overshoots the budget
+    left by more than ``overshoot`` times is halved and retried from the same point, at most
+    ``step_halvings`` times per walk (retries do not count as levels).
 
     Returns (samples (M, L + 2, d), sample statistics (M, L + 2), samples per walk (M,), capped,
     best walk (-1: none met a cost below ``f_global``), its step (d,), its cost)."""
@@ -192,7 +194,8 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
         tg[:] = tangent0[m]
         s, prev_s, fval, step = 0.0, 0.0, 0.0, 0.85 * root
         active = True
-        for _level in range(max_levels[m]):
+        level, halvings = 0, step_halvings
+        while level < max_levels[m]:
             rot_norm, tr_norm = _rotation_translation_norms(a_omega, b_t, c, tg)
             limit = min(max_step_rad / max(rot_norm, 1e-300), max_step_m / max(tr_norm, 1e-300))
             step = min(step, limit)
@@ -236,6 +239,10 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
             if restart_on_better and fc < f_global - tol and fc < best_f:
                 best_walk, best_f = m, fc
                 best_delta[:] = cur
+            if stat > thr[m] and halvings > 0 and stat - fval > overshoot * (thr[m] - fval):  # overshot: halve the step, retry
+                step *= 0.5
+                halvings -= 1
+                continue
             if stat > thr[m]:  # crossed: interpolate between the last inside point and this one
                 frac = min(max((thr[m] - fval) / max(stat - fval, 1e-300), 0.0), 1.0)
                 for _ in range(2):  # the interpolated point, then halfway back when it is outside
@@ -254,6 +261,7 @@ def profile_walks(rows, tangent0, wvec, max_levels, f0, thr, hessians, centred, 
             samples[m, counts[m]] = cur
             stats[m, counts[m]] = stat
             counts[m] += 1
+            level += 1
             prev_delta[:] = delta
             prev_s = s
             delta[:] = cur

@@ -32,15 +32,25 @@ own LR statistic is below the threshold), M directions a in the whitened tangent
 predictor-corrector *profile* walk: at level s of the linear functional a^T z the corrector
 minimises the cost on the hyperplane a^T z = s (constrained Gauss-Newton, exact in delta), so a
 walk follows the valley floor, however it curves, until the profile cost crosses the threshold;
-the crossing is interpolated. In the quadratic case each walk is the straight ray to the
-boundary of the Gaussian ellipsoid. Every point met with statistic <= threshold is a sample of
-the region. Walks that reach a lower cost than the supplied best signal a missed minimum: it is
-refined (LM), added, and the exploration restarts with the new cost_min.
+the crossing is interpolated. A step that overshoots the budget left by more than 3 times (the
+valley turned within the step) is halved and retried, up to 3 times per walk. In the quadratic
+case each walk is the straight ray to the boundary of the Gaussian ellipsoid. Every point met
+with statistic <= threshold is a sample of the region. Walks that reach a lower cost than the
+supplied best signal a missed minimum: it is refined (LM), added, and the exploration restarts
+with the new cost_min.
 
-Per waypoint and per retained minimum, one ellipsoid {x : (x - c)^T S^-1 (x - c) <= 1} is
-fitted: centre = the waypoint under that minimum, shape = the smaller (by volume) of
+Branches (a chain of ellipsoids along a valley): a walk cannot follow a valley that turns away
+from its direction a. When the region is not Gaussian (some chart's samples reach beyond 1.25 x
+its linearised ellipsoids, or a walk was capped), new charts are started at low samples (statistic
+<= half the threshold) lying far from every chart's base (>= 1 in units of that base's
+linearised waypoint ellipsoids at its budget, RMS over waypoints; farthest first), each walked as a
+secondary minimum is, from its own base and Hessian, with the budget threshold - its statistic;
+two rounds, at most 6 charts. Each chart adds one part to every waypoint's union.
+
+Per waypoint and per chart (a retained minimum or a branch), one ellipsoid {x : (x - c)^T S^-1 (x - c) <= 1} is
+fitted: centre = the waypoint under the chart's base, shape = the smaller (by volume) of
   * the linearised shape J_k H^-1 J_k^T scaled to enclose every sample (never below the
-    threshold itself: the Gaussian ellipsoid at the LR threshold is the floor), and
+    budget itself: the Gaussian ellipsoid at the LR threshold is the floor), and
   * the samples' own second moment about the centre, scaled to enclose every sample;
 so the union encloses every explored sample. Output representation:
   * pose region: ``samples_rotvec`` (M, 3) world-frame rotation vectors of R' (log of R'),
@@ -149,6 +159,10 @@ def distinct(data: _Data, minima: list[_Minimum], f) -> list[int]:
     return keep
 
 
+#: A branch starts only at a sample whose waypoints moved more than this share of the mean range from its chart's base.
+MOVED_REL = 1e-9
+
+
 @dataclasses.dataclass(frozen=True)
 class RegionSettings:
     """Settings of the region search (defaults are the measured configuration of REPORT.md).
@@ -187,6 +201,22 @@ class RegionSettings:
             duplicates first, so that unpolished (screened) minima can be passed in.
         compiled: evaluate the walks with the numba kernel (:mod:`fglocal.pipeline.region_kernel`;
             off: the numpy reference, the same figures to round-off).
+        step_halvings, overshoot: a walk's step whose statistic overshoots the budget left by more
+            than ``overshoot`` times (the valley turned within the step) is halved and retried from
+            the same point, at most ``step_halvings`` times per walk (0: every crossing ends the
+            walk, interpolated: the exploration of before).
+        branches: charts at most started at the samples, beyond the minima, when the region is
+            not Gaussian (some chart's samples needed more than 1.25 x its linearised waypoint
+            ellipsoids at its budget, or a walk was capped): a walk cannot follow a valley that
+            turns away from its direction, so new walks start from low samples far along it, each
+            in its own chart (re-whitened by the Hessian there), and each adds a part to the
+            union: a chain of ellipsoids along the valley (0: none, the exploration of before).
+        branch_generations: rounds of branching (the second starts from the first's samples).
+        branch_stat_fraction: a branch starts only at a sample whose statistic is at most this
+            share of the threshold (budget left to walk on).
+        branch_min_distance: and whose waypoints lie at least this far from every chart's base,
+            in units of that base's linearised ellipsoids at its budget (RMS over waypoints; a
+            sample a linear model explains lies within sqrt(statistic / threshold)).
     """
 
     level: float = 0.95
@@ -211,6 +241,12 @@ class RegionSettings:
     refine_iterations: int = 20
     skip_contained: bool = True
     compiled: bool = True
+    step_halvings: int = 3
+    overshoot: float = 3.0
+    branches: int = 6
+    branch_generations: int = 2
+    branch_stat_fraction: float = 0.5
+    branch_min_distance: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", RegionMethod.parse(self.method, "region method"))
@@ -231,7 +267,8 @@ class Region:
             rotation vector of R' (world_R_local) [rad], t' [m], statistic, index into minima.
             Every sample is inside the sublevel set at threshold_waypoint.
         waypoint_centres, waypoint_shapes: (C, N, 3) and (C, N, 3, 3): waypoint k's region is the
-            union over the C explored minima of {x : (x - c)^T S^-1 (x - c) <= 1}
+            union over the C explored charts (the minima, in the order of ``minima``, then the
+            branches started at samples) of {x : (x - c)^T S^-1 (x - c) <= 1}
             (``waypoint_regions`` gives them as dicts, the report's form).
         gaussian_shapes: (N, 3, 3) the Gaussian ellipsoid of each waypoint at the best minimum
             (J_k H^-1 J_k^T times threshold_waypoint: with sigma known the 95 % ellipsoid of the
@@ -265,7 +302,7 @@ class Region:
 
     @property
     def waypoint_regions(self) -> list:
-        """Per waypoint its union as [{"center_m": c (3,), "shape_m2": S (3, 3)}], one per explored minimum."""
+        """Per waypoint its union as [{"center_m": c (3,), "shape_m2": S (3, 3)}], one per explored minimum, then one per branch."""
         return [[{"center_m": c[k], "shape_m2": s[k]} for c, s in zip(self.waypoint_centres, self.waypoint_shapes)]
                 for k in range(self.waypoint_centres.shape[1])]
 
@@ -553,7 +590,8 @@ def _walks_compiled(mc: MultiChart, settings: RegionSettings, weights, rows, tan
         rows.astype(np.int64), np.ascontiguousarray(tangent), np.ascontiguousarray(wvec), max_lev.astype(np.int64), f0, thr, hstack, mc.centred,
         mc.a_omega, mc.pivots, mc.b_t, problem.ref, problem.ranges, np.ascontiguousarray(weights, dtype=float), mc.biases, mc.scales,
         mc.bias_col, mc.scale_col, settings.method == "profile_rays", settings.corrector_steps, settings.restart_on_better, f_global,
-        settings.max_step_rad, settings.max_step_rel * problem.scale, settings.max_whitened, settings.max_translation_rel * problem.scale)
+        settings.max_step_rad, settings.max_step_rel * problem.scale, settings.max_whitened, settings.max_translation_rel * problem.scale,
+        settings.step_halvings, settings.overshoot)
     taken = np.arange(samples.shape[1])[None, :] < counts[:, None]
     charts = np.arange(len(mc.charts))
     d = samples.shape[2]
@@ -581,8 +619,12 @@ def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangen
     best = None
     max_t = settings.max_translation_rel * mc.problem.scale
     corrector = settings.method == "profile_rays"
-    for level in range(int(max_lev.max())):
-        active &= max_lev > level
+    levels = np.zeros(m, int)  # levels advanced per walk (a halved retry is not one)
+    halvings = np.full(m, settings.step_halvings)
+    for _iteration in range(int(max_lev.max()) + settings.step_halvings):
+        exhausted = active & (levels >= max_lev)  # still inside when its levels ran out
+        capped |= bool(np.any(exhausted))
+        active &= ~exhausted
         idx = np.flatnonzero(active)
         if not len(idx):
             break
@@ -606,6 +648,12 @@ def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangen
             k = int(np.argmin(fc))
             if best is None or fc[k] < best[2]:
                 best = (int(rw[k]), cur[k].copy(), float(fc[k]))
+        retry = (stat > thri) & (halvings[idx] > 0) & (stat - fval[idx] > settings.overshoot * (thri - fval[idx]))
+        if np.any(retry):  # overshot: halve the step and retry from the same point
+            step[idx[retry]] *= 0.5
+            halvings[idx[retry]] -= 1
+            keep = ~retry
+            idx, rw, cur, stat, s_new, thri = idx[keep], rw[keep], cur[keep], stat[keep], s_new[keep], thri[keep]
         inside = stat <= thri
         out_delta.append(cur[inside])
         out_stat.append(stat[inside])
@@ -627,6 +675,7 @@ def _walks_numpy(mc: MultiChart, settings: RegionSettings, weights, rows, tangen
                     break
                 d_in, d_out, frac, t_c, r_c, ci = d_in[~ok], d_out[~ok], 0.5 * frac[~ok], t_c[~ok], r_c[~ok], ci[~ok]
         ii = idx[inside]
+        levels[ii] += 1
         prev_delta[ii], prev_s[ii] = delta[ii], s[ii]
         delta[ii], s[ii], fval[ii] = cur[inside], s_new[inside], stat[inside]
         active[idx[~inside]] = False
@@ -725,30 +774,43 @@ class _Pass:
         self.thr_pose *= settings.threshold_scale
         self.thr_wp *= settings.threshold_scale
         self.weights = problem.base_weights * wscale
+        self.wscale = wscale
         self.f = ssr * wscale
         self.stat_min = self.f - self.f[0]
         self.charts: list[Chart] = []
-        self.used: list[int] = []  # index into minima of each chart's minimum
+        self.used: list[int] = []  # index into minima of each minimum's chart
+        self.roots: list[int] = []  # per chart, the position in ``used`` of the minimum it was explored from
         self.deltas: list[np.ndarray] = []
         self.stats: list[np.ndarray] = []
         self.centres: list[np.ndarray] = []
         self.shapes: list[np.ndarray] = []
+        self.metrics: list[np.ndarray] = []  # per chart (K, 3, 3): the inverse of its linearised waypoint ellipsoids at its budget
         self.capped = False
         self.better: tuple[Chart, np.ndarray, float] | None = None  # (chart, delta, f) of a cost below the best minimum's
         self.absorbed = 0
+        self.branched = 0  # charts started at samples (branches)
+        self.nonlinear = False  # some chart's samples reached beyond 1.25 x its linearised ellipsoids at its budget
         self.gaussian_ok = True
         self.gaussian_shapes: np.ndarray | None = None  # the linearised ellipsoids at the best minimum, at the threshold
 
     def add(self, i: int, chart: Chart, deltas: np.ndarray, stats_: np.ndarray, hessian: np.ndarray) -> np.ndarray:
         """Record minimum i's samples and fit its waypoint ellipsoids; returns each waypoint's
         enclosing scale in units of the linearised shape."""
-        self.charts.append(chart)
         self.used.append(i)
+        return self.add_part(len(self.used) - 1, chart, deltas, stats_, hessian, float(self.stat_min[i]))
+
+    def add_part(self, root: int, chart: Chart, deltas: np.ndarray, stats_: np.ndarray, hessian: np.ndarray, base_stat: float) -> np.ndarray:
+        """Record one chart's samples (statistics about its base, whose own is ``base_stat``) and
+        fit its waypoint ellipsoids, floored at the base's linearised ellipsoid at the budget left
+        (threshold - base_stat); ``root`` is the minimum (position in ``used``) it came from."""
+        self.charts.append(chart)
+        self.roots.append(root)
         self.deltas.append(deltas)
-        self.stats.append(stats_ + self.stat_min[i])
+        self.stats.append(stats_ + base_stat)
         jk = waypoint_jacobians(chart)  # (N, 3, d)
         shape0 = np.matmul(np.matmul(jk, np.linalg.pinv(hessian)[None]), jk.transpose(0, 2, 1))
-        centre = self.problem.reported_waypoints(self.minima[i].rot, self.minima[i].t)
+        centre = self.problem.reported_waypoints(chart.rot, chart.t)
+        budget = float(self.thr_wp - base_stat)
         if self.gaussian_shapes is None:
             self.gaussian_shapes = shape0 * self.thr_wp
         if self.settings.method == "gaussian":
@@ -756,13 +818,15 @@ class _Pass:
         elif self.settings.compiled and fit_waypoint_ellipsoids.ready():
             shapes, k0, _ = fit_waypoint_ellipsoids(np.ascontiguousarray(deltas, dtype=float), chart.reported_centred, np.ascontiguousarray(chart.a_omega),
                                                     chart.pivot, np.ascontiguousarray(chart.b_t), centre, np.ascontiguousarray(shape0),
-                                                    float(self.thr_wp - self.stat_min[i]), bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims),
+                                                    budget, bool(self.settings.floor_gaussian), int(self.problem.waypoint_dims),
                                                     bool(self.settings.floor_moment))
         else:
-            shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, self.thr_wp - self.stat_min[i], self.settings.floor_gaussian,
+            shapes, k0, _ = _fit_ellipsoids(chart.reported_points(deltas), centre, shape0, budget, self.settings.floor_gaussian,
                                             self.problem.waypoint_dims, self.settings.floor_moment)
         self.centres.append(centre)
         self.shapes.append(shapes)
+        self.metrics.append(np.linalg.pinv(shape0 * budget, rcond=1e-9, hermitian=True))
+        self.nonlinear |= bool(np.any(k0 > 1.25 * budget))
         return k0
 
     def inside_so_far(self, points: np.ndarray) -> np.ndarray:
@@ -772,6 +836,72 @@ class _Pass:
             dv = points - centre
             inside |= np.einsum("ni,ni->n", dv, np.linalg.solve(shape, dv[..., None])[..., 0]) <= 1.0
         return inside
+
+    def _branch_bases(self, charts: range, count: int) -> list[tuple[int, np.ndarray]]:
+        """Up to ``count`` samples of the given charts to branch from: statistic at most
+        branch_stat_fraction x the threshold, farthest first (greedy) from every chart's base, each
+        at least branch_min_distance away from all of them. The distance from a base is the RMS
+        over waypoints of the Mahalanobis distance in that base's linearised waypoint ellipsoids at
+        the threshold (a sample a linear model would explain lies within sqrt(its statistic /
+        threshold) of its base). Returns (chart, delta) pairs."""
+        settings = self.settings
+        pool_c, pool_d, pool_p = [], [], []
+        moved_m = MOVED_REL * self.problem.scale  # a sample within round-off of its base is no place to branch from (an exact fit)
+        for c in charts:
+            shift = np.abs(self.charts[c].reported_points(self.deltas[c]) - self.centres[c][None]).max(axis=(1, 2))
+            low = (self.stats[c] <= settings.branch_stat_fraction * self.thr_wp) & (shift > moved_m)
+            if np.any(low):
+                pool_c.append(np.full(int(low.sum()), c))
+                pool_d.append(self.deltas[c][low])
+                pool_p.append(self.charts[c].reported_points(self.deltas[c][low]))
+        if not pool_c:
+            return []
+        which, deltas, points = np.concatenate(pool_c), np.vstack(pool_d), np.concatenate(pool_p)  # points (S, K, 3)
+
+        def distance(centre: np.ndarray, metric: np.ndarray) -> np.ndarray:
+            dv = points - centre[None]
+            return np.sqrt(np.mean(np.einsum("ski,kij,skj->sk", dv, metric, dv), axis=1))
+
+        nearest = np.min([distance(centre, metric) for centre, metric in zip(self.centres, self.metrics)], axis=0)
+        picked: list[tuple[int, np.ndarray]] = []
+        while len(picked) < count:
+            j = int(np.argmax(nearest))
+            if nearest[j] < settings.branch_min_distance:
+                break
+            picked.append((int(which[j]), deltas[j]))
+            # the new base's metric is not known before its chart is built: the picking chart's stands in
+            nearest = np.minimum(nearest, distance(points[j], self.metrics[which[j]]))
+        return picked
+
+    def branch(self, dirs: np.ndarray) -> None:
+        """Charts at far, low samples, explored like secondary minima (:attr:`RegionSettings.branches`)."""
+        problem, settings = self.problem, self.settings
+        left, start = settings.branches, 0
+        for _generation in range(settings.branch_generations):
+            if left <= 0:
+                break
+            picks = self._branch_bases(range(start, len(self.charts)), left)
+            if not picks:
+                break
+            charts, f0s, roots = [], [], []
+            for c, delta in picks:
+                parent = self.charts[c]
+                rot, t = parent.poses(delta[None])
+                bias, scale = (float(v[0, 0]) for v in _calibration_at(problem, parent.bias, parent.scale, delta[None]))
+                charts.append(Chart(problem, _Minimum(rot[0], t[0], bias, scale)))
+                f0s.append(problem.ssr(rot[0], t[0], bias, scale) * self.wscale)
+                roots.append(self.roots[c])
+            base_stats = [f - self.f[0] for f in f0s]
+            results, capped, best = _explore(charts, self.weights, f0s, [self.thr_wp - b for b in base_stats], settings, [dirs] * len(charts),
+                                             self.f[0], [settings.max_levels_secondary] * len(charts))
+            self.capped |= capped
+            if best is not None:
+                self.note_better(charts[best[0]], best)
+            start = len(self.charts)
+            for root, chart, (deltas, stats_, hessian), base_stat in zip(roots, charts, results, base_stats):
+                self.add_part(root, chart, deltas, stats_, hessian, base_stat)
+            self.branched += len(charts)
+            left -= len(charts)
 
     def note_better(self, chart: Chart, best) -> None:
         if best is not None and (self.better is None or best[2] < self.better[2]):
@@ -798,15 +928,16 @@ class _Pass:
             kept.append(i)
             charts.append(Chart(problem, self.minima[i]))
             dirs.append(axes_only if contained else dirs_secondary)
-        if not charts:
-            return
-        results, capped, best = _explore(charts, self.weights, [self.f[i] for i in kept], [self.thr_wp - self.stat_min[i] for i in kept],
-                                         settings, dirs, self.f[0], [settings.max_levels_secondary] * len(charts))
-        self.capped |= capped
-        if best is not None:
-            self.note_better(charts[best[0]], best)
-        for i, chart, result in zip(kept, charts, results):
-            self.add(i, chart, *result)
+        if charts:
+            results, capped, best = _explore(charts, self.weights, [self.f[i] for i in kept], [self.thr_wp - self.stat_min[i] for i in kept],
+                                             settings, dirs, self.f[0], [settings.max_levels_secondary] * len(charts))
+            self.capped |= capped
+            if best is not None:
+                self.note_better(charts[best[0]], best)
+            for i, chart, result in zip(kept, charts, results):
+                self.add(i, chart, *result)
+        if settings.branches > 0 and (self.nonlinear or self.capped) and self.better is None:
+            self.branch(dirs_secondary)
 
 
 def _as_minimum(m) -> _Minimum:
@@ -858,6 +989,8 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
         notes.append(f"exploration met a lower cost than the supplied best: refined a new minimum "
                      f"(SSR {ssr_r[0]:.6g} < {problem.ssr(best.rot, best.t, best.bias, best.scale):.6g})")
         given = explored.minima + refined
+    if explored.branched:
+        notes.append(f"{explored.branched} chart(s) started at samples far along the valleys (branches) added parts to the union")
     if explored.absorbed:
         how = "explored along the axes only" if settings.contained_directions >= 0 else "not explored"
         notes.append(f"{explored.absorbed} minimum(s) already inside the best minimum's region were {how}")
@@ -867,7 +1000,6 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
     else:
         rot_s, t_s = zip(*(chart.poses(delta) for chart, delta in zip(explored.charts, explored.deltas)))
         rotvec_s = (log_so3(np.vstack(rot_s)),)
-    charts = range(len(explored.charts))
     gaussian_ok = explored.gaussian_ok and len(explored.charts) == 1 and explored.absorbed == 0 and not explored.capped
     assert explored.gaussian_shapes is not None  # the best minimum is always explored
     return Region(
@@ -877,7 +1009,7 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
                  "stat": float(explored.stat_min[i])}
                 for i in explored.used],
         samples_rotvec=np.vstack(rotvec_s), samples_t=np.vstack(t_s), samples_stat=np.concatenate(explored.stats),
-        samples_minimum=np.concatenate([np.full(len(st), c) for c, st in zip(charts, explored.stats)]),
+        samples_minimum=np.concatenate([np.full(len(st), root) for root, st in zip(explored.roots, explored.stats)]),
         waypoint_centres=np.stack(explored.centres), waypoint_shapes=np.stack(explored.shapes), gaussian_shapes=explored.gaussian_shapes, gaussian_consistent=bool(gaussian_ok), capped=explored.capped,
         seconds=time.perf_counter() - start, notes=notes, waypoint_dims=problem.waypoint_dims,
     )
