@@ -54,6 +54,7 @@ from fglocal.core.keys import LOCAL_POINT_SYMBOL, REFERENCE_POINT_SYMBOL, bias_k
 from fglocal.core.measurement import residuals
 from fglocal.core.parallel import available_cores, map_chunks, split
 from fglocal.core.problem import MIN_RELATIVE_SIGMA, RangeProblem
+from fglocal.core.so3 import geodesic_angle_rad
 from fglocal.errors import InputError, ProblemError
 from fglocal.factors.links import model_link_range_factor
 from fglocal.factors.model import model_range_factor, model_range_factors
@@ -110,6 +111,9 @@ class NetworkParams:
             runs the robust pipeline, the joint graph drops the ranges those flagged, runs one
             m-estimator factor per range, flags the ranges beyond ``outlier_sigma`` sigma and is
             refitted by least squares on the rest (docs/networks.md, "Robust").
+        branch_search: after the joint LM, search the linked agents' other branches and keep the
+            lowest joint cost (:func:`_search_branches`; docs/networks.md, "Branches"). False keeps
+            the joint LM's first answer: what ``scripts/bench_swarm.py --no-branch-search`` compares.
     """
 
     workers: int | None = None
@@ -128,6 +132,7 @@ class NetworkParams:
     robust_k: float | None = None
     outlier_sigma: float = 3.0
     one_sided: bool = True
+    branch_search: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "model", get_model(self.model))
@@ -139,6 +144,7 @@ class NetworkParams:
         object.__setattr__(self, "parallel_min_agents", as_count(self.parallel_min_agents, "parallel_min_agents", "a whole number of agents >= 1"))
         object.__setattr__(self, "chunks_per_worker", as_count(self.chunks_per_worker, "chunks_per_worker", "a whole number >= 1"))
         object.__setattr__(self, "marginals", as_flag(self.marginals, "marginals"))
+        object.__setattr__(self, "branch_search", as_flag(self.branch_search, "branch_search"))
         if self.accuracy_m is not None:
             object.__setattr__(self, "accuracy_m", as_positive(self.accuracy_m, "accuracy_m", ACCURACY_WHAT))
         if self.region is not None:
@@ -277,8 +283,9 @@ class NetworkResult:
         joint: the joint LM's record (its pose fields hold the first agent's pose; costs are
             those of the whole graph).
         rounds: number of initialization rounds.
-        timings_s: "sdp_init" (all rounds, wall), "graph", "joint_lm", "marginals", "region" (every
-            agent's region_95, summed), "total".
+        timings_s: "sdp_init" (all rounds, wall), "graph", "joint_lm" (the first joint LM),
+            "branch_search" (the linked agents' other branches and the LM runs from them, when
+            searched), "marginals", "region" (every agent's region_95, summed), "total".
         warnings: sentences about anything not clean.
         graph_size: the joint graph's "poses", "reference_points" (GPS variables), "ins_points"
             (INS variables) and "factors".
@@ -503,6 +510,16 @@ def _add_link_factor(graph, model: Model, calibration: RangeCalibration, a: int,
         graph.add(model_link_range_factor(model, fa.key, fb.key, ranges[k:k + 1], noise, a_local[k:k + 1], b_local[k:k + 1], **keys))
 
 
+def _insert_agent_values(values: gtsam.Values, model: Model, calibration: RangeCalibration, agent: int, frame: _AgentFrame,
+                         pose: tuple[np.ndarray, np.ndarray], radio: tuple[float, float]) -> None:
+    """Agent ``agent``'s variables at ``pose`` (world_R_local, world_t_local) and its radio's (b, k), in centred coordinates."""
+    rot, trans = pose
+    values.insert(frame.key, model.to_value(rot, frame.centred_translation(rot, trans)))
+    for key, value in zip(_radio_keys(agent, calibration).values(), radio):
+        if key is not None:
+            values.insert(key, np.array([float(value)]))
+
+
 def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[int, _AgentFrame], poses, world_centre: np.ndarray,
                  model: Model = Pose6(), calibration: RangeCalibration = RangeCalibration(), calibrations: Mapping | None = None,
                  exclude: np.ndarray | None = None, loss: _Loss | None = None):
@@ -528,12 +545,7 @@ def _build_graph(problem: NetworkProblem, localized: list[int], frames: Mapping[
             ins_keys_b[rows[~at_a]] = keys[~at_a]
     for i in localized:
         frame = frames[i]
-        rot, trans = poses[i]
-        values.insert(frame.key, model.to_value(rot, frame.centred_translation(rot, trans)))
-        start = (calibrations or {}).get(i, (0.0, 0.0))
-        for key, value in zip(_radio_keys(i, calibration).values(), start):
-            if key is not None:
-                values.insert(key, np.array([float(value)]))
+        _insert_agent_values(values, model, calibration, i, frame, poses[i], (calibrations or {}).get(i, (0.0, 0.0)))
         rows = problem.reference_rows(i)
         rows = rows[used[rows]]
         if not len(rows):
@@ -594,6 +606,7 @@ class _Joint:
     fit: FitTest | None = None  # the two-sided chi-square test over every range of the graph (sigma given)
     robust_sigma_m: float | None = None  # 1.4826 MAD of those residuals (sigma estimated)
     outliers: np.ndarray | None = None  # (num_ranges,) the ranges the robust stage left out (None without --robust)
+    researched: dict = dataclasses.field(default_factory=dict)  # agent -> its own solve at the joint estimate (_search_branches)
 
     @property
     def dof(self) -> int:
@@ -621,6 +634,24 @@ def _joint_lm(joint: _Joint, localized: list[int], poses: dict, params: NetworkP
         keys = [key for key in _radio_keys(i, joint.calibration).values() if key is not None]
         joint.calibrations[i] = joint.calibration.split([lm.values.atVector(key)[0] for key in keys])
     return lm
+
+
+def joint_cost_from(problem: NetworkProblem, poses: Mapping[str, tuple[np.ndarray, np.ndarray]], params: NetworkParams = NetworkParams(),
+                    calibrations: Mapping[str, tuple[float, float]] | None = None) -> tuple[float, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """The joint LM of the network's least-squares graph over the agents in ``poses`` (name ->
+    (world_R_local, world_t_local)) started there, with their radios' (b [m], k) ``calibrations``
+    (0 when not given): its final cost 0.5 sum((r / sigma)^2) (``NetworkResult.joint.final_cost``'s
+    measure) and the poses it reached. A check of a solve from other starts (the truth, another
+    branch: ``scripts/bench_swarm.py``), not a solver: no search, no outliers, no position variables."""
+    if problem.models_position_noise:
+        raise InputError("joint_cost_from runs the graph of known positions; this problem models GPS/INS position noise")
+    index = {name: i for i, name in enumerate(problem.agents)}
+    localized = sorted(index[name] for name in poses)
+    at = {index[name]: (np.asarray(rot, dtype=float), np.asarray(trans, dtype=float)) for name, (rot, trans) in poses.items()}
+    radios = {index[name]: value for name, value in (calibrations or {}).items()}
+    joint = _joint_graph(problem, localized, at, {i: radios.get(i, (0.0, 0.0)) for i in localized}, params)
+    lm = _joint_lm(joint, localized, at, params)
+    return lm.final_cost, {problem.agents[i]: at[i] for i in localized}
 
 
 def robust_outliers(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams,
@@ -667,8 +698,10 @@ def _between_localized(problem: NetworkProblem, localized: list[int]) -> np.ndar
 
 
 def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: dict, params: NetworkParams, timings: dict,
-                    notes: list, exclude: np.ndarray | None = None) -> _Joint:
+                    notes: list, exclude: np.ndarray | None = None, outcomes: Mapping[int, InitOutcome] | None = None,
+                    round_of: Mapping[int, int] | None = None) -> _Joint:
     """Build the joint graph (without the rows in ``exclude``), run LM over it (updating ``poses``),
+    search the linked agents' other branches (:func:`_search_branches`, given the ``outcomes``),
     estimate sigma, and take the marginals."""
     t0 = time.perf_counter()
     joint = _joint_graph(problem, localized, poses, calibrations, params, exclude)
@@ -678,19 +711,187 @@ def _refine_jointly(problem: NetworkProblem, localized: list[int], poses: dict, 
         return joint
     t0 = time.perf_counter()
     lm = _joint_lm(joint, localized, poses, params)
+    first_lm = lm
+    timings["joint_lm"] = time.perf_counter() - t0
+    if params.branch_search and outcomes is not None and exclude is None and not problem.models_position_noise:
+        t0 = time.perf_counter()
+        lm, iterations = _search_branches(problem, localized, poses, joint, params, outcomes, round_of or {}, lm, notes)
+        timings["branch_search"] = time.perf_counter() - t0
+    else:
+        iterations = lm.iterations
     reason = f"joint LM over {len(localized)} agents: {lm.stop_reason}"
     if not lm.converged:
         notes.append(reason)
-    timings["joint_lm"] = time.perf_counter() - t0
     first = poses[localized[0]]
-    joint.refinement = Refinement(first[0], first[1], "lm_joint", lm.iterations, lm.initial_cost, lm.final_cost, lm.converged, reason,
-                                  timings["joint_lm"], *joint.calibrations[localized[0]])
+    joint.refinement = Refinement(first[0], first[1], "lm_joint", iterations, first_lm.initial_cost, lm.final_cost, lm.converged, reason,
+                                  timings["joint_lm"] + timings.get("branch_search", 0.0), *joint.calibrations[localized[0]])
     variance_scale = _noise_and_fit(problem, poses, joint, len(localized), notes)
     t0 = time.perf_counter()
     if params.marginals and variance_scale is not None:
         _marginals(joint, lm.values, poses, localized, variance_scale, notes)
     timings["marginals"] = time.perf_counter() - t0
     return joint
+
+
+#: Passes of the branch search (:func:`_search_branches`): each re-solves linked agents against their neighbours at the
+#: joint estimate and, when one moved to a lower minimum, runs the joint LM again from there.
+BRANCH_PASSES = 3
+#: Another branch of an agent is distinct from its pose when their rotations differ by more than this [rad] ...
+BRANCH_DISTINCT_RAD = 1e-3
+#: ... or their translations by more than this fraction of the mean range.
+BRANCH_DISTINCT_REL = 1e-3
+#: A branch is taken when it lowers the joint cost by more than this fraction of it (above its round-off).
+BRANCH_MIN_GAIN_REL = 1e-9
+#: Joint LM restarts from the linked agents' other minima when agents are still rejected.
+BRANCH_RESTARTS = 8
+
+
+def _linked_agents(problem: NetworkProblem, localized: list[int], used: np.ndarray) -> list[int]:
+    """The localized agents with at least one link (a range to another agent) in the joint graph."""
+    link_rows = np.flatnonzero(used & ~problem.is_reference_row)
+    ends = set(problem.a_index[link_rows].tolist()) | set(problem.b_index[link_rows].tolist())
+    return [i for i in localized if i in ends]
+
+
+def _neighbours(problem: NetworkProblem, agent: int, used: np.ndarray) -> set[int]:
+    rows = problem.rows_of(agent)
+    return set(_other_end(problem, agent, rows[used[rows]]).tolist()) - {REFERENCE_INDEX}
+
+
+def _distinct_pose(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], length_m: float) -> bool:
+    return geodesic_angle_rad(a[0], b[0]) > BRANCH_DISTINCT_RAD or float(np.linalg.norm(np.asarray(a[1]) - np.asarray(b[1]))) > BRANCH_DISTINCT_REL * length_m
+
+
+def _own_cost(problem: NetworkProblem, rows: np.ndarray, poses: Mapping, calibrations: Mapping) -> float:
+    """0.5 sum((r / sigma)^2) over ``rows`` (sigma 1 when not given): the joint graph's cost of those rows."""
+    r = network_residuals_m(problem, poses, rows, calibrations)
+    sigma = 1.0 if problem.sigma_m is None else problem.sigma_m[rows]
+    return 0.5 * float(np.sum((r / sigma) ** 2))
+
+
+def _rejected_agents(problem: NetworkProblem, agents: list[int], poses: dict, joint: _Joint) -> list[int]:
+    """The ``agents`` whose own ranges the fit test rejects at the current joint estimate (those
+    that would be ``inconsistent``; a sigma too large for every range is no agent's doing)."""
+    _noise_and_fit(problem, poses, joint, len(joint.frames), [])
+    if joint.fit is not None and joint.fit.rejected and joint.fit.side == "too_large":
+        return []
+    return [i for i in agents if _agent_fit(problem, i, poses, joint, _rows_used(problem, i, joint)).findings]
+
+
+def _rows_used(problem: NetworkProblem, agent: int, joint: _Joint) -> np.ndarray:
+    rows = problem.rows_of(agent)
+    return rows[joint.used[rows]]
+
+
+def _restart_lm(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: Mapping, joint: _Joint, params: NetworkParams):
+    """The joint LM from ``poses`` and ``calibrations`` (updated to its answer)."""
+    values = gtsam.Values()
+    for i in localized:
+        _insert_agent_values(values, joint.model, joint.calibration, i, joint.frames[i], poses[i], calibrations.get(i, (0.0, 0.0)))
+    joint.values = values
+    joint.calibrations = dict(calibrations)
+    return _joint_lm(joint, localized, poses, params)
+
+
+def _branches(outcome: InitOutcome | None) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
+    """(rotation, translation, b, k) of every alternative of an agent's own solve."""
+    return [] if outcome is None else [(alt.world_R_local, np.asarray(alt.world_t_local), alt.range_bias_m or 0.0, alt.range_scale or 0.0)
+                                       for alt in outcome.alternatives if alt.world_R_local is not None and alt.world_t_local is not None]
+
+
+def _search_branches(problem: NetworkProblem, localized: list[int], poses: dict, joint: _Joint, params: NetworkParams,
+                     outcomes: Mapping[int, InitOutcome], round_of: Mapping[int, int], lm, notes: list):
+    """Escape the local minima of the joint LM that a linked agent's wrong branch holds it in.
+
+    1. **Own minima at the joint estimate.** Each linked agent whose initialization found other
+       minima or whose ranges the fit test rejects is solved again on its own ranges with every
+       neighbour held at the joint estimate (:func:`initialize_agent`: the model's starts and the
+       multi-hypothesis search). With the others fixed the change of the joint cost is the change of
+       the agent's own rows' cost, so a distinct minimum there (or of its initialization) with a
+       lower own cost is a lower joint cost: the agent moves to the lowest. When any moved, the
+       joint LM runs again from there (its cost can only fall) and the agents that moved or border
+       one are searched again; at most ``BRANCH_PASSES`` passes.
+    2. **Joint restarts.** If agents are still rejected, the joint LM is restarted from each other
+       minimum of the linked agents (the rejected first, then in round order; at most
+       ``BRANCH_RESTARTS``), one agent moved at a time, and the lowest joint cost is kept (a
+       neighbour dragged by the wrong branch makes the right one look worse with the others fixed);
+       then step 1 again around the agent moved.
+
+    Deterministic; the joint cost never rises; a network without links costs nothing. Returns the
+    last LM and the iterations of every LM run; ``poses`` and ``joint.calibrations`` hold the
+    answer, ``joint.researched`` each searched agent's last own solve (its alternatives at the
+    joint estimate)."""
+    linked = sorted(_linked_agents(problem, localized, joint.used), key=lambda k: (round_of.get(k, 0), k))
+    iterations = lm.iterations
+    if not linked:
+        return lm, iterations
+    length = float(np.mean(problem.range_m))
+    agent_params = params.agent_params()
+    moves: list[str] = []
+
+    def gain_floor(cost: float) -> float:
+        return BRANCH_MIN_GAIN_REL * max(cost, 0.0)
+
+    def passes(todo: list[int], lm):
+        nonlocal iterations
+        for _ in range(BRANCH_PASSES):
+            moved = []
+            with warnings.catch_warnings(), compiled.expected_calls(len(todo)):
+                warnings.simplefilter("ignore")
+                for i in todo:
+                    rows = _rows_used(problem, i, joint)
+                    others = {n: poses[n] for n in localized if n != i}
+                    outcome = initialize_agent(effective_problem(problem, i, others, joint.calibrations), params=agent_params)
+                    joint.researched[i] = outcome
+                    candidates = [] if outcome.failure or outcome.world_R_local is None or outcome.world_t_local is None \
+                        else [(outcome.world_R_local, outcome.world_t_local, outcome.bias_m, outcome.scale)]
+                    candidates += _branches(outcome) + _branches(outcomes.get(i))
+                    best, best_cost = None, _own_cost(problem, rows, poses, joint.calibrations) - gain_floor(lm.final_cost)
+                    for rot, trans, bias, scale in candidates:
+                        if _distinct_pose((rot, trans), poses[i], length):
+                            cost = _own_cost(problem, rows, {**poses, i: (rot, trans)}, {**joint.calibrations, i: (bias, scale)})
+                            if cost < best_cost:
+                                best, best_cost = (rot, np.asarray(trans), bias, scale), cost
+                    if best is not None:
+                        poses[i], joint.calibrations[i] = (best[0], best[1]), (best[2], best[3])
+                        moved.append(i)
+            if not moved:
+                break
+            before = lm.final_cost
+            lm = _restart_lm(problem, localized, poses, joint.calibrations, joint, params)
+            iterations += lm.iterations
+            moves.append(f"{', '.join(problem.agents[i] for i in moved)} (joint cost {before:.6g} -> {lm.final_cost:.6g})")
+            border = set(moved).union(*(_neighbours(problem, i, joint.used) for i in moved))
+            todo = [i for i in linked if i in border]
+        return lm
+
+    rejected = _rejected_agents(problem, linked, poses, joint)
+    lm = passes([i for i in linked if outcomes[i].alternatives or i in rejected], lm)
+    rejected = _rejected_agents(problem, linked, poses, joint)
+    if rejected:
+        order = rejected + [i for i in linked if i not in rejected]
+        starts = [(i, branch) for i in order for branch in _branches(joint.researched.get(i)) + _branches(outcomes.get(i))
+                  if _distinct_pose(branch[:2], poses[i], length)][:BRANCH_RESTARTS]
+        best, radios_now = None, dict(joint.calibrations)
+        for i, (rot, trans, bias, scale) in starts:
+            trial_poses = {**poses, i: (rot, trans)}
+            trial = _restart_lm(problem, localized, trial_poses, {**radios_now, i: (bias, scale)}, joint, params)
+            iterations += trial.iterations
+            if trial.final_cost < (lm.final_cost if best is None else best[2].final_cost) - gain_floor(lm.final_cost):
+                best = (i, trial_poses, trial, dict(joint.calibrations))
+        if best is not None:
+            i, trial_poses, trial, radios = best
+            moves.append(f"{problem.agents[i]} (a joint restart; joint cost {lm.final_cost:.6g} -> {trial.final_cost:.6g})")
+            poses.update(trial_poses)
+            lm = _restart_lm(problem, localized, poses, radios, joint, params)  # the joint graph's values at the kept answer
+            iterations += lm.iterations
+            lm = passes([n for n in linked if n in {i} | _neighbours(problem, i, joint.used)], lm)
+        else:  # the graph's values and calibrations back at the answer kept
+            lm = _restart_lm(problem, localized, poses, radios_now, joint, params) if starts else lm
+    if moves:
+        notes.append(f"the joint LM had stopped in a local minimum: moved to another branch of {'; then '.join(moves)} "
+                     "(each agent's own minima searched with its neighbours at the joint estimate)")
+    return lm, iterations
 
 
 def _noise_and_fit(problem: NetworkProblem, poses: dict, joint: _Joint, count: int, notes: list) -> float | None:
@@ -776,6 +977,20 @@ def _localized_result(problem: NetworkProblem, i: int, outcome: InitOutcome, pos
         diagnostics=DiagnosticsPart(tuple(findings), notes=outcome.notes, fisher=observability.fisher, initial=outcome.initial, refinement=refinement,
                                     timings_s=timings, alternatives=outcome.alternatives, observability=observability, init_method=outcome.init_method,
                                     robust=params.robust if robust else None, robust_k_sigma=params.agent_params().robust_k_sigma if robust else None))
+
+
+def _with_branches(outcome: InitOutcome, researched: InitOutcome | None, pose: tuple[np.ndarray, np.ndarray], length_m: float) -> InitOutcome:
+    """The agent's initialization with what its own solve at the joint estimate found (``researched``,
+    :func:`_search_branches`): its ambiguity added (codes the initialization did not have), and the
+    alternatives of both that are distinct from the reported ``pose``."""
+    if researched is None:
+        return outcome
+    codes = {f.code for f in outcome.ambiguity}
+    ambiguity = outcome.ambiguity + tuple(Finding(f.code, f"with its neighbours at the joint estimate: {f.message}") for f in researched.ambiguity
+                                          if f.code not in codes)
+    alternatives = tuple(alt for alt in (*outcome.alternatives, *researched.alternatives)
+                         if _distinct_pose((alt.world_R_local, alt.world_t_local), pose, length_m))
+    return dataclasses.replace(outcome, ambiguity=ambiguity, alternatives=alternatives)
 
 
 def _calibration_part(joint: _Joint, i: int) -> CalibrationPart:
@@ -883,7 +1098,9 @@ def solve_network(problem: NetworkProblem, params: NetworkParams = NetworkParams
         t0 = time.perf_counter()
         outliers = robust_outliers(problem, localized, poses, calibrations, params, flagged, notes)
         timings["robust_lm"] = time.perf_counter() - t0
-    joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes, outliers)
+    joint = _refine_jointly(problem, localized, poses, calibrations, params, timings, notes, outliers, outcomes, round_of)
+    outcomes = {i: _with_branches(outcome, joint.researched.get(i), poses[i], float(np.mean(problem.range_m))) if i in poses else outcome
+                for i, outcome in outcomes.items()}
     if (params.calibration or params.robust) and params.region is not None:
         why = ([f"{params.calibration.describe()} estimated for a linked agent (the joint profiles hold no calibration variables; a star "
                 "agent's region is its own, the calibration profiled out)"] if params.calibration else []) \
