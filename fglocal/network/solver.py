@@ -883,11 +883,10 @@ def _search_branches(problem: NetworkProblem, localized: list[int], poses: dict,
             i, trial_poses, trial, radios = best
             moves.append(f"{problem.agents[i]} (a joint restart; joint cost {lm.final_cost:.6g} -> {trial.final_cost:.6g})")
             poses.update(trial_poses)
-            lm = _restart_lm(problem, localized, poses, radios, joint, params)  # the joint graph's values at the kept answer
-            iterations += lm.iterations
+            lm, joint.calibrations = trial, radios
             lm = passes([n for n in linked if n in {i} | _neighbours(problem, i, joint.used)], lm)
-        else:  # the graph's values and calibrations back at the answer kept
-            lm = _restart_lm(problem, localized, poses, radios_now, joint, params) if starts else lm
+        else:  # the calibrations back at the answer kept (the poses never left it)
+            joint.calibrations = radios_now
     if moves:
         notes.append(f"the joint LM had stopped in a local minimum: moved to another branch of {'; then '.join(moves)} "
                      "(each agent's own minima searched with its neighbours at the joint estimate)")
