@@ -66,7 +66,7 @@ from fglocal.pipeline.ambiguity import Alternative
 from fglocal.pipeline.consistency import FitTest, LinkFit, fit_test, link_fit
 from fglocal.pipeline.determination import weak_findings
 from fglocal.pipeline.integration import add_link_ranges, add_reference_ranges
-from fglocal.pipeline.lm import RefineSettings, optimize_lm
+from fglocal.pipeline.lm import LmOutcome, RefineSettings, optimize_lm
 from fglocal.pipeline.observability import assess
 from fglocal.pipeline.params import ACCURACY_WHAT
 from fglocal.pipeline.refine import CentredFrame, Refinement
@@ -783,7 +783,7 @@ def _rows_used(problem: NetworkProblem, agent: int, joint: _Joint) -> np.ndarray
     return rows[joint.used[rows]]
 
 
-def _restart_lm(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: Mapping, joint: _Joint, params: NetworkParams):
+def _restart_lm(problem: NetworkProblem, localized: list[int], poses: dict, calibrations: Mapping, joint: _Joint, params: NetworkParams) -> LmOutcome:
     """The joint LM from ``poses`` and ``calibrations`` (updated to its answer)."""
     values = gtsam.Values()
     for i in localized:
@@ -799,98 +799,126 @@ def _branches(outcome: InitOutcome | None) -> list[tuple[np.ndarray, np.ndarray,
                                        for alt in outcome.alternatives if alt.world_R_local is not None and alt.world_t_local is not None]
 
 
+def _own_branch(problem: NetworkProblem, i: int, localized: list[int], poses: dict, joint: _Joint, init: InitOutcome | None,
+                agent_params: SolveParams, length_m: float, gain_floor: float):
+    """Agent i solved again on its own ranges with every neighbour at the joint estimate
+    (:func:`initialize_agent`); returns that outcome and the (rotation, translation, b, k) of the
+    distinct minimum, of that solve or of its initialization ``init``, whose own cost is lowest and
+    below its current one by more than ``gain_floor``, or None."""
+    rows = _rows_used(problem, i, joint)
+    others = {n: poses[n] for n in localized if n != i}
+    outcome = initialize_agent(effective_problem(problem, i, others, joint.calibrations), params=agent_params)
+    candidates = [] if outcome.failure or outcome.world_R_local is None or outcome.world_t_local is None \
+        else [(outcome.world_R_local, np.asarray(outcome.world_t_local), outcome.bias_m, outcome.scale)]
+    candidates += _branches(outcome) + _branches(init)
+    best, best_cost = None, _own_cost(problem, rows, poses, joint.calibrations) - gain_floor
+    for rot, trans, bias, scale in candidates:
+        if _distinct_pose((rot, trans), poses[i], length_m):
+            cost = _own_cost(problem, rows, {**poses, i: (rot, trans)}, {**joint.calibrations, i: (bias, scale)})
+            if cost < best_cost:
+                best, best_cost = (rot, trans, bias, scale), cost
+    return outcome, best
+
+
+@dataclasses.dataclass
+class _BranchSearch:
+    """The state of :func:`_search_branches`: the last joint LM, the iterations of every LM run and
+    one sentence per move."""
+
+    lm: LmOutcome
+    iterations: int
+    moves: list = dataclasses.field(default_factory=list)
+
+
+def _branch_passes(problem: NetworkProblem, todo: list[int], linked: list[int], localized: list[int], poses: dict, joint: _Joint,
+                   params: NetworkParams, outcomes: Mapping[int, InitOutcome], state: _BranchSearch) -> None:
+    """Step 1 of :func:`_search_branches` from the agents ``todo``: move each to its lowest own
+    minimum at the joint estimate, then the joint LM; again around the agents moved."""
+    length, agent_params = float(np.mean(problem.range_m)), params.agent_params()
+    for _ in range(BRANCH_PASSES):
+        moved = []
+        with warnings.catch_warnings(), compiled.expected_calls(len(todo)):
+            warnings.simplefilter("ignore")
+            for i in todo:
+                joint.researched[i], best = _own_branch(problem, i, localized, poses, joint, outcomes.get(i), agent_params, length,
+                                                        BRANCH_MIN_GAIN_REL * max(state.lm.final_cost, 0.0))
+                if best is not None:
+                    poses[i], joint.calibrations[i] = (best[0], best[1]), (best[2], best[3])
+                    moved.append(i)
+        if not moved:
+            return
+        before = state.lm.final_cost
+        state.lm = _restart_lm(problem, localized, poses, joint.calibrations, joint, params)
+        state.iterations += state.lm.iterations
+        state.moves.append(f"{', '.join(problem.agents[i] for i in moved)} (joint cost {before:.6g} -> {state.lm.final_cost:.6g})")
+        border = set(moved).union(*(_neighbours(problem, i, joint.used) for i in moved))
+        todo = [i for i in linked if i in border]
+
+
+def _joint_restarts(problem: NetworkProblem, rejected: list[int], linked: list[int], localized: list[int], poses: dict, joint: _Joint,
+                    params: NetworkParams, outcomes: Mapping[int, InitOutcome], state: _BranchSearch) -> int | None:
+    """Step 2 of :func:`_search_branches`: the joint LM from each other minimum of the linked agents
+    (the ``rejected`` first), one agent moved at a time; the lowest joint cost kept (``poses``,
+    ``joint.calibrations`` and ``state`` updated). Returns the agent moved, or None."""
+    length = float(np.mean(problem.range_m))
+    order = rejected + [i for i in linked if i not in rejected]
+    starts = [(i, branch) for i in order for branch in _branches(joint.researched.get(i)) + _branches(outcomes.get(i))
+              if _distinct_pose(branch[:2], poses[i], length)][:BRANCH_RESTARTS]
+    best, radios_now = None, dict(joint.calibrations)
+    for i, (rot, trans, bias, scale) in starts:
+        trial_poses = {**poses, i: (rot, trans)}
+        trial = _restart_lm(problem, localized, trial_poses, {**radios_now, i: (bias, scale)}, joint, params)
+        state.iterations += trial.iterations
+        if trial.final_cost < (state.lm.final_cost if best is None else best[2].final_cost) - BRANCH_MIN_GAIN_REL * max(state.lm.final_cost, 0.0):
+            best = (i, trial_poses, trial, dict(joint.calibrations))
+    if best is None:
+        joint.calibrations = radios_now  # the poses never left the answer kept
+        return None
+    i, trial_poses, trial, radios = best
+    state.moves.append(f"{problem.agents[i]} (a joint restart; joint cost {state.lm.final_cost:.6g} -> {trial.final_cost:.6g})")
+    poses.update(trial_poses)
+    state.lm, joint.calibrations = trial, radios
+    return i
+
+
 def _search_branches(problem: NetworkProblem, localized: list[int], poses: dict, joint: _Joint, params: NetworkParams,
-                     outcomes: Mapping[int, InitOutcome], round_of: Mapping[int, int], lm, notes: list):
+                     outcomes: Mapping[int, InitOutcome], round_of: Mapping[int, int], lm: LmOutcome, notes: list) -> tuple[LmOutcome, int]:
     """Escape the local minima of the joint LM that a linked agent's wrong branch holds it in.
 
-    1. **Own minima at the joint estimate.** Each linked agent whose initialization found other
-       minima or whose ranges the fit test rejects is solved again on its own ranges with every
-       neighbour held at the joint estimate (:func:`initialize_agent`: the model's starts and the
-       multi-hypothesis search). With the others fixed the change of the joint cost is the change of
-       the agent's own rows' cost, so a distinct minimum there (or of its initialization) with a
-       lower own cost is a lower joint cost: the agent moves to the lowest. When any moved, the
-       joint LM runs again from there (its cost can only fall) and the agents that moved or border
-       one are searched again; at most ``BRANCH_PASSES`` passes.
-    2. **Joint restarts.** If agents are still rejected, the joint LM is restarted from each other
-       minimum of the linked agents (the rejected first, then in round order; at most
-       ``BRANCH_RESTARTS``), one agent moved at a time, and the lowest joint cost is kept (a
-       neighbour dragged by the wrong branch makes the right one look worse with the others fixed);
-       then step 1 again around the agent moved.
+    1. **Own minima at the joint estimate** (:func:`_branch_passes`). Each linked agent whose
+       initialization found other minima or whose ranges the fit test rejects is solved again on its
+       own ranges with every neighbour held at the joint estimate (:func:`initialize_agent`: the
+       model's starts and the multi-hypothesis search). With the others fixed the change of the
+       joint cost is the change of the agent's own rows' cost, so a distinct minimum there (or of its
+       initialization) with a lower own cost is a lower joint cost: the agent moves to the lowest.
+       When any moved, the joint LM runs again from there (its cost can only fall) and the agents
+       that moved or border one are searched again; at most ``BRANCH_PASSES`` passes.
+    2. **Joint restarts** (:func:`_joint_restarts`). If agents are still rejected, the joint LM is
+       restarted from each other minimum of the linked agents (the rejected first, then in round
+       order; at most ``BRANCH_RESTARTS``), one agent moved at a time, and the lowest joint cost is
+       kept (a neighbour dragged by the wrong branch makes the right one look worse with the others
+       fixed); then step 1 again around the agent moved.
 
     Deterministic; the joint cost never rises; a network without links costs nothing. Returns the
     last LM and the iterations of every LM run; ``poses`` and ``joint.calibrations`` hold the
     answer, ``joint.researched`` each searched agent's last own solve (its alternatives at the
     joint estimate)."""
     linked = sorted(_linked_agents(problem, localized, joint.used), key=lambda k: (round_of.get(k, 0), k))
-    iterations = lm.iterations
+    state = _BranchSearch(lm, lm.iterations)
     if not linked:
-        return lm, iterations
-    length = float(np.mean(problem.range_m))
-    agent_params = params.agent_params()
-    moves: list[str] = []
-
-    def gain_floor(cost: float) -> float:
-        return BRANCH_MIN_GAIN_REL * max(cost, 0.0)
-
-    def passes(todo: list[int], lm):
-        nonlocal iterations
-        for _ in range(BRANCH_PASSES):
-            moved = []
-            with warnings.catch_warnings(), compiled.expected_calls(len(todo)):
-                warnings.simplefilter("ignore")
-                for i in todo:
-                    rows = _rows_used(problem, i, joint)
-                    others = {n: poses[n] for n in localized if n != i}
-                    outcome = initialize_agent(effective_problem(problem, i, others, joint.calibrations), params=agent_params)
-                    joint.researched[i] = outcome
-                    candidates = [] if outcome.failure or outcome.world_R_local is None or outcome.world_t_local is None \
-                        else [(outcome.world_R_local, outcome.world_t_local, outcome.bias_m, outcome.scale)]
-                    candidates += _branches(outcome) + _branches(outcomes.get(i))
-                    best, best_cost = None, _own_cost(problem, rows, poses, joint.calibrations) - gain_floor(lm.final_cost)
-                    for rot, trans, bias, scale in candidates:
-                        if _distinct_pose((rot, trans), poses[i], length):
-                            cost = _own_cost(problem, rows, {**poses, i: (rot, trans)}, {**joint.calibrations, i: (bias, scale)})
-                            if cost < best_cost:
-                                best, best_cost = (rot, np.asarray(trans), bias, scale), cost
-                    if best is not None:
-                        poses[i], joint.calibrations[i] = (best[0], best[1]), (best[2], best[3])
-                        moved.append(i)
-            if not moved:
-                break
-            before = lm.final_cost
-            lm = _restart_lm(problem, localized, poses, joint.calibrations, joint, params)
-            iterations += lm.iterations
-            moves.append(f"{', '.join(problem.agents[i] for i in moved)} (joint cost {before:.6g} -> {lm.final_cost:.6g})")
-            border = set(moved).union(*(_neighbours(problem, i, joint.used) for i in moved))
-            todo = [i for i in linked if i in border]
-        return lm
-
+        return lm, state.iterations
     rejected = _rejected_agents(problem, linked, poses, joint)
-    lm = passes([i for i in linked if outcomes[i].alternatives or i in rejected], lm)
+    _branch_passes(problem, [i for i in linked if outcomes[i].alternatives or i in rejected], linked, localized, poses, joint, params, outcomes,
+                   state)
     rejected = _rejected_agents(problem, linked, poses, joint)
-    if rejected:
-        order = rejected + [i for i in linked if i not in rejected]
-        starts = [(i, branch) for i in order for branch in _branches(joint.researched.get(i)) + _branches(outcomes.get(i))
-                  if _distinct_pose(branch[:2], poses[i], length)][:BRANCH_RESTARTS]
-        best, radios_now = None, dict(joint.calibrations)
-        for i, (rot, trans, bias, scale) in starts:
-            trial_poses = {**poses, i: (rot, trans)}
-            trial = _restart_lm(problem, localized, trial_poses, {**radios_now, i: (bias, scale)}, joint, params)
-            iterations += trial.iterations
-            if trial.final_cost < (lm.final_cost if best is None else best[2].final_cost) - gain_floor(lm.final_cost):
-                best = (i, trial_poses, trial, dict(joint.calibrations))
-        if best is not None:
-            i, trial_poses, trial, radios = best
-            moves.append(f"{problem.agents[i]} (a joint restart; joint cost {lm.final_cost:.6g} -> {trial.final_cost:.6g})")
-            poses.update(trial_poses)
-            lm, joint.calibrations = trial, radios
-            lm = passes([n for n in linked if n in {i} | _neighbours(problem, i, joint.used)], lm)
-        else:  # the calibrations back at the answer kept (the poses never left it)
-            joint.calibrations = radios_now
-    if moves:
-        notes.append(f"the joint LM had stopped in a local minimum: moved to another branch of {'; then '.join(moves)} "
+    moved = _joint_restarts(problem, rejected, linked, localized, poses, joint, params, outcomes, state) if rejected else None
+    if moved is not None:
+        _branch_passes(problem, [n for n in linked if n in {moved} | _neighbours(problem, moved, joint.used)], linked, localized, poses, joint,
+                       params, outcomes, state)
+    if state.moves:
+        notes.append(f"the joint LM had stopped in a local minimum: moved to another branch of {'; then '.join(state.moves)} "
                      "(each agent's own minima searched with its neighbours at the joint estimate)")
-    return lm, iterations
+    return state.lm, state.iterations
 
 
 def _noise_and_fit(problem: NetworkProblem, poses: dict, joint: _Joint, count: int, notes: list) -> float | None:
