@@ -279,3 +279,32 @@ def test_a_swarm_with_ten_percent_nlos_ranges_is_not_ok():
     ranges[nlos] += rng.uniform(20.0, 150.0, size=len(nlos))
     result = solve_network(_with(problem, range_m=ranges), NetworkParams(workers=1))
     assert not any(a.status == Status.OK for a in result.agents.values())
+
+
+def test_the_branch_search_leaves_a_star_and_a_settled_chain_as_they_were(rng):
+    """A star has no links (nothing to search); in a chain that the joint LM settled on the truth's
+    branch the search finds no lower minimum: with and without it the answers are the same."""
+    star, _ = random_network(rng, {f"uav{i}": 12 for i in range(4)}, sigma_m=2.0)
+    chain, _ = random_network(rng, {"A": 15, "C": 12}, {("A", "B"): 15, ("C", "B"): 10}, sigma_m=2.0)
+    for problem in (star, chain):
+        on, off = solve_network(problem, SERIAL), solve_network(problem, NetworkParams(workers=1, branch_search=False))
+        assert "branch_search" in on.timings_s and "branch_search" not in off.timings_s
+        assert on.joint.final_cost == pytest.approx(off.joint.final_cost, rel=1e-12)
+        assert not any("local minimum" in w for w in on.warnings)
+        for name, agent in on.agents.items():
+            assert agent.status == off.agents[name].status, name
+            np.testing.assert_allclose(agent.world_t_local, off.agents[name].world_t_local, atol=1e-9)
+
+
+def test_branch_search_takes_a_flag():
+    with pytest.raises(InputError, match="branch_search must be True or False"):
+        NetworkParams(branch_search="yes")
+
+
+def test_joint_cost_from_the_truth_of_a_noise_free_chain_is_zero(rng):
+    from fglocal.network.solver import joint_cost_from
+
+    problem, truth = random_network(rng, {"A": 15}, {("A", "B"): 15})
+    cost, poses = joint_cost_from(problem, truth)
+    assert cost < 1e-12
+    assert geodesic_angle_rad(poses["B"][0], truth["B"][0]) < NOISE_FREE_ROTATION_RAD
