@@ -94,3 +94,10 @@ class CompileMode(Option):
     AUTO = "auto"
     ALWAYS = "always"
     NEVER = "never"
+
+
+class ProposeMove(Option):
+    """Who flies a proposal (``fglocal plan --propose``): the agent in its local frame, or the reference in the world frame."""
+
+    AGENT = "agent"
+    REFERENCE = "reference"
