@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, finite_float, int_option, positive_float, save_figure, text_stream, vector3
+from fglocal.cli.common import FIGURE_SUFFIXES, check_output_file, emit_json, finite_float, float_list, int_option, positive_float, save_figure, text_stream, vector3
+from fglocal.errors import InputError
 
 EXAMPLES = """examples:
   fglocal plan scenarios/plan_good.csv scenarios/plan_parallel_lines.csv --sigma 5 --plot plans.png
   fglocal plan scenarios/dstg_flight.csv --sigma 30 --model 4dof --translation=-870,610,-70 --json plan.json   # a flown file: ranges ignored
+  fglocal plan FLOWN.csv --propose 6 --dt 5 --max-speed 15 --max-climb 5 --reference-plan REF.csv --json next.json   # where to fly next
 """
 
 
@@ -43,6 +45,17 @@ def add_parser(commands) -> None:
     assumed.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
     assumed.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
     assumed.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
+    propose = plan.add_argument_group("where to fly next (--propose: one flown measurement CSV with its t column)")
+    propose.add_argument("--propose", metavar="K", help="propose the next K waypoints that best resolve the flight's ambiguity or weakness "
+                         "(the flown ranges are solved by the pipeline; the assumed transform is not used)")
+    propose.add_argument("--dt", metavar="S", help="the waypoints' spacing [s] (with --propose)")
+    propose.add_argument("--max-speed", metavar="V", help="the mover's largest speed [m/s] (with --propose)")
+    propose.add_argument("--max-climb", metavar="W", help="its largest vertical speed [m/s] (with --propose; default: the speed only)")
+    propose.add_argument("--altitude-band", metavar="LO,HI", help="the z the mover must stay within [m] (its own frame's z; with --propose)")
+    who = propose.add_mutually_exclusive_group()
+    who.add_argument("--reference-plan", metavar="REF.csv", help="move the agent in its local (INS) frame while the reference follows this plan "
+                     "(columns t, ref_x, ref_y, ref_z)")
+    who.add_argument("--move", choices=("reference",), help="move the reference in the world frame instead; the agent continues its last velocity")
     output = plan.add_argument_group("output")
     output.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
     output.add_argument("--plot", metavar="OUT.png", help="write one panel per file: predicted 95 %% ellipsoids, verdict and reason, most informative waypoints")
@@ -53,6 +66,13 @@ def run(args: argparse.Namespace) -> int:
     from fglocal.io.plan_report import format_plan, plan_files, plan_report_json
     from fglocal.planning.plan import PlanParams
 
+    if args.propose is not None:
+        return run_propose(args)
+    given = [option for option, value in (("--dt", args.dt), ("--max-speed", args.max_speed), ("--max-climb", args.max_climb),
+                                          ("--altitude-band", args.altitude_band), ("--reference-plan", args.reference_plan), ("--move", args.move))
+             if value is not None]
+    if given:
+        raise InputError(f"{given[0]} applies to a proposal only: add --propose K (or drop {given[0]})")
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
@@ -74,4 +94,53 @@ def run(args: argparse.Namespace) -> int:
         from fglocal.io.plotting import plot_plans
 
         save_figure(plot_plans(plans), args.plot, text_out)
+    return 0
+
+
+def _positive(text: str | None, option: str, what: str) -> float | None:
+    """A positive number given as ``option``, or None when not given; one line naming the option otherwise."""
+    if text is None:
+        return None
+    values = float_list(text, option, f"give {what}")
+    if len(values) != 1 or not values[0] > 0 or values[0] == float("inf"):
+        raise InputError(f"{option} {text}: give {what}")
+    return values[0]
+
+
+def run_propose(args: argparse.Namespace) -> int:
+    """``fglocal plan FLOWN.csv --propose K ...``: the next waypoints (fglocal.planning.propose)."""
+    from fglocal.io.csv_files import read_measurements_csv, read_reference_plan_csv
+    from fglocal.io.plan_report import format_proposals, proposal_report_json
+    from fglocal.planning.propose import MAX_WAYPOINTS, ProposeParams, propose
+
+    if len(args.inputs) != 1:
+        raise InputError(f"--propose takes one flown measurement CSV, got {len(args.inputs)} files; run it once per flight")
+    check_output_file(args.json, "--json", allow_stdout=True)
+    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+    count = int_option(args.propose, "--propose", 1, f"give 1 to {MAX_WAYPOINTS} waypoints, e.g. --propose 6", MAX_WAYPOINTS)
+    dt = _positive(args.dt, "--dt", "the waypoints' spacing as a positive number of seconds, e.g. --dt 5")
+    speed = _positive(args.max_speed, "--max-speed", "the largest speed as a positive number of m/s, e.g. --max-speed 15")
+    if dt is None or speed is None:
+        raise InputError(f"--propose needs {'--dt S' if dt is None else '--max-speed V'}: give the waypoints' spacing [s] and the mover's largest speed [m/s]")
+    climb = _positive(args.max_climb, "--max-climb", "the largest vertical speed as a positive number of m/s, e.g. --max-climb 5")
+    band = None
+    if args.altitude_band is not None:
+        band = float_list(args.altitude_band, "--altitude-band", "give LO,HI in metres, e.g. --altitude-band 50,300", maximum=1e9)
+        if len(band) != 2:
+            raise InputError(f"--altitude-band {args.altitude_band}: give two numbers LO,HI in metres, e.g. --altitude-band 50,300")
+    if args.reference_plan is None and args.move is None:
+        raise InputError("--propose needs who moves: --reference-plan REF.csv (the agent moves in its local frame) or --move reference")
+    plan = None if args.reference_plan is None else read_reference_plan_csv(args.reference_plan)
+    params = ProposeParams(count, dt, speed, climb, None if band is None else (band[0], band[1]), move="agent" if plan is not None else "reference",
+                           reference_plan=plan, model=args.model, sigma_m=args.sigma)
+    star = read_measurements_csv(args.inputs[0])
+    proposals = propose(star, params)
+    text_out = text_stream(args.json)
+    print(format_proposals(args.inputs[0], proposals), file=text_out)
+    if args.json:
+        emit_json(args.json, proposal_report_json(proposals), text_out)
+    if args.plot:
+        from fglocal.io.plotting import plot_proposal
+
+        save_figure(plot_proposal(dict(star.agents), proposals), args.plot, text_out)
     return 0

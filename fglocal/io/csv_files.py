@@ -451,3 +451,25 @@ def write_links_csv(path: str | Path, problem) -> None:
             row += [repr(float(sigma_m[k]))] if sigma_m is not None else []
             row += [repr(float(problem.a_sigma_m[k].max())), repr(float(problem.b_sigma_m[k].max()))] if has_pos else []
             writer.writerow(row)
+
+
+REFERENCE_PLAN_COLUMNS = ("t", "ref_x", "ref_y", "ref_z")
+
+
+def read_reference_plan_csv(path: str | Path, text: str | None = None):
+    """Read the reference's plan (columns t, ref_x, ref_y, ref_z; t increasing) into a
+    :class:`fglocal.planning.propose.ReferencePlan`.
+
+    Raises:
+        InputError: one line naming the file, line and column, and the fix.
+    """
+    from fglocal.planning.propose import ReferencePlan
+
+    table = read_table(path, REFERENCE_PLAN_COLUMNS, (), ", ".join(REFERENCE_PLAN_COLUMNS), "reference positions", "planned reference position", text=text)
+    values = np.array([[table.number(number, cells, name) for name in REFERENCE_PLAN_COLUMNS] for number, cells in table.rows], dtype=float)
+    for (number, _), (a, b) in zip(table.rows[1:], zip(values[:-1, 0], values[1:, 0])):
+        if not b > a:
+            raise InputError(f"{table.path}: line {number}, column 't': {b:g} s is not after the row before ({a:g} s); sort the plan by t")
+    if np.max(np.abs(values[:, 1:])) > MAX_ABS_COORDINATE_M:
+        raise InputError(f"{table.path}: a reference position is beyond {MAX_ABS_COORDINATE_M:.0e} m; give positions in metres in a local or UTM frame")
+    return ReferencePlan(values[:, 0], values[:, 1:])

@@ -83,3 +83,22 @@ def plan_report_json(plans: list[Plan]) -> str:
     document = {"plans": [_plan_document(p) for p in plans],
                 "ranking": [{"source": p.source, "rms_waypoint_sigma_m": plan_score(p) if np.isfinite(plan_score(p)) else None} for p in ranked]}
     return json.dumps(document, indent=2, allow_nan=False)
+
+
+def format_proposals(source: str, proposals: dict) -> str:
+    """The summary of ``fglocal plan --propose``: per agent the status now, the waypoints and what they resolve."""
+    lines = [f"{source}: {len(proposals)} agent(s), the next waypoints to fly"]
+    for name, p in proposals.items():
+        lines.append(f"agent {name}: now {p.status_now.value}" + (f" ({p.status_now_reason})" if p.status_now_reason else ""))
+        mover = "the agent, in its local (INS) frame" if p.frame == "local" else "the reference, in the world frame"
+        lines.append(f"  fly {len(p.time_s)} waypoints ({mover}), t [s] and x, y, z [m]:")
+        for t, w in zip(p.time_s, p.waypoints_m):
+            lines.append(f"    t {t:9.2f}  {_vec(w, '{:.1f}')}")
+        lines.append(f"  this {p.resolves}")
+        lines.append(f"  ({p.candidates} continuations scored against {p.hypotheses[0]} minima and {p.hypotheses[1]} region samples in {p.seconds:.2f} s)")
+    return "\n".join(lines)
+
+
+def proposal_report_json(proposals: dict) -> dict:
+    """The JSON contract: {"agents": {ID: {"status_now", "proposal": {"frame", "waypoints", "predicted": {...}}}}}."""
+    return clean({"agents": {name: p.as_dict() for name, p in proposals.items()}})

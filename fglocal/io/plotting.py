@@ -459,3 +459,27 @@ def plot_sweep(cells: list[dict], title: str = ""):
     if title:
         figure.suptitle(title, fontsize=10)
     return figure
+
+
+def plot_proposal(problems: dict, proposals: dict):
+    """``fglocal plan --propose --plot``: one 3-D panel per agent in the mover's frame (the agent's
+    local frame, or the world for ``--move reference``), to scale: the flown track, the proposed
+    waypoints and the current velocity held, with the status now and the prediction."""
+    figure = _new_figure((7.0 * min(len(proposals), 2), 6.2 * (-(-len(proposals) // 2))))
+    for j, (name, p) in enumerate(proposals.items()):
+        problem = problems[name]
+        axes = figure.add_subplot(-(-len(proposals) // 2), min(len(proposals), 2), j + 1, projection="3d")
+        flown = problem.local_position_m if p.frame == "local" else problem.ref_position_m
+        axes.plot(flown[:, 0], flown[:, 1], flown[:, 2], "o-", color="k", ms=3, lw=0.8, mfc="none", label="flown")
+        for path, style, label in ((p.held_waypoints_m, "s--", "current velocity held"), (p.waypoints_m, "*-", "proposed")):
+            joined = np.vstack([flown[-1:], path])
+            axes.plot(joined[:, 0], joined[:, 1], joined[:, 2], style, ms=7 if style[0] == "*" else 4, lw=1.2, label=label)
+        _equal_3d(axes, np.vstack([flown, p.waypoints_m, p.held_waypoints_m]))
+        title = (f"{name}: now {p.status_now.value}; proposal in the {p.frame} frame, predicted {p.predicted.status} (p_ok {p.predicted.p_ok:.2f}; "
+                 f"held {p.held.p_ok:.2f})\n" + _wrap(p.resolves, 90, 3))
+        axes.set_title(title, fontsize=8, loc="left")
+        axes.set_xlabel("x [m]")
+        axes.set_ylabel("y [m]")
+        axes.set_zlabel("z [m]")
+        axes.legend(loc="lower left", fontsize=7)
+    return figure

@@ -55,14 +55,22 @@ HEADINGS = 16
 CLIMB_FRACTIONS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 #: Turns through these angles over the K waypoints [deg], each way, at three climb rates.
 TURN_DEG = (90.0, 180.0)
+#: Seeded walks (a heading and climb rate drawn per step, at full speed) among the candidates:
+#: varied geometry that straight legs and turns do not cover.
+RANDOM_WALKS = 24
+CANDIDATE_SEED = 2024
 #: Candidates whose p_ok is within this of the best are compared by their predicted half-width.
 P_OK_TIE = 0.02
 #: Spread of ln(realised / predicted half-width) assumed when judging ``weak`` (docs/planning.md).
 LOG_WIDTH_SPREAD = 0.35
 #: Poses sampled from the region as hypotheses (the farthest-spread first).
-REGION_SAMPLES = 12
+REGION_SAMPLES = 16
 #: Damped Gauss-Newton steps of a hypothesis's re-fit to another's predicted ranges.
-REFIT_ITERATIONS = 6
+REFIT_ITERATIONS = 5
+#: Candidates re-scored with region samples as the truth too (the best of the first stage).
+SHORTLIST = 12
+#: Region samples also tried as the truth (each costs one batched re-fit of every hypothesis).
+TRUTH_SAMPLES = 6
 #: Most minima kept as hypotheses (the best by their flown statistic).
 MAX_MINIMA = 6
 #: Two hypotheses whose waypoints differ by less than this fraction of the median range (RMS) are one.
@@ -209,7 +217,7 @@ class Proposal:
         status_now: the pipeline's verdict on the flown ranges; ``status_now_reason`` why.
         frame: "local" (the agent's INS frame) or "world" (the reference's).
         time_s: (K,) the waypoint times [s].
-        waypoints_m: (K, 3) the waypoints in ``frame`` [m].
+        waypoints_m: (K, 3) the waypoints in ``frame`` [m]; ``held_waypoints_m`` the current velocity held.
         predicted: the prediction for the proposal; ``held``: for the current velocity held.
         resolves: one sentence saying what the move is predicted to resolve.
         hypotheses: (minima, region samples) used.
@@ -224,6 +232,7 @@ class Proposal:
     frame: str
     time_s: np.ndarray
     waypoints_m: np.ndarray
+    held_waypoints_m: np.ndarray
     predicted: Prediction
     held: Prediction
     resolves: str
@@ -293,6 +302,14 @@ def candidate_paths(start_m: np.ndarray, velocity_mps: np.ndarray, params: Propo
                 step = np.stack([horizontal * np.cos(psi), horizontal * np.sin(psi), np.full(k, w)], axis=1) * dt
                 paths.append(start_m + np.cumsum(step, axis=0))
                 names.append(f"turn {sign * turn:+.0f} deg, climb {w:+.2g} m/s")
+    walks = np.random.default_rng([CANDIDATE_SEED, k])  # fixed: the proposal is deterministic
+    for m in range(RANDOM_WALKS):
+        w = walks.uniform(-climb, climb, size=k)
+        psi = walks.uniform(-np.pi, np.pi, size=k)
+        horizontal = np.sqrt(np.maximum(speed**2 - w**2, 0.0))
+        step = np.stack([horizontal * np.cos(psi), horizontal * np.sin(psi), w], axis=1) * dt
+        paths.append(start_m + np.cumsum(step, axis=0))
+        names.append(f"varied walk {m}")
     return _band_clip(np.stack(paths), params.altitude_band_m), names
 
 
@@ -302,12 +319,12 @@ def candidate_paths(start_m: np.ndarray, velocity_mps: np.ndarray, params: Propo
 @dataclasses.dataclass(frozen=True)
 class Hypotheses:
     """Poses the flown data still allow: rotations (H, 3, 3), translations (H, 3), which are minima
-    (the first is the estimate), and the flown statistic of each minimum against the best."""
+    (the first is the estimate), and the flown likelihood-ratio statistic of each against the best."""
 
     rotations: np.ndarray
     translations: np.ndarray
     is_minimum: np.ndarray
-    minimum_stat: np.ndarray
+    stat: np.ndarray
 
 
 def _pose_of(result: AgentResult) -> tuple[np.ndarray, np.ndarray] | None:
@@ -354,6 +371,7 @@ def hypotheses(problem: RangeProblem, result: AgentResult, samples: int) -> Hypo
                 break
             rots.append(s_rot[i])
             trans.append(s_t[i])
+            stats.append(float(result.region.samples_stat[i]))
             gap = np.minimum(gap, np.sqrt(np.mean(np.sum((s_way - s_way[i]) ** 2, axis=-1), axis=-1)))
     is_minimum = np.arange(len(rots)) < minima
     return Hypotheses(np.stack(rots), np.stack(trans), is_minimum, np.asarray(stats, dtype=float))
@@ -382,19 +400,21 @@ def waypoint_jacobian(rotation: np.ndarray, local_m: np.ndarray, model: Model) -
 
 def refit(rotation: np.ndarray, translation: np.ndarray, target: np.ndarray, ref_m: np.ndarray, local_m: np.ndarray, weights: np.ndarray,
           model: Model, iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hypothesis j re-fitted to the ranges ``target`` (C, M) [m] another hypothesis predicts:
-    damped Gauss-Newton in the model's chart from (rotation, translation), a step kept only when it
-    lowers the cost, batched over the C candidates. Returns (statistic sum w (d_j - target)^2 (C,),
+    """Hypothesis j re-fitted to the ranges ``target`` (B, M) [m] another hypothesis predicts:
+    damped Gauss-Newton in the model's chart from (rotation, translation) ((3, 3) and (3,), or one
+    per batch element), a step kept only when it lowers the cost, batched over the B elements
+    (candidates x hypotheses). Returns (statistic sum w (d_j - target)^2 (C,),
     rotations (C, 3, 3), translations (C, 3)): the expected likelihood-ratio statistic lambda that
     separates j from the hypothesis that predicted ``target`` (noise-free: the noncentrality)."""
     c = len(target)
     rot = np.broadcast_to(rotation, (c, 3, 3)).copy()
     t = np.broadcast_to(translation, (c, 3)).copy()
+    weights = np.broadcast_to(weights, np.shape(target))
 
     def cost_and_rows(r, tt, rows: bool):
         diff, dist = measurement.range_geometry(r, tt, ref_m, local_m)
         res = measurement.residuals(dist, 0.0, 0.0, target) * weights
-        return np.sum(res * res, axis=1), res, (model.jacobian(r, local_m, diff, dist) * weights[:, None] if rows else None)
+        return np.sum(res * res, axis=1), res, (model.jacobian(r, local_m, diff, dist) * weights[..., None] if rows else None)
 
     cost, res, jac = cost_and_rows(rot, t, True)
     damping = np.full(c, 1e-6)
@@ -415,7 +435,7 @@ def refit(rotation: np.ndarray, translation: np.ndarray, target: np.ndarray, ref
 
 
 def evaluate(problem: RangeProblem, hyp: Hypotheses, new_ref: np.ndarray, new_local: np.ndarray, sigma_flown: np.ndarray, sigma_new: float,
-             model: Model) -> list[Prediction]:
+             model: Model, truth_samples: int = 0) -> list[Prediction]:
     """The prediction of every candidate: ``new_ref`` and ``new_local`` (C, K, 3) each (broadcast).
 
     For each minimum i taken as the truth (weighted by its flown likelihood exp(-stat_i / 2)):
@@ -439,41 +459,45 @@ def evaluate(problem: RangeProblem, hyp: Hypotheses, new_ref: np.ndarray, new_lo
         jacs.append(np.concatenate([np.broadcast_to(j_old, (c, n, dof)), j_new], axis=1) * weights[:, None])
         ways.append(rotate_rows(rot, local_all.reshape(-1, 3)).reshape(c, n + k, 3) + t)
     h = len(ranges)
-    minima = [int(i) for i in np.nonzero(hyp.is_minimum)[0]]
     threshold_alt = float(special.chdtri(dof, 1.0 - LEVEL))  # the ambiguity test's (likelihood_ratio_close) at 95 %
     threshold_wp = float(special.chdtri(3, 1.0 - LEVEL))  # the waypoint region's
-    prior = np.exp(-0.5 * (hyp.minimum_stat - hyp.minimum_stat.min()))
+    truths = min(h, int(hyp.is_minimum.sum()) + truth_samples)  # the minima and the first region samples
+    prior = np.exp(-0.5 * (hyp.stat[:truths] - hyp.stat[:truths].min()))  # the flown likelihood of each as the truth
     prior /= prior.sum()
     p_ok, p_unamb, log_width, sep = np.zeros(c), np.zeros(c), np.zeros((c, 3)), np.full(c, np.inf)
-    for w, i in zip(prior, minima):
-        lam, refitted = {}, {}
-        for j in range(h):  # separating j (re-fitted) from a true i
-            if j != i:
-                lam[j], rot_j, t_j = refit(hyp.rotations[j], hyp.translations[j], ranges[i] / weights, ref_all, local_all, weights, model, REFIT_ITERATIONS)
-                refitted[j] = np.einsum("cij,cmj->cmi", rot_j, local_all) + t_j[:, None, :]
+    for i in range(h):
+        others = [j for j in range(h) if j != i]
+        if i >= truths:  # a sample is a hypothesis, not tried as the truth (the time bound)
+            continue
+        # separating every other j (re-fitted, one batch of candidates x hypotheses) from a true i
+        count = len(others)
+        stat_j, rot_j, t_j = refit(np.repeat(hyp.rotations[others], c, axis=0), np.repeat(hyp.translations[others], c, axis=0),
+                                   np.tile(ranges[i] / weights, (count, 1)), np.tile(ref_all, (count, 1, 1)), np.tile(local_all, (count, 1, 1)),
+                                   weights, model, REFIT_ITERATIONS)
+        moved = (np.einsum("bij,bmj->bmi", rot_j, np.tile(local_all, (count, 1, 1))) + t_j[:, None, :]).reshape(count, c, n + k, 3)
+        lam = {j: stat_j.reshape(count, c)[q] for q, j in enumerate(others)}
+        refitted = {j: moved[q] for q, j in enumerate(others)}
         cov = np.linalg.pinv(np.einsum("cmd,cme->cde", jacs[i], jacs[i]), hermitian=True)  # the CRLB of all ranges at i
         g = waypoint_jacobian(hyp.rotations[i], local_all.reshape(-1, 3), model).reshape(c, n + k, 3, dof)
         half = np.sqrt(threshold_wp * np.maximum(np.einsum("cmad,cde,cmae->cma", g, cov, g), 0.0))  # (C, N + K, 3)
-        extent = half.copy()
-        for j, value in lam.items():
-            kept = value < (threshold_alt if hyp.is_minimum[j] else threshold_wp)
-            if kept.any():
-                extent = np.where(kept[:, None, None], np.maximum(extent, np.abs(refitted[j] - ways[i]) + half), extent)
-        # two minima whose waypoints lie within one predicted ellipsoid of each other are one basin
-        # after the move, not an ambiguity: only pairs further apart enter the rejection probability
         reach = np.sqrt(np.sum(half**2, axis=2))  # (C, N + K)
+        extent = half.copy()
         reject = np.ones(c)
-        for j in minima:
-            if j != i:
-                apart = np.median(np.linalg.norm(ways[i] - ways[j], axis=2) / np.maximum(reach, 1e-300), axis=1) > 1.0
-                reject *= np.where(apart, 1.0 - special.chndtr(threshold_alt, 1, lam[j]), 1.0)
-                sep = np.where(apart, np.minimum(sep, lam[j]), sep)
+        for j, value in lam.items():
+            # a re-fit within i's predicted ellipsoids is i's own basin after the move: it widens i's
+            # region if not rejected; one further away is another solution: it must be rejected
+            apart = np.median(np.linalg.norm(refitted[j] - ways[i], axis=2) / np.maximum(reach, 1e-300), axis=1) > 1.0
+            kept = value < threshold_wp
+            extent = np.where((kept & ~apart)[:, None, None], np.maximum(extent, np.abs(refitted[j] - ways[i]) + half), extent)
+            reject *= np.where(apart, 1.0 - special.chndtr(threshold_alt, 1, value), 1.0)
+            if hyp.is_minimum[i] and hyp.is_minimum[j]:
+                sep = np.where(apart, np.minimum(sep, value), sep)
         widest = np.median(extent.max(axis=2), axis=1)
         limit = WEAK_EXTENT_FRACTION * np.median(ranges[i] / weights, axis=1)
         p_strong = special.ndtr((np.log(limit) - np.log(np.maximum(widest, 1e-300))) / LOG_WIDTH_SPREAD)
-        p_ok += w * reject * p_strong
-        p_unamb += w * reject
-        log_width += w * np.log(np.maximum(np.median(extent, axis=1), 1e-300))
+        p_ok += prior[i] * reject * p_strong
+        p_unamb += prior[i] * reject
+        log_width += prior[i] * np.log(np.maximum(np.median(extent, axis=1), 1e-300))
     width = np.exp(log_width)
     out = []
     for m in range(c):
@@ -554,9 +578,18 @@ def propose(problem: RangeProblem | StarProblem, params: ProposeParams, result_n
         new_ref, new_local = paths, agent_start + (new_times - t_last)[:, None] * agent_velocity
     sigma_flown = np.asarray(problem.sigma_m if problem.sigma_m is not None else result_now.sigma_m or 1.0, dtype=float)
     sigma_new = params.sigma_m if params.sigma_m is not None else float(np.mean(sigma_flown))
-    predictions = evaluate(problem, hyp, new_ref, new_local, sigma_flown, sigma_new, model)
-    best = choose(predictions)
+    # two stages (the time bound): every candidate with the minima as the truth, then the shortlist
+    # (and the hold) with the first region samples as the truth too; the choice is among the shortlist
+    first = evaluate(problem, hyp, new_ref, new_local, sigma_flown, sigma_new, model)
+    ranked = sorted(range(len(first)), key=lambda i: (-round(first[i].p_ok / P_OK_TIE), float(np.max(first[i].region_half_width_m)), i))
+    shortlist = sorted({0, *ranked[:SHORTLIST]})
+    pick = (lambda a: a[shortlist] if np.ndim(a) == 3 else a)  # noqa: E731
+    second = evaluate(problem, hyp, pick(new_ref), pick(new_local), sigma_flown, sigma_new, model, TRUTH_SAMPLES)
+    predictions = [first[i] for i in range(len(first))]
+    for q, i in enumerate(shortlist):
+        predictions[i] = second[q]
+    best = shortlist[choose(second)]
     minima = int(hyp.is_minimum.sum())
-    return Proposal(problem.agent, result_now.status, result_now.status_reason, params.frame, new_times, paths[best], predictions[best],
+    return Proposal(problem.agent, result_now.status, result_now.status_reason, params.frame, new_times, paths[best], paths[0], predictions[best],
                     predictions[0], _resolves(result_now.status, predictions[best], predictions[0], minima),
                     (minima, len(hyp.rotations) - minima), len(paths), time.perf_counter() - start, solved, result_now)
