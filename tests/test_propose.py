@@ -22,12 +22,12 @@ from tests.scripts_loader import load_script
 LIMIT_TOL = 1e-9
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _bench():
     return load_script("bench_propose")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _flight(family: str, model: str, n: int, index: int):
     """A seeded flight of bench_propose's kind that the pipeline calls ambiguous or weak: (flight, flown problem, result now)."""
     bench = _bench()
@@ -43,7 +43,7 @@ def _flight(family: str, model: str, n: int, index: int):
 
 def _params(flight, n: int, model: str, **changes) -> ProposeParams:
     bench = _bench()
-    plan = ReferencePlan(flight["times"][n:], flight["ref"][n:])
+    plan = ReferencePlan(flight["times"][n - 1:], flight["ref"][n - 1:])
     fields = {"waypoints": bench.K, "dt_s": bench.DT, "max_speed_mps": bench.MAX_SPEED, "max_climb_mps": bench.MAX_CLIMB, "reference_plan": plan, "model": model}
     fields.update(changes)
     return ProposeParams(**fields)
@@ -98,8 +98,7 @@ def test_proposal_is_deterministic():
     params = _params(flight, problem.num_measurements, "6dof")
     first, second = propose(problem, params), propose(problem, params)
     np.testing.assert_array_equal(first.waypoints_m, second.waypoints_m)
-    assert first.predicted == second.predicted or (first.predicted.p_ok == second.predicted.p_ok
-                                                   and np.array_equal(first.predicted.region_half_width_m, second.predicted.region_half_width_m))
+    assert first.predicted.as_dict() == second.predicted.as_dict() and first.held.as_dict() == second.held.as_dict()
 
 
 def test_predicted_ranges_are_the_measurement_layers(rng):
@@ -153,7 +152,7 @@ def test_proposal_separates_mirror_minima_better_than_holding():
 def _write_flight(tmp_path, problem, flight, n: int):
     flown, ref = tmp_path / "flown.csv", tmp_path / "ref.csv"
     write_measurements_csv(flown, StarProblem({problem.agent: problem}))
-    ref.write_text("t,ref_x,ref_y,ref_z\n" + "".join(f"{t!r},{p[0]!r},{p[1]!r},{p[2]!r}\n" for t, p in zip(flight["times"][n:], flight["ref"][n:])))
+    ref.write_text("t,ref_x,ref_y,ref_z\n" + "".join(f"{float(t)!r},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}\n" for t, p in zip(flight["times"][n - 1:], flight["ref"][n - 1:])))
     return flown, ref
 
 
@@ -192,7 +191,7 @@ def test_cli_json_contract(tmp_path, capsys):
     (["--propose", "6", "--dt", "5", "--max-speed", "15", "--max-climb", "-2", "--move", "reference"], "--max-climb -2"),
     (["--propose", "6", "--dt", "5", "--max-speed", "15", "--altitude-band", "5", "--move", "reference"], "--altitude-band 5"),
     (["--propose", "6", "--dt", "5", "--max-speed", "15", "--altitude-band", "9,2", "--move", "reference"], "LO < HI"),
-    (["--propose", "6", "--dt", "5", "--max-speed", "15", "--altitude-band", "-5000,-4000", "--move", "reference"], "outside the band"),
+    (["--propose", "6", "--dt", "5", "--max-speed", "15", "--altitude-band=-5000,-4000", "--move", "reference"], "outside the band"),
     (["--propose", "60", "--dt", "5", "--max-speed", "15", "--reference-plan", "REF"], "give 1 to 50 waypoints"),
     (["--propose", "6", "--dt", "50", "--max-speed", "15", "--reference-plan", "REF"], "extend the plan"),
     (["--dt", "5"], "--dt applies to a proposal only"),

@@ -304,10 +304,10 @@ def candidate_paths(start_m: np.ndarray, velocity_mps: np.ndarray, params: Propo
                 names.append(f"turn {sign * turn:+.0f} deg, climb {w:+.2g} m/s")
     walks = np.random.default_rng([CANDIDATE_SEED, k])  # fixed: the proposal is deterministic
     for m in range(RANDOM_WALKS):
-        w = walks.uniform(-climb, climb, size=k)
+        rates = walks.uniform(-climb, climb, size=k)
         psi = walks.uniform(-np.pi, np.pi, size=k)
-        horizontal = np.sqrt(np.maximum(speed**2 - w**2, 0.0))
-        step = np.stack([horizontal * np.cos(psi), horizontal * np.sin(psi), w], axis=1) * dt
+        level = np.sqrt(np.maximum(speed**2 - rates**2, 0.0))
+        step = np.stack([level * np.cos(psi), level * np.sin(psi), rates], axis=1) * dt
         paths.append(start_m + np.cumsum(step, axis=0))
         names.append(f"varied walk {m}")
     return _band_clip(np.stack(paths), params.altitude_band_m), names
