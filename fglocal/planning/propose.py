@@ -305,9 +305,9 @@ def candidate_paths(start_m: np.ndarray, velocity_mps: np.ndarray, params: Propo
     walks = np.random.default_rng([CANDIDATE_SEED, k])  # fixed: the proposal is deterministic
     for m in range(RANDOM_WALKS):
         rates = walks.uniform(-climb, climb, size=k)
-        psi = walks.uniform(-np.pi, np.pi, size=k)
+        bearings = walks.uniform(-np.pi, np.pi, size=k)
         level = np.sqrt(np.maximum(speed**2 - rates**2, 0.0))
-        step = np.stack([level * np.cos(psi), level * np.sin(psi), rates], axis=1) * dt
+        step = np.stack([level * np.cos(bearings), level * np.sin(bearings), rates], axis=1) * dt
         paths.append(start_m + np.cumsum(step, axis=0))
         names.append(f"varied walk {m}")
     return _band_clip(np.stack(paths), params.altitude_band_m), names
