@@ -64,11 +64,15 @@ P_OK_TIE = 0.02
 #: Spread of ln(realised / predicted half-width) assumed when judging ``weak`` (docs/planning.md).
 LOG_WIDTH_SPREAD = 0.35
 #: Poses sampled from the region as hypotheses (the farthest-spread first).
-REGION_SAMPLES = 16
+REGION_SAMPLES = 24
 #: Damped Gauss-Newton steps of a hypothesis's re-fit to another's predicted ranges.
 REFIT_ITERATIONS = 5
 #: Candidates re-scored with region samples as the truth too (the best of the first stage).
 SHORTLIST = 12
+#: A re-fitted hypothesis within the truth's basin widens the predicted region when its chance of
+#: lying inside the realised one, P(chi'^2_1(lambda) < chi2_3(0.95)), is at least this: the
+#: realised extent is a maximum over many such chances, above the extent of the median case.
+INSIDE_CHANCE = 0.2
 #: Region samples also tried as the truth (each costs one batched re-fit of every hypothesis).
 TRUTH_SAMPLES = 6
 #: Most minima kept as hypotheses (the best by their flown statistic).
@@ -338,7 +342,7 @@ def _pose_of(result: AgentResult) -> tuple[np.ndarray, np.ndarray] | None:
 
 def hypotheses(problem: RangeProblem, result: AgentResult, samples: int) -> Hypotheses:
     """The estimate, the other minima (alternatives, the region's other parts) and ``samples``
-    region poses, spread by farthest-point selection on their waypoints (deterministic)."""
+    region poses, spread by farthest-point selection on their waypoints weighted by sqrt(likelihood) (deterministic)."""
     pose = _pose_of(result)
     if pose is None:
         raise ProblemError(f"agent {problem.agent!r}: the flown ranges give no pose to plan from ({result.status.value}: {result.status_reason}); "
@@ -365,8 +369,11 @@ def hypotheses(problem: RangeProblem, result: AgentResult, samples: int) -> Hypo
         s_way = np.einsum("sij,nj->sni", s_rot, local) + s_t[:, None, :]
         chosen_way = np.stack([rotate_rows(r, local) + t for r, t in zip(rots, trans)])
         gap = np.min(np.sqrt(np.mean(np.sum((s_way[:, None] - chosen_way[None]) ** 2, axis=-1), axis=-1)), axis=1)
+        # farthest-point selection weighted by the square root of each sample's flown likelihood,
+        # so that the poses chosen spread over the region where its mass is, not only its rim
+        weight = np.exp(-0.25 * np.asarray(result.region.samples_stat, dtype=float))
         for _ in range(min(samples, len(s_t))):
-            i = int(np.argmax(gap))
+            i = int(np.argmax(gap * weight))
             if gap[i] <= SAME_HYPOTHESIS * scale:
                 break
             rots.append(s_rot[i])
@@ -487,7 +494,7 @@ def evaluate(problem: RangeProblem, hyp: Hypotheses, new_ref: np.ndarray, new_lo
             # a re-fit within i's predicted ellipsoids is i's own basin after the move: it widens i's
             # region if not rejected; one further away is another solution: it must be rejected
             apart = np.median(np.linalg.norm(refitted[j] - ways[i], axis=2) / np.maximum(reach, 1e-300), axis=1) > 1.0
-            kept = value < threshold_wp
+            kept = special.chndtr(threshold_wp, 1, value) >= INSIDE_CHANCE  # j may lie inside the realised region
             extent = np.where((kept & ~apart)[:, None, None], np.maximum(extent, np.abs(refitted[j] - ways[i]) + half), extent)
             reject *= np.where(apart, 1.0 - special.chndtr(threshold_alt, 1, value), 1.0)
             if hyp.is_minimum[i] and hyp.is_minimum[j]:
