@@ -39,6 +39,7 @@ from fglocal.pipeline.refine import refine_lm
 from fglocal.pipeline.result import AgentResult, StarResult, Status
 from fglocal.pipeline.search import SearchSettings
 from fglocal.pipeline.uncertainty import PartialEstimate, point_covariances_world, world_sigmas
+from fglocal.planning.propose import Proposal, ProposeParams, ReferencePlan, propose
 from fglocal.simulation.crlb import CramerRaoBound, cramer_rao_bound, nees, problem_crlb
 from fglocal.simulation.scenario import AgentTruth, Scenario, simulate, write_scenario
 
@@ -54,6 +55,8 @@ __all__ = [
     "Model", "Pose6", "GravityAligned", "Planar", "get_model", "RangeCalibration", "DriftSpec", "PartialEstimate",
     "sdp_initialize", "linear_initialize", "refine_lm", "refine_gradient_flow", "project_to_so3",
     "world_sigmas", "point_covariances_world",
+    # where to fly next
+    "propose", "ProposeParams", "ReferencePlan", "Proposal",
     # online: ranges one at a time
     "RangeTracker", "TrackStep",
     # gtsam factors and drop-in helpers

@@ -237,3 +237,26 @@ def test_library_refuses_bad_input():
     still = type(problem)(problem.ref_position_m, problem.local_position_m, problem.range_m, 1.5, time_s=np.zeros(n))
     with pytest.raises(ProblemError, match="two flown rows at different times"):
         propose(still, _params(flight, n, "4dof"), solve_agent(problem, SolveParams(model="4dof")))
+
+
+def test_track_carries_proposals_on_ambiguous_or_weak_full_solves_only(tmp_path, capsys):
+    flight, problem, _ = _flight("flat", "4dof", 12, 0)
+    flown, _ = _write_flight(tmp_path, problem, flight, problem.num_measurements)
+    out = tmp_path / "steps.jsonl"
+    assert main(["track", str(flown), "--model", "4dof", "--jsonl", str(out), "--propose", "3", "--dt", "5", "--max-speed", "15", "--move", "reference"]) == 0
+    steps = [json.loads(line) for line in out.read_text().splitlines()]
+    carried = [s for s in steps if "proposal" in s]
+    assert carried, "no step carried a proposal"
+    for s in steps:
+        eligible = s["full_solve"] and s["status"] in ("ambiguous", "weak")
+        assert ("proposal" in s or "proposal_error" in s) == eligible, s["row"]
+    for s in carried:
+        assert s["proposal"]["frame"] == "world" and len(s["proposal"]["waypoints"]) == 3
+        assert s["proposal"]["waypoints"][0][0] == pytest.approx(s["t"] + 5.0)
+    # without --propose the steps are as before, and a stray option is refused in one line
+    assert main(["track", str(flown), "--model", "4dof", "--jsonl", str(tmp_path / "plain.jsonl")]) == 0
+    assert not any("proposal" in line for line in (tmp_path / "plain.jsonl").read_text().splitlines())
+    capsys.readouterr()
+    assert main(["track", str(flown), "--max-speed", "15"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--max-speed applies to a proposal only" in err

@@ -1,5 +1,7 @@
 """Every script runs in its quick mode (pymanopt's habit: examples are tests)."""
 
+import pytest
+
 from tests.scripts_loader import load_script
 
 
@@ -117,3 +119,20 @@ def test_bench_factors_quick(capsys):
     assert max(errors) - min(errors) <= 1e-3 * max(errors)  # every family reaches the same minimum
     assert rows["range_factor_to_point"]["serialize"] and rows["range_factor_to_point"]["pickle"]
     assert not any(rows[f]["serialize"] or rows[f]["pickle"] for f in ("range_factor", "batch_range_factor", "model_range_factor"))
+
+
+def test_bench_propose_quick(capsys):
+    """The quick mode prints every strategy's success per cell and the pooled figures; they are
+    computed (shares in [0, 1], times positive), whatever their values."""
+    bench = load_script("bench_propose")
+    figures = bench.run(quick=True)
+    out = capsys.readouterr().out
+    assert "pooled" in out and "worst cell" in out and "margin over the best baseline" in out
+    assert [(r["family"], r["model"], r["n"]) for r in figures["rows"]] == list(bench.QUICK_CELLS)
+    for row in figures["rows"]:
+        assert row["kept"] >= 1 and all(0.0 <= row["success"][s] <= 1.0 for s in bench.STRATEGIES)
+        assert 0.0 <= row["width_within_2"] <= 1.0 and 0 < row["seconds_median"] <= row["seconds_max"]
+        assert sum(row["statuses"].values()) == row["kept"]
+    pooled = figures["pooled"]
+    assert pooled["flights"] == sum(r["kept"] for r in figures["rows"])
+    assert pooled["margin"] == pytest.approx(pooled["success"]["propose"] - max(pooled["success"][s] for s in bench.STRATEGIES[1:]))

@@ -45,17 +45,9 @@ def add_parser(commands) -> None:
     assumed.add_argument("--pitch-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed pitch [deg] (6dof only; default 0)")
     assumed.add_argument("--roll-deg", type=finite_float, default=0.0, metavar="DEG", help="assumed roll [deg] (6dof only; default 0)")
     assumed.add_argument("--translation", type=vector3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="assumed world_t_local [m] (default 0,0,0: identity)")
-    propose = plan.add_argument_group("where to fly next (--propose: one flown measurement CSV with its t column)")
-    propose.add_argument("--propose", metavar="K", help="propose the next K waypoints that best resolve the flight's ambiguity or weakness "
-                         "(the flown ranges are solved by the pipeline; the assumed transform is not used)")
-    propose.add_argument("--dt", metavar="S", help="the waypoints' spacing [s] (with --propose)")
-    propose.add_argument("--max-speed", metavar="V", help="the mover's largest speed [m/s] (with --propose)")
-    propose.add_argument("--max-climb", metavar="W", help="its largest vertical speed [m/s] (with --propose; default: the speed only)")
-    propose.add_argument("--altitude-band", metavar="LO,HI", help="the z the mover must stay within [m] (its own frame's z; with --propose)")
-    who = propose.add_mutually_exclusive_group()
-    who.add_argument("--reference-plan", metavar="REF.csv", help="move the agent in its local (INS) frame while the reference follows this plan "
-                     "(columns t, ref_x, ref_y, ref_z)")
-    who.add_argument("--move", choices=("reference",), help="move the reference in the world frame instead; the agent continues its last velocity")
+    add_propose_options(plan.add_argument_group("where to fly next (--propose: one flown measurement CSV with its t column)"),
+                        "propose the next K waypoints that best resolve the flight's ambiguity or weakness (the flown ranges are solved by "
+                        "the pipeline; the assumed transform is not used)")
     output = plan.add_argument_group("output")
     output.add_argument("--json", metavar="OUT", help="write the JSON report (same per-agent shape as solve; '-' for stdout)")
     output.add_argument("--plot", metavar="OUT.png", help="write one panel per file: predicted 95 %% ellipsoids, verdict and reason, most informative waypoints")
@@ -68,11 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.propose is not None:
         return run_propose(args)
-    given = [option for option, value in (("--dt", args.dt), ("--max-speed", args.max_speed), ("--max-climb", args.max_climb),
-                                          ("--altitude-band", args.altitude_band), ("--reference-plan", args.reference_plan), ("--move", args.move))
-             if value is not None]
-    if given:
-        raise InputError(f"{given[0]} applies to a proposal only: add --propose K (or drop {given[0]})")
+    refuse_stray_propose_options(args)
     check_output_file(args.json, "--json", allow_stdout=True)
     check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
     params = PlanParams(sigma_m=args.sigma, model=args.model, yaw_deg=args.yaw_deg, pitch_deg=args.pitch_deg, roll_deg=args.roll_deg,
@@ -107,16 +95,34 @@ def _positive(text: str | None, option: str, what: str) -> float | None:
     return values[0]
 
 
-def run_propose(args: argparse.Namespace) -> int:
-    """``fglocal plan FLOWN.csv --propose K ...``: the next waypoints (fglocal.planning.propose)."""
-    from fglocal.io.csv_files import read_measurements_csv, read_reference_plan_csv
-    from fglocal.io.plan_report import format_proposals, proposal_report_json
-    from fglocal.planning.propose import MAX_WAYPOINTS, ProposeParams, propose
+def add_propose_options(group, what: str) -> None:
+    """The options of a proposal (``plan --propose``, ``track --propose``), all parsed by :func:`propose_params`."""
+    group.add_argument("--propose", metavar="K", help=what)
+    group.add_argument("--dt", metavar="S", help="the waypoints' spacing [s] (with --propose)")
+    group.add_argument("--max-speed", metavar="V", help="the mover's largest speed [m/s] (with --propose)")
+    group.add_argument("--max-climb", metavar="W", help="its largest vertical speed [m/s] (with --propose; default: the speed only)")
+    group.add_argument("--altitude-band", metavar="LO,HI", help="the z the mover must stay within [m] (its own frame's z; with --propose)")
+    who = group.add_mutually_exclusive_group()
+    who.add_argument("--reference-plan", metavar="REF.csv", help="move the agent in its local (INS) frame while the reference follows this plan "
+                     "(columns t, ref_x, ref_y, ref_z)")
+    who.add_argument("--move", choices=("reference",), help="move the reference in the world frame instead; the agent continues its last velocity")
 
-    if len(args.inputs) != 1:
-        raise InputError(f"--propose takes one flown measurement CSV, got {len(args.inputs)} files; run it once per flight")
-    check_output_file(args.json, "--json", allow_stdout=True)
-    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+
+def refuse_stray_propose_options(args: argparse.Namespace) -> None:
+    """A proposal's option given without --propose: one line saying so."""
+    given = [option for option, value in (("--dt", args.dt), ("--max-speed", args.max_speed), ("--max-climb", args.max_climb),
+                                          ("--altitude-band", args.altitude_band), ("--reference-plan", args.reference_plan), ("--move", args.move))
+             if value is not None]
+    if given:
+        raise InputError(f"{given[0]} applies to a proposal only: add --propose K (or drop {given[0]})")
+
+
+def propose_params(args: argparse.Namespace, model: str, sigma_m: float | None):
+    """The :class:`fglocal.planning.propose.ProposeParams` of the command line, every option checked with a one-line error."""
+    from fglocal.io.csv_files import read_reference_plan_csv
+    from fglocal.models import get_model
+    from fglocal.planning.propose import MAX_WAYPOINTS, ProposeParams
+
     count = int_option(args.propose, "--propose", 1, f"give 1 to {MAX_WAYPOINTS} waypoints, e.g. --propose 6", MAX_WAYPOINTS)
     dt = _positive(args.dt, "--dt", "the waypoints' spacing as a positive number of seconds, e.g. --dt 5")
     speed = _positive(args.max_speed, "--max-speed", "the largest speed as a positive number of m/s, e.g. --max-speed 15")
@@ -131,8 +137,21 @@ def run_propose(args: argparse.Namespace) -> int:
     if args.reference_plan is None and args.move is None:
         raise InputError("--propose needs who moves: --reference-plan REF.csv (the agent moves in its local frame) or --move reference")
     plan = None if args.reference_plan is None else read_reference_plan_csv(args.reference_plan)
-    params = ProposeParams(count, dt, speed, climb, None if band is None else (band[0], band[1]), move="agent" if plan is not None else "reference",
-                           reference_plan=plan, model=args.model, sigma_m=args.sigma)
+    return ProposeParams(count, dt, speed, climb, None if band is None else (band[0], band[1]), move="agent" if plan is not None else "reference",
+                         reference_plan=plan, model=get_model(model), sigma_m=sigma_m)
+
+
+def run_propose(args: argparse.Namespace) -> int:
+    """``fglocal plan FLOWN.csv --propose K ...``: the next waypoints (fglocal.planning.propose)."""
+    from fglocal.io.csv_files import read_measurements_csv
+    from fglocal.io.plan_report import format_proposals, proposal_report_json
+    from fglocal.planning.propose import propose
+
+    if len(args.inputs) != 1:
+        raise InputError(f"--propose takes one flown measurement CSV, got {len(args.inputs)} files; run it once per flight")
+    check_output_file(args.json, "--json", allow_stdout=True)
+    check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+    params = propose_params(args, args.model, args.sigma)
     star = read_measurements_csv(args.inputs[0])
     proposals = propose(star, params)
     text_out = text_stream(args.json)

@@ -22,6 +22,7 @@ from fglocal.io.atomic import AtomicFile
 EXAMPLES = """examples:
   fglocal track scenarios/dstg_flight.csv --jsonl steps.jsonl
   cat scenarios/dstg_flight.csv | fglocal track - --jsonl - > steps.jsonl    # progress on stderr
+  fglocal track FLOWN.csv --jsonl steps.jsonl --propose 6 --dt 5 --max-speed 15 --move reference   # where to fly next, on ambiguous or weak steps
 """
 
 
@@ -45,6 +46,11 @@ def add_parser(commands) -> None:
     model.add_argument("--estimate-scale", action="store_true", help="estimate one range scale error per agent")
     model.add_argument("--ins-drift", nargs="?", const="", metavar="SPEC", help="refused, with the reason: the tracker holds one rigid frame; "
                        "solve a drifting INS with 'fglocal solve --ins-drift'")
+    from fglocal.cli.plan import add_propose_options
+
+    add_propose_options(track.add_argument_group("where to fly next (--propose: on the full-solve steps that are ambiguous or weak)"),
+                        "carry a proposal of the next K waypoints (as 'fglocal plan --propose') on every full-solve step whose status is "
+                        "ambiguous or weak; the cheap steps are not touched")
     solver = track.add_argument_group("solver")
     solver.add_argument("--no-region", action="store_true", help="no likelihood-ratio region in the final solve")
     verdict = track.add_argument_group("verdict")
@@ -84,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--ins-drift: a drifting INS adds a pose variable with every waypoint, so each range changes the unknowns "
                              "that the tracker's O(1) update holds fixed (one rigid frame and its calibration); solve the ranges so far with 'fglocal solve FILE --ins-drift'")
     check_output_file(args.jsonl, "--jsonl", allow_stdout=True)
+    from fglocal.cli.plan import propose_params, refuse_stray_propose_options
+
+    if args.propose is None:
+        refuse_stray_propose_options(args)
+    proposing = None if args.propose is None else propose_params(args, args.model, args.sigma)
     params = SolveParams(model=args.model, robust=args.robust, estimate_bias=args.estimate_bias, estimate_scale=args.estimate_scale,
                          region=None if args.no_region else RegionSettings(), accuracy_m=args.accuracy)
     tracker = RangeTracker(sigma_m=args.sigma, params=params)
@@ -96,15 +107,17 @@ def run(args: argparse.Namespace) -> int:
                 step = tracker.add(record.ref_position_m, record.local_position_m, record.range_m, t=record.t, sigma_m=record.sigma_m, agent=record.agent)
             except InputError as exc:
                 raise InputError(f"{source}: line {record.line}: {exc}") from None
-            _emit(out, step.as_dict())
+            extra = _proposal(tracker, step, proposing)
+            _emit(out, step.as_dict() | extra)
             print(f"row {step.row} {step.agent} n={step.num_measurements} {step.status.value}"
-                  + (f" full solve ({step.trigger})" if step.full_solve else f" {step.trigger}") + f" {1e3 * step.update_s:.1f} ms", file=progress, flush=True)
+                  + (f" full solve ({step.trigger})" if step.full_solve else f" {step.trigger}") + f" {1e3 * step.update_s:.1f} ms"
+                  + ("" if "proposal" not in extra else _proposal_line(extra)), file=progress, flush=True)
         for name in tracker.agents:
             final = tracker.final_step(name)
             if final is not None:
                 assert final.result is not None  # the batch solve
                 # the batch solve's whole report (solve --json's per-agent shape: region_95, waypoints, calibration, findings)
-                _emit(out, final.as_dict() | {"report": clean(agent_report(final.result, tracker.problem(name).time_s))})
+                _emit(out, final.as_dict() | {"report": clean(agent_report(final.result, tracker.problem(name).time_s))} | _proposal(tracker, final, proposing))
                 print(f"final {name}: {final.status.value} (batch solve of {final.num_measurements} ranges, last row {final.row})",
                       file=progress, flush=True)
         if isinstance(out, AtomicFile):
@@ -124,3 +137,27 @@ def _emit(out, record: dict) -> None:
     if out is not None:
         out.write(json.dumps(record, allow_nan=False) + "\n")
         out.flush()
+
+
+def _proposal(tracker, step, params) -> dict:
+    """{"proposal": ...} (the JSON contract's per-agent entry's proposal) on a full-solve step whose
+    status is ambiguous or weak when proposals are asked for; {"proposal_error": why} when none can
+    be made there (no pose, the reference plan not covering the window); else {}. Cheap steps are
+    never touched."""
+    from fglocal.errors import InputError, ProblemError
+    from fglocal.io.report import clean
+    from fglocal.pipeline.result import Status
+    from fglocal.planning.propose import propose
+
+    if params is None or not step.full_solve or step.result is None or step.status not in (Status.AMBIGUOUS, Status.WEAK):
+        return {}
+    try:
+        proposal = propose(tracker.problem(step.agent), params, result_now=step.result)
+    except (InputError, ProblemError) as exc:
+        return {"proposal_error": str(exc)}
+    return {"proposal": clean(proposal.as_dict()["proposal"])}
+
+
+def _proposal_line(extra: dict) -> str:
+    predicted = extra["proposal"]["predicted"]
+    return f"; proposal ({extra['proposal']['frame']} frame): predicted {predicted['status']}, p_ok {predicted['p_ok']:.2f} ({extra['proposal']['seconds']:.2f} s)"

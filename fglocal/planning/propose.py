@@ -3,25 +3,27 @@
 From the ranges flown so far (a :class:`fglocal.core.problem.RangeProblem` with times), the
 normal pipeline (:func:`fglocal.localize.solve_agent`) gives the status now and the hypotheses
 the data still allow: the estimate, the other minima (its alternatives and the region's other
-parts) and poses sampled from the 95 % region (``region_95``'s samples, the farthest first).
-Candidate continuations (straight legs over a grid of headings and climb rates, constant-rate
-turns, and the current velocity held), each within every limit (speed, climb, altitude band;
-K waypoints spaced dt), are scored by what each hypothesis predicts the new ranges to be
-(:mod:`fglocal.core.measurement`, the one measurement model) and chosen by the criterion of
-docs/planning.md ("Where to fly next"):
+parts) and ``REGION_SAMPLES`` poses of the 95 % region (``region_95``'s samples, chosen by
+farthest-point selection weighted by sqrt(likelihood)). Candidate continuations (the current
+velocity held, straight legs over a grid of headings and climb rates, constant-rate turns, and
+seeded varied walks), each within every limit (speed, climb, altitude band; K waypoints spaced
+dt), are scored by the ranges each hypothesis predicts (:mod:`fglocal.core.measurement`, the one
+measurement model). The criterion (docs/planning.md, "Where to fly next", with its derivation):
 
-* the expected likelihood-ratio statistic that separates hypothesis j from a true hypothesis i
-  after the move, with j re-fitted to the data (linearised):
-  lambda_ij = || (I - P_j) (d_i - d_j) / sigma ||^2 over all ranges (flown and new), P_j the
-  projector onto the whitened Jacobian's columns at j;
-* the chance that the ambiguity test rejects j: P(chi'^2_1(lambda_ij) > chi2_dof(0.95));
-* the predicted 95 % waypoint half-widths: the Cramer-Rao ellipsoid of all ranges at the
-  estimate, widened (as ``Region.waypoint_extents_m``) by every sampled pose and other minimum
-  the move is not expected to reject (lambda below the threshold);
-* p_ok = (probability that every other minimum is rejected, averaged over which minimum is true,
-  weighted by the flown likelihood) x (probability that the region is not ``weak``);
+* lambda_ij = min over j's pose of sum over all ranges (flown and new) of (d_i - d_j)^2 / sigma^2:
+  the expected likelihood-ratio statistic that separates hypothesis j, re-fitted (damped
+  Gauss-Newton, :func:`refit`), from a true i (the noncentrality of the statistic);
+* the chance that the ambiguity test rejects a re-fitted j that lies beyond i's predicted
+  ellipsoids: P(chi'^2_1(lambda_ij) > chi2_dof(0.95)); one within them is i's own basin and widens
+  i's predicted region when it may lie inside (:data:`INSIDE_CHANCE`);
+* i's predicted region: the Cramer-Rao ellipsoids of all ranges at i (chi2_3(0.95)), widened as
+  ``Region.waypoint_extents_m`` widens by its parts; P(not weak) from its median waypoint
+  half-width against WEAK_EXTENT_FRACTION of the median range, with a log-normal spread;
+* p_ok = sum over the truths i (the minima and the first ``TRUTH_SAMPLES`` samples) weighted by
+  their flown likelihood exp(-stat_i / 2) of P(every other solution rejected | i) P(not weak | i);
 * the proposal maximises p_ok; among candidates within ``P_OK_TIE`` of the best, the smallest
-  predicted half-width.
+  predicted half-width. Two stages bound the time: every candidate with the minima as truths,
+  then the ``SHORTLIST`` best (and the hold) with the samples as truths too.
 
 Frames: ``move="agent"`` moves the GPS-denied agent in its LOCAL (INS) frame, the only one it
 can fly in, while the reference follows a given plan; ``move="reference"`` moves the reference in
