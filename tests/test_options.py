@@ -10,13 +10,13 @@ import pytest
 import fglocal
 from fglocal.cli.main import build_parser
 from fglocal.core import compiled
-from fglocal.core.options import CompileMode, Initializer, Option, PolishEngine, Refiner, RegionMethod, RobustLoss, SdpSolver, TrackerEngine
+from fglocal.core.options import CompileMode, Initializer, Option, PolishEngine, ProposeMove, Refiner, RegionMethod, RobustLoss, SdpSolver, TrackerEngine
 from fglocal.errors import InputError
 from fglocal.initialization.sdp import SdpSettings
 from fglocal.pipeline.regions import RegionSettings
 from fglocal.pipeline.search import SearchSettings
 
-TABLE = [Initializer, Refiner, PolishEngine, RobustLoss, RegionMethod, SdpSolver, TrackerEngine, CompileMode]
+TABLE = [Initializer, Refiner, PolishEngine, RobustLoss, RegionMethod, SdpSolver, TrackerEngine, CompileMode, ProposeMove]
 
 
 @pytest.mark.parametrize("option", TABLE)
@@ -36,6 +36,7 @@ def test_a_member_is_its_name_everywhere(option):
     (lambda v: SdpSettings(solver=v), "SDP solver"),
     (lambda v: fglocal.RangeTracker(engine=v), "engine"),
     (lambda v: compiled.set_mode(v), "compiled mode"),
+    (lambda v: fglocal.ProposeParams(6, 5.0, 15.0, move=v), "move"),
 ])
 @pytest.mark.parametrize("bad", ["nope", 3, None])
 def test_a_bad_option_is_refused_in_one_line_naming_the_field(build, field, bad):
@@ -62,7 +63,7 @@ def _choices(parser: argparse.ArgumentParser, command: str, flag: str) -> tuple:
 
 @pytest.mark.parametrize("command, flag, option", [
     ("solve", "--robust", RobustLoss), ("track", "--robust", RobustLoss), ("sweep", "--robust", RobustLoss),
-    ("solve", "--init", Initializer), ("solve", "--refiner", Refiner),
+    ("solve", "--init", Initializer), ("solve", "--refiner", Refiner), ("plan", "--move", ProposeMove), ("track", "--move", ProposeMove),
 ])
 def test_the_cli_offers_the_table(command, flag, option):
     assert _choices(build_parser(), command, flag) == option.names()

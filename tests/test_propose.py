@@ -195,6 +195,8 @@ def test_cli_json_contract(tmp_path, capsys):
     (["--propose", "60", "--dt", "5", "--max-speed", "15", "--reference-plan", "REF"], "give 1 to 50 waypoints"),
     (["--propose", "6", "--dt", "50", "--max-speed", "15", "--reference-plan", "REF"], "extend the plan"),
     (["--dt", "5"], "--dt applies to a proposal only"),
+    (["--propose", "6", "--dt", "5", "--max-speed", "15", "--move", "agent"], "moving the agent needs the reference's plan"),
+    (["--propose", "6", "--dt", "5", "--max-speed", "15", "--move", "reference", "--reference-plan", "REF"], "drop --reference-plan"),
 ])
 def test_cli_bad_options_are_one_line(tmp_path, capsys, extra, message):
     flight, problem, _ = _flight("flat", "4dof", 12, 0)

@@ -102,10 +102,12 @@ def add_propose_options(group, what: str) -> None:
     group.add_argument("--max-speed", metavar="V", help="the mover's largest speed [m/s] (with --propose)")
     group.add_argument("--max-climb", metavar="W", help="its largest vertical speed [m/s] (with --propose; default: the speed only)")
     group.add_argument("--altitude-band", metavar="LO,HI", help="the z the mover must stay within [m] (its own frame's z; with --propose)")
-    who = group.add_mutually_exclusive_group()
-    who.add_argument("--reference-plan", metavar="REF.csv", help="move the agent in its local (INS) frame while the reference follows this plan "
-                     "(columns t, ref_x, ref_y, ref_z)")
-    who.add_argument("--move", choices=("reference",), help="move the reference in the world frame instead; the agent continues its last velocity")
+    from fglocal.core.options import ProposeMove
+
+    group.add_argument("--reference-plan", metavar="REF.csv", help="move the agent in its local (INS) frame while the reference follows this plan "
+                       "(columns t, ref_x, ref_y, ref_z)")
+    group.add_argument("--move", choices=ProposeMove.names(), help="who moves: agent (the default with --reference-plan) or reference (in the "
+                       "world frame, the agent continuing its last velocity; no --reference-plan)")
 
 
 def refuse_stray_propose_options(args: argparse.Namespace) -> None:
@@ -137,7 +139,8 @@ def propose_params(args: argparse.Namespace, model: str, sigma_m: float | None):
     if args.reference_plan is None and args.move is None:
         raise InputError("--propose needs who moves: --reference-plan REF.csv (the agent moves in its local frame) or --move reference")
     plan = None if args.reference_plan is None else read_reference_plan_csv(args.reference_plan)
-    return ProposeParams(count, dt, speed, climb, None if band is None else (band[0], band[1]), move="agent" if plan is not None else "reference",
+    move = args.move or ("agent" if plan is not None else "reference")
+    return ProposeParams(count, dt, speed, climb, None if band is None else (band[0], band[1]), move=move,
                          reference_plan=plan, model=get_model(model), sigma_m=sigma_m)
 
 
