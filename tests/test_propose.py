@@ -262,3 +262,19 @@ def test_track_carries_proposals_on_ambiguous_or_weak_full_solves_only(tmp_path,
     assert main(["track", str(flown), "--max-speed", "15"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--max-speed applies to a proposal only" in err
+
+
+def test_shipped_example_runs_as_a_subprocess(tmp_path):
+    """The documented example, once as a real process: exit 0, the JSON contract written."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "next.json"
+    done = subprocess.run([sys.executable, "-m", "fglocal", "plan", str(root / "scenarios" / "propose_flown.csv"), "--propose", "6", "--dt", "5",
+                           "--max-speed", "15", "--max-climb", "5", "--model", "4dof", "--reference-plan", str(root / "scenarios" / "propose_reference_plan.csv"),
+                           "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    entry = json.loads(out.read_text())["agents"]["uav2"]
+    assert entry["status_now"] in ("ambiguous", "weak") and len(entry["proposal"]["waypoints"]) == 6
