@@ -23,7 +23,10 @@ measurement model). The criterion (docs/planning.md, "Where to fly next", with i
   their flown likelihood exp(-stat_i / 2) of P(every other solution rejected | i) P(not weak | i);
 * the proposal maximises p_ok; among candidates within ``P_OK_TIE`` of the best, the smallest
   predicted half-width. Two stages bound the time: every candidate with the minima as truths,
-  then the ``SHORTLIST`` best (and the hold) with the samples as truths too.
+  then the ``SHORTLIST`` best (and the hold) with the samples as truths too;
+* the chosen continuation and the hold are reported with the pipeline's own 95 % region
+  (:func:`fglocal.pipeline.regions.compute_region`) on the noise-free ranges the likeliest minima
+  predict (:func:`region_prediction`), its weak factor recomputed from that half-width.
 
 Frames: ``move="agent"`` moves the GPS-denied agent in its LOCAL (INS) frame, the only one it
 can fly in, while the reference follows a given plan; ``move="reference"`` moves the reference in
@@ -75,6 +78,8 @@ SHORTLIST = 12
 #: lying inside the realised one, P(chi'^2_1(lambda) < chi2_3(0.95)), is at least this: the
 #: realised extent is a maximum over many such chances, above the extent of the median case.
 INSIDE_CHANCE = 0.2
+#: Minima (the most likely) whose noise-free ranges the reported region is computed on.
+REGION_TRUTHS = 3
 #: Region samples also tried as the truth (each costs one batched re-fit of every hypothesis).
 TRUTH_SAMPLES = 6
 #: Most minima kept as hypotheses (the best by their flown statistic).
@@ -196,8 +201,10 @@ class Prediction:
         p_ok: the predicted probability of ``ok`` (see the module docstring).
         p_unambiguous: the probability that every other minimum is rejected.
         region_half_width_m: (3,) median over waypoints (flown and new) of the predicted 95 %
-            half-width along world x, y, z [m] (as ``fglocal plan``'s ``waypoint_half_width_m``):
-            the geometric mean over the minima, weighted as p_ok.
+            half-width along world x, y, z [m] (as ``fglocal plan``'s ``waypoint_half_width_m``).
+            For the proposal and the hold, the pipeline's own region on noise-free ranges
+            (:func:`region_prediction`, with ``p_ok`` and ``status`` recomputed from it); for the
+            other candidates the criterion's linearised width, the geometric mean over the truths.
         discrimination: the smallest expected likelihood-ratio statistic lambda between two
             minima further apart than the predicted ellipsoids (inf when there are none).
     """
@@ -536,6 +543,38 @@ def _resolves(now: Status, predicted: Prediction, held: Prediction, minima: int)
     return f"{what}: predicted {predicted.status} ({gain}), 95 % half-width [{width}] m"
 
 
+def region_prediction(problem: RangeProblem, hyp: Hypotheses, new_ref: np.ndarray, new_local: np.ndarray, sigma_flown: np.ndarray, sigma_new: float,
+                      model: Model) -> np.ndarray:
+    """(3,) the predicted 95 % half-width of one continuation by the pipeline's own region
+    (:func:`fglocal.pipeline.regions.compute_region`, the likelihood-ratio walks and their ellipsoids)
+    on the noise-free ranges that each of the ``REGION_TRUTHS`` most likely minima predicts over all
+    rows, the other minima supplied too: the median over waypoints per world axis, the geometric
+    mean over those truths weighted by their flown likelihood."""
+    from fglocal.pipeline.regions import RegionSettings, compute_region
+
+    ref = np.vstack([problem.ref_position_m, new_ref])
+    local = np.vstack([problem.local_position_m, new_local])
+    sigma = np.concatenate([np.broadcast_to(sigma_flown, (problem.num_measurements,)), np.full(len(new_local), sigma_new)])
+    minima = [int(i) for i in np.argsort(np.where(hyp.is_minimum, hyp.stat, np.inf), kind="stable")[:REGION_TRUTHS] if hyp.is_minimum[i]]
+    weights = np.exp(-0.5 * (hyp.stat[minima] - hyp.stat[minima].min()))
+    log_width = np.zeros(3)
+    for w, i in zip(weights / weights.sum(), minima):
+        ranges, _ = predicted_ranges(hyp.rotations[i], hyp.translations[i], ref, local, model)
+        supplied = [(hyp.rotations[i], hyp.translations[i])] + [(hyp.rotations[j], hyp.translations[j]) for j in np.nonzero(hyp.is_minimum)[0] if j != i]
+        region = compute_region(RangeProblem(ref, local, ranges, sigma_m=sigma, agent=problem.agent), model, supplied, RegionSettings())
+        log_width += w * np.log(np.maximum(np.median(region.waypoint_extents_m(), axis=0), 1e-300))
+    return np.exp(log_width)
+
+
+def _reported(prediction: Prediction, width: np.ndarray, problem: RangeProblem, new_ranges_m: np.ndarray) -> Prediction:
+    """The prediction with the region's half-width, its ``weak`` factor recomputed from it (as the criterion's, 4.)."""
+    limit = WEAK_EXTENT_FRACTION * float(np.median(np.concatenate([problem.range_m, new_ranges_m])))
+    p_strong = float(special.ndtr((np.log(limit) - np.log(max(float(np.max(width)), 1e-300))) / LOG_WIDTH_SPREAD))
+    p_ok = prediction.p_unambiguous * p_strong
+    status = "ok" if p_ok >= 0.5 else ("ambiguous" if prediction.p_unambiguous < 0.5 else "weak")
+    return dataclasses.replace(prediction, status=status, p_ok=p_ok, region_half_width_m=np.asarray(width, dtype=float))
+
+
 def propose(problem: RangeProblem | StarProblem, params: ProposeParams, result_now: AgentResult | None = None):
     """Propose the next waypoints for one agent (a :class:`Proposal`) or every agent of a star
     problem (a dict of them).
@@ -598,6 +637,12 @@ def propose(problem: RangeProblem | StarProblem, params: ProposeParams, result_n
     for q, i in enumerate(shortlist):
         predictions[i] = second[q]
     best = shortlist[choose(second)]
+    # the chosen continuation and the hold reported with the pipeline's own region on noise-free ranges
+    for i in sorted({best, 0}):
+        ref_i, local_i = (new_ref, paths[i]) if params.move == ProposeMove.AGENT else (paths[i], new_local)
+        width = region_prediction(problem, hyp, ref_i, local_i, sigma_flown, sigma_new, model)
+        d_new, _ = predicted_ranges(hyp.rotations[0], hyp.translations[0], ref_i, local_i, model)
+        predictions[i] = _reported(predictions[i], width, problem, d_new)
     minima = int(hyp.is_minimum.sum())
     return Proposal(problem.agent, result_now.status, result_now.status_reason, params.frame, new_times, paths[best], paths[0], predictions[best],
                     predictions[0], _resolves(result_now.status, predictions[best], predictions[0], minima),
