@@ -92,7 +92,7 @@ def _loop(rng: np.random.Generator, times: np.ndarray, centre: np.ndarray) -> np
 
 
 def make_problem(rng: np.random.Generator, family: str, model: str, n: int, noise, known: bool):
-    """One seeded problem of a family: (problem, true world waypoints (N, 3))."""
+    """One seeded problem of a family: (problem, true world waypoints (N, 3), (true world_R_local, world_t_local))."""
     from fglocal import RangeProblem
     from fglocal.network.simulation import random_pair, smooth_path
 

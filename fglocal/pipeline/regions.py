@@ -44,8 +44,10 @@ from its direction a. When the region is not Gaussian (some chart's samples reac
 its linearised ellipsoids, or a walk was capped), new charts are started at low samples (statistic
 <= half the threshold) lying far from every chart's base (>= 1 in units of that base's
 linearised waypoint ellipsoids at its budget, RMS over waypoints; farthest first), each walked as a
-secondary minimum is, from its own base and Hessian, with the budget threshold - its statistic;
-two rounds, at most 6 charts. Each chart adds one part to every waypoint's union.
+secondary minimum is (the 2 d whitened axes and the aimed walks), from its own base and Hessian, with the
+budget threshold - its statistic; one round, at most 6 charts. Each chart adds one part to every
+waypoint's union, floored at its base's linearised ellipsoid with each axis shortened to what the
+cost supports along it (``validate_floor``; a minimum's floor is kept whole).
 
 Per waypoint and per chart (a retained minimum or a branch), one ellipsoid {x : (x - c)^T S^-1 (x - c) <= 1} is
 fitted: centre = the waypoint under the chart's base, shape = the smaller (by volume) of
@@ -163,6 +165,10 @@ def distinct(data: _Data, minima: list[_Minimum], f) -> list[int]:
 MOVED_REL = 1e-9
 
 
+#: Fractions of a linearised axis tried by the floor's validation (:meth:`_Pass._validated_shapes`), largest first.
+VALIDATION_STEPS = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15)
+
+
 @dataclasses.dataclass(frozen=True)
 class RegionSettings:
     """Settings of the region search (defaults are the measured configuration of REPORT.md).
@@ -201,6 +207,9 @@ class RegionSettings:
             duplicates first, so that unpolished (screened) minima can be passed in.
         compiled: evaluate the walks with the numba kernel (:mod:`fglocal.pipeline.region_kernel`;
             off: the numpy reference, the same figures to round-off).
+        validate_floor: shorten each axis of a branch's linearised waypoint ellipsoid (the floor of
+            its part) to what the cost supports along it (:meth:`_Pass._validated_shapes`; off:
+            the linearised floor as it is). A minimum's floor is kept whole.
         step_halvings, overshoot: a walk's step whose statistic overshoots the budget left by more
             than ``overshoot`` times (the valley turned within the step) is halved and retried from
             the same point, at most ``step_halvings`` times per walk (0: every crossing ends the
@@ -211,6 +220,8 @@ class RegionSettings:
             turns away from its direction, so new walks start from low samples far along it, each
             in its own chart (re-whitened by the Hessian there), and each adds a part to the
             union: a chain of ellipsoids along the valley (0: none, the exploration of before).
+        branch_directions: random walks from each branch's base (plus the 2 d axes and the aimed
+            waypoint walks).
         branch_generations: rounds of branching (the second starts from the first's samples).
         branch_stat_fraction: a branch starts only at a sample whose statistic is at most this
             share of the threshold (budget left to walk on).
@@ -241,10 +252,12 @@ class RegionSettings:
     refine_iterations: int = 20
     skip_contained: bool = True
     compiled: bool = True
+    validate_floor: bool = True
     step_halvings: int = 3
     overshoot: float = 3.0
     branches: int = 6
-    branch_generations: int = 2
+    branch_directions: int = 0
+    branch_generations: int = 1
     branch_stat_fraction: float = 0.5
     branch_min_distance: float = 1.0
 
@@ -799,20 +812,26 @@ class _Pass:
         self.used.append(i)
         return self.add_part(len(self.used) - 1, chart, deltas, stats_, hessian, float(self.stat_min[i]))
 
-    def add_part(self, root: int, chart: Chart, deltas: np.ndarray, stats_: np.ndarray, hessian: np.ndarray, base_stat: float) -> np.ndarray:
+    def add_part(self, root: int, chart: Chart, deltas: np.ndarray, stats_: np.ndarray, hessian: np.ndarray, base_stat: float,
+                 branch: bool = False) -> np.ndarray:
         """Record one chart's samples (statistics about its base, whose own is ``base_stat``) and
         fit its waypoint ellipsoids, floored at the base's linearised ellipsoid at the budget left
-        (threshold - base_stat); ``root`` is the minimum (position in ``used``) it came from."""
+        (threshold - base_stat), for a ``branch`` shortened to what the cost supports
+        (:meth:`_validated_shapes`); ``root`` is the minimum (position in ``used``) it came from."""
         self.charts.append(chart)
         self.roots.append(root)
         self.deltas.append(deltas)
         self.stats.append(stats_ + base_stat)
         jk = waypoint_jacobians(chart)  # (N, 3, d)
-        shape0 = np.matmul(np.matmul(jk, np.linalg.pinv(hessian)[None]), jk.transpose(0, 2, 1))
+        h_inv = np.linalg.pinv(hessian)
+        shape0 = np.matmul(np.matmul(jk, h_inv[None]), jk.transpose(0, 2, 1))
         centre = self.problem.reported_waypoints(chart.rot, chart.t)
         budget = float(self.thr_wp - base_stat)
         if self.gaussian_shapes is None:
             self.gaussian_shapes = shape0 * self.thr_wp
+        metric = np.linalg.pinv(shape0 * budget, rcond=1e-9, hermitian=True)
+        if branch and self.settings.validate_floor and len(deltas) > 1:
+            shape0 = self._validated_shapes(chart, deltas, centre, jk, h_inv, shape0, budget, metric)
         if self.settings.method == "gaussian":
             shapes, k0 = shape0 * self.thr_wp, np.full(len(centre), self.thr_wp)
         elif self.settings.compiled and fit_waypoint_ellipsoids.ready():
@@ -825,9 +844,38 @@ class _Pass:
                                             self.problem.waypoint_dims, self.settings.floor_moment)
         self.centres.append(centre)
         self.shapes.append(shapes)
-        self.metrics.append(np.linalg.pinv(shape0 * budget, rcond=1e-9, hermitian=True))
+        self.metrics.append(metric)
         self.nonlinear |= bool(np.any(k0 > 1.25 * budget))
         return k0
+
+    def _validated_shapes(self, chart: Chart, deltas: np.ndarray, centre: np.ndarray, jk: np.ndarray, h_inv: np.ndarray, shape0: np.ndarray,
+                          budget: float, metric: np.ndarray) -> np.ndarray:
+        """The linearised waypoint shapes with each principal axis shortened to what the cost supports.
+
+        The floor of a chart's ellipsoids is its linearised one at the budget: exact for a linear
+        model, far too large where the cost rises faster than its quadratic (on a near-coplanar
+        flight with sigma estimated the linearised 95 % ellipsoid reached 2.3 km along z where the
+        exact set spans 0.5 km). For each waypoint k and principal axis e (half-length h) the
+        linear model's least-cost pose step that moves p_k by t h e is delta = t H^+ G_k^T e
+        sqrt(budget / lambda); the axis keeps t h for the largest t in VALIDATION_STEPS whose step,
+        either way, has statistic <= budget (its cost, not its linearisation). Skipped when the
+        walks already met the floor: every waypoint's farthest sample at 0.8-1.25 x the budget in
+        the linearised metric (the Gaussian case)."""
+        points = chart.reported_points(deltas) - centre[None]  # (S, K, 3)
+        reach = np.einsum("ski,kij,skj->sk", points, metric, points).max(axis=0)  # (K,) in budget units
+        if np.all((reach >= 0.8) & (reach <= 1.25)):
+            return shape0
+        q = self.problem.waypoint_dims
+        all_values, all_axes = np.linalg.eigh(shape0)  # ascending: the last q are the waypoint's axes
+        values, axes = np.maximum(all_values[:, 3 - q:], 1e-300), all_axes[:, :, 3 - q:]  # (K, q), (K, 3, q)
+        steps = np.einsum("de,kie,kiq->kqd", h_inv, jk, axes) * np.sqrt(budget / values)[..., None]  # (K, q, d)
+        t = np.asarray(VALIDATION_STEPS)
+        trial = (t[:, None, None, None, None] * np.array([1.0, -1.0])[None, :, None, None, None] * steps[None, None]).reshape(-1, steps.shape[-1])
+        f0 = chart.evaluate(np.zeros((1, steps.shape[-1])), self.weights)[0]
+        ok = (chart.evaluate(trial, self.weights) - f0 <= budget).reshape(len(t), 2, *steps.shape[:2]).any(axis=1)  # (T, K, q)
+        scale = np.where(ok.any(axis=0), t[np.argmax(ok, axis=0)], t[-1])  # the largest supported step, else the smallest tried
+        kept = np.concatenate([all_values[:, :3 - q], values * scale**2], axis=1)  # the flat direction (planar: the given height) as it was
+        return np.einsum("kiq,kq,kjq->kij", all_axes, kept, all_axes)
 
     def inside_so_far(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) bool: inside the union fitted so far?"""
@@ -899,7 +947,7 @@ class _Pass:
                 self.note_better(charts[best[0]], best)
             start = len(self.charts)
             for root, chart, (deltas, stats_, hessian), base_stat in zip(roots, charts, results, base_stats):
-                self.add_part(root, chart, deltas, stats_, hessian, base_stat)
+                self.add_part(root, chart, deltas, stats_, hessian, base_stat, branch=True)
             self.branched += len(charts)
             left -= len(charts)
 
@@ -937,7 +985,7 @@ class _Pass:
             for i, chart, result in zip(kept, charts, results):
                 self.add(i, chart, *result)
         if settings.branches > 0 and (self.nonlinear or self.capped) and self.better is None:
-            self.branch(dirs_secondary)
+            self.branch(_directions(d, settings.branch_directions, settings.seed))
 
 
 def _as_minimum(m) -> _Minimum:
