@@ -166,7 +166,10 @@ MOVED_REL = 1e-9
 
 
 #: Fractions of a linearised axis tried by the floor's validation (:meth:`_Pass._validated_shapes`), largest first.
-VALIDATION_STEPS = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15)
+VALIDATION_STEPS = (1.0, 0.6, 0.35, 0.2)
+#: Waypoints at most (evenly spaced) whose axes are validated; every other waypoint takes the
+#: fractions of the nearest validated one along the trajectory (neighbours share their geometry).
+VALIDATED_WAYPOINTS = 12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -858,7 +861,8 @@ class _Pass:
         exact set spans 0.5 km). For each waypoint k and principal axis e (half-length h) the
         linear model's least-cost pose step that moves p_k by t h e is delta = t H^+ G_k^T e
         sqrt(budget / lambda); the axis keeps t h for the largest t in VALIDATION_STEPS whose step,
-        either way, has statistic <= budget (its cost, not its linearisation). Skipped when the
+        either way, has statistic <= budget (its cost, not its linearisation), tried at
+        VALIDATED_WAYPOINTS waypoints and carried to their neighbours. Skipped when the
         walks already met the floor: every waypoint's farthest sample at 0.8-1.25 x the budget in
         the linearised metric (the Gaussian case)."""
         points = chart.reported_points(deltas) - centre[None]  # (S, K, 3)
@@ -868,12 +872,15 @@ class _Pass:
         q = self.problem.waypoint_dims
         all_values, all_axes = np.linalg.eigh(shape0)  # ascending: the last q are the waypoint's axes
         values, axes = np.maximum(all_values[:, 3 - q:], 1e-300), all_axes[:, :, 3 - q:]  # (K, q), (K, 3, q)
-        steps = np.einsum("de,kie,kiq->kqd", h_inv, jk, axes) * np.sqrt(budget / values)[..., None]  # (K, q, d)
+        picks = np.unique(np.linspace(0, len(shape0) - 1, min(VALIDATED_WAYPOINTS, len(shape0))).round().astype(int))
+        steps = np.einsum("de,kie,kiq->kqd", h_inv, jk[picks], axes[picks]) * np.sqrt(budget / values[picks])[..., None]  # (P, q, d)
         t = np.asarray(VALIDATION_STEPS)
         trial = (t[:, None, None, None, None] * np.array([1.0, -1.0])[None, :, None, None, None] * steps[None, None]).reshape(-1, steps.shape[-1])
         f0 = chart.evaluate(np.zeros((1, steps.shape[-1])), self.weights)[0]
-        ok = (chart.evaluate(trial, self.weights) - f0 <= budget).reshape(len(t), 2, *steps.shape[:2]).any(axis=1)  # (T, K, q)
-        scale = np.where(ok.any(axis=0), t[np.argmax(ok, axis=0)], t[-1])  # the largest supported step, else the smallest tried
+        ok = (chart.evaluate(trial, self.weights) - f0 <= budget).reshape(len(t), 2, *steps.shape[:2]).any(axis=1)  # (T, P, q)
+        picked = np.where(ok.any(axis=0), t[np.argmax(ok, axis=0)], t[-1])  # the largest supported step, else the smallest tried
+        nearest = np.abs(np.arange(len(shape0))[:, None] - picks[None, :]).argmin(axis=1)
+        scale = picked[nearest]  # (K, q)
         kept = np.concatenate([all_values[:, :3 - q], values * scale**2], axis=1)  # the flat direction (planar: the given height) as it was
         return np.einsum("kiq,kq,kjq->kij", all_axes, kept, all_axes)
 
