@@ -214,9 +214,8 @@ def run_hard(quick: bool = False, problems: int | None = None, workers: int | No
                "volume_ratio_median": float(np.median([r["volume_ratio"] for r in solved])) if solved else float("nan"),
                "region_ms_median": 1e3 * float(np.median([r["region_s"] for r in solved])) if solved else float("nan")}
         rows.append(row)
-        noise_text = "20-30dB" if noise is None else (f"{noise:g}m" if family in ("arc", "ground") else f"{noise:g}dB")
         status_text = " ".join(f"{name[:5]}{count}" for name, count in sorted(statuses.items()))
-        print(f"{family:>6} {model:>6} {n:3d} {noise_text:>7} {row['sigma']:>5} | {status_text:<32} | {_pct(row['region'])} | "
+        print(f"{bench_regions._cell_name(bench_regions.CELLS[cell])} | {status_text:<32} | {_pct(row['region'])} | "
               f"{_pct(row['region_ok'])} | {_pct(row['exact'])} | {100 * row['missed']:5.1f} | {100 * row['padded']:5.1f} | "
               f"{_pct(row['gaussian'])} | {row['volume_ratio_median']:5.2f} | {row['region_ms_median']:9.1f}", flush=True)
     rated = [r for r in rows if r["with_region"]]

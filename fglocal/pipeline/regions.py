@@ -413,6 +413,12 @@ class Chart:
         _, w = self.world_rotations(delta)
         return np.matmul(self.reported_centred[None], w.transpose(0, 2, 1)) + (self.pivot + delta @ self.b_t.T)[:, None, :]
 
+    def minimum_at(self, delta: np.ndarray) -> _Minimum:
+        """The pose and calibration of one step delta (d,) of this chart, as a (not yet refined) minimum."""
+        rot, t = self.poses(delta[None])
+        bias, scale = (float(v[0, 0]) for v in _calibration_at(self.problem, self.bias, self.scale, delta[None]))
+        return _Minimum(rot[0], t[0], bias, scale)
+
     def poses(self, delta):
         """(M, d) -> (R' (M,3,3), t' (M,3)) in the library's convention."""
         _, w = self.world_rotations(delta)
@@ -941,10 +947,9 @@ class _Pass:
             charts, f0s, roots = [], [], []
             for c, delta in picks:
                 parent = self.charts[c]
-                rot, t = parent.poses(delta[None])
-                bias, scale = (float(v[0, 0]) for v in _calibration_at(problem, parent.bias, parent.scale, delta[None]))
-                charts.append(Chart(problem, _Minimum(rot[0], t[0], bias, scale)))
-                f0s.append(problem.ssr(rot[0], t[0], bias, scale) * self.wscale)
+                base = parent.minimum_at(delta)
+                charts.append(Chart(problem, base))
+                f0s.append(problem.ssr(base.rot, base.t, base.bias, base.scale) * self.wscale)
                 roots.append(self.roots[c])
             base_stats = [f - self.f[0] for f in f0s]
             results, capped, best = _explore(charts, self.weights, f0s, [self.thr_wp - b for b in base_stats], settings, [dirs] * len(charts),
@@ -1037,9 +1042,7 @@ def compute_region(range_problem: RangeProblem, model: Model, minima, settings: 
         if explored.better is None or not settings.restart_on_better:
             break
         chart, delta, _ = explored.better
-        rot_b, t_b = chart.poses(delta[None])
-        bias_b, scale_b = (float(v[0, 0]) for v in _calibration_at(problem, chart.bias, chart.scale, delta[None]))
-        refined, ssr_r = refine_batch(problem, [_Minimum(rot_b[0], t_b[0], bias_b, scale_b)], 50)
+        refined, ssr_r = refine_batch(problem, [chart.minimum_at(delta)], 50)
         best = explored.minima[0]
         notes.append(f"exploration met a lower cost than the supplied best: refined a new minimum "
                      f"(SSR {ssr_r[0]:.6g} < {problem.ssr(best.rot, best.t, best.bias, best.scale):.6g})")
